@@ -20,6 +20,7 @@ __all__ = [
     "SimulationError",
     "BagError",
     "MessageError",
+    "MetricError",
 ]
 
 
@@ -113,3 +114,7 @@ class BagError(ConsensusError, ValueError):
 
 class MessageError(ConsensusError, ValueError):
     """An incoming message is malformed (wrong length, non-finite values, unknown sender)."""
+
+
+class MetricError(ConsensusError, ValueError):
+    """A metric cannot be computed from the given signal (wrong shape, too few usable points)."""
