@@ -1,0 +1,1 @@
+"""rclpy nodes (agent, recorder) and the in-process runner for output consensus."""

@@ -1,0 +1,1 @@
+"""ROS-free design library for distributed output consensus (never imports rclpy)."""

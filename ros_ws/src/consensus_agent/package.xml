@@ -1,0 +1,26 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>consensus_agent</name>
+  <version>0.1.0</version>
+  <description>rclpy agent and recorder nodes for distributed output consensus of nonlinear multi-agent systems, and the ROS-free design library consensus_core.</description>
+  <maintainer email="dev@example.com">Consensus Framework Developers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>consensus_interfaces</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-sympy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <!-- rosbags (pure-Python bag reader/writer used by the recorder and analysis) has no
+       rosdep key: install it with pip (requirements.txt; see docker/Dockerfile). -->
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,1 @@
+"""rclpy node publishing the active communication graph (Markov maths: consensus_core.markov)."""
