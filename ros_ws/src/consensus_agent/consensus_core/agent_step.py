@@ -1,0 +1,124 @@
+"""One agent over one sample: the code the agent node and the centralised reference both run.
+
+The integrated state of agent i is s_i = [x_i; phi_i]. Over [t_k, t_k + h) the cooperative input v_i
+is held (zero-order hold); the plant, the linearizing feedback u_i = (u_hat_i - alpha_i) / beta_i
+(evaluated at every Runge-Kutta stage) and the compensator phi_i (eq. 8) are integrated with
+``substeps`` classical RK4 steps of size h / substeps.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from .design import AgentDesign
+from .errors import SimulationError
+
+__all__ = ["AgentStepper", "cooperative_input"]
+
+
+def cooperative_input(K: np.ndarray, mu: float, a_row: np.ndarray, xi_hat_i: np.ndarray,
+                      neighbours: Mapping[int, np.ndarray]) -> np.ndarray:
+    """v_i = -mu K sum_j a_ij (xi_hat_i - xi_hat_j) (eqs. 11, 12, 35), shape (1,).
+
+    Parameters
+    ----------
+    K : (1, r) gain row.
+    mu : coupling strength.
+    a_row : row i of the active adjacency (a_ij, length N).
+    xi_hat_i : own xi_hat at t_k.
+    neighbours : j -> xi_hat_j at t_k for the in-neighbours that are available. Entries with a_ij = 0
+        are ignored; the sum runs over j in ascending order (so every caller gets identical bits).
+    """
+    acc = np.zeros_like(xi_hat_i, dtype=float)
+    for j in sorted(neighbours):
+        a = a_row[j]
+        if a != 0.0:
+            acc += a * (xi_hat_i - neighbours[j])
+    return -mu * (K @ acc)
+
+
+class AgentStepper:
+    """Plant + feedback linearization + local compensator of one agent, advanced one sample at a time.
+
+    Parameters
+    ----------
+    agent : AgentDesign
+        From :func:`consensus_core.design.design_network`.
+    h : float
+        Sample period [s].
+    substeps : int
+        RK4 steps per sample.
+    """
+
+    def __init__(self, agent: AgentDesign, *, h: float, substeps: int) -> None:
+        self.agent = agent
+        self.name = agent.name
+        self.h = float(h)
+        self.substeps = int(substeps)
+        self.n = agent.lin.n
+        self.q = agent.comp.order
+        self._parts = agent.lin.parts
+        c = agent.comp
+        self._D, self._E, self._G = c.D, c.E, c.G[:, 0]
+        self._static_row = c.static_row
+
+    # ---------------------------------------------------------------- state views
+    def initial_state(self) -> np.ndarray:
+        """s_i(0) = [x_i(0); phi_i(0)]."""
+        return self.agent.s0.copy()
+
+    def xi_hat(self, s: np.ndarray) -> np.ndarray:
+        """xi_hat_i = [xi_i(x_i); phi_i], length r."""
+        return np.concatenate([self.agent.lin.xi(s[: self.n]), s[self.n:]])
+
+    def output(self, s: np.ndarray) -> np.ndarray:
+        """y_i = h_i(x_i), shape (1,)."""
+        return np.array([self.agent.lin.h(s[: self.n])])
+
+    def plant_input(self, s: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """u_i at state s with cooperative input v, shape (1,)."""
+        _, _, alpha, beta, xi = self._parts(s[: self.n])
+        return np.array([(self._u_hat(xi, s[self.n:], float(v[0])) - alpha) / beta])
+
+    # ---------------------------------------------------------------- dynamics
+    def _u_hat(self, xi: np.ndarray, phi: np.ndarray, v: float) -> float:
+        if self.q > 0:
+            return float(phi[0])
+        return float(self._static_row @ xi) + v
+
+    def derivative(self, s: np.ndarray, v: float) -> np.ndarray:
+        """d/dt [x; phi] for a held cooperative input v (scalar)."""
+        x, phi = s[: self.n], s[self.n:]
+        f, g, alpha, beta, xi = self._parts(x)
+        u = (self._u_hat(xi, phi, v) - alpha) / beta
+        dx = f + g * u
+        if self.q == 0:
+            return dx
+        dphi = self._D @ xi + self._E @ phi + self._G * v
+        return np.concatenate([dx, dphi])
+
+    def advance(self, s: np.ndarray, v: np.ndarray, *, t: float = float("nan")) -> np.ndarray:
+        """State at t_k + h from s at t_k with v held over the sample (RK4, ``substeps`` steps).
+
+        Raises
+        ------
+        SimulationError
+            A non-finite state (e.g. beta_i(x) reached 0, or a finite escape) — names the agent and t_k.
+        """
+        vv = float(v[0])
+        dt = self.h / self.substeps
+        f = self.derivative
+        for _ in range(self.substeps):
+            k1 = f(s, vv)
+            k2 = f(s + 0.5 * dt * k1, vv)
+            k3 = f(s + 0.5 * dt * k2, vv)
+            k4 = f(s + dt * k3, vv)
+            s = s + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        if not np.all(np.isfinite(s)):
+            beta = self.agent.lin.beta(np.where(np.isfinite(s[: self.n]), s[: self.n], 0.0))
+            raise SimulationError(
+                f"agent {self.name!r}: state became non-finite over [{t:.6g}, {t + self.h:.6g}) s "
+                f"(beta = {beta:.3g} at the last finite state; a finite escape or beta -> 0)")
+        return s

@@ -1,0 +1,499 @@
+"""Experiment configuration: one YAML file describes agents, design, graphs, switching and simulation.
+
+The schema (every key, unit and default) is documented in the README's "Configuration reference"
+and mirrored by :data:`DEFAULTS`. Loading validates everything that can be checked without the
+symbolic design: unknown keys, types, shapes, finiteness, expression syntax and symbols. Errors are
+:class:`~consensus_core.errors.ConfigError` naming the file, the key path and the agent.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import sympy as sp
+import yaml
+
+from .errors import ConfigError
+from .expressions import make_symbols, parse_expression
+
+__all__ = [
+    "DEFAULTS",
+    "AgentSpec",
+    "DesignSpec",
+    "GraphSpec",
+    "TopologySpec",
+    "SimulationSpec",
+    "RuntimeSpec",
+    "ExperimentConfig",
+    "load_experiment",
+    "parse_experiment",
+]
+
+#: Defaults of every optional key, in one place (README's configuration reference lists the same).
+DEFAULTS: dict[str, Any] = {
+    "description": "",
+    "agent": {"params": {}, "phi0": None},
+    "design": {"mu": 1.0, "q1": 1.0, "r_hat": 1.0, "gain": "rank1", "Q1": None},
+    "topology": {"generator": None, "initial_mode": 0},
+    "simulation": {"T": 20.0, "h": 0.01, "substeps": 4, "seed": 0},
+    "runtime": {"mode": "lockstep", "namespace": "/consensus", "time_scale": 1.0, "qos_depth": 1000,
+                "lockstep_window": 100},
+}
+
+_TOP_KEYS = {"name", "description", "agents", "design", "topology", "simulation", "runtime"}
+_AGENT_KEYS = {"name", "states", "params", "f", "g", "h", "x0", "phi0"}
+_DESIGN_KEYS = {"b", "poles", "mu", "q1", "r_hat", "gain", "Q1"}
+_TOPOLOGY_KEYS = {"graphs", "generator", "initial_mode"}
+_GRAPH_KEYS = {"name", "adjacency", "edges"}
+_SIM_KEYS = {"T", "h", "substeps", "seed"}
+_RUNTIME_KEYS = set(DEFAULTS["runtime"])
+GAIN_KINDS = ("rank1", "lqr")
+RUNTIME_MODES = ("lockstep", "realtime")
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    """One agent, x_dot = f(x) + g(x) u, y = h(x) (SISO affine, Section III.A).
+
+    ``f``, ``g`` are tuples of sympy expressions over ``states`` (parameters already substituted),
+    ``h`` a sympy expression; ``f_text`` etc. keep the user's strings for provenance.
+    """
+
+    name: str
+    index: int
+    states: tuple[str, ...]
+    symbols: tuple[sp.Symbol, ...]
+    params: dict[str, float]
+    f: tuple[sp.Expr, ...]
+    g: tuple[sp.Expr, ...]
+    h: sp.Expr
+    x0: np.ndarray
+    phi0: np.ndarray | None
+    text: dict[str, Any]
+
+    @property
+    def n(self) -> int:
+        return len(self.states)
+
+
+@dataclass(frozen=True)
+class DesignSpec:
+    """Design parameters: closed-loop polynomial s^r + b_r s^{r-1} + ... + b_2 s (eq. 9), mu, q1, r_hat."""
+
+    b: tuple[float, ...] | None
+    poles: tuple[float, ...] | None
+    mu: float
+    q1: float
+    r_hat: float
+    gain: str
+    Q1: np.ndarray | None
+
+
+@dataclass(frozen=True)
+class GraphSpec:
+    """One directed graph; ``adjacency[i, j] = a_ij > 0`` iff agent i receives from agent j."""
+
+    name: str
+    adjacency: np.ndarray
+
+
+@dataclass(frozen=True)
+class TopologySpec:
+    """The graph set and the continuous-time Markov chain over it (one graph: fixed topology)."""
+
+    graphs: tuple[GraphSpec, ...]
+    generator: np.ndarray
+    initial_mode: int | str
+
+    @property
+    def switching(self) -> bool:
+        return len(self.graphs) > 1
+
+
+@dataclass(frozen=True)
+class SimulationSpec:
+    """Horizon ``T`` [s], sample period ``h`` [s], RK4 ``substeps`` per sample, random ``seed``."""
+
+    T: float
+    h: float
+    substeps: int
+    seed: int
+
+    @property
+    def num_samples(self) -> int:
+        """K such that t_K = K h is the last sample (t_K <= T)."""
+        return int(math.floor(self.T / self.h + 1e-9))
+
+
+@dataclass(frozen=True)
+class RuntimeSpec:
+    """How the distributed runtime runs the experiment (ignored by the centralised reference)."""
+
+    mode: str
+    namespace: str
+    time_scale: float
+    qos_depth: int
+    lockstep_window: int
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """A validated experiment. ``raw`` is the configuration as loaded with defaults filled in."""
+
+    name: str
+    description: str
+    agents: tuple[AgentSpec, ...]
+    design: DesignSpec
+    topology: TopologySpec
+    simulation: SimulationSpec
+    runtime: RuntimeSpec
+    source: str
+    raw: dict = field(repr=False)
+
+    @property
+    def num_agents(self) -> int:
+        return len(self.agents)
+
+    def agent_index(self, name: str) -> int:
+        for a in self.agents:
+            if a.name == name:
+                return a.index
+        raise ConfigError(f"no agent named {name!r}; agents are {[a.name for a in self.agents]}", source=self.source)
+
+    def to_yaml(self) -> str:
+        """The configuration as loaded, defaults filled in (round-trips through :func:`parse_experiment`)."""
+        return yaml.safe_dump(self.raw, sort_keys=False)
+
+
+# --------------------------------------------------------------------------------------------------
+# small validators
+# --------------------------------------------------------------------------------------------------
+class _Ctx:
+    def __init__(self, source: str):
+        self.source = source
+
+    def err(self, msg: str, key: str, agent: str | None = None) -> ConfigError:
+        return ConfigError(msg, source=self.source, key=key, agent=agent)
+
+    def mapping(self, value: Any, key: str, allowed: set[str], agent: str | None = None) -> dict:
+        if not isinstance(value, dict):
+            raise self.err(f"expected a mapping, found {_typename(value)}", key, agent)
+        unknown = sorted(str(k) for k in value if k not in allowed)
+        if unknown:
+            raise self.err(f"unknown key(s) {unknown}; expected some of {sorted(allowed)}", key, agent)
+        return value
+
+    def number(self, value: Any, key: str, agent: str | None = None, *, positive: bool = False,
+               nonneg: bool = False) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.err(f"expected a number, found {_typename(value)} {value!r}", key, agent)
+        x = float(value)
+        if not math.isfinite(x):
+            raise self.err(f"expected a finite number, found {value!r}", key, agent)
+        if positive and not x > 0:
+            raise self.err(f"expected a number > 0, found {value!r}", key, agent)
+        if nonneg and x < 0:
+            raise self.err(f"expected a number >= 0, found {value!r}", key, agent)
+        return x
+
+    def integer(self, value: Any, key: str, *, minimum: int | None = None) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.err(f"expected an integer, found {_typename(value)} {value!r}", key)
+        if minimum is not None and value < minimum:
+            raise self.err(f"expected an integer >= {minimum}, found {value}", key)
+        return int(value)
+
+    def vector(self, value: Any, key: str, agent: str | None = None, *, length: int | None = None) -> np.ndarray:
+        if not isinstance(value, (list, tuple)):
+            raise self.err(f"expected a list of numbers, found {_typename(value)}", key, agent)
+        if length is not None and len(value) != length:
+            raise self.err(f"expected {length} numbers, found {len(value)}", key, agent)
+        return np.array([self.number(v, f"{key}[{k}]", agent) for k, v in enumerate(value)], dtype=float)
+
+    def matrix(self, value: Any, key: str, *, shape: tuple[int, int] | None = None) -> np.ndarray:
+        if not isinstance(value, (list, tuple)) or not all(isinstance(r, (list, tuple)) for r in value):
+            raise self.err(f"expected a list of rows (a matrix), found {_typename(value)}", key)
+        if len(value) == 0:
+            raise self.err("expected a non-empty matrix, found []", key)
+        ncols = len(value[0])
+        for k, row in enumerate(value):
+            if len(row) != ncols:
+                raise self.err(f"expected every row to have {ncols} entries, row {k} has {len(row)}", key)
+        m = np.array([[self.number(v, f"{key}[{i}][{j}]") for j, v in enumerate(row)]
+                      for i, row in enumerate(value)], dtype=float)
+        if shape is not None and m.shape != shape:
+            raise self.err(f"expected shape {shape[0]}x{shape[1]}, found {m.shape[0]}x{m.shape[1]}", key)
+        return m
+
+
+def _typename(v: Any) -> str:
+    return "null" if v is None else type(v).__name__
+
+
+# --------------------------------------------------------------------------------------------------
+# sections
+# --------------------------------------------------------------------------------------------------
+def _parse_agent(ctx: _Ctx, raw: Any, index: int) -> tuple[AgentSpec, dict]:
+    key = f"agents[{index}]"
+    name_default = f"agent{index + 1}"
+    agent_name = raw.get("name", name_default) if isinstance(raw, dict) else name_default
+    ctx.mapping(raw, key, _AGENT_KEYS, agent_name)
+    if not isinstance(agent_name, str) or not agent_name.isidentifier():
+        raise ctx.err(f"expected an identifier-like name (it becomes a ROS topic name), found {agent_name!r}",
+                      f"{key}.name", None)
+    for required in ("states", "f", "g", "h", "x0"):
+        if required not in raw:
+            raise ctx.err(f"missing required key {required!r}", key, agent_name)
+    states = raw["states"]
+    if not isinstance(states, (list, tuple)) or len(states) == 0:
+        raise ctx.err(f"expected a non-empty list of state names, found {states!r}", f"{key}.states", agent_name)
+    symbols = make_symbols(states, source=ctx.source, key=f"{key}.states", agent=agent_name)
+    n = len(symbols)
+
+    params_raw = raw.get("params", {}) or {}
+    if not isinstance(params_raw, dict):
+        raise ctx.err(f"expected a mapping name -> number, found {_typename(params_raw)}", f"{key}.params", agent_name)
+    make_symbols(list(params_raw), source=ctx.source, key=f"{key}.params", agent=agent_name)
+    clash = sorted(set(params_raw) & set(states))
+    if clash:
+        raise ctx.err(f"parameter name(s) {clash} clash with state names", f"{key}.params", agent_name)
+    params = {str(k): ctx.number(v, f"{key}.params.{k}", agent_name) for k, v in params_raw.items()}
+
+    names = {s.name: s for s in symbols}
+    param_symbols = {p: sp.Symbol(p, real=True) for p in params}
+    allowed = {**names, **param_symbols}
+    subs = {param_symbols[p]: sp.Float(v) if not float(v).is_integer() else sp.Integer(int(v))
+            for p, v in params.items()}
+
+    def exprs(field_name: str) -> tuple[sp.Expr, ...]:
+        value = raw[field_name]
+        if not isinstance(value, (list, tuple)):
+            raise ctx.err(f"expected a list of {n} expressions (one per state), found {_typename(value)}",
+                          f"{key}.{field_name}", agent_name)
+        if len(value) != n:
+            raise ctx.err(f"expected {n} expressions (one per state {list(states)}), found {len(value)}",
+                          f"{key}.{field_name}", agent_name)
+        return tuple(
+            parse_expression(v, allowed, source=ctx.source, key=f"{key}.{field_name}[{k}]", agent=agent_name).subs(subs)
+            for k, v in enumerate(value)
+        )
+
+    f = exprs("f")
+    g = exprs("g")
+    h_raw = raw["h"]
+    if isinstance(h_raw, (list, tuple)):
+        if len(h_raw) != 1:
+            raise ctx.err(f"expected one output expression (SISO), found {len(h_raw)}", f"{key}.h", agent_name)
+        h_raw = h_raw[0]
+    h = parse_expression(h_raw, allowed, source=ctx.source, key=f"{key}.h", agent=agent_name).subs(subs)
+    x0 = ctx.vector(raw["x0"], f"{key}.x0", agent_name, length=n)
+    phi0_raw = raw.get("phi0", None)
+    phi0 = None if phi0_raw is None else ctx.vector(phi0_raw, f"{key}.phi0", agent_name)
+    normalized = {
+        "name": agent_name, "states": list(states), "params": params,
+        "f": [str(v) for v in raw["f"]], "g": [str(v) for v in raw["g"]], "h": str(h_raw),
+        "x0": [float(v) for v in x0], "phi0": None if phi0 is None else [float(v) for v in phi0],
+    }
+    spec = AgentSpec(name=agent_name, index=index, states=tuple(states), symbols=symbols, params=params,
+                     f=f, g=g, h=h, x0=x0, phi0=phi0, text=normalized)
+    return spec, normalized
+
+
+def _parse_design(ctx: _Ctx, raw: Any) -> tuple[DesignSpec, dict]:
+    ctx.mapping(raw, "design", _DESIGN_KEYS)
+    d = {**DEFAULTS["design"], **raw}
+    has_b, has_poles = d.get("b") is not None, d.get("poles") is not None
+    if has_b == has_poles:
+        raise ctx.err("expected exactly one of 'b' (coefficients b_2..b_r) or 'poles' (the r-1 non-zero poles), "
+                      f"found {'both' if has_b else 'neither'}", "design")
+    b = tuple(ctx.vector(d["b"], "design.b")) if has_b else None
+    poles = tuple(ctx.vector(d["poles"], "design.poles")) if has_poles else None
+    mu = ctx.number(d["mu"], "design.mu", positive=True)
+    q1 = ctx.number(d["q1"], "design.q1", positive=True)
+    r_hat = ctx.number(d["r_hat"], "design.r_hat", positive=True)
+    gain = d["gain"]
+    if gain not in GAIN_KINDS:
+        raise ctx.err(f"expected one of {list(GAIN_KINDS)}, found {gain!r}", "design.gain")
+    Q1 = None if d["Q1"] is None else ctx.matrix(d["Q1"], "design.Q1")
+    if Q1 is not None and gain != "lqr":
+        raise ctx.err("Q1 is only used with gain: lqr (rank-1 uses Q1 = nu q1 nu^T)", "design.Q1")
+    normalized = {"b": None if b is None else list(b), "poles": None if poles is None else list(poles),
+                  "mu": mu, "q1": q1, "r_hat": r_hat, "gain": gain,
+                  "Q1": None if Q1 is None else Q1.tolist()}
+    return DesignSpec(b=b, poles=poles, mu=mu, q1=q1, r_hat=r_hat, gain=gain, Q1=Q1), normalized
+
+
+def _parse_graph(ctx: _Ctx, raw: Any, k: int, agent_names: list[str]) -> tuple[GraphSpec, dict]:
+    key = f"topology.graphs[{k}]"
+    ctx.mapping(raw, key, _GRAPH_KEYS)
+    name = raw.get("name", f"G{k + 1}")
+    if not isinstance(name, str) or not name:
+        raise ctx.err(f"expected a non-empty string, found {name!r}", f"{key}.name")
+    n = len(agent_names)
+    if ("adjacency" in raw) == ("edges" in raw):
+        raise ctx.err("expected exactly one of 'adjacency' (N x N matrix) or 'edges' ([receiver, sender, weight] "
+                      "triples with agent names)", key)
+    if "adjacency" in raw:
+        adj = ctx.matrix(raw["adjacency"], f"{key}.adjacency", shape=(n, n))
+    else:
+        edges = raw["edges"]
+        if not isinstance(edges, (list, tuple)):
+            raise ctx.err(f"expected a list of [receiver, sender, weight], found {_typename(edges)}", f"{key}.edges")
+        adj = np.zeros((n, n))
+        for e, edge in enumerate(edges):
+            ek = f"{key}.edges[{e}]"
+            if not isinstance(edge, (list, tuple)) or len(edge) not in (2, 3):
+                raise ctx.err(f"expected [receiver, sender] or [receiver, sender, weight], found {edge!r}", ek)
+            idx = []
+            for part in edge[:2]:
+                if part not in agent_names:
+                    raise ctx.err(f"unknown agent {part!r}; agents are {agent_names}", ek)
+                idx.append(agent_names.index(part))
+            weight = ctx.number(edge[2], f"{ek}[2]", positive=True) if len(edge) == 3 else 1.0
+            if adj[idx[0], idx[1]] != 0:
+                raise ctx.err(f"edge {edge[0]} <- {edge[1]} appears twice", ek)
+            adj[idx[0], idx[1]] = weight
+    if np.any(adj < 0):
+        i, j = map(int, np.argwhere(adj < 0)[0])
+        raise ctx.err(f"expected weights a_ij >= 0, found a[{i}][{j}] = {adj[i, j]}", key)
+    if np.any(np.diag(adj) != 0):
+        i = int(np.flatnonzero(np.diag(adj))[0])
+        raise ctx.err(f"expected no self-loops, found a[{i}][{i}] = {adj[i, i]} (agent {agent_names[i]!r})", key)
+    return GraphSpec(name=name, adjacency=adj), {"name": name, "adjacency": adj.tolist()}
+
+
+def _parse_topology(ctx: _Ctx, raw: Any, agent_names: list[str]) -> tuple[TopologySpec, dict]:
+    ctx.mapping(raw, "topology", _TOPOLOGY_KEYS)
+    graphs_raw = raw.get("graphs")
+    if not isinstance(graphs_raw, (list, tuple)) or len(graphs_raw) == 0:
+        raise ctx.err(f"expected a non-empty list of graphs, found {graphs_raw!r}", "topology.graphs")
+    parsed = [_parse_graph(ctx, g, k, agent_names) for k, g in enumerate(graphs_raw)]
+    graphs = tuple(p[0] for p in parsed)
+    names = [g.name for g in graphs]
+    if len(set(names)) != len(names):
+        raise ctx.err(f"graph names must be unique, found {names}", "topology.graphs")
+    ell = len(graphs)
+    gen_raw = raw.get("generator", None)
+    if gen_raw is None:
+        if ell > 1:
+            raise ctx.err(f"{ell} graphs need a Markov generator Q ({ell}x{ell}); found none", "topology.generator")
+        generator = np.zeros((1, 1))
+    else:
+        generator = ctx.matrix(gen_raw, "topology.generator", shape=(ell, ell))
+    init = raw.get("initial_mode", DEFAULTS["topology"]["initial_mode"])
+    if init != "stationary":
+        init = ctx.integer(init, "topology.initial_mode", minimum=0)
+        if init >= ell:
+            raise ctx.err(f"expected a mode index in 0..{ell - 1} or 'stationary', found {init}",
+                          "topology.initial_mode")
+    normalized = {"graphs": [p[1] for p in parsed], "generator": generator.tolist(), "initial_mode": init}
+    return TopologySpec(graphs=graphs, generator=generator, initial_mode=init), normalized
+
+
+def _parse_simulation(ctx: _Ctx, raw: Any) -> tuple[SimulationSpec, dict]:
+    ctx.mapping(raw, "simulation", _SIM_KEYS)
+    d = {**DEFAULTS["simulation"], **raw}
+    T = ctx.number(d["T"], "simulation.T", positive=True)
+    h = ctx.number(d["h"], "simulation.h", positive=True)
+    if h > T:
+        raise ctx.err(f"expected sample period h <= horizon T = {T}, found {h}", "simulation.h")
+    substeps = ctx.integer(d["substeps"], "simulation.substeps", minimum=1)
+    seed = ctx.integer(d["seed"], "simulation.seed", minimum=0)
+    spec = SimulationSpec(T=T, h=h, substeps=substeps, seed=seed)
+    return spec, {"T": T, "h": h, "substeps": substeps, "seed": seed}
+
+
+def _parse_runtime(ctx: _Ctx, raw: Any) -> tuple[RuntimeSpec, dict]:
+    ctx.mapping(raw, "runtime", _RUNTIME_KEYS)
+    d = {**DEFAULTS["runtime"], **raw}
+    if d["mode"] not in RUNTIME_MODES:
+        raise ctx.err(f"expected one of {list(RUNTIME_MODES)}, found {d['mode']!r}", "runtime.mode")
+    ns = d["namespace"]
+    if not isinstance(ns, str) or not ns.startswith("/") or any(not p.isidentifier() for p in ns.strip("/").split("/") if p):
+        raise ctx.err(f"expected an absolute ROS namespace like '/consensus', found {ns!r}", "runtime.namespace")
+    time_scale = ctx.number(d["time_scale"], "runtime.time_scale", positive=True)
+    depth = ctx.integer(d["qos_depth"], "runtime.qos_depth", minimum=1)
+    window = ctx.integer(d["lockstep_window"], "runtime.lockstep_window", minimum=1)
+    if window >= depth:
+        raise ctx.err(f"expected lockstep_window < qos_depth = {depth} (so no sample is overwritten before it is "
+                      f"read), found {window}", "runtime.lockstep_window")
+    spec = RuntimeSpec(mode=d["mode"], namespace=ns.rstrip("/") or "/", time_scale=time_scale, qos_depth=depth,
+                       lockstep_window=window)
+    return spec, {"mode": spec.mode, "namespace": spec.namespace, "time_scale": time_scale, "qos_depth": depth,
+                  "lockstep_window": window}
+
+
+# --------------------------------------------------------------------------------------------------
+# entry points
+# --------------------------------------------------------------------------------------------------
+def parse_experiment(data: Any, *, source: str = "<dict>") -> ExperimentConfig:
+    """Validate a configuration mapping (as loaded from YAML) into an :class:`ExperimentConfig`."""
+    ctx = _Ctx(source)
+    ctx.mapping(data, "<top>", _TOP_KEYS)
+    data = copy.deepcopy(data)
+    name = data.get("name")
+    if not isinstance(name, str) or not name:
+        raise ctx.err(f"expected a non-empty experiment name, found {name!r}", "name")
+    description = data.get("description", DEFAULTS["description"])
+    if not isinstance(description, str):
+        raise ctx.err(f"expected a string, found {_typename(description)}", "description")
+    agents_raw = data.get("agents")
+    if not isinstance(agents_raw, (list, tuple)) or len(agents_raw) < 2:
+        raise ctx.err(f"expected a list of at least 2 agents, found {agents_raw!r:.80}", "agents")
+    parsed = [_parse_agent(ctx, a, i) for i, a in enumerate(agents_raw)]
+    agents = tuple(p[0] for p in parsed)
+    agent_names = [a.name for a in agents]
+    dup = sorted({n for n in agent_names if agent_names.count(n) > 1})
+    if dup:
+        raise ctx.err(f"agent names must be unique, found duplicates {dup}", "agents")
+    for section in ("design", "topology"):
+        if section not in data:
+            raise ctx.err(f"missing required section {section!r}", section)
+    design, design_n = _parse_design(ctx, data["design"])
+    topology, topo_n = _parse_topology(ctx, data["topology"], agent_names)
+    simulation, sim_n = _parse_simulation(ctx, data.get("simulation", {}) or {})
+    runtime, run_n = _parse_runtime(ctx, data.get("runtime", {}) or {})
+    raw = {"name": name, "description": description, "agents": [p[1] for p in parsed], "design": design_n,
+           "topology": topo_n, "simulation": sim_n, "runtime": run_n}
+    return ExperimentConfig(name=name, description=description, agents=agents, design=design, topology=topology,
+                            simulation=simulation, runtime=runtime, source=source, raw=raw)
+
+
+def load_experiment(path: str | Path, *, overrides: dict | None = None) -> ExperimentConfig:
+    """Load and validate an experiment YAML file.
+
+    Parameters
+    ----------
+    path
+        The YAML file.
+    overrides
+        Optional nested mapping merged over the file's content before validation (e.g.
+        ``{"design": {"mu": 0.1}}``); used by sweeps.
+    """
+    p = Path(path)
+    source = str(p)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ConfigError(f"cannot read file: {exc.strerror or exc}", source=source) from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"not valid YAML: {exc}", source=source) from None
+    if overrides:
+        data = _merge(data, overrides)
+    return parse_experiment(data, source=source)
+
+
+def _merge(base: Any, over: dict) -> Any:
+    if not isinstance(base, dict):
+        return copy.deepcopy(over)
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        out[k] = _merge(out.get(k), v) if isinstance(v, dict) and isinstance(out.get(k), dict) else copy.deepcopy(v)
+    return out

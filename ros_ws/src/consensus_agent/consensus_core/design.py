@@ -1,0 +1,192 @@
+"""The whole design for an experiment: linearize every agent, build the identical closed loop, the
+local compensators and the cooperative gain, check the paper's assumptions, and predict.
+
+``design_network(config)`` is the one call nodes, the centralised reference and scripts make.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import yaml
+
+from . import graphs, markov, theory
+from .closed_loop import ClosedLoopTarget, companion_target
+from .compensator import Compensator, make_compensator
+from .config import AgentSpec, ExperimentConfig
+from .errors import AssumptionError, ConfigError
+from .gains import GainDesign, lqr_gain, rank1_gain
+from .linearization import LinearizedAgent, linearize_agent
+
+__all__ = ["AgentDesign", "NetworkDesign", "design_network", "design_agent"]
+
+
+@dataclass(frozen=True)
+class AgentDesign:
+    """Everything agent i needs to run: its normal form, compensator, initial state, neighbours."""
+
+    index: int
+    name: str
+    spec: AgentSpec                     # as configured (expressions, x0)
+    lin: LinearizedAgent
+    comp: Compensator
+    x0: np.ndarray
+    phi0: np.ndarray
+    in_neighbours: tuple[int, ...]      # j with a_ij > 0 in ANY graph of the set (subscriptions)
+    out_neighbours: tuple[int, ...]     # j with a_ji > 0 in ANY graph of the set
+
+    @property
+    def r_i(self) -> int:
+        return self.lin.r
+
+    @property
+    def s0(self) -> np.ndarray:
+        """Initial integrated state [x0; phi0]."""
+        return np.concatenate([self.x0, self.phi0])
+
+    @property
+    def xi_hat0(self) -> np.ndarray:
+        return np.concatenate([self.lin.xi(self.x0), self.phi0])
+
+
+@dataclass(frozen=True)
+class NetworkDesign:
+    """The design of a whole experiment (all agents, shared A, B, nu, K, and the predictions)."""
+
+    config: ExperimentConfig
+    agents: tuple[AgentDesign, ...]
+    target: ClosedLoopTarget
+    gain: GainDesign
+    mu: float
+    adjacencies: tuple[np.ndarray, ...]
+    graph_names: tuple[str, ...]
+    generator: np.ndarray
+    stationary: np.ndarray
+    predictions: dict = field(default_factory=dict)
+
+    @property
+    def r(self) -> int:
+        return self.target.r
+
+    @property
+    def N(self) -> int:
+        return len(self.agents)
+
+    @property
+    def switching(self) -> bool:
+        return len(self.adjacencies) > 1
+
+    @property
+    def K(self) -> np.ndarray:
+        """Cooperative gain row K (1 x r): v_i = -mu K sum_j a_ij (xi_hat_i - xi_hat_j)."""
+        return self.gain.K
+
+    def to_dict(self) -> dict:
+        """Plain data for YAML/JSON (recorded with every run)."""
+        t = self.target
+        return {
+            "experiment": self.config.name,
+            "r": t.r,
+            "relative_degrees": [a.r_i for a in self.agents],
+            "b": list(t.b),
+            "poles": list(t.poles),
+            "nu": t.nu.tolist(),
+            "gain_kind": self.gain.kind,
+            "K": self.gain.K.ravel().tolist(),
+            "mu": self.mu,
+            "riccati_residual": self.gain.residual,
+            "alpha": {a.name: str(a.lin.alpha_expr) for a in self.agents},
+            "beta": {a.name: str(a.lin.beta_expr) for a in self.agents},
+            "eta_states": {a.name: list(a.lin.eta_states) for a in self.agents},
+            "stationary_distribution": self.stationary.tolist(),
+            **{k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in self.predictions.items()},
+        }
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.to_dict(), sort_keys=False)
+
+
+def design_agent(spec: AgentSpec, target: ClosedLoopTarget, *, source: str | None = None,
+                 lin: LinearizedAgent | None = None) -> tuple[LinearizedAgent, Compensator, np.ndarray]:
+    """Linearization, compensator and phi0 of one agent for a given target closed loop."""
+    lin = lin if lin is not None else linearize_agent(spec)
+    comp = make_compensator(lin.r, target)
+    if spec.phi0 is None:
+        phi0 = np.zeros(comp.order)
+    else:
+        phi0 = np.asarray(spec.phi0, dtype=float)
+        if phi0.shape != (comp.order,):
+            raise ConfigError(f"expected phi0 of length r - r_i = {target.r} - {lin.r} = {comp.order}, "
+                              f"found {phi0.shape[0]}", source=source, key=f"agents[{spec.index}].phi0",
+                              agent=spec.name)
+    return lin, comp, phi0
+
+
+def design_network(config: ExperimentConfig) -> NetworkDesign:
+    """Compute and check the design of an experiment.
+
+    Raises
+    ------
+    LinearizationError, ConfigError, AssumptionError, RiccatiError, GraphError, MarkovError
+        With the agent, key or assumption that failed.
+    """
+    lins = [linearize_agent(a) for a in config.agents]
+    r = max(l.r for l in lins)
+    d = config.design
+    target = companion_target(r, b=d.b, poles=d.poles, source=config.source)
+
+    if d.gain == "rank1":
+        gain = rank1_gain(target.A, target.B, target.nu, d.q1, d.r_hat)
+    else:
+        Q1 = d.Q1 if d.Q1 is not None else d.q1 * np.outer(target.nu, target.nu)
+        if Q1.shape != (r, r):
+            raise ConfigError(f"expected Q1 of shape {r}x{r} (r = max r_i = {r}), found {Q1.shape[0]}x{Q1.shape[1]}",
+                              source=config.source, key="design.Q1")
+        gain = lqr_gain(target.A, target.B, Q1, d.r_hat)
+
+    topo = config.topology
+    names = tuple(g.name for g in topo.graphs)
+    adjs = tuple(graphs.validate_adjacency(g.adjacency, name=f"{config.source}: graph {g.name!r}") for g in topo.graphs)
+    generator = markov.validate_generator(topo.generator, name=f"{config.source}: topology.generator")
+    pi = markov.stationary_distribution(generator)
+    if len(adjs) == 1:
+        graphs.check_spanning_tree(adjs[0], assumption="A1", name=f"graph {names[0]!r}")
+    else:
+        graphs.check_union_assumption_a4(adjs, names)
+    a_union = graphs.union(adjs)
+
+    agents = []
+    for spec, lin in zip(config.agents, lins):
+        lin, comp, phi0 = design_agent(spec, target, source=config.source, lin=lin)
+        i = spec.index
+        agents.append(AgentDesign(
+            index=i, name=spec.name, spec=spec, lin=lin, comp=comp, x0=spec.x0.copy(), phi0=phi0,
+            in_neighbours=tuple(int(j) for j in np.flatnonzero(a_union[i] > 0)),
+            out_neighbours=tuple(int(j) for j in np.flatnonzero(a_union[:, i] > 0)),
+        ))
+
+    K, mu = gain.K, d.mu
+    predictions: dict = {}
+    if len(adjs) == 1:
+        a = adjs[0]
+        ev = theory.disagreement_eigenvalues(target.A, target.B, K, mu, a)
+        if np.max(ev.real) >= 0:
+            raise AssumptionError("Thm1", f"A - mu lambda_k B K is not Hurwitz for every non-zero Laplacian eigenvalue "
+                                          f"(max Re = {np.max(ev.real):.3g}); lower mu or change Q1/r_hat")
+        predictions["predicted_speed"] = theory.consensus_speed_numeric(target.A, target.B, K, mu, a)
+        if gain.kind == "rank1":
+            predictions["predicted_speed_formula"] = theory.consensus_speed_formula(target, mu, d.q1, d.r_hat, a)
+        predictions["predicted_speed_sampled"] = theory.sampled_disagreement_rate(
+            target.A, target.B, K, mu, a, config.simulation.h)
+        predictions["lambda_min_L"] = [graphs.lambda_min_nonzero(a).real, graphs.lambda_min_nonzero(a).imag]
+        predictions["lambda_min_neg_A"] = target.lambda_min_neg_A
+        xi0 = np.array([ag.xi_hat0 for ag in agents])
+        predictions["predicted_agreement"] = theory.agreement_value(target.nu, a, xi0)
+    else:
+        if gain.kind == "rank1":
+            predictions["predicted_ms_rate_thm4"] = theory.ms_rate_bound_thm4(target, mu, d.q1, d.r_hat, adjs, pi)
+        predictions["lambda_min_neg_A"] = target.lambda_min_neg_A
+
+    return NetworkDesign(config=config, agents=tuple(agents), target=target, gain=gain, mu=mu, adjacencies=adjs,
+                         graph_names=names, generator=generator, stationary=pi, predictions=predictions)

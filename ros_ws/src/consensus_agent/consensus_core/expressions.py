@@ -1,0 +1,135 @@
+"""Safe parsing of the user's expression strings (f, g, h) into sympy.
+
+Only arithmetic, a whitelist of elementary functions, the agent's state names and its named
+parameters are allowed. Anything else is an :class:`~consensus_core.errors.ExpressionError` that names
+the file, key and agent.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import sympy as sp
+from sympy.parsing.sympy_parser import (
+    convert_xor,
+    parse_expr,
+    standard_transformations,
+)
+
+from .errors import ExpressionError
+
+__all__ = ["ALLOWED_FUNCTIONS", "parse_expression", "make_symbols"]
+
+#: Functions and constants an expression may use.
+ALLOWED_FUNCTIONS: dict[str, object] = {
+    "sin": sp.sin,
+    "cos": sp.cos,
+    "tan": sp.tan,
+    "asin": sp.asin,
+    "acos": sp.acos,
+    "atan": sp.atan,
+    "atan2": sp.atan2,
+    "sinh": sp.sinh,
+    "cosh": sp.cosh,
+    "tanh": sp.tanh,
+    "exp": sp.exp,
+    "log": sp.log,
+    "sqrt": sp.sqrt,
+    "Abs": sp.Abs,
+    "abs": sp.Abs,
+    "sign": sp.sign,
+    "pi": sp.pi,
+    "E": sp.E,
+}
+
+_TRANSFORMATIONS = standard_transformations + (convert_xor,)
+_PARSER_GLOBALS = {
+    "__builtins__": {},
+    "Integer": sp.Integer,
+    "Float": sp.Float,
+    "Rational": sp.Rational,
+    "Symbol": sp.Symbol,
+    **ALLOWED_FUNCTIONS,
+}
+
+
+def make_symbols(names: Sequence[str], *, source: str | None, key: str, agent: str | None) -> tuple[sp.Symbol, ...]:
+    """Real sympy symbols for state/parameter names, checking that each is a usable identifier."""
+    symbols = []
+    seen: set[str] = set()
+    for k, name in enumerate(names):
+        if not isinstance(name, str) or not name.isidentifier():
+            raise ExpressionError(
+                f"expected an identifier (letters, digits, '_'), found {name!r}",
+                source=source, key=f"{key}[{k}]", agent=agent,
+            )
+        if name in ALLOWED_FUNCTIONS or name in _PARSER_GLOBALS:
+            raise ExpressionError(
+                f"{name!r} is a reserved function/constant name; choose another name",
+                source=source, key=f"{key}[{k}]", agent=agent,
+            )
+        if name in seen:
+            raise ExpressionError(f"name {name!r} appears twice", source=source, key=f"{key}[{k}]", agent=agent)
+        seen.add(name)
+        symbols.append(sp.Symbol(name, real=True))
+    return tuple(symbols)
+
+
+def parse_expression(
+    text: object,
+    symbols: Mapping[str, sp.Basic],
+    *,
+    source: str | None,
+    key: str,
+    agent: str | None,
+) -> sp.Expr:
+    """Parse one expression string over the given named symbols.
+
+    Parameters
+    ----------
+    text
+        The expression, e.g. ``"-x1 - x1**5 + x2"``. Numbers (int/float) are accepted too. ``^`` means power.
+    symbols
+        Allowed names: the agent's states (and parameters already substituted as numbers, or symbols).
+    source, key, agent
+        Where the expression came from, for error messages.
+
+    Raises
+    ------
+    ExpressionError
+        Unparsable text, unknown names, or a non-finite result (``zoo``, ``nan``, ``oo``).
+    """
+    if isinstance(text, bool) or not isinstance(text, (str, int, float)):
+        raise ExpressionError(
+            f"expected an expression string or a number, found {type(text).__name__} {text!r}",
+            source=source, key=key, agent=agent,
+        )
+    if isinstance(text, (int, float)):
+        expr = sp.Float(text) if isinstance(text, float) else sp.Integer(text)
+    else:
+        if not text.strip():
+            raise ExpressionError("expected an expression, found an empty string", source=source, key=key, agent=agent)
+        local = dict(symbols)
+        try:
+            expr = parse_expr(text, local_dict=local, global_dict=dict(_PARSER_GLOBALS),
+                              transformations=_TRANSFORMATIONS, evaluate=True)
+        except Exception as exc:  # sympy raises many kinds (SyntaxError, TokenError, TypeError, ...)
+            raise ExpressionError(
+                f"cannot parse expression {text!r}: {type(exc).__name__}: {exc}",
+                source=source, key=key, agent=agent,
+            ) from None
+    if not isinstance(expr, sp.Expr):
+        raise ExpressionError(
+            f"expected a scalar expression, found {type(expr).__name__} from {text!r}",
+            source=source, key=key, agent=agent,
+        )
+    allowed = set(symbols.values())
+    unknown = sorted(str(s) for s in expr.free_symbols if s not in allowed)
+    if unknown:
+        raise ExpressionError(
+            f"unknown symbol(s) {', '.join(unknown)} in {text!r}; expected only {sorted(symbols)}",
+            source=source, key=key, agent=agent,
+        )
+    if expr.has(sp.zoo, sp.nan, sp.oo, -sp.oo):
+        raise ExpressionError(f"expression {text!r} is not finite ({expr})", source=source, key=key, agent=agent)
+    return expr

@@ -1,0 +1,129 @@
+"""Predictions of the theory: closed-loop eigenvalues, consensus speed, agreement value.
+
+* Thm 2 / proof: the eigenvalues of I_N (x) A - mu L (x) (B K) for K = sqrt(q1 r_hat) nu^T are
+  {-mu gamma sqrt(q1 r_hat) B^T nu : gamma in lambda(L), gamma != 0} together with lambda(A) (each
+  of lambda(A) \\ {0} once per agent).  Consensus speed (eq. 13):
+  min{ mu sqrt(q1 r_hat) B^T nu Re(lambda_min(L)), lambda_min(-A) }.
+* Thm 4 (eq. 36): mean-square rate bound pi* mu sqrt(q1 r_hat) B^T nu lambda_min(L_u + L_u^T).
+* Agreement value on a fixed graph: z_i = nu^T xi_hat_i obeys z_i' = v_i (because nu^T A = 0 and
+  B^T nu = 1), and with w^T L = 0, sum_i w_i v_i = 0, so sum_i w_i nu^T xi_hat_i is conserved, both in
+  continuous time and under the sampled-data (zero-order-hold) scheme, for any gain K. At consensus
+  every xi_hat_i -> y* e_1 (the equilibrium of A), hence y* = sum_i w_i nu^T xi_hat_i(0) / nu_1.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+
+from . import graphs
+
+__all__ = [
+    "network_matrix",
+    "network_eigenvalues",
+    "disagreement_eigenvalues",
+    "consensus_speed_formula",
+    "consensus_speed_numeric",
+    "sampled_disagreement_rate",
+    "ms_rate_bound_thm4",
+    "agreement_value",
+    "thm2_eigenvalues",
+]
+
+
+def network_matrix(A: np.ndarray, B: np.ndarray, K: np.ndarray, mu: float, adjacency: np.ndarray) -> np.ndarray:
+    """I_N (x) A - mu L (x) (B K): the linearized network's closed-loop matrix."""
+    L = graphs.laplacian(adjacency)
+    N = L.shape[0]
+    return np.kron(np.eye(N), A) - mu * np.kron(L, B @ K)
+
+
+def network_eigenvalues(A, B, K, mu, adjacency) -> np.ndarray:
+    """Eigenvalues of :func:`network_matrix`, sorted by real part."""
+    ev = np.linalg.eigvals(network_matrix(A, B, K, mu, adjacency))
+    return ev[np.lexsort((ev.imag, ev.real))]
+
+
+def thm2_eigenvalues(A, B, nu, q1, r_hat, mu, adjacency) -> np.ndarray:
+    """The eigenvalue set stated in the proof of Thm 2 (with multiplicities), sorted by real part."""
+    gammas = graphs.laplacian_eigenvalues(adjacency)
+    L = graphs.laplacian(adjacency)
+    tol = 1e-9 * max(1.0, float(np.abs(L).sum(axis=1).max()))
+    btnu = float((B.T @ np.asarray(nu).reshape(-1, 1))[0, 0])
+    c = mu * np.sqrt(q1 * r_hat) * btnu
+    evA = np.linalg.eigvals(A)
+    nonzero_A = evA[np.abs(evA) > 1e-12]
+    out = []
+    for g in gammas:
+        out.extend(nonzero_A)
+        out.append(0.0 if abs(g) <= tol else -c * g)
+    out = np.asarray(out, dtype=complex)
+    return out[np.lexsort((out.imag, out.real))]
+
+
+def disagreement_eigenvalues(A, B, K, mu, adjacency) -> np.ndarray:
+    """Union over the non-zero Laplacian eigenvalues gamma_k of lambda(A - mu gamma_k B K).
+
+    These are the modes of xi_hat_i - xi_hat_j; the gamma = 0 block (the common mode) is excluded.
+    """
+    L = graphs.laplacian(adjacency)
+    tol = 1e-9 * max(1.0, float(np.abs(L).sum(axis=1).max()))
+    out = []
+    for g in graphs.laplacian_eigenvalues(adjacency):
+        if abs(g) > tol:
+            out.extend(np.linalg.eigvals(A - mu * g * (B @ K)))
+    return np.asarray(out, dtype=complex)
+
+
+def consensus_speed_numeric(A, B, K, mu, adjacency) -> float:
+    """Smallest |Re| among :func:`disagreement_eigenvalues` (1/s): the decay rate of disagreement."""
+    ev = disagreement_eigenvalues(A, B, K, mu, adjacency)
+    return float(np.min(-ev.real))
+
+
+def consensus_speed_formula(target, mu: float, q1: float, r_hat: float, adjacency) -> float:
+    """Eq. (13): min{ mu sqrt(q1 r_hat) B^T nu Re lambda_min(L), lambda_min(-A) } (1/s)."""
+    btnu = float((target.B.T @ target.nu.reshape(-1, 1))[0, 0])
+    lam = graphs.lambda_min_nonzero(adjacency)
+    return float(min(mu * np.sqrt(q1 * r_hat) * btnu * lam.real, target.lambda_min_neg_A))
+
+
+def sampled_disagreement_rate(A, B, K, mu, adjacency, h: float) -> float:
+    """Decay rate (1/s) of disagreement under the sampled-data scheme (v held over each period h).
+
+    Exact discretisation of the linearized network: xi_hat(k+1) = (I (x) Ad - mu L (x) Bd K) xi_hat(k),
+    Ad = e^{Ah}, Bd = int_0^h e^{As} ds B; rate = -ln(max |eig| over disagreement modes) / h.
+    """
+    r = A.shape[0]
+    M = np.zeros((r + 1, r + 1))
+    M[:r, :r] = A * h
+    M[:r, r:] = B * h
+    E = scipy.linalg.expm(M)
+    Ad, Bd = E[:r, :r], E[:r, r:]
+    L = graphs.laplacian(adjacency)
+    tol = 1e-9 * max(1.0, float(np.abs(L).sum(axis=1).max()))
+    mags = []
+    for g in graphs.laplacian_eigenvalues(adjacency):
+        if abs(g) > tol:
+            mags.extend(np.abs(np.linalg.eigvals(Ad - mu * g * (Bd @ K))))
+    return float(-np.log(max(mags)) / h)
+
+
+def ms_rate_bound_thm4(target, mu: float, q1: float, r_hat: float, adjacencies, pi) -> float:
+    """Eq. (36): pi* mu sqrt(q1 r_hat) B^T nu lambda_min(L_u + L_u^T) (1/s), the rate stated for V(t)."""
+    a_u = graphs.union(adjacencies)
+    L_u = graphs.laplacian(a_u)
+    S = L_u + L_u.T
+    ev = np.linalg.eigvalsh(S)
+    tol = 1e-9 * max(1.0, float(np.abs(S).max()))
+    lam = float(min(e for e in ev if abs(e) > tol))
+    btnu = float((target.B.T @ target.nu.reshape(-1, 1))[0, 0])
+    return float(np.min(pi) * mu * np.sqrt(q1 * r_hat) * btnu * lam)
+
+
+def agreement_value(nu: np.ndarray, adjacency: np.ndarray, xi_hat0: np.ndarray) -> float:
+    """Predicted common output y* on a fixed graph from the initial xi_hat_i(0) (rows of ``xi_hat0``)."""
+    w = graphs.left_null_vector(adjacency)
+    nu = np.asarray(nu, dtype=float)
+    z0 = np.asarray(xi_hat0, dtype=float) @ nu
+    return float(w @ z0 / nu[0])
