@@ -1,0 +1,374 @@
+"""Continuous-time Markov switching signal sigma(t) (paper Section V): generator, pi, sampled paths.
+
+The generator ``Q`` (``ell x ell``, rates in 1/s) has ``q_ij >= 0`` for ``i != j`` (rate of jumping
+from mode ``i`` to mode ``j``) and rows summing to zero. Theorem 4 assumes the chain is ergodic, so
+:func:`validate_generator` requires irreducibility. Modes are 0-based indices into the experiment's
+graph set.
+
+Path convention
+---------------
+A :class:`MarkovPath` is right-continuous: ``sigma(t) = modes[k]`` for
+``switch_times[k] <= t < switch_times[k + 1]``, so at a switch time the mode is the NEW mode. The
+graph in force for sample ``k`` is ``sigma(t_k)`` (see ``docs/ARCHITECTURE.md``).
+
+Sampling algorithm (the topology manager and the centralised reference rely on it being identical)
+------------------------------------------------------------------------------------------------
+:func:`sample_path` is a pure function of ``(Q, horizon, initial_mode, state of rng)``. With
+``rate_m = -Q[m, m]`` it draws, in this order:
+
+1. if ``initial_mode == "stationary"``: ``u = rng.random()`` and ``sigma(0) = _inverse_cdf(pi, u)``;
+2. repeat: ``hold = rng.exponential(1 / rate_m)``; ``t_next = t + hold``; stop if
+   ``t_next >= horizon``; else ``u = rng.random()`` and the next mode is ``_inverse_cdf(w, u)`` over
+   the candidates ``j != m`` in ascending order with weights ``w_j = Q[m, j]`` (probabilities
+   ``Q[m, j] / rate_m``); the switch time is ``t_next``.
+
+``_inverse_cdf(w, u)`` returns the first index whose normalised cumulative weight exceeds ``u``
+(``searchsorted(cumsum(w) / sum(w), u, side="right")``). A one-state chain makes no draws. Because
+the stop test comes before the next-mode draw, the path for a horizon ``T`` is exactly the
+restriction to ``[0, T]`` of the path for any longer horizon with the same seed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .errors import MarkovError
+from .graphs import _transitive_closure, left_null_vector
+
+__all__ = [
+    "validate_generator",
+    "stationary_distribution",
+    "Segment",
+    "MarkovPath",
+    "sample_path",
+    "sample_path_from_seed",
+    "modes_on_grid",
+]
+
+
+def validate_generator(generator: ArrayLike, *, name: str = "generator") -> np.ndarray:
+    """Check the rate matrix of an ergodic continuous-time Markov chain; return a float64 copy.
+
+    Parameters
+    ----------
+    generator : array_like, shape (ell, ell)
+        ``Q``, rates in 1/s. ``[[0.0]]`` (one mode) is the fixed-graph case and is valid.
+    name : str
+        How the matrix is called in error messages.
+
+    Raises
+    ------
+    MarkovError
+        Unless ``Q`` is a non-empty square matrix of finite reals with ``q_ij >= 0`` off the
+        diagonal, ``|sum_j q_ij| <= 1e-9 * max_ij |q_ij|`` for every row, a positive exit rate
+        ``-q_ii > 0`` in every row when ``ell > 1`` (no absorbing state), and irreducible (every
+        mode reachable from every other through positive rates).
+    """
+    raw = np.asarray(generator)
+    if np.iscomplexobj(raw):
+        raise MarkovError(f"{name}: expected real rates, found complex dtype {raw.dtype}")
+    try:
+        q = np.array(raw, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise MarkovError(f"{name}: expected a numeric matrix, found dtype {raw.dtype}") from exc
+    if q.ndim != 2 or q.shape[0] != q.shape[1] or q.shape[0] == 0:
+        raise MarkovError(
+            f"{name}: expected a non-empty square (ell, ell) matrix, found shape {q.shape}"
+        )
+    if not np.isfinite(q).all():
+        i, j = np.argwhere(~np.isfinite(q))[0]
+        raise MarkovError(f"{name}: expected finite rates, found {q[i, j]} at [{i}, {j}]")
+    ell = q.shape[0]
+    off = q - np.diag(np.diag(q))
+    if (off < 0).any():
+        i, j = np.argwhere(off < 0)[0]
+        raise MarkovError(
+            f"{name}: expected off-diagonal rates q_ij >= 0, found q[{i}, {j}] = {q[i, j]}"
+        )
+    scale = float(np.abs(q).max())
+    row_sums = q.sum(axis=1)
+    bad = np.flatnonzero(np.abs(row_sums) > 1e-9 * scale)
+    if bad.size:
+        i = bad[0]
+        raise MarkovError(
+            f"{name}: expected every row to sum to 0, found row {i} sums to {row_sums[i]:.6g} "
+            f"(rows {bad.tolist()} fail)"
+        )
+    if ell > 1:
+        absorbing = np.flatnonzero(~(np.diag(q) < 0))
+        if absorbing.size:
+            i = absorbing[0]
+            raise MarkovError(
+                f"{name}: expected a positive exit rate -q_ii > 0 in every state, found states "
+                f"{absorbing.tolist()} absorbing (-q[{i}, {i}] = {-q[i, i]:g})"
+            )
+        reach = _transitive_closure(off > 0)
+        for i in range(ell):
+            missing = np.flatnonzero(~reach[i])
+            if missing.size:
+                raise MarkovError(
+                    f"{name}: expected an irreducible chain (every state reachable from every "
+                    f"other, Theorem 4 needs ergodicity), found states {missing.tolist()} not "
+                    f"reachable from state {i}"
+                )
+    return q
+
+
+def stationary_distribution(generator: ArrayLike) -> np.ndarray:
+    """Return the stationary distribution ``pi`` (``pi Q = 0``, ``pi > 0``, ``sum(pi) = 1``).
+
+    ``-Q`` is the Laplacian (paper convention) of the graph with adjacency ``offdiag(Q)``, so ``pi``
+    is that graph's left null vector (:func:`consensus_core.graphs.left_null_vector`, SVD based).
+    """
+    q = validate_generator(generator)
+    off = q - np.diag(np.diag(q))
+    return left_null_vector(off)
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A maximal interval on which the mode is constant.
+
+    Attributes
+    ----------
+    index : int
+        0, 1, 2, ... (the ``segment`` field of ``consensus_interfaces/msg/Topology``).
+    mode : int
+        The mode sigma on the segment.
+    t_start : float
+        Start time [s], inclusive.
+    t_end : float
+        End time [s], exclusive, except for the last segment, which ends at the horizon (inclusive)
+        or at ``math.inf`` when requested open-ended.
+    """
+
+    index: int
+    mode: int
+    t_start: float
+    t_end: float
+
+
+def _check_times(t: np.ndarray, horizon: float) -> None:
+    if not np.isfinite(t).all() or (t < 0).any() or (t > horizon).any():
+        bad = t[~(np.isfinite(t) & (t >= 0) & (t <= horizon))][0]
+        raise MarkovError(f"expected times in [0, horizon = {horizon:g}] s, found t = {bad!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class MarkovPath:
+    """A sampled switching signal sigma(t) on ``[0, horizon]``, right-continuous.
+
+    Attributes
+    ----------
+    switch_times : ndarray of float, shape (S,)
+        Segment start times [s]; ``switch_times[0] == 0.0``, strictly increasing, all ``< horizon``.
+    modes : ndarray of int, shape (S,)
+        Mode of each segment; consecutive modes differ (segments are maximal).
+    horizon : float
+        ``T`` [s], the end of the sampled interval.
+    num_modes : int, optional
+        ``ell``; defaults to ``max(modes) + 1``. :func:`sample_path` sets it from ``Q``.
+
+    Arrays are copied and made read-only. Two paths compare equal iff all fields are identical.
+    """
+
+    switch_times: np.ndarray
+    modes: np.ndarray
+    horizon: float
+    num_modes: int | None = None
+
+    def __post_init__(self) -> None:
+        t = np.array(self.switch_times, dtype=np.float64)
+        m = np.array(self.modes)
+        horizon = float(self.horizon)
+        if not (np.isfinite(horizon) and horizon > 0):
+            raise MarkovError(f"expected a finite horizon > 0 s, found {self.horizon!r}")
+        if t.ndim != 1 or m.ndim != 1 or t.size == 0 or t.size != m.size:
+            raise MarkovError(
+                f"expected switch_times and modes 1-D of equal non-zero length, found shapes "
+                f"{t.shape} and {m.shape}"
+            )
+        if t[0] != 0.0 or not (np.diff(t) > 0).all() or t[-1] >= horizon:
+            raise MarkovError(
+                f"expected switch_times strictly increasing from 0.0 and below the horizon "
+                f"{horizon:g}, found {t.tolist()[:5]}..."
+            )
+        if not np.issubdtype(m.dtype, np.integer) or (m < 0).any():
+            raise MarkovError(f"expected non-negative integer modes, found {m.tolist()[:5]}...")
+        if (m[1:] == m[:-1]).any():
+            raise MarkovError(
+                "expected consecutive modes to differ (maximal segments), found a repeat"
+            )
+        num_modes = int(m.max()) + 1 if self.num_modes is None else int(self.num_modes)
+        if num_modes <= m.max():
+            raise MarkovError(f"expected num_modes > max(modes) = {m.max()}, found {num_modes}")
+        m = m.astype(np.int64)
+        t.setflags(write=False)
+        m.setflags(write=False)
+        object.__setattr__(self, "switch_times", t)
+        object.__setattr__(self, "modes", m)
+        object.__setattr__(self, "horizon", horizon)
+        object.__setattr__(self, "num_modes", num_modes)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, MarkovPath):
+            return NotImplemented
+        return (
+            self.horizon == other.horizon
+            and self.num_modes == other.num_modes
+            and np.array_equal(self.switch_times, other.switch_times)
+            and np.array_equal(self.modes, other.modes)
+        )
+
+    __hash__ = None  # type: ignore[assignment]  # mutable-looking array fields
+
+    def _segment_index(self, t: float) -> int:
+        _check_times(np.atleast_1d(np.float64(t)), self.horizon)
+        return int(np.searchsorted(self.switch_times, t, side="right")) - 1
+
+    def mode_at(self, t: float) -> int:
+        """Return sigma(t) for ``0 <= t <= horizon``; at a switch time this is the new mode."""
+        return int(self.modes[self._segment_index(t)])
+
+    def segment_at(self, t: float, *, open_ended: bool = False) -> Segment:
+        """Return the segment containing ``t`` (the later one at a switch time)."""
+        return self.segments(open_ended=open_ended)[self._segment_index(t)]
+
+    def segments(self, *, open_ended: bool = False) -> list[Segment]:
+        """Return the segments, which tile ``[0, horizon]``.
+
+        Parameters
+        ----------
+        open_ended : bool
+            If False (default) the last segment ends at ``horizon``; if True it ends at ``math.inf``
+            (a mode whose end is not known yet, as in a live ``Topology`` message).
+        """
+        ends = [float(x) for x in self.switch_times[1:]]
+        ends.append(math.inf if open_ended else self.horizon)
+        return [
+            Segment(index=k, mode=int(m), t_start=float(t0), t_end=t1)
+            for k, (m, t0, t1) in enumerate(zip(self.modes, self.switch_times, ends))
+        ]
+
+    def occupancy(self) -> np.ndarray:
+        """Return the fraction of ``[0, horizon]`` spent in each mode, shape ``(num_modes,)``."""
+        durations = np.diff(np.append(self.switch_times, self.horizon))
+        occ = np.bincount(self.modes, weights=durations, minlength=self.num_modes)
+        return occ / self.horizon
+
+
+def _inverse_cdf(weights: np.ndarray, u: float) -> int:
+    """First index whose normalised cumulative weight exceeds ``u`` in [0, 1); never a zero one."""
+    cdf = np.cumsum(weights) / np.sum(weights)
+    k = int(np.searchsorted(cdf, u, side="right"))
+    return min(k, int(np.flatnonzero(weights > 0)[-1]))
+
+
+def sample_path(
+    generator: ArrayLike,
+    *,
+    horizon: float,
+    initial_mode: int | Literal["stationary"],
+    rng: np.random.Generator,
+) -> MarkovPath:
+    """Sample sigma(t) on ``[0, horizon]`` by the algorithm in the module docstring.
+
+    Parameters
+    ----------
+    generator : array_like, shape (ell, ell)
+        ``Q`` [1/s], checked by :func:`validate_generator`.
+    horizon : float
+        ``T`` [s], finite and > 0.
+    initial_mode : int or "stationary"
+        ``sigma(0)``, or ``"stationary"`` to draw it from ``pi`` with ``rng`` (the paper's
+        assumption that the chain starts from ``pi``).
+    rng : numpy.random.Generator
+        Consumed in the documented order; the result is a pure function of its state.
+
+    Returns
+    -------
+    MarkovPath
+    """
+    q = validate_generator(generator)
+    ell = q.shape[0]
+    if not isinstance(rng, np.random.Generator):
+        raise MarkovError(
+            f"expected rng to be a numpy.random.Generator, found {type(rng).__name__} "
+            "(use sample_path_from_seed for an integer seed)"
+        )
+    try:
+        horizon = float(horizon)
+    except (TypeError, ValueError) as exc:
+        raise MarkovError(f"expected a finite horizon > 0 s, found {horizon!r}") from exc
+    if not (math.isfinite(horizon) and horizon > 0):
+        raise MarkovError(f"expected a finite horizon > 0 s, found {horizon!r}")
+    if isinstance(initial_mode, str):
+        if initial_mode != "stationary":
+            raise MarkovError(
+                f"expected initial_mode an int in [0, {ell}) or 'stationary', "
+                f"found {initial_mode!r}"
+            )
+        mode = _inverse_cdf(stationary_distribution(q), rng.random())
+    elif isinstance(initial_mode, (int, np.integer)) and not isinstance(initial_mode, bool):
+        if not 0 <= initial_mode < ell:
+            raise MarkovError(
+                f"expected initial_mode in [0, {ell}) or 'stationary', found {initial_mode}"
+            )
+        mode = int(initial_mode)
+    else:
+        raise MarkovError(
+            f"expected initial_mode an int or 'stationary', found {type(initial_mode).__name__}"
+        )
+
+    times, modes = [0.0], [mode]
+    t = 0.0
+    if ell > 1:
+        while True:
+            rate = -q[mode, mode]
+            t = t + rng.exponential(1.0 / rate)
+            if t >= horizon:
+                break
+            candidates = np.delete(np.arange(ell), mode)
+            mode = int(candidates[_inverse_cdf(q[mode, candidates], rng.random())])
+            times.append(t)
+            modes.append(mode)
+    return MarkovPath(
+        switch_times=np.array(times), modes=np.array(modes, dtype=np.int64), horizon=horizon,
+        num_modes=ell,
+    )
+
+
+def sample_path_from_seed(
+    generator: ArrayLike,
+    *,
+    horizon: float,
+    initial_mode: int | Literal["stationary"],
+    seed: int,
+) -> MarkovPath:
+    """Sample sigma(t) with ``rng = numpy.random.default_rng(seed)``; see :func:`sample_path`.
+
+    Every process that needs the switching signal (topology manager, centralised reference) calls
+    this with the experiment's seed and gets the identical path.
+    """
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise MarkovError(f"expected seed a non-negative int, found {seed!r}")
+    return sample_path(
+        generator, horizon=horizon, initial_mode=initial_mode, rng=np.random.default_rng(int(seed))
+    )
+
+
+def modes_on_grid(path: MarkovPath, t_grid: ArrayLike) -> np.ndarray:
+    """Return ``sigma(t)`` at each time of ``t_grid`` (e.g. ``t_k = k h``), vectorised ``mode_at``.
+
+    Uses ``searchsorted(switch_times, t, side="right") - 1``, so a sample exactly at a switch time
+    gets the new mode. Times must lie in ``[0, path.horizon]``.
+    """
+    t = np.asarray(t_grid, dtype=np.float64)
+    _check_times(t.ravel(), path.horizon)
+    idx = np.searchsorted(path.switch_times, t, side="right") - 1
+    return path.modes[idx]
