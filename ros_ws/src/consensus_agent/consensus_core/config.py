@@ -311,8 +311,8 @@ def _parse_design(ctx: _Ctx, raw: Any) -> tuple[DesignSpec, dict]:
     if has_b == has_poles:
         raise ctx.err("expected exactly one of 'b' (coefficients b_2..b_r) or 'poles' (the r-1 non-zero poles), "
                       f"found {'both' if has_b else 'neither'}", "design")
-    b = tuple(ctx.vector(d["b"], "design.b")) if has_b else None
-    poles = tuple(ctx.vector(d["poles"], "design.poles")) if has_poles else None
+    b = tuple(float(v) for v in ctx.vector(d["b"], "design.b")) if has_b else None
+    poles = tuple(float(v) for v in ctx.vector(d["poles"], "design.poles")) if has_poles else None
     mu = ctx.number(d["mu"], "design.mu", positive=True)
     q1 = ctx.number(d["q1"], "design.q1", positive=True)
     r_hat = ctx.number(d["r_hat"], "design.r_hat", positive=True)
