@@ -7,6 +7,7 @@ the file, key and agent.
 
 from __future__ import annotations
 
+import ast
 from collections.abc import Mapping, Sequence
 
 import sympy as sp
@@ -43,6 +44,38 @@ ALLOWED_FUNCTIONS: dict[str, object] = {
 }
 
 _TRANSFORMATIONS = standard_transformations + (convert_xor,)
+
+#: Python syntax an expression may contain (checked on the text before sympy evaluates anything):
+#: arithmetic on numbers and names, and calls of ALLOWED_FUNCTIONS by name.
+_ALLOWED_SYNTAX = (
+    ast.Expression, ast.BinOp, ast.UnaryOp, ast.Name, ast.Load, ast.Call,
+    ast.Add, ast.Sub, ast.Mult, ast.Div, ast.Pow, ast.BitXor, ast.Mod, ast.FloorDiv, ast.USub, ast.UAdd,
+)
+
+
+def _disallowed_syntax(text: str) -> str | None:
+    """Why ``text`` is not plain arithmetic (None when it is, or when Python cannot parse it).
+
+    ``parse_expr`` evaluates the text with ``eval``, so attribute access (``x.__class__...``),
+    subscripts, lambdas etc. would run before any check on the result; they are refused here.
+    """
+    try:
+        tree = ast.parse(text.strip(), mode="eval")
+    except SyntaxError:
+        return None  # sympy reports the syntax error
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Constant):
+            if isinstance(node.value, bool) or not isinstance(node.value, (int, float)):
+                return f"constant {node.value!r} is not a number"
+        elif not isinstance(node, _ALLOWED_SYNTAX):
+            return f"{type(node).__name__} syntax is not allowed (only arithmetic, numbers, names, functions)"
+        elif isinstance(node, ast.Name) and node.id.startswith("__"):
+            return f"name {node.id!r} is not allowed"
+        elif isinstance(node, ast.Call):
+            if not isinstance(node.func, ast.Name) or node.func.id not in ALLOWED_FUNCTIONS or node.keywords:
+                what = node.func.id if isinstance(node.func, ast.Name) else type(node.func).__name__
+                return f"call of {what!r} is not allowed; allowed functions are {sorted(ALLOWED_FUNCTIONS)}"
+    return None
 _PARSER_GLOBALS = {
     "__builtins__": {},
     "Integer": sp.Integer,
@@ -109,6 +142,9 @@ def parse_expression(
     else:
         if not text.strip():
             raise ExpressionError("expected an expression, found an empty string", source=source, key=key, agent=agent)
+        why = _disallowed_syntax(text)
+        if why is not None:
+            raise ExpressionError(f"cannot parse expression {text!r}: {why}", source=source, key=key, agent=agent)
         local = dict(symbols)
         try:
             expr = parse_expr(text, local_dict=local, global_dict=dict(_PARSER_GLOBALS),
