@@ -116,6 +116,14 @@ print("%d.%d" % sys.version_info[:2], sys.version.split()[0] + "@" + sys.base_pr
 H_REQ="$H_REQ-$STAMP_VERSION-$BASE_ID"
 H_ALL="$H_REQ|$H_IFACE|$H_PKGS"
 
+# find_packages() (colcon on stock ROS) skips python directories without __init__.py, while
+# the editable install here would still import them as namespace packages: warn early.
+while IFS= read -r d; do
+    [[ -f "$d/__init__.py" ]] || printf 'setup: WARNING: %s has .py files but no __init__.py: colcon/find_packages will not install it\n' "${d#$ROOT/}" >&2
+done < <(find "$SRC/consensus_agent" "$SRC/topology_manager" -mindepth 2 \
+            \( -name test -o -name build -o -name '*.egg-info' -o -name __pycache__ \) -prune -o \
+            -name '*.py' -printf '%h\n' 2>/dev/null | sort -u)
+
 # Fast path: nothing changed and the venv interpreter still runs.
 if stamp_ok all "$H_ALL" && [[ "$CLEAN" == 0 ]] && "$VENV/bin/python" -c '' 2>/dev/null; then
     say "up to date ($VENV)"
