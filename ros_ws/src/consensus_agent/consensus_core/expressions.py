@@ -76,6 +76,8 @@ def _disallowed_syntax(text: str) -> str | None:
                 what = node.func.id if isinstance(node.func, ast.Name) else type(node.func).__name__
                 return f"call of {what!r} is not allowed; allowed functions are {sorted(ALLOWED_FUNCTIONS)}"
     return None
+
+
 _PARSER_GLOBALS = {
     "__builtins__": {},
     "Integer": sp.Integer,
@@ -130,7 +132,8 @@ def parse_expression(
     Raises
     ------
     ExpressionError
-        Unparsable text, unknown names, or a non-finite result (``zoo``, ``nan``, ``oo``).
+        Unparsable text, unknown names, a non-finite result (``zoo``, ``nan``, ``oo``) or a non-real
+        constant (``sqrt(-1)``).
     """
     if isinstance(text, bool) or not isinstance(text, (str, int, float)):
         raise ExpressionError(
@@ -168,4 +171,7 @@ def parse_expression(
         )
     if expr.has(sp.zoo, sp.nan, sp.oo, -sp.oo):
         raise ExpressionError(f"expression {text!r} is not finite ({expr})", source=source, key=key, agent=agent)
+    if expr.has(sp.I):
+        raise ExpressionError(f"expression {text!r} is not real ({expr}); f, g, h must be real-valued",
+                              source=source, key=key, agent=agent)
     return expr
