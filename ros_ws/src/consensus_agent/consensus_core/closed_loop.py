@@ -15,8 +15,11 @@ from .errors import AssumptionError, ConfigError
 
 __all__ = ["ClosedLoopTarget", "companion_target", "coefficients_from_poles", "poles_from_coefficients"]
 
-#: Tolerance for "the root is real" / "the root is zero" decisions on characteristic roots.
+#: Tolerance for "the root is zero" decisions on characteristic roots.
 ROOT_TOL = 1e-9
+
+#: Relative coefficient distance within which s^{r-1} + b_r s^{r-2} + ... + b_2 counts as real-rooted.
+REAL_ROOTS_RTOL = 1e-8
 
 
 @dataclass(frozen=True)
@@ -56,6 +59,40 @@ def poles_from_coefficients(b: tuple[float, ...]) -> np.ndarray:
     return np.roots(coeffs).astype(complex)
 
 
+def _cluster_means(roots: np.ndarray) -> np.ndarray:
+    """Each root replaced by the mean real part of its cluster (roots closer than twice their |Im|)."""
+    n = len(roots)
+    label = list(range(n))
+
+    def find(i: int) -> int:
+        while label[i] != i:
+            i = label[i]
+        return i
+
+    for i in range(n):
+        for j in range(i + 1, n):
+            if abs(roots[i] - roots[j]) <= 2.0 * max(abs(roots[i].imag), abs(roots[j].imag)):
+                label[find(i)] = find(j)
+    groups = [find(i) for i in range(n)]
+    return np.array([roots[[k for k in range(n) if groups[k] == groups[i]]].real.mean() for i in range(n)])
+
+
+def _real_roots_nearby(b: tuple[float, ...], roots: np.ndarray) -> np.ndarray | None:
+    """Real roots of a polynomial within REAL_ROOTS_RTOL of s^{r-1} + b_r s^{r-2} + ... + b_2, or None.
+
+    np.roots returns an m-fold real root as m roots spread by ~eps^(1/m) into the complex plane, so the
+    imaginary parts alone cannot tell a repeated real root from a complex pair. Two real candidates are
+    tried, the real parts and the cluster means (the mean of a cluster is well conditioned); the one whose
+    polynomial reproduces the coefficients better is accepted if that backward error is small enough.
+    """
+    coeffs = np.array([1.0] + [b[k] for k in range(len(b) - 1, -1, -1)], dtype=float)
+    scale = float(np.abs(coeffs).max())
+    candidates = [roots.real, _cluster_means(roots)]
+    errors = [float(np.abs(np.poly(c) - coeffs).max()) for c in candidates]
+    best = int(np.argmin(errors))
+    return np.sort(candidates[best]) if errors[best] <= REAL_ROOTS_RTOL * scale else None
+
+
 def companion_target(r: int, *, b: tuple[float, ...] | None = None, poles: tuple[float, ...] | None = None,
                      source: str | None = None) -> ClosedLoopTarget:
     """Build the target closed loop of order r from b_2..b_r or from the r-1 non-zero poles.
@@ -78,19 +115,22 @@ def companion_target(r: int, *, b: tuple[float, ...] | None = None, poles: tuple
             source=source, key=key,
         )
     if poles is not None:
-        roots = np.asarray(poles, dtype=complex)
+        roots = np.asarray(poles, dtype=float)
         b = coefficients_from_poles(tuple(float(p) for p in poles))
     else:
-        roots = poles_from_coefficients(tuple(b))
-    for p in roots:
-        if abs(p.imag) > ROOT_TOL * max(1.0, abs(p)):
+        computed = poles_from_coefficients(tuple(b))
+        real = _real_roots_nearby(tuple(b), computed)
+        if real is None:
+            p = computed[int(np.argmax(np.abs(computed.imag)))]
             raise AssumptionError("poles", f"characteristic root {p:.6g} is not real; the design needs the non-zero "
                                            f"roots of s^r + b_r s^(r-1) + ... + b_2 s in R_- (eq. 9), b = {list(b)}")
-        if abs(p.real) <= ROOT_TOL:
+        roots = real
+    for p in roots:
+        if abs(p) <= ROOT_TOL:
             raise AssumptionError("poles", f"a second characteristic root at 0 (b_2 = {b[0] if b else 0}); the "
                                            "closed loop must have exactly one pole at the origin")
-        if p.real > 0:
-            raise AssumptionError("poles", f"characteristic root {p.real:.6g} is positive; the non-zero roots must "
+        if p > 0:
+            raise AssumptionError("poles", f"characteristic root {p:.6g} is positive; the non-zero roots must "
                                            f"be negative (eq. 9), b = {list(b)}")
     A = np.zeros((r, r))
     A[np.arange(r - 1), np.arange(1, r)] = 1.0
@@ -98,5 +138,5 @@ def companion_target(r: int, *, b: tuple[float, ...] | None = None, poles: tuple
     B = np.zeros((r, 1))
     B[r - 1, 0] = 1.0
     nu = np.array(list(b) + [1.0], dtype=float)
-    poles_sorted = tuple(sorted(float(p.real) for p in roots))
+    poles_sorted = tuple(sorted(float(p) for p in roots))
     return ClosedLoopTarget(r=r, b=tuple(float(x) for x in b), poles=poles_sorted, A=A, B=B, nu=nu)
