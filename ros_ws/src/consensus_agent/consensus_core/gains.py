@@ -65,7 +65,7 @@ def lqr_gain(A: np.ndarray, B: np.ndarray, Q1: np.ndarray, r_hat: float) -> Gain
     r = A.shape[0]
     Q1 = np.asarray(Q1, dtype=float)
     if Q1.shape != (r, r):
-        raise RiccatiError(f"expected Q1 of shape {r}x{r} (r = {r}), found {Q1.shape[0]}x{Q1.shape[1]}")
+        raise RiccatiError(f"expected Q1 of shape {r}x{r} (r = {r}), found shape {Q1.shape}")
     if not np.allclose(Q1, Q1.T, atol=1e-12 * max(1.0, np.abs(Q1).max())):
         raise RiccatiError("expected a symmetric Q1, found Q1 != Q1^T")
     if np.linalg.eigvalsh(Q1).min() < -1e-12 * max(1.0, np.abs(Q1).max()):
