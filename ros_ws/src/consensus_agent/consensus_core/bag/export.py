@@ -1,0 +1,127 @@
+"""write_trajectory_bag: a simulated Trajectory as a bag with the runtime's topics and message contents.
+
+A centralised simulation exported this way is read by :func:`~consensus_core.bag.reader.read_run`
+and analysed exactly like a run recorded from the ROS nodes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Collection, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import BagError
+from ..trajectory import Trajectory
+from .messages import agent_state_message, experiment_message, topology_message
+from .reader import agent_topic, experiment_topic, topology_topic
+from .records import TopologySegmentRecord
+from .sidecar import Sidecar
+from .typestore import AGENT_STATE, EXPERIMENT, TOPOLOGY
+from .writer import BagRecorder, Storage
+
+__all__ = ["write_trajectory_bag", "DEFAULT_START_NS"]
+
+#: Bag (wall) timestamp of the first message of an exported run: 2023-11-14T22:13:20Z.
+DEFAULT_START_NS = 1_700_000_000_000_000_000
+
+
+def _segment_at(segments: Sequence[TopologySegmentRecord], t: float) -> TopologySegmentRecord | None:
+    for seg in segments:
+        if seg.valid_from <= t < seg.valid_until:
+            return seg
+    return None
+
+
+def write_trajectory_bag(
+    path: str | Path,
+    traj: Trajectory,
+    *,
+    segments: Sequence[TopologySegmentRecord] = (),
+    experiment: Sidecar | None = None,
+    storage: Storage = "mcap",
+    namespace: str = "/consensus",
+    start_ns: int = DEFAULT_START_NS,
+    omit: Collection[tuple[int, int]] = (),
+    sidecar: bool = True,
+) -> Path:
+    """Write ``traj`` (and its topology timeline and experiment) as a bag.
+
+    Bag timestamps are ``start_ns + round(t_k * 1e9) + i`` for agent i's state at sample k (as if
+    the run took real time), topology messages at their ``valid_from``, the experiment at ``start_ns``.
+    ``neighbor_ids`` / ``topology_segment`` of sample k come from the segment in force at ``t_{k-1}``
+    (``t_0`` for k = 0), following the AgentState definition; ``neighbor_age`` is zero.
+
+    Parameters
+    ----------
+    path
+        Bag directory to create.
+    traj
+        Rows are samples k = ``traj.meta["sample"]`` when present, else 0, 1, 2, ...
+    segments
+        Topology timeline; written to ``<ns>/topology``.
+    experiment
+        Written to ``<ns>/experiment`` and, with ``sidecar=True``, as ``experiment.yaml``.
+    omit
+        ``(agent index, sample)`` pairs to leave out (fault injection: message loss).
+
+    Returns
+    -------
+    Path of the bag.
+    """
+    path = Path(path)
+    n = traj.num_agents
+    samples = np.asarray(traj.meta.get("sample", np.arange(traj.num_samples)), dtype=np.int64)
+    if samples.shape != (traj.num_samples,):
+        raise BagError(f"{path}: traj.meta['sample'] has shape {samples.shape}, expected ({traj.num_samples},)")
+    skip = {(int(a), int(k)) for a, k in omit}
+    with BagRecorder(path, storage=storage) as rec:
+        store = rec.typestore
+        topics = [agent_topic(namespace, name) for name in traj.agent_names]
+        if experiment is not None:
+            rec.add_topic(experiment_topic(namespace), EXPERIMENT)
+            rec.write_message(
+                experiment_topic(namespace),
+                start_ns,
+                experiment_message(
+                    store, name=experiment.name or "", config_yaml=experiment.config_yaml,
+                    design_yaml=experiment.design_yaml, stamp_ns=start_ns,
+                ),
+            )
+            if sidecar:
+                rec.write_sidecar(experiment.config_yaml, experiment.design_yaml, name=experiment.name)
+        if segments:
+            rec.add_topic(topology_topic(namespace), TOPOLOGY)
+        for topic in topics:
+            rec.add_topic(topic, AGENT_STATE)
+        pending = sorted(segments, key=lambda s: s.segment)
+        for r in range(traj.num_samples):
+            t_k = float(traj.t[r])
+            while pending and pending[0].valid_from <= t_k:
+                seg = pending.pop(0)
+                ts = start_ns + max(0, round(seg.valid_from * 1e9))
+                rec.write_message(topology_topic(namespace), ts, topology_message(
+                    store, segment=seg.segment, mode=seg.mode, graph_name=seg.graph_name,
+                    adjacency=seg.adjacency, valid_from=seg.valid_from, valid_until=seg.valid_until, stamp_ns=ts,
+                ))
+            t_prev = float(traj.t[r - 1]) if r > 0 else t_k
+            seg = _segment_at(segments, t_prev)
+            for i in range(n):
+                k = int(samples[r])
+                if (i, k) in skip:
+                    continue
+                nbrs = np.flatnonzero(seg.adjacency[i] > 0) if seg is not None else np.zeros(0, dtype=int)
+                msg = agent_state_message(
+                    store, agent_id=i, name=traj.agent_names[i], sample=k, t=t_k,
+                    xi_hat=traj.xi_hat[r, i], y=traj.y[r, i], v=traj.v[r, i], u=traj.u[i][r],
+                    x=traj.x[i][r], phi=traj.phi[i][r], topology_segment=seg.segment if seg is not None else 0,
+                    neighbor_ids=nbrs,
+                )
+                rec.write_message(topics[i], start_ns + round(t_k * 1e9) + i, msg)
+        for seg in pending:  # segments starting after the last sample
+            ts = start_ns + max(0, round(seg.valid_from * 1e9))
+            rec.write_message(topology_topic(namespace), ts, topology_message(
+                store, segment=seg.segment, mode=seg.mode, graph_name=seg.graph_name,
+                adjacency=seg.adjacency, valid_from=seg.valid_from, valid_until=seg.valid_until, stamp_ns=ts,
+            ))
+    return path

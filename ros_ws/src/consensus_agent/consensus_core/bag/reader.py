@@ -1,0 +1,416 @@
+"""read_run: a recorded bag back into a Trajectory, the topology timeline and communication statistics.
+
+Only rosbags is needed (no rclpy, no built workspace): messages are decoded with the definitions the
+bag embeds (rosbags ``AnyReader``; both MCAP and sqlite3 bags written by rosbags or ``ros2 bag``
+carry them). If a bag carries none, the .msg files of ``consensus_interfaces`` are used.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from rosbags.highlevel import AnyReader
+
+from ..errors import BagError
+from ..trajectory import Trajectory
+from .records import CommStats, RecordedRun, Stats, TopologySegmentRecord, modes_at
+from .recover import needs_recovery
+from .sidecar import read_sidecar
+from .typestore import AGENT_STATE, EXPERIMENT, TOPOLOGY, consensus_typestore
+
+__all__ = ["read_run", "agent_topic", "topology_topic", "experiment_topic"]
+
+
+def _ns(namespace: str) -> str:
+    ns = "/" + namespace.strip("/")
+    return "" if ns == "/" else ns
+
+
+def agent_topic(namespace: str, agent_name: str) -> str:
+    """``<ns>/<agent_name>/state``."""
+    return f"{_ns(namespace)}/{agent_name}/state"
+
+
+def topology_topic(namespace: str) -> str:
+    """``<ns>/topology``."""
+    return f"{_ns(namespace)}/topology"
+
+
+def experiment_topic(namespace: str) -> str:
+    """``<ns>/experiment``."""
+    return f"{_ns(namespace)}/experiment"
+
+
+class _Progress:
+    """A plain text progress bar on stderr (no dependency)."""
+
+    def __init__(self, total: int, label: str, enabled: bool, width: int = 40) -> None:
+        self.total, self.label, self.enabled, self.width = max(total, 1), label, enabled, width
+        self.done = 0
+        self._shown = -1
+        self._drawn = -math.inf
+
+    def step(self, n: int = 1) -> None:
+        self.done += n
+        if not self.enabled:
+            return
+        pct = int(100 * self.done / self.total)
+        now = time.monotonic()
+        if pct != self._shown and (now - self._drawn >= 0.1 or self.done >= self.total):
+            self._shown, self._drawn = pct, now
+            fill = int(self.width * self.done / self.total)
+            bar = "#" * fill + "-" * (self.width - fill)
+            sys.stderr.write(f"\r{self.label} [{bar}] {pct:3d}% {self.done}/{self.total} msgs")
+            sys.stderr.flush()
+
+    def finish(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def _parse_yaml(text: str) -> Any:
+    try:
+        return yaml.safe_load(text) if text else None
+    except yaml.YAMLError:
+        return None
+
+
+def _experiment_dict(name: str | None, config_yaml: str, design_yaml: str, source: str) -> dict[str, Any]:
+    return {
+        "name": name,
+        "config_yaml": config_yaml,
+        "design_yaml": design_yaml,
+        "config": _parse_yaml(config_yaml),
+        "design": _parse_yaml(design_yaml),
+        "source": source,
+    }
+
+
+def _expected_agent_names(experiment: dict[str, Any] | None) -> list[str] | None:
+    cfg = experiment.get("config") if experiment else None
+    agents = cfg.get("agents") if isinstance(cfg, dict) else None
+    if not isinstance(agents, list):
+        return None
+    names = [a.get("name") for a in agents if isinstance(a, dict)]
+    return [str(n) for n in names] if names and all(n is not None for n in names) else None
+
+
+class _Decoder:
+    """``AnyReader.deserialize`` that tolerates trailing bytes after a complete CDR message.
+
+    rosbags rejects a message followed by more than 3 extra bytes ("CDR message size mismatch").
+    rclpy's ``serialize_message`` (Jazzy 7.1.6) returns such buffers for our AgentState (measured:
+    140 bytes for a 124-byte message; the tail is uninitialised memory), whereas raw subscriptions and
+    ``ros2 bag record`` deliver the exact bytes. A bag written from ``serialize_message`` output
+    stays readable here: the message is decoded and the tail ignored (counted in ``lenient``).
+    """
+
+    def __init__(self, reader: AnyReader, path: Path) -> None:
+        self.reader, self.path, self.lenient = reader, path, 0
+
+    def __call__(self, raw: bytes | memoryview, msgtype: str, topic: str) -> Any:
+        try:
+            return self.reader.deserialize(raw, msgtype)
+        except Exception as exc:  # AnyReaderError wrapping rosbags' SerdeError
+            if "size mismatch" not in str(exc) or len(raw) < 4 or bytes(raw[:2]) not in (b"\x00\x00", b"\x00\x01"):
+                raise BagError(f"{self.path}: {topic}: cannot decode a {msgtype} message: {exc}") from exc
+            store = self.reader.typestore
+            msgdef = store.get_msgdef(msgtype)
+            func = msgdef.deserialize_cdr_le if raw[1] else msgdef.deserialize_cdr_be
+            try:
+                msg, _ = func(memoryview(raw)[4:], 0, msgdef.cls, store)
+            except Exception as exc2:
+                raise BagError(f"{self.path}: {topic}: cannot decode a {msgtype} message: {exc2}") from exc2
+            self.lenient += 1
+            return msg
+
+
+def _open_reader(path: Path) -> AnyReader:
+    if not path.exists():
+        raise BagError(f"{path}: no such bag (path does not exist)")
+    if path.is_dir() and not (path / "metadata.yaml").exists():
+        if needs_recovery(path):
+            raise BagError(
+                f"{path}: the bag has no metadata.yaml: the recording was interrupted before the recorder "
+                "closed it; consensus_core.bag.recover_bag(path) rewrites its flushed part as a readable bag"
+            )
+        raise BagError(f"{path}: not a rosbag2 directory (no metadata.yaml)")
+    try:
+        fallback = consensus_typestore()
+    except BagError:
+        fallback = None
+    try:
+        reader = AnyReader([path], default_typestore=fallback)
+        reader.open()
+    except Exception as exc:  # rosbags raises several types (AnyReaderError, ReaderError, OSError, ...)
+        raise BagError(f"{path}: cannot open bag: {type(exc).__name__}: {exc}") from exc
+    return reader
+
+
+def read_run(bag_path: str | Path, *, namespace: str = "/consensus", progress: bool = False) -> RecordedRun:
+    """Read one recorded experiment.
+
+    Parameters
+    ----------
+    bag_path
+        Bag directory (or a single ``.mcap`` / ``.db3`` file).
+    namespace
+        Topic namespace of the run (``<ns>/<agent>/state``, ``<ns>/topology``, ``<ns>/experiment``).
+    progress
+        Print a text progress bar to stderr while decoding.
+
+    Returns
+    -------
+    RecordedRun
+
+    Raises
+    ------
+    BagError
+        Path missing or not a readable bag; an interrupted bag (see ``recover_bag``); agent state
+        topics missing (all of them, or those the recorded experiment config names); a topic of ours
+        with the wrong type; inconsistent message contents (e.g. output lengths differ).
+    """
+    path = Path(bag_path)
+    reader = _open_reader(path)
+    try:
+        return _read(reader, path, _ns(namespace), progress)
+    finally:
+        reader.close()
+
+
+def _read(reader: AnyReader, path: Path, ns: str, progress: bool) -> RecordedRun:
+    state_re = re.compile(rf"^{re.escape(ns)}/([^/]+)/state$")
+    topics: dict[str, list] = defaultdict(list)
+    for c in reader.connections:
+        topics[c.topic].append(c)
+    topic_counts = {t: sum(c.msgcount for c in cs) for t, cs in topics.items()}
+
+    def typed(topic: str, msgtype: str) -> list:
+        conns = topics.get(topic, [])
+        wrong = sorted({c.msgtype for c in conns if c.msgtype != msgtype})
+        if wrong:
+            raise BagError(f"{path}: topic {topic!r}: expected type {msgtype}, found {', '.join(wrong)}")
+        return conns
+
+    state_conns = {}
+    for topic, conns in topics.items():
+        if state_re.match(topic):
+            state_conns[topic] = typed(topic, AGENT_STATE)
+    topo_conns = typed(f"{ns}/topology", TOPOLOGY)
+    exp_conns = typed(f"{ns}/experiment", EXPERIMENT)
+
+    # Experiment first (small): it says which agent topics must be there.
+    decode = _Decoder(reader, path)
+    experiment = None
+    # (AnyReader.messages(connections=[]) would yield every message of the bag.)
+    for conn, _, raw in reader.messages(connections=exp_conns) if exp_conns else ():
+        msg: Any = decode(raw, conn.msgtype, conn.topic)
+        experiment = _experiment_dict(msg.name, msg.config_yaml, msg.design_yaml, "topic")
+    if experiment is None and path.is_dir():
+        side = read_sidecar(path)
+        if side is not None:
+            experiment = _experiment_dict(side.name, side.config_yaml, side.design_yaml, "sidecar")
+
+    present = {t for t in state_conns if topic_counts.get(t, 0) > 0}
+    expected_names = _expected_agent_names(experiment)
+    if expected_names is not None:
+        missing = [agent_topic(ns, n) for n in expected_names if agent_topic(ns, n) not in present]
+    else:
+        missing = [] if present else [f"{ns}/<agent>/state"]
+    if missing:
+        hint = ""
+        cfg = experiment.get("config") if experiment else None
+        cfg_ns = cfg.get("runtime", {}).get("namespace") if isinstance(cfg, dict) and isinstance(cfg.get("runtime"), dict) else None
+        if cfg_ns is not None and _ns(str(cfg_ns)) != ns:
+            hint = f" (the recorded config uses namespace {cfg_ns!r}; pass namespace=...)"
+        raise BagError(
+            f"{path}: missing agent state topics {missing}{hint}; topics in the bag: "
+            f"{sorted(f'{t} ({n} msgs)' for t, n in topic_counts.items())}"
+        )
+
+    conns = [c for t in sorted(present) for c in state_conns[t]] + topo_conns
+    bar = _Progress(sum(c.msgcount for c in conns), f"reading {path.name}", progress)
+    states: dict[int, list[tuple[int, str, Any]]] = defaultdict(list)
+    topo_msgs: dict[int, tuple[int, Any]] = {}
+    first_ts, last_ts = None, None
+    try:
+        for conn, ts, raw in reader.messages(connections=conns):
+            bar.step()
+            first_ts = ts if first_ts is None else min(first_ts, ts)
+            last_ts = ts if last_ts is None else max(last_ts, ts)
+            msg = decode(raw, conn.msgtype, conn.topic)
+            if conn.msgtype == AGENT_STATE:
+                states[int(msg.agent_id)].append((ts, conn.topic, msg))
+            else:
+                topo_msgs[int(msg.segment)] = (ts, msg)  # the last message of a segment wins
+    finally:
+        bar.finish()
+
+    topology = _segments(path, topo_msgs)
+    traj, comm = _trajectory(path, states, topology)
+    traj.meta.update({"source": "bag", "path": str(path), "namespace": ns or "/", "lenient_decodes": decode.lenient})
+    if experiment is not None:
+        traj.meta["experiment"] = experiment.get("name")
+    storage = _storage_of(path)
+    t = traj.t
+    return RecordedRun(
+        path=path,
+        storage=storage,
+        trajectory=traj,
+        topology=topology,
+        experiment=experiment,
+        comm=comm,
+        duration_s=float(t[-1] - t[0]) if t.size else 0.0,
+        wall_duration_s=(last_ts - first_ts) / 1e9 if first_ts is not None else 0.0,
+        start_time_ns=int(first_ts) if first_ts is not None else 0,
+        topic_counts=topic_counts,
+    )
+
+
+def _storage_of(path: Path) -> str:
+    if path.is_file():
+        return "mcap" if path.suffix == ".mcap" else "sqlite3"
+    return "mcap" if any(p.suffix == ".mcap" for p in path.iterdir()) else "sqlite3"
+
+
+def _segments(path: Path, topo_msgs: dict[int, tuple[int, Any]]) -> list[TopologySegmentRecord]:
+    out: list[TopologySegmentRecord] = []
+    for seg in sorted(topo_msgs):
+        ts, m = topo_msgs[seg]
+        n = int(m.num_agents)
+        adj = np.asarray(m.adjacency, dtype=float)
+        if adj.size != n * n:
+            raise BagError(
+                f"{path}: topology segment {seg}: expected {n}*{n} = {n * n} adjacency entries, found {adj.size}"
+            )
+        out.append(TopologySegmentRecord(
+            segment=seg, mode=int(m.mode), graph_name=str(m.graph_name), valid_from=float(m.valid_from),
+            valid_until=float(m.valid_until), adjacency=adj.reshape(n, n), recv_time_ns=int(ts),
+        ))
+    for i in range(len(out) - 1):  # an open-ended segment ends where the next one starts
+        cur, nxt = out[i], out[i + 1]
+        if nxt.valid_from < cur.valid_until:
+            out[i] = TopologySegmentRecord(
+                cur.segment, cur.mode, cur.graph_name, cur.valid_from, nxt.valid_from, cur.adjacency, cur.recv_time_ns
+            )
+    return out
+
+
+def _trajectory(
+    path: Path, states: dict[int, list[tuple[int, str, Any]]], topology: list[TopologySegmentRecord]
+) -> tuple[Trajectory, tuple[CommStats, ...]]:
+    agent_ids = sorted(states)
+    kept: dict[int, dict[int, Any]] = {}
+    dups: dict[int, int] = {}
+    names: list[str] = []
+    topic_of: dict[int, str] = {}
+    gaps: dict[int, np.ndarray] = {}
+    ages: dict[int, list[float]] = {}
+    for aid in agent_ids:
+        msgs = sorted(states[aid], key=lambda x: x[0])  # by receive time
+        topics = {tp for _, tp, _ in msgs}
+        if len(topics) > 1:
+            raise BagError(f"{path}: agent_id {aid} is published on several topics: {sorted(topics)}")
+        topic_of[aid] = topics.pop()
+        frames = {m.header.frame_id for _, _, m in msgs}
+        if len(frames) > 1:
+            raise BagError(f"{path}: {topic_of[aid]}: agent_id {aid} carries several names {sorted(frames)}")
+        names.append(frames.pop())
+        by_sample: dict[int, Any] = {}
+        d = 0
+        for _, _, m in msgs:
+            k = int(m.sample)
+            if k in by_sample:
+                d += 1
+            else:
+                by_sample[k] = m
+        kept[aid], dups[aid] = by_sample, d
+        stamps = np.array([ts for ts, _, _ in msgs], dtype=np.int64)
+        gaps[aid] = np.diff(stamps)
+        ages[aid] = [float(a) for _, _, m in msgs for a in np.asarray(m.neighbor_age, dtype=float)]
+    if len(set(names)) != len(names):
+        raise BagError(f"{path}: agent names are not unique across agent_ids {agent_ids}: {names}")
+
+    samples = sorted({k for by in kept.values() for k in by})
+    row = {k: i for i, k in enumerate(samples)}
+    rows, n = len(samples), len(agent_ids)
+
+    def first(field: str) -> np.ndarray:
+        for aid in agent_ids:
+            for m in kept[aid].values():
+                return np.asarray(getattr(m, field), dtype=float)
+        raise AssertionError
+
+    p = first("y").size
+    rp = first("xi_hat").size
+    t = np.full(rows, np.nan)
+    y = np.full((rows, n, p), np.nan)
+    xi = np.full((rows, n, rp), np.nan)
+    v = np.full((rows, n, p), np.nan)
+    u_list, x_list, phi_list = [], [], []
+
+    def check(arr: np.ndarray, size: int, what: str, topic: str, k: int) -> np.ndarray:
+        if arr.size != size:
+            raise BagError(f"{path}: {topic} sample {k}: {what}: expected {size} entries, found {arr.size}")
+        return arr
+
+    for a, aid in enumerate(agent_ids):
+        topic = topic_of[aid]
+        some = next(iter(kept[aid].values()))
+        m_i = len(some.u)
+        n_i = len(some.x)
+        f_i = len(some.phi)
+        u_a = np.full((rows, m_i), np.nan)
+        x_a = np.full((rows, n_i), np.nan)
+        phi_a = np.full((rows, f_i), np.nan)
+        for k, m in kept[aid].items():
+            r = row[k]
+            if math.isnan(t[r]):
+                t[r] = float(m.t)
+            y[r, a] = check(np.asarray(m.y, dtype=float), p, "y", topic, k)
+            xi[r, a] = check(np.asarray(m.xi_hat, dtype=float), rp, "xi_hat", topic, k)
+            v[r, a] = check(np.asarray(m.v, dtype=float), p, "v", topic, k)
+            u_a[r] = check(np.asarray(m.u, dtype=float), m_i, "u", topic, k)
+            x_a[r] = check(np.asarray(m.x, dtype=float), n_i, "x", topic, k)
+            phi_a[r] = check(np.asarray(m.phi, dtype=float), f_i, "phi", topic, k)
+        u_list.append(u_a)
+        x_list.append(x_a)
+        phi_list.append(phi_a)
+
+    k_max = samples[-1] if samples else -1
+    comm = tuple(
+        CommStats(
+            agent_id=aid,
+            agent_name=names[a],
+            topic=topic_of[aid],
+            message_count=len(states[aid]),
+            missing_samples=tuple(k for k in range(k_max + 1) if k not in kept[aid]),
+            duplicate_count=dups[aid],
+            recv_gap_ns=Stats.of(gaps[aid]),
+            neighbor_age_s=Stats.of(ages[aid]),
+        )
+        for a, aid in enumerate(agent_ids)
+    )
+    traj = Trajectory(
+        t=t,
+        agent_names=tuple(names),
+        y=y,
+        xi_hat=xi,
+        v=v,
+        u=u_list,
+        x=x_list,
+        phi=phi_list,
+        mode=modes_at(topology, t),
+        meta={"sample": np.asarray(samples, dtype=np.int64), "agent_ids": tuple(agent_ids)},
+    )
+    return traj, comm
+

@@ -1,0 +1,176 @@
+"""Typed records a recorded run is read into: topology segments, communication statistics, the run."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from ..trajectory import Trajectory
+
+__all__ = [
+    "Stats",
+    "TopologySegmentRecord",
+    "CommStats",
+    "RecordedRun",
+    "modes_at",
+]
+
+
+class Stats(NamedTuple):
+    """Summary statistics of a set of values (NaN fields when ``count == 0``)."""
+
+    count: int
+    mean: float
+    std: float
+    min: float
+    max: float
+
+    @classmethod
+    def of(cls, values: Iterable[float] | np.ndarray) -> Stats:
+        arr = np.asarray(list(values) if not isinstance(values, np.ndarray) else values, dtype=float).ravel()
+        arr = arr[np.isfinite(arr)]
+        if arr.size == 0:
+            nan = math.nan
+            return cls(0, nan, nan, nan, nan)
+        return cls(int(arr.size), float(arr.mean()), float(arr.std()), float(arr.min()), float(arr.max()))
+
+
+@dataclass(frozen=True, eq=False)
+class TopologySegmentRecord:
+    """One constant-topology segment, from ``consensus_interfaces/msg/Topology``.
+
+    Attributes
+    ----------
+    segment : int
+        Segment index 0, 1, 2, ...
+    mode : int
+        Markov mode sigma (0-based index into the experiment's graph set).
+    graph_name : str
+    valid_from, valid_until : float
+        Simulation time interval ``[valid_from, valid_until)`` [s]. ``valid_until`` is the recorded
+        value, replaced by the next segment's ``valid_from`` when that is earlier (a segment published
+        while its end was unknown carries ``+inf``); the last segment may stay ``+inf``.
+    adjacency : ndarray, shape (N, N)
+        ``adjacency[i, j] = a_ij`` (agent i receives from j).
+    recv_time_ns : int
+        Bag timestamp of the message the record was taken from (the last one for this segment).
+    """
+
+    segment: int
+    mode: int
+    graph_name: str
+    valid_from: float
+    valid_until: float
+    adjacency: np.ndarray
+    recv_time_ns: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "segment": self.segment,
+            "mode": self.mode,
+            "graph_name": self.graph_name,
+            "valid_from": self.valid_from,
+            "valid_until": self.valid_until,
+            "adjacency": self.adjacency.tolist(),
+            "recv_time_ns": self.recv_time_ns,
+        }
+
+
+def modes_at(segments: Sequence[TopologySegmentRecord], t: np.ndarray) -> np.ndarray:
+    """Mode in force at each time: the segment with ``valid_from <= t < valid_until``; -1 where none."""
+    t = np.asarray(t, dtype=float)
+    out = np.full(t.shape, -1, dtype=int)
+    for seg in segments:
+        out[(t >= seg.valid_from) & (t < seg.valid_until)] = seg.mode
+    return out
+
+
+@dataclass(frozen=True)
+class CommStats:
+    """Communication statistics of one agent's state topic.
+
+    Attributes
+    ----------
+    agent_id, agent_name, topic
+        Who and where.
+    message_count : int
+        Messages received (duplicates included).
+    missing_samples : tuple of int
+        Samples ``k`` in ``0..K`` (K: the largest sample any agent reached) with no message.
+    duplicate_count : int
+        Messages repeating a sample already received (the first one is kept).
+    recv_gap_ns : Stats
+        Gaps between consecutive bag (receive) timestamps [ns, wall time].
+    neighbor_age_s : Stats
+        The ``neighbor_age`` entries of all messages [s, wall]; all zero in lockstep mode.
+    """
+
+    agent_id: int
+    agent_name: str
+    topic: str
+    message_count: int
+    missing_samples: tuple[int, ...]
+    duplicate_count: int
+    recv_gap_ns: Stats
+    neighbor_age_s: Stats
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "agent_id": self.agent_id,
+            "agent_name": self.agent_name,
+            "topic": self.topic,
+            "message_count": self.message_count,
+            "missing_samples": list(self.missing_samples),
+            "duplicate_count": self.duplicate_count,
+            "recv_gap_ns": self.recv_gap_ns._asdict(),
+            "neighbor_age_s": self.neighbor_age_s._asdict(),
+        }
+
+
+@dataclass
+class RecordedRun:
+    """Everything :func:`~consensus_core.bag.reader.read_run` reads from one bag.
+
+    Attributes
+    ----------
+    path : Path
+        The bag.
+    storage : str
+        ``"mcap"`` or ``"sqlite3"``.
+    trajectory : Trajectory
+        Rows are the samples received from at least one agent, in increasing ``k``
+        (``trajectory.meta["sample"]`` holds the k of each row); entries of an agent whose message for
+        a row is missing are NaN. Agents are ordered by ``agent_id``, named by ``header.frame_id``.
+        ``mode`` is the Markov mode from the topology segments at ``t_k`` (-1 where none is known).
+    topology : list of TopologySegmentRecord
+        By segment index.
+    experiment : dict or None
+        ``name``, ``config_yaml``, ``design_yaml`` (verbatim), ``config`` and ``design`` (parsed, or
+        None when the text is not valid YAML), ``source`` (``"topic"`` or ``"sidecar"``).
+    comm : tuple of CommStats
+        One per agent, in trajectory order.
+    duration_s : float
+        Simulated time covered, ``t[-1] - t[0]`` [s].
+    wall_duration_s : float
+        Wall time between the first and last message in the bag [s].
+    start_time_ns : int
+        Bag timestamp of the first message [ns since epoch].
+    topic_counts : dict
+        Messages per topic in the bag.
+    """
+
+    path: Path
+    storage: str
+    trajectory: Trajectory
+    topology: list[TopologySegmentRecord]
+    experiment: dict[str, Any] | None
+    comm: tuple[CommStats, ...]
+    duration_s: float
+    wall_duration_s: float
+    start_time_ns: int
+    topic_counts: dict[str, int] = field(default_factory=dict)
