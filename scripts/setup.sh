@@ -301,9 +301,13 @@ if ! stamp_ok packages "$H_REQ|$H_PKGS"; then
         cp "$SRC/$pkg/resource/$pkg" "$VENV/share/ament_index/resource_index/packages/$pkg"
         cp "$SRC/$pkg/package.xml" "$VENV/share/$pkg/package.xml"
     done
-    if ! out="$("$PY" -c 'import consensus_core, consensus_agent, topology_manager' 2>&1)"; then
+    # Locate (not execute) the packages: their code is under development and its own errors
+    # belong in the test run, not here.
+    if ! out="$("$PY" -c 'import importlib.util as u, sys
+missing = [n for n in ("consensus_core", "consensus_agent", "topology_manager") if u.find_spec(n) is None]
+sys.exit("not importable: " + ", ".join(missing) if missing else 0)' 2>&1)"; then
         printf '%s\n' "$out" >&2
-        die "consensus_core / consensus_agent / topology_manager do not import from the venv"
+        die "consensus_core / consensus_agent / topology_manager are not importable from the venv"
     fi
     stamp_set packages "$H_REQ|$H_PKGS"
 else
