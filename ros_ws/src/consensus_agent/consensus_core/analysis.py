@@ -1,0 +1,343 @@
+"""analyse_run: a recorded run measured against the design's predictions.
+
+Compared quantities (predictions come from the experiment's ``design_yaml``, written by
+:func:`consensus_core.design.design_network`, unless given explicitly):
+
+* ``predicted_speed`` (fixed topology, Thm 2): the consensus speed, i.e. the decay rate of the
+  output disagreement. Compared with :func:`~consensus_core.metrics.fit_decay_rate` of
+  :func:`~consensus_core.metrics.disagreement` (relative error). ``predicted_speed_formula`` and
+  ``predicted_speed_sampled`` (the sampled-data rate for step h) are compared too when present.
+* ``predicted_ms_rate_thm4`` (switching topology, Thm 4, eq. switching-speed): a *lower bound* on the
+  decay rate of the mean-square disagreement E||.||^2 (a squared quantity). One run is one path:
+  the report gives the fitted rate of the pairwise mean ``||y_i - y_j||^2`` of this path and its ratio
+  to the bound (an average over many runs is what the theorem is about).
+* ``predicted_agreement``: the common output value reached (final agreement error, max abs).
+* Mode occupancy: the fraction of ``[t_0, t_K]`` spent in each mode, from the recorded topology
+  timeline, against the stationary distribution ``pi`` (``stationary_distribution`` in the design,
+  else computed from the config's ``topology.generator``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .bag.records import CommStats, RecordedRun, TopologySegmentRecord
+from .errors import MetricError
+from .metrics import DecayFit, disagreement, final_value, fit_decay_rate, squared_disagreement_mean, time_to_band
+
+__all__ = ["RunReport", "analyse_run", "mode_occupancy", "switch_count"]
+
+_SPEED_KEYS = ("predicted_speed", "predicted_speed_formula", "predicted_speed_sampled")
+
+
+def mode_occupancy(
+    segments: Sequence[TopologySegmentRecord], t0: float, t1: float, *, num_modes: int | None = None
+) -> dict[int, float]:
+    """Fraction of ``[t0, t1]`` covered by each mode's segments.
+
+    Each segment covers ``[valid_from, valid_until) ∩ [t0, t1]``. Modes ``0..num_modes-1`` (default:
+    up to the largest recorded mode) all appear, with 0 when never visited. Fractions sum to the
+    covered part of the interval (1 when the timeline has no holes).
+
+    Raises
+    ------
+    MetricError
+        ``t1 <= t0``.
+    """
+    if not t1 > t0:
+        raise MetricError(f"mode_occupancy: expected t1 > t0, found [{t0}, {t1}]")
+    modes = [s.mode for s in segments]
+    n = num_modes if num_modes is not None else (max(modes) + 1 if modes else 0)
+    out = {m: 0.0 for m in range(n)}
+    for s in segments:
+        overlap = min(s.valid_until, t1) - max(s.valid_from, t0)
+        if overlap > 0:
+            out[s.mode] = out.get(s.mode, 0.0) + overlap
+    return {m: v / (t1 - t0) for m, v in sorted(out.items())}
+
+
+def switch_count(segments: Sequence[TopologySegmentRecord], t0: float, t1: float) -> int:
+    """Number of mode changes inside ``(t0, t1)`` along the segment timeline."""
+    inside = [s for s in sorted(segments, key=lambda s: s.valid_from) if s.valid_until > t0 and s.valid_from < t1]
+    return sum(1 for a, b in zip(inside, inside[1:]) if a.mode != b.mode)
+
+
+@dataclass
+class RunReport:
+    """Measured vs predicted behaviour of one run (see module docstring). ``None`` means not available.
+
+    Attributes
+    ----------
+    path, experiment_name, agent_names
+        Which run.
+    t, disagreement : ndarray (K+1,)
+        Sample times [s] and output disagreement ``max_ij ||y_i - y_j||_inf``.
+    final_outputs : ndarray (N, p)
+        Each agent's last received output.
+    final_agreement : ndarray (p,)
+        Mean over agents of the outputs at the last sample.
+    predicted_agreement, agreement_error
+        Predicted common output and ``max |final_agreement - predicted|``.
+    eps, time_to_band
+        Band half-width and the first time after which the disagreement stays <= eps [s] (inf: never).
+    fit, fit_error
+        Decay fit of the disagreement (or why it could not be made).
+    predicted_speed, speed_rel_error
+        Thm 2 consensus speed [1/s] and ``(fit.rate - predicted) / predicted``.
+    speed_predictions, speed_rel_errors : dict
+        All speed predictions found (``predicted_speed``, ``predicted_speed_formula``,
+        ``predicted_speed_sampled``) and the relative error of the fit against each.
+    fit_mean_square, ms_rate_bound, ms_rate_ratio
+        Fit of the pairwise mean squared disagreement, the Thm 4 bound and ``fit.rate / bound``.
+    mode_occupancy, stationary_distribution, occupancy_error
+        Fraction of time per mode, pi, and ``max_m |occupancy_m - pi_m|``.
+    switch_count
+        Mode changes within the run.
+    comm
+        Per-agent communication statistics.
+    notes
+        What was skipped and why.
+    """
+
+    path: str
+    experiment_name: str | None
+    agent_names: tuple[str, ...]
+    t: np.ndarray
+    disagreement: np.ndarray
+    final_outputs: np.ndarray
+    final_agreement: np.ndarray
+    predicted_agreement: np.ndarray | None
+    agreement_error: float | None
+    eps: float
+    time_to_band: float
+    fit: DecayFit | None
+    fit_error: str | None
+    predicted_speed: float | None
+    speed_rel_error: float | None
+    speed_predictions: dict[str, float]
+    speed_rel_errors: dict[str, float]
+    fit_mean_square: DecayFit | None
+    ms_rate_bound: float | None
+    ms_rate_ratio: float | None
+    mode_occupancy: dict[int, float]
+    stationary_distribution: list[float] | None
+    occupancy_error: float | None
+    switch_count: int
+    comm: tuple[CommStats, ...]
+    notes: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data; arrays become lists, non-finite floats become None (JSON has no inf/NaN)."""
+        d = {
+            "path": self.path,
+            "experiment_name": self.experiment_name,
+            "agent_names": list(self.agent_names),
+            "t": self.t,
+            "disagreement": self.disagreement,
+            "final_outputs": self.final_outputs,
+            "final_agreement": self.final_agreement,
+            "predicted_agreement": self.predicted_agreement,
+            "agreement_error": self.agreement_error,
+            "eps": self.eps,
+            "time_to_band": self.time_to_band,
+            "fit": asdict(self.fit) if self.fit is not None else None,
+            "fit_error": self.fit_error,
+            "predicted_speed": self.predicted_speed,
+            "speed_rel_error": self.speed_rel_error,
+            "speed_predictions": self.speed_predictions,
+            "speed_rel_errors": self.speed_rel_errors,
+            "fit_mean_square": asdict(self.fit_mean_square) if self.fit_mean_square is not None else None,
+            "ms_rate_bound": self.ms_rate_bound,
+            "ms_rate_ratio": self.ms_rate_ratio,
+            "mode_occupancy": {str(k): v for k, v in self.mode_occupancy.items()},
+            "stationary_distribution": self.stationary_distribution,
+            "occupancy_error": self.occupancy_error,
+            "switch_count": self.switch_count,
+            "comm": [c.to_dict() for c in self.comm],
+            "notes": list(self.notes),
+        }
+        return _plain(d)
+
+    def to_json(self, *, indent: int | None = 2) -> str:
+        return json.dumps(self.to_dict(), indent=indent, allow_nan=False)
+
+
+def _plain(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _plain(obj.tolist())
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    return obj
+
+
+def _design(run: RecordedRun) -> dict[str, Any]:
+    d = run.experiment.get("design") if run.experiment else None
+    return d if isinstance(d, dict) else {}
+
+
+def _config(run: RecordedRun) -> dict[str, Any]:
+    c = run.experiment.get("config") if run.experiment else None
+    return c if isinstance(c, dict) else {}
+
+
+def _number(value: Any) -> float | None:
+    try:
+        f = float(value)
+    except (TypeError, ValueError):
+        return None
+    return f if math.isfinite(f) else None
+
+
+def _stationary(run: RecordedRun, notes: list[str]) -> list[float] | None:
+    pi = _design(run).get("stationary_distribution")
+    if isinstance(pi, (list, tuple)) and pi:
+        return [float(x) for x in pi]
+    topo = _config(run).get("topology")
+    gen = topo.get("generator") if isinstance(topo, dict) else None
+    if gen is None:
+        return None
+    try:
+        from .markov import stationary_distribution  # noqa: PLC0415 (only needed here)
+
+        return [float(x) for x in stationary_distribution(np.asarray(gen, dtype=float))]
+    except Exception as exc:  # noqa: BLE001 (a bad generator must not stop the analysis)
+        notes.append(f"stationary distribution not computed from topology.generator: {exc}")
+        return None
+
+
+def _last_finite(y: np.ndarray) -> np.ndarray:
+    out = np.full(y.shape[1:], np.nan)
+    for i in range(y.shape[1]):
+        rows = np.flatnonzero(np.all(np.isfinite(y[:, i]), axis=-1))
+        if rows.size:
+            out[i] = y[rows[-1], i]
+    return out
+
+
+def analyse_run(
+    run: RecordedRun,
+    *,
+    predicted_speed: float | None = None,
+    predicted_agreement: float | Sequence[float] | None = None,
+    eps: float = 1e-3,
+) -> RunReport:
+    """Measure one recorded run and compare it with the predictions.
+
+    Parameters
+    ----------
+    run
+        From :func:`consensus_core.bag.read_run`.
+    predicted_speed
+        Thm 2 consensus speed [1/s]; default the design's ``predicted_speed`` (skipped if absent).
+    predicted_agreement
+        Predicted common output (scalar or one per channel); default the design's
+        ``predicted_agreement`` (skipped if absent).
+    eps
+        Half-width of the agreement band for :func:`~consensus_core.metrics.time_to_band`.
+
+    Returns
+    -------
+    RunReport
+    """
+    traj = run.trajectory
+    notes: list[str] = []
+    design = _design(run)
+    t = np.asarray(traj.t, dtype=float)
+    e = disagreement(traj.y)
+
+    fit: DecayFit | None = None
+    fit_error = None
+    try:
+        fit = fit_decay_rate(t, e)
+    except MetricError as exc:
+        fit_error = str(exc)
+        notes.append(f"no decay fit of the disagreement: {exc}")
+
+    speeds: dict[str, float] = {}
+    if predicted_speed is not None:
+        speeds["predicted_speed"] = float(predicted_speed)
+    for key in _SPEED_KEYS:
+        if key not in speeds and (v := _number(design.get(key))) is not None:
+            speeds[key] = v
+    rel = {k: (fit.rate - v) / v for k, v in speeds.items() if fit is not None and v != 0}
+    if "predicted_speed" not in speeds:
+        notes.append("no predicted_speed (argument or design): speed comparison skipped")
+
+    fit_ms = None
+    ms_bound = _number(design.get("predicted_ms_rate_thm4"))
+    try:
+        fit_ms = fit_decay_rate(t, squared_disagreement_mean(traj.y), floor=1e-22)
+    except MetricError as exc:
+        notes.append(f"no decay fit of the squared disagreement: {exc}")
+    ms_ratio = fit_ms.rate / ms_bound if (fit_ms is not None and ms_bound) else None
+
+    pa = predicted_agreement if predicted_agreement is not None else design.get("predicted_agreement")
+    pa_arr = None
+    agreement_error = None
+    final = final_value(traj.y)
+    if pa is not None:
+        try:
+            pa_arr = np.atleast_1d(np.asarray(pa, dtype=float))
+            agreement_error = float(np.max(np.abs(final - pa_arr)))
+        except (TypeError, ValueError) as exc:
+            notes.append(f"predicted_agreement {pa!r} unusable: {exc}")
+            pa_arr = None
+    else:
+        notes.append("no predicted_agreement (argument or design): agreement comparison skipped")
+
+    pi = _stationary(run, notes)
+    graphs = _config(run).get("topology", {}).get("graphs") if isinstance(_config(run).get("topology"), dict) else None
+    num_modes = len(graphs) if isinstance(graphs, list) else (len(pi) if pi else None)
+    occupancy: dict[int, float] = {}
+    switches = 0
+    occ_err = None
+    t0, t1 = (float(t[0]), float(t[-1])) if t.size else (0.0, 0.0)
+    if run.topology and t1 > t0:
+        occupancy = mode_occupancy(run.topology, t0, t1, num_modes=num_modes)
+        switches = switch_count(run.topology, t0, t1)
+        if pi is not None:
+            occ_err = float(max(abs(occupancy.get(m, 0.0) - p) for m, p in enumerate(pi)))
+    elif not run.topology:
+        notes.append("no topology recorded: mode occupancy skipped")
+
+    name = run.experiment.get("name") if run.experiment else None
+    return RunReport(
+        path=str(run.path),
+        experiment_name=name,
+        agent_names=tuple(traj.agent_names),
+        t=t,
+        disagreement=e,
+        final_outputs=_last_finite(np.asarray(traj.y, dtype=float)),
+        final_agreement=final,
+        predicted_agreement=pa_arr,
+        agreement_error=agreement_error,
+        eps=float(eps),
+        time_to_band=time_to_band(t, e, eps),
+        fit=fit,
+        fit_error=fit_error,
+        predicted_speed=speeds.get("predicted_speed"),
+        speed_rel_error=rel.get("predicted_speed"),
+        speed_predictions=speeds,
+        speed_rel_errors=rel,
+        fit_mean_square=fit_ms,
+        ms_rate_bound=ms_bound,
+        ms_rate_ratio=ms_ratio,
+        mode_occupancy=occupancy,
+        stationary_distribution=pi,
+        occupancy_error=occ_err,
+        switch_count=switches,
+        comm=tuple(run.comm),
+        notes=notes,
+    )
