@@ -206,7 +206,7 @@ def fit_decay_rate(
     tw = t[mask]
     lw = np.log(e[mask])
     # Centre t for a well-conditioned solve, then shift the intercept back.
-    tm = tw.mean()
+    tm = float(tw.mean())
     tc = tw - tm
     stt = float(tc @ tc)
     if stt == 0.0:

@@ -32,6 +32,9 @@ SIGKILL (or power loss, OOM kill): nothing of rosbags' own runs, so there is nev
       :func:`consensus_core.bag.recover.recover_bag` rewrites the flushed part into a complete bag.
     * The flush writes to the OS page cache (no fsync): it survives the death of the process, not
       necessarily a power cut.
+    * SIGTERM: Python's default action is the same immediate death as SIGKILL (nothing closes the bag).
+      Under rclpy (which turns SIGTERM into ExternalShutdownException) the exception leaves the
+      ``with`` block and the bag is closed like on KeyboardInterrupt.
 
 rosbags has no re-index or recovery tool (``ros2 bag reindex`` exists for sqlite3 bags on a stock ROS
 install, not here); hence ``recover_bag``.
