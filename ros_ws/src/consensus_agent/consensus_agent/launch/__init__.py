@@ -1,0 +1,34 @@
+"""ROS-free process management for experiment launches (no rclpy import, like the ``launch`` core).
+
+:class:`ProcessSpec` says what to start, :class:`ProcessManager` starts each spec as its own OS
+process (own session, own log file), watches for early exits, and stops everything with
+SIGINT -> SIGTERM -> SIGKILL deadlines; :class:`ProcessResult` says how each one ended.
+``scripts/launch.py`` builds the specs of an experiment and adds the thin rclpy monitor.
+"""
+
+from .errors import LaunchError, OverrideError, ProcessStartError
+from .logs import tail
+from .manager import DEFAULT_SIGINT_TIMEOUT, DEFAULT_SIGKILL_TIMEOUT, DEFAULT_SIGTERM_TIMEOUT, ProcessManager
+from .overrides import apply_overrides, parse_override
+from .procfs import group_alive, group_members, pid_alive
+from .spec import Ending, ProcessResult, ProcessSpec, describe_returncode
+
+__all__ = [
+    "DEFAULT_SIGINT_TIMEOUT",
+    "DEFAULT_SIGKILL_TIMEOUT",
+    "DEFAULT_SIGTERM_TIMEOUT",
+    "Ending",
+    "LaunchError",
+    "OverrideError",
+    "ProcessManager",
+    "ProcessResult",
+    "ProcessSpec",
+    "ProcessStartError",
+    "apply_overrides",
+    "describe_returncode",
+    "group_alive",
+    "group_members",
+    "parse_override",
+    "pid_alive",
+    "tail",
+]

@@ -1,0 +1,29 @@
+"""Named errors of the process launcher (ROS-free)."""
+
+from __future__ import annotations
+
+__all__ = ["LaunchError", "ProcessStartError", "OverrideError"]
+
+
+class LaunchError(RuntimeError):
+    """Base class of every error :mod:`consensus_agent.launch` raises on purpose."""
+
+
+class ProcessStartError(LaunchError):
+    """A child process could not be started (e.g. the executable does not exist).
+
+    Parameters
+    ----------
+    name
+        The process' name (its :attr:`ProcessSpec.name`).
+    message
+        What went wrong.
+    """
+
+    def __init__(self, name: str, message: str) -> None:
+        self.name = name
+        super().__init__(f"cannot start {name!r}: {message}")
+
+
+class OverrideError(LaunchError, ValueError):
+    """A ``--set key=value`` override is malformed or names no place in the configuration."""

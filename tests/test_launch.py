@@ -1,0 +1,530 @@
+"""Tests of consensus_agent.launch (ROS-free process management) and scripts/launch.py.
+
+1. The process manager against dummy children (plain ``python -c`` style scripts) that stop on
+   SIGINT, ignore SIGINT, ignore SIGINT and SIGTERM, exit early with status 3, leave a stubborn
+   grandchild behind, ...: escalation, naming of the failing process, no process left alive.
+   Every wait is a condition with a deadline; elapsed times appear only as lower bounds that the
+   escalation deadlines imply.
+2. scripts/launch.py with stand-in node modules (no ROS nodes needed): the failing node is named with
+   its log tail, SIGINT/SIGTERM of the launcher give 130/143 and stop every node.
+3. One end-to-end run of the real nodes (5 agents + topology manager, 6 processes, lockstep) on the
+   paper example, compared with the centralised reference.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from consensus_agent.launch import (
+    Ending,
+    LaunchError,
+    OverrideError,
+    ProcessManager,
+    ProcessSpec,
+    ProcessStartError,
+    apply_overrides,
+    group_members,
+    parse_override,
+    pid_alive,
+    tail,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+LAUNCH = ROOT / "scripts" / "launch.py"
+PAPER = ROOT / "configs" / "paper_fixed.yaml"
+
+# Generous deadlines: CI is a loaded 2-core machine. They bound waits; they are never expectations.
+STARTUP = 60.0
+
+
+def wait_for(predicate, timeout: float, what: str, interval: float = 0.02):
+    """Poll ``predicate`` until it returns something truthy; fail with ``what`` after ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() >= deadline:
+            raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+        time.sleep(interval)
+
+
+# ------------------------------------------------------------------------------------------------
+# dummy children
+# ------------------------------------------------------------------------------------------------
+DUMMY = textwrap.dedent('''
+    import os, signal, subprocess, sys, time
+    mode = sys.argv[1]
+
+    def stop(signum, frame):
+        print("got", signal.Signals(signum).name, flush=True)
+        sys.exit(0)
+
+    if mode == "clean":
+        signal.signal(signal.SIGINT, stop)
+    elif mode == "ignore-int":
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    elif mode == "ignore-int-term":
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    elif mode == "int-fails":
+        def bad(signum, frame):
+            print("cleanup failed", flush=True)
+            os._exit(4)
+        signal.signal(signal.SIGINT, bad)
+    elif mode == "early3":
+        print("about to fail: bad parameter", flush=True)
+        sys.exit(3)
+    elif mode == "done0":
+        print("one-shot done", flush=True)
+        sys.exit(0)
+    elif mode == "grandchild":
+        # leader stops on SIGINT; its child (same process group) ignores SIGINT and SIGTERM
+        signal.signal(signal.SIGINT, stop)
+        gc = subprocess.Popen([sys.executable, sys.argv[0], "ignore-int-term"])
+        print("grandchild-pid", gc.pid, flush=True)
+        # wait until the grandchild has installed its handlers
+        log = sys.argv[2]
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and open(log).read().count("ready") < 1:
+            time.sleep(0.02)
+    elif mode == "stage-check":
+        other = int(sys.argv[2])
+        def check(signum, frame):
+            try:
+                os.kill(other, 0)
+                state = open(f"/proc/{other}/stat").read().rsplit(")", 1)[1].split()[0]
+                print("other alive" if state not in "ZX" else "other gone", flush=True)
+            except (ProcessLookupError, FileNotFoundError):
+                print("other gone", flush=True)
+            sys.exit(0)
+        signal.signal(signal.SIGINT, check)
+    print("ready", flush=True)
+    while True:
+        time.sleep(1)
+''')
+
+
+@pytest.fixture
+def dummy(tmp_path):
+    path = tmp_path / "dummy.py"
+    path.write_text(DUMMY)
+
+    def spec(name: str, mode: str, *extra: str, **kw) -> ProcessSpec:
+        return ProcessSpec(name, (sys.executable, str(path), mode, *extra), **kw)
+
+    return spec
+
+
+@pytest.fixture
+def manager(tmp_path):
+    """A manager with short deadlines; whatever a test leaves running is killed afterwards."""
+    pm = ProcessManager(tmp_path / "logs", sigint_timeout=1.0, sigterm_timeout=1.0, sigkill_timeout=10.0)
+    yield pm
+    for name in pm.names:
+        with_group = group_members(pm.pid(name))
+        for pid in with_group:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+    pm.shutdown()
+
+
+def wait_ready(pm: ProcessManager, name: str, count: int = 1) -> None:
+    wait_for(lambda: pm.log_path(name).read_text().count("ready") >= count or
+             pm.result(name).returncode is not None, STARTUP, f"{name} to be ready")
+    assert pm.result(name).returncode is None, pm.tail(name)
+
+
+# ------------------------------------------------------------------------------------------------
+# 1. process manager
+# ------------------------------------------------------------------------------------------------
+def test_clean_stop_on_sigint(manager, dummy):
+    pid = manager.start(dummy("clean", "clean"))
+    wait_ready(manager, "clean")
+    [r] = manager.shutdown()
+    assert (r.name, r.returncode, r.ending, r.ok, r.early) == ("clean", 0, Ending.SIGINT, True, False)
+    assert r.reason == "stopped on SIGINT"
+    assert "got SIGINT" in manager.tail("clean")
+    assert not pid_alive(pid)
+
+
+def test_escalation_sigterm_then_sigkill(manager, dummy):
+    pids = [manager.start(dummy("polite", "clean")), manager.start(dummy("deaf", "ignore-int")),
+            manager.start(dummy("stubborn", "ignore-int-term"))]
+    for n in ("polite", "deaf", "stubborn"):
+        wait_ready(manager, n)
+    t0 = time.monotonic()
+    results = {r.name: r for r in manager.shutdown()}
+    elapsed = time.monotonic() - t0
+    assert results["polite"].ok and results["polite"].ending == Ending.SIGINT
+    # ignored SIGINT: SIGTERM (default action) ended it after the 1 s SIGINT deadline
+    deaf = results["deaf"]
+    assert (deaf.ending, deaf.returncode, deaf.ok) == (Ending.SIGTERM, -signal.SIGTERM, False)
+    assert "ignored SIGINT" in deaf.reason and "SIGTERM" in deaf.reason
+    # ignored both: SIGKILL after SIGINT + SIGTERM deadlines (1 s + 1 s)
+    stubborn = results["stubborn"]
+    assert (stubborn.ending, stubborn.returncode, stubborn.ok) == (Ending.SIGKILL, -signal.SIGKILL, False)
+    assert "killed with SIGKILL" in stubborn.reason
+    # both deadlines were honoured (lower bound implied by the escalation schedule)
+    assert elapsed >= 2.0
+    assert all(not pid_alive(p) for p in pids)
+
+
+def test_non_zero_exit_after_sigint_is_a_failure(manager, dummy):
+    manager.start(dummy("sloppy", "int-fails"))
+    wait_ready(manager, "sloppy")
+    [r] = manager.shutdown()
+    assert (r.returncode, r.ending, r.ok) == (4, Ending.SIGINT, False)
+    assert r.reason == "exited with status 4 after SIGINT"
+
+
+def test_early_exit_is_named_with_its_log(manager, dummy):
+    manager.start(dummy("worker", "clean"))
+    manager.start(dummy("broken", "early3"))
+    wait_ready(manager, "worker")
+    ended = wait_for(lambda: manager.wait_any(0.5), STARTUP, "the broken process to exit")
+    [r] = ended
+    assert (r.name, r.returncode, r.early, r.ok, r.ending) == ("broken", 3, True, False, Ending.EXITED)
+    assert r.reason == "exited early with status 3"
+    assert "about to fail: bad parameter" in "\n".join(tail(r.log_path))
+    assert [f.name for f in manager.failures()] == ["broken"]
+    assert manager.running() == ["worker"]
+    results = {x.name: x for x in manager.shutdown()}
+    assert results["worker"].ok and not results["broken"].ok
+    assert not pid_alive(results["worker"].pid)
+
+
+def test_one_shot_exit_ok(manager, dummy):
+    manager.start(dummy("job", "done0", exit_ok=True))
+    [r] = wait_for(lambda: manager.wait_any(0.5), STARTUP, "the one-shot job to exit")
+    assert (r.ok, r.early, r.reason) == (True, True, "finished with status 0")
+
+
+def test_whole_process_group_is_stopped(manager, dummy, tmp_path):
+    """The leader stops on SIGINT; its child ignores SIGINT and SIGTERM: SIGKILL to the group ends it."""
+    log = tmp_path / "logs" / "family.log"
+    leader = manager.start(dummy("family", "grandchild", str(log)))
+    wait_ready(manager, "family", count=2)  # grandchild's and leader's "ready"
+    text = manager.log_path("family").read_text()
+    grandchild = int(text.split("grandchild-pid ")[1].split()[0])
+    assert pid_alive(grandchild)
+    assert set(group_members(leader)) == {leader, grandchild}
+    [r] = manager.shutdown()
+    assert r.returncode == 0 and r.ending == Ending.SIGINT
+    assert not r.ok and "process group needed SIGKILL" in r.reason
+    assert r.leftover == ()
+    assert not pid_alive(leader) and not pid_alive(grandchild)
+    assert group_members(leader) == []
+
+
+def test_stop_stages_recorder_last(manager, dummy):
+    node = manager.start(dummy("node", "clean"))
+    manager.start(dummy("recorder", "stage-check", str(node), stop_stage=1))
+    wait_ready(manager, "node")
+    wait_ready(manager, "recorder")
+    results = {r.name: r for r in manager.shutdown()}
+    assert all(r.ok for r in results.values()), results
+    # the recorder was asked to stop only once the stage-0 node was gone
+    assert "other gone" in manager.tail("recorder")
+
+
+def test_hurry_cuts_a_deadline_short(tmp_path, dummy):
+    pm = ProcessManager(tmp_path / "logs", sigint_timeout=120.0, sigterm_timeout=120.0)
+    pid = pm.start(dummy("deaf", "ignore-int"))
+    wait_ready(pm, "deaf")
+    timer = threading.Timer(0.5, pm.hurry)  # like a second Ctrl-C
+    timer.start()
+    t0 = time.monotonic()
+    try:
+        [r] = pm.shutdown()
+    finally:
+        timer.cancel()
+    assert r.ending == Ending.SIGTERM
+    assert time.monotonic() - t0 < 100.0  # well before the 120 s SIGINT deadline
+    assert not pid_alive(pid)
+
+
+def test_context_manager_stops_everything(tmp_path, dummy):
+    with ProcessManager(tmp_path / "logs", sigint_timeout=1.0, sigterm_timeout=1.0) as pm:
+        pids = [pm.start(dummy(f"n{i}", "clean")) for i in range(3)]
+        for i in range(3):
+            wait_ready(pm, f"n{i}")
+    assert all(r.ok for r in pm.results())
+    assert all(not pid_alive(p) for p in pids)
+
+
+def test_start_errors(manager, dummy):
+    with pytest.raises(ProcessStartError, match="'ghost'.*no-such-executable"):
+        manager.start(ProcessSpec("ghost", ("/nonexistent/no-such-executable",)))
+    manager.start(dummy("one", "clean"))
+    with pytest.raises(LaunchError, match="already started"):
+        manager.start(dummy("one", "clean"))
+    with pytest.raises(LaunchError, match="no process named 'two'"):
+        manager.result("two")
+
+
+def test_spec_validation():
+    with pytest.raises(ValueError, match="name"):
+        ProcessSpec("a/b", ("true",))
+    with pytest.raises(ValueError, match="argv"):
+        ProcessSpec("a", ())
+    with pytest.raises(ValueError, match="env"):
+        ProcessSpec("a", ("true",), env={"X": 1})  # type: ignore[dict-item]
+    assert ProcessSpec("a", ["true", "x"]).argv == ("true", "x")
+
+
+def test_log_has_command_header(manager, dummy):
+    manager.start(dummy("hdr", "clean", env={"FOO": "a b"}))
+    wait_ready(manager, "hdr")
+    first = manager.log_path("hdr").read_text().splitlines()[0]
+    assert first.startswith("$ FOO='a b' ") and first.endswith("dummy.py clean")
+
+
+def test_tail(tmp_path):
+    p = tmp_path / "x.log"
+    assert tail(p) == []
+    p.write_text("".join(f"line {i}\n" for i in range(100)))
+    assert tail(p, 3) == ["line 97", "line 98", "line 99"]
+    assert tail(p, 5, max_bytes=30)[-1] == "line 99"  # cut first line dropped
+
+
+def test_launch_package_is_ros_free():
+    # the process-management core must not pull rclpy in (STYLE: launch core vs launch_ros)
+    code = "import sys, consensus_agent.launch; print('rclpy' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=STARTUP, check=True)
+    assert out.stdout.strip() == "False"
+
+
+# ------------------------------------------------------------------------------------------------
+# overrides
+# ------------------------------------------------------------------------------------------------
+def test_overrides():
+    data = {"design": {"mu": 1.0}, "agents": [{"name": "agent1", "x0": [0, 0]}, {"name": "agent2", "x0": [1, 1]}],
+            "simulation": {"T": 20.0}}
+    out = apply_overrides(data, ["design.mu=0.1", "simulation.T=2", "agents.agent2.x0=[3, 4]",
+                                 "agents.0.x0=[5, 6]", "runtime.mode=realtime", "design.gain='lqr'"])
+    assert out["design"] == {"mu": 0.1, "gain": "lqr"}
+    assert out["simulation"]["T"] == 2 and out["runtime"] == {"mode": "realtime"}
+    assert out["agents"][1]["x0"] == [3, 4] and out["agents"][0]["x0"] == [5, 6]
+    assert data["design"]["mu"] == 1.0  # input untouched
+    assert parse_override("a.b=x=y") == (["a", "b"], "x=y")
+    for bad, msg in [("design.mu", "KEY=VALUE"), ("design..mu=1", "empty part"), ("design.mu=", "value"),
+                     ("agents.agent9.x0=[1]", "agent1"), ("agents.5.x0=[1]", "out of range"),
+                     ("design.mu.x=1", "has no key"), ("design.mu=[1", "not valid YAML")]:
+        with pytest.raises(OverrideError, match=msg):
+            apply_overrides(data, [bad])
+
+
+# ------------------------------------------------------------------------------------------------
+# 2. scripts/launch.py with stand-in nodes
+# ------------------------------------------------------------------------------------------------
+FAKE_NODE = textwrap.dedent('''
+    """Stand-in node: prints its argv, 'ready', then waits; behaviour chosen by FAKE_<agent> env vars."""
+    import os, signal, sys, time
+    name = next((a.split(":=", 1)[1] for a in sys.argv if a.startswith("agent:=")), "topology_manager")
+    behaviour = os.environ.get("FAKE_" + name, "run")
+    print("fake", name, " ".join(sys.argv[1:]), flush=True)
+    if behaviour == "fail":
+        print(name + ": error: parameter 'agent' is wrong", flush=True)
+        sys.exit(3)
+    if behaviour == "deaf":
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    print("ready", flush=True)
+    try:
+        while True:
+            time.sleep(1)
+    except KeyboardInterrupt:
+        print("bye", flush=True)
+''')
+
+
+# scripts/launch.py's monitor is consensus_agent.monitor.RunMonitor (rclpy)
+MONITOR_PRESENT = importlib.util.find_spec("consensus_agent.monitor") is not None
+needs_monitor = pytest.mark.skipif(not MONITOR_PRESENT, reason="consensus_agent.monitor not installed yet")
+
+
+@pytest.fixture
+def launcher(tmp_path):
+    """Runs scripts/launch.py with stand-in node modules; cleans up every process it started."""
+    (tmp_path / "fake_node.py").write_text(FAKE_NODE)
+    started: list[tuple[subprocess.Popen, Path]] = []
+
+    def run(*extra: str, env: dict | None = None) -> tuple[subprocess.Popen, Path]:
+        out = tmp_path / f"run{len(started)}"
+        full_env = dict(os.environ, PYTHONPATH=str(tmp_path) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+                        **(env or {}))
+        proc = subprocess.Popen(
+            [sys.executable, str(LAUNCH), "--config", str(PAPER), "--set", "simulation.T=0.5", "--out", str(out),
+             "--agent-module", "fake_node", "--topology-module", "fake_node", *extra],
+            env=full_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+        started.append((proc, out))
+        return proc, out
+
+    yield run
+    for proc, out in started:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        for pid in _node_pids(out):
+            for member in group_members(pid):
+                os.kill(member, signal.SIGKILL)
+
+
+def _node_pids(run_dir: Path) -> list[int]:
+    try:
+        return [p["pid"] for p in json.loads((run_dir / "processes.json").read_text())["processes"]]
+    except (OSError, ValueError, KeyError):
+        return []
+
+
+def _all_ready(run_dir: Path, n: int) -> bool:
+    logs = list((run_dir / "logs").glob("*.log"))
+    return len(logs) == n and all("ready" in p.read_text() for p in logs)
+
+
+@needs_monitor
+def test_launcher_names_the_failing_node(launcher):
+    proc, out = launcher(env={"FAKE_agent3": "fail"})
+    stdout, stderr = proc.communicate(timeout=240)
+    assert proc.returncode == 1, stdout + stderr
+    assert "node 'agent3' failed: exited early with status 3" in stderr
+    assert "agent3: error: parameter 'agent' is wrong" in stderr  # the tail of its log
+    # the first report names the node that ended the run (others, stopped while still starting up,
+    # may fail too: an interrupted Python start-up exits 1; they come after, marked as such)
+    assert stderr.startswith("launch: node 'agent3' failed: exited early with status 3"), stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["cause"] == "agent3"
+    assert "agent3" in [n["name"] for n in summary["nodes"] if not n["ok"]]
+    assert {n["name"] for n in summary["nodes"]} == {"topology_manager", "agent1", "agent2", "agent3", "agent4",
+                                                     "agent5"}
+    assert all(not pid_alive(p) for p in _node_pids(out))
+    # the nodes got the effective config, ROS-style parameters and their node name
+    log = (out / "logs" / "agent2.log").read_text()
+    assert f"-p config:={out / 'config.yaml'} -p agent:=agent2 -p mode:=lockstep" in log
+    assert "-r __node:=agent2" in log
+
+
+@needs_monitor
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_launcher_signal_stops_every_node(launcher, sig, code):
+    proc, out = launcher("--sigint-timeout", "2", "--sigterm-timeout", "2", env={"FAKE_agent4": "deaf"})
+    wait_for(lambda: _all_ready(out, 6) or proc.poll() is not None, STARTUP, "all stand-in nodes ready")
+    assert proc.poll() is None, proc.communicate()
+    pids = _node_pids(out)
+    assert len(pids) == 6
+    proc.send_signal(sig)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == code, stdout + stderr
+    assert all(not pid_alive(p) for p in pids)
+    nodes = {n["name"]: n for n in json.loads((out / "summary.json").read_text())["nodes"]}
+    # agent4 ignored SIGINT: escalated to SIGTERM and reported; the others stopped on SIGINT
+    assert nodes["agent4"]["ending"] == "sigterm" and not nodes["agent4"]["ok"]
+    assert all(n["ok"] and n["ending"] == "sigint" for k, n in nodes.items() if k != "agent4")
+    assert "node 'agent4' failed: ignored SIGINT" in stderr
+
+
+@needs_monitor
+def test_launcher_timeout(launcher):
+    proc, out = launcher("--timeout", "3", "--quiet")
+    stdout, stderr = proc.communicate(timeout=180)
+    assert proc.returncode == 124, stdout + stderr
+    assert "--timeout 3 s expired" in stdout
+    assert all(not pid_alive(p) for p in _node_pids(out))
+
+
+def _run_cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(LAUNCH), *args], capture_output=True, text=True, timeout=timeout)
+
+
+def test_launcher_bad_input(tmp_path):
+    r = _run_cli("--config", str(PAPER), "--set", "design.mu", "--out", str(tmp_path / "a"))
+    assert r.returncode == 2 and "expected KEY=VALUE" in r.stderr
+    r = _run_cli("--config", str(PAPER), "--set", "design.nope=1", "--out", str(tmp_path / "b"))
+    assert r.returncode == 2 and "nope" in r.stderr
+    r = _run_cli("--config", str(tmp_path / "missing.yaml"))
+    assert r.returncode == 2 and "cannot read" in r.stderr
+    r = _run_cli("--config", str(PAPER), "--domain-id", "500")
+    assert r.returncode == 2 and "--domain-id" in r.stderr
+
+
+@pytest.mark.skipif(importlib.util.find_spec("consensus_agent.recorder_node") is not None,
+                    reason="the recorder node exists")
+def test_launcher_record_without_recorder(tmp_path):
+    r = _run_cli("--config", str(PAPER), "--record", "--out", str(tmp_path / "a"))
+    assert r.returncode == 2
+    assert "--record needs the recorder node consensus_agent.recorder_node" in r.stderr
+
+
+@needs_monitor
+def test_effective_config_reaches_the_nodes(launcher):
+    proc, out = launcher("--set", "design.mu=0.25", "--mode", "realtime", "--timeout", "2", "--quiet")
+    proc.communicate(timeout=180)
+    from consensus_core.config import load_experiment
+    cfg = load_experiment(out / "config.yaml")
+    assert cfg.design.mu == 0.25 and cfg.simulation.T == 0.5 and cfg.runtime.mode == "realtime"
+    assert "-p mode:=realtime" in (out / "logs" / "agent1.log").read_text()
+
+
+# ------------------------------------------------------------------------------------------------
+# 3. end to end: 6 processes, lockstep, paper example
+# ------------------------------------------------------------------------------------------------
+NODES_PRESENT = all(importlib.util.find_spec(m) is not None
+                    for m in ("consensus_agent.agent_node", "topology_manager.topology_node",
+                              "consensus_agent.monitor"))
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+@pytest.mark.skipif(not NODES_PRESENT, reason="agent/topology nodes not installed yet")
+def test_end_to_end_paper_fixed_lockstep(tmp_path):
+    out = tmp_path / "run"
+    # generous: 6 Python processes with DDS discovery on a loaded 2-core CI machine
+    r = _run_cli("--config", str(PAPER), "--set", "simulation.T=2.0", "--mode", "lockstep", "--out", str(out),
+                 "--timeout", "600", "--discovery-timeout", "240", timeout=800)
+    assert r.returncode == 0, r.stdout + r.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert len(summary["nodes"]) == 6 and all(n["ok"] for n in summary["nodes"])
+    assert all(n["samples_reached"] == 200 for n in summary["nodes"] if n["name"].startswith("agent"))
+    sys.path.insert(0, str(LAUNCH.parent))
+    try:
+        import launch as launch_script  # scripts/launch.py
+    finally:
+        sys.path.remove(str(LAUNCH.parent))
+    traj = launch_script.load_trajectory_npz(out / "trajectory.npz")
+    assert traj.t.shape == (201,) and traj.y.shape == (201, 5, 1)
+    np.testing.assert_allclose(traj.t, 0.01 * np.arange(201), rtol=0, atol=1e-12)
+    from consensus_core.metrics import disagreement
+    e = disagreement(traj.y)
+    # the outputs start spread over [-1.2, 1.6] and contract (speed 1.5 s^-1, Thm 2): after 2 s the
+    # disagreement is well below its initial value and decreasing over the last second
+    assert e[0] == pytest.approx(2.8)
+    assert e[-1] < 0.5 * e[0]
+    assert np.all(np.diff(e[100:]) < 0)
+    try:
+        from consensus_core.design import design_network
+        from consensus_core.reference import simulate_reference
+        from consensus_core.config import load_experiment
+    except ImportError:
+        return
+    ref = simulate_reference(design_network(load_experiment(out / "config.yaml")))
+    # the nodes and the reference run the same AgentStepper in the same order: equal to rounding
+    np.testing.assert_allclose(traj.y, ref.y, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(traj.xi_hat, ref.xi_hat, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(traj.v, ref.v, rtol=0, atol=1e-9)
+    for i in range(5):
+        np.testing.assert_allclose(traj.x[i], ref.x[i], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(traj.phi[i], ref.phi[i], rtol=0, atol=1e-9)
