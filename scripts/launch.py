@@ -60,6 +60,8 @@ TOPOLOGY_MODULE = "topology_manager.topology_node"
 RECORDER_MODULE = "consensus_agent.recorder_node"
 TOPOLOGY_NAME = "topology_manager"
 RECORDER_NAME = "recorder"
+#: the recorder prints this line once it holds sample K of every agent (see docs/launch.md)
+RECORDER_COMPLETE = "recorder: complete"
 MODES = ("lockstep", "realtime")
 
 
@@ -91,6 +93,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="record every topic with consensus_agent.recorder_node into BAG "
                         "(default: <out>/bag); started first, stopped last")
     p.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap", help="bag storage (--record)")
+    p.add_argument("--record-drain", type=float, default=10.0, metavar="SECONDS",
+                   help=f"--record: after the last sample, how long the agents stay up until the recorder "
+                        f"prints {RECORDER_COMPLETE!r} (default 10)")
     p.add_argument("--inprocess", action="store_true",
                    help="run all nodes in this one process (consensus_agent.inprocess.run_inprocess)")
     p.add_argument("--quiet", action="store_true", help="no banner and no progress lines")
@@ -109,21 +114,30 @@ def build_parser() -> argparse.ArgumentParser:
                    help="interpreter for the nodes (default: this one)")
     g.add_argument("--agent-module", default=AGENT_MODULE, help=argparse.SUPPRESS)
     g.add_argument("--topology-module", default=TOPOLOGY_MODULE, help=argparse.SUPPRESS)
+    g.add_argument("--recorder-module", default=RECORDER_MODULE, help=argparse.SUPPRESS)
     return p
 
 
 def check_args(args: argparse.Namespace) -> None:
     if args.domain_id is not None and not 0 <= args.domain_id <= 232:
         raise UsageError(f"--domain-id: expected 0..232, found {args.domain_id}")
-    for name in ("T", "timeout", "discovery_timeout", "start_delay", "sigint_timeout", "sigterm_timeout"):
+    for name in ("T", "timeout", "discovery_timeout", "start_delay", "sigint_timeout", "sigterm_timeout",
+                 "record_drain"):
         v = getattr(args, name)
         if v is not None and not (math.isfinite(v) and v >= 0 and (v > 0 or name == "start_delay")):
             raise UsageError(f"--{name.replace('_', '-')}: expected a positive number, found {v}")
-    if args.record is not None and not args.inprocess and importlib.util.find_spec(RECORDER_MODULE) is None:
-        raise UsageError(f"--record needs the recorder node {RECORDER_MODULE}, which is not installed "
+    if args.record is not None and not args.inprocess and _find_module(args.recorder_module) is None:
+        raise UsageError(f"--record needs the recorder node {args.recorder_module}, which is not installed "
                          f"(module not found); run without --record")
     if args.record is not None and args.inprocess:
         raise UsageError("--record is not available with --inprocess")
+
+
+def _find_module(name: str):
+    try:
+        return importlib.util.find_spec(name)
+    except ImportError:  # the parent package is missing
+        return None
 
 
 # ================================================================================================
@@ -208,7 +222,7 @@ def node_specs(args: argparse.Namespace, cfg, mode: str, config_path: Path, bag:
     ns = cfg.runtime.namespace
     specs = []
     if bag is not None:
-        specs.append(ProcessSpec(RECORDER_NAME, (py, "-m", RECORDER_MODULE, *ros_args(
+        specs.append(ProcessSpec(RECORDER_NAME, (py, "-m", args.recorder_module, *ros_args(
             {"config": str(config_path), "output": str(bag), "storage": args.storage})), stop_stage=1))
     specs.append(ProcessSpec(TOPOLOGY_NAME, (py, "-m", args.topology_module, *ros_args(
         {"config": str(config_path), "mode": mode, "namespace": ns, "expect_recorder": bool(expect_listener),
@@ -269,8 +283,8 @@ class SignalLatch:
             signal.signal(s, h)
 
     def _handle(self, signum: int, frame: Any) -> None:
-        if self.signum is not None and self.manager is not None:
-            self.manager.hurry()
+        if self.manager is not None and (self.signum is not None or self.manager.shutting_down):
+            self.manager.hurry()  # already stopping: send the next signal now
         if self.signum is None:
             self.signum = signum
 
@@ -444,6 +458,21 @@ def run_processes(args: argparse.Namespace, cfg, mode: str, run_dir: Path, out: 
                     out.progress(f"launch: sample {K} (t = {K * h:.2f} s) reached by every agent, "
                                  f"{now - stats.first_sample:.2f} s after sample 0", force=True)
                     break
+            if bag is not None and stats.done is not None:
+                # Agents stay alive until the recorder has everything: a recorder that matched an agent
+                # late still gets its history (transient local) only while that agent lives.
+                drain_deadline = time.monotonic() + args.record_drain
+                log = pm.log_path(RECORDER_NAME)
+                while not _log_has(log, RECORDER_COMPLETE):
+                    if stop_reason() is not None:
+                        break
+                    if time.monotonic() >= drain_deadline:
+                        stats.note = (f"the recorder did not print {RECORDER_COMPLETE!r} within --record-drain "
+                                      f"{args.record_drain:g} s; the bag may lack the last samples")
+                        out.error(f"launch: warning: {stats.note}")
+                        break
+                    out.progress("launch: waiting for the recorder to confirm it has every sample")
+                    monitor.spin(0.05)
         except _StopRun:
             pass
         finally:
@@ -474,6 +503,13 @@ def run_processes(args: argparse.Namespace, cfg, mode: str, run_dir: Path, out: 
                 code = EXIT_OK
         print_summary(out, cfg, mode, results, stats, code, run_dir, domain_id)
         return code
+
+
+def _log_has(path: Path, marker: str) -> bool:
+    try:
+        return marker in path.read_text(errors="replace")
+    except OSError:
+        return False
 
 
 class _StopRun(Exception):

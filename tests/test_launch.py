@@ -528,3 +528,88 @@ def test_end_to_end_paper_fixed_lockstep(tmp_path):
     for i in range(5):
         np.testing.assert_allclose(traj.x[i], ref.x[i], rtol=0, atol=1e-9)
         np.testing.assert_allclose(traj.phi[i], ref.phi[i], rtol=0, atol=1e-9)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+@pytest.mark.skipif(not NODES_PRESENT or importlib.util.find_spec("consensus_agent.inprocess") is None,
+                    reason="nodes / in-process runner not installed yet")
+def test_inprocess_mode(tmp_path):
+    out = tmp_path / "run"
+    r = _run_cli("--config", str(PAPER), "--T", "0.5", "--inprocess", "--out", str(out), "--timeout", "400",
+                 "--quiet", timeout=500)
+    assert r.returncode == 0, r.stdout + r.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["inprocess"] and summary["num_samples"] == 50
+    sys.path.insert(0, str(LAUNCH.parent))
+    try:
+        import launch as launch_script  # scripts/launch.py
+    finally:
+        sys.path.remove(str(LAUNCH.parent))
+    traj = launch_script.load_trajectory_npz(out / "trajectory.npz")
+    assert traj.y.shape == (51, 5, 1) and np.isfinite(traj.y).all()
+    from consensus_core.config import load_experiment
+    from consensus_core.design import design_network
+    from consensus_core.reference import simulate_reference
+    ref = simulate_reference(design_network(load_experiment(out / "config.yaml")))
+    np.testing.assert_allclose(traj.y, ref.y, rtol=0, atol=1e-9)
+
+
+FAKE_RECORDER = textwrap.dedent('''
+    """Stand-in recorder: an rclpy node on every state topic; at SIGINT writes the samples it got."""
+    import json, sys
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from consensus_interfaces.msg import AgentState, Topology
+    from consensus_agent import qos
+    from consensus_core.config import load_experiment
+
+    param = {a.split(":=", 1)[0]: a.split(":=", 1)[1] for a in sys.argv if ":=" in a}
+    cfg = load_experiment(param["config"])
+    ns = cfg.runtime.namespace
+    rclpy.init(args=sys.argv)
+    node = rclpy.create_node("recorder")
+    seen = {a.name: set() for a in cfg.agents}
+    subs = [node.create_subscription(AgentState, qos.state_topic(ns, a.name),
+                                     lambda m, n=a.name: seen[n].add(int(m.sample)), qos.state_qos(cfg.runtime.qos_depth))
+            for a in cfg.agents]
+    topo = node.create_subscription(Topology, qos.topology_topic(ns), lambda m: None, qos.topology_qos())
+    K = cfg.simulation.num_samples
+
+    def check():
+        if all(len(s) == K + 1 for s in seen.values()):
+            print("recorder: complete", flush=True)
+            timer.cancel()
+
+    timer = node.create_timer(0.05, check)
+    print("ready", flush=True)
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    with open(param["output"], "w") as fh:
+        json.dump({n: sorted(s) for n, s in seen.items()}, fh)
+    node.destroy_node()
+    rclpy.try_shutdown()
+''')
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+@pytest.mark.skipif(not NODES_PRESENT, reason="agent/topology nodes not installed yet")
+def test_recorder_started_first_and_stopped_last(tmp_path):
+    """--record: the recorder starts first; the agents stay up until it has every sample; it stops last."""
+    (tmp_path / "fake_recorder.py").write_text(FAKE_RECORDER)
+    out, bag = tmp_path / "run", tmp_path / "bag.json"
+    env = dict(os.environ, PYTHONPATH=str(tmp_path) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    r = subprocess.run([sys.executable, str(LAUNCH), "--config", str(PAPER), "--set", "simulation.T=0.5",
+                        "--out", str(out), "--record", str(bag), "--recorder-module", "fake_recorder",
+                        "--timeout", "600", "--discovery-timeout", "240", "--quiet"],
+                       env=env, capture_output=True, text=True, timeout=800)
+    assert r.returncode == 0, r.stdout + r.stderr
+    got = json.loads(bag.read_text())
+    assert got == {f"agent{i}": list(range(51)) for i in range(1, 6)}
+    nodes = [n["name"] for n in json.loads((out / "summary.json").read_text())["nodes"]]
+    assert nodes[0] == "recorder"  # started first
+    log = (out / "logs" / "topology_manager.log").read_text()
+    assert "-p expect_recorder:=true" in log
