@@ -1,0 +1,218 @@
+"""Centralised sampled-data reference: the whole network advanced sample by sample in one process.
+
+At every sample t_k = k h (k = 0..K, K = ``SimulationSpec.num_samples``) the reference does exactly
+what the distributed agent nodes do, with the same library calls in the same order:
+
+1. every agent computes xi_hat_i(t_k) = [xi_i(x_i(t_k)); phi_i(t_k)] (:meth:`AgentStepper.xi_hat`);
+2. the mode sigma(t_k) of the Markov path selects the adjacency (one graph: mode 0);
+3. v_i = :func:`~consensus_core.agent_step.cooperative_input` (K, mu, a[sigma(t_k)][i], xi_hat_i,
+   {j: xi_hat_j for j in in_neighbours_i}) (eqs. 12, 35), the dict in ascending j;
+4. s_i <- :meth:`AgentStepper.advance` (s_i, v_i, t=t_k): v_i held over [t_k, t_{k+1}) (zero-order hold),
+   plant + linearizing feedback + compensator integrated with ``substeps`` RK4 steps.
+
+Because steps 1-4 are the node's calls with identical arguments, a distributed run reproduces this
+trajectory to round-off (the contract in ``docs/ARCHITECTURE.md``).
+
+Recording follows :class:`~consensus_core.trajectory.Trajectory` (the ``AgentState`` message
+convention): row k holds y, xi_hat, x, phi at t_k; ``v[k+1] = v_k`` (held over [t_k, t_{k+1}));
+``u[k+1] = plant_input(s(t_{k+1}^-), v_k)``, the plant input at the end of the interval with the held
+v_k; row 0 of v and u is zero.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from . import markov
+from .agent_step import AgentStepper, cooperative_input
+from .config import SimulationSpec
+from .design import NetworkDesign
+from .errors import ConfigError, MarkovError
+from .markov import MarkovPath
+from .trajectory import Trajectory
+
+__all__ = [
+    "simulate_reference",
+    "reference_step",
+    "resolve_simulation",
+    "resolve_path",
+    "sample_times",
+    "make_steppers",
+]
+
+
+def resolve_simulation(design: NetworkDesign, *, T: float | None = None, h: float | None = None,
+                       substeps: int | None = None, seed: int | None = None) -> SimulationSpec:
+    """The simulation settings of ``design.config.simulation`` with the given ones substituted.
+
+    Raises
+    ------
+    ConfigError
+        A non-positive or non-finite T or h, h > T, substeps < 1, or a negative seed.
+    """
+    sim = design.config.simulation
+    T = sim.T if T is None else T
+    h = sim.h if h is None else h
+    substeps = sim.substeps if substeps is None else substeps
+    seed = sim.seed if seed is None else seed
+    for name, val in (("T", T), ("h", h)):
+        if isinstance(val, bool) or not isinstance(val, (int, float, np.floating, np.integer)) \
+                or not np.isfinite(val) or not val > 0:
+            raise ConfigError(f"expected {name} a finite number > 0 [s], found {val!r}", key=f"simulation.{name}")
+    if h > T:
+        raise ConfigError(f"expected sample period h <= horizon T = {T}, found {h}", key="simulation.h")
+    if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
+        raise ConfigError(f"expected substeps an integer >= 1, found {substeps!r}", key="simulation.substeps")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ConfigError(f"expected seed an integer >= 0, found {seed!r}", key="simulation.seed")
+    return SimulationSpec(T=float(T), h=float(h), substeps=int(substeps), seed=int(seed))
+
+
+def sample_times(sim: SimulationSpec) -> np.ndarray:
+    """t_k = k h for k = 0..K (each computed as k*h, never by accumulation), shape (K+1,)."""
+    return np.arange(sim.num_samples + 1, dtype=float) * sim.h
+
+
+def resolve_path(design: NetworkDesign, *, horizon: float, seed: int, path: MarkovPath | None = None) -> MarkovPath:
+    """The switching signal of a run: ``path`` if given (checked), else sampled from ``seed``.
+
+    The sampled path is ``markov.sample_path_from_seed(design.generator, horizon=horizon,
+    initial_mode=config.topology.initial_mode, seed=seed)``, the call the topology manager makes; for
+    one graph it is the constant mode 0.
+
+    Raises
+    ------
+    MarkovError
+        ``path`` ends before ``horizon`` or uses a mode without a graph.
+    """
+    if path is None:
+        return markov.sample_path_from_seed(design.generator, horizon=horizon,
+                                            initial_mode=design.config.topology.initial_mode, seed=seed)
+    if not isinstance(path, MarkovPath):
+        raise MarkovError(f"expected path a MarkovPath, found {type(path).__name__}")
+    if path.horizon < horizon:
+        raise MarkovError(f"expected a path covering [0, {horizon:g}] s, found horizon {path.horizon:g} s")
+    if int(path.modes.max()) >= len(design.adjacencies):
+        raise MarkovError(f"expected modes in 0..{len(design.adjacencies) - 1} (one per graph "
+                          f"{list(design.graph_names)}), found mode {int(path.modes.max())}")
+    return path
+
+
+def make_steppers(design: NetworkDesign, sim: SimulationSpec) -> list[AgentStepper]:
+    """One :class:`AgentStepper` per agent, in index order."""
+    return [AgentStepper(a, h=sim.h, substeps=sim.substeps) for a in design.agents]
+
+
+def reference_step(design: NetworkDesign, steppers: Sequence[AgentStepper], states: Sequence[np.ndarray],
+                   mode: int, t: float) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
+    """One sample of the whole network: (xi_hat(t_k), v_k, s(t_{k+1})) for every agent.
+
+    Parameters
+    ----------
+    design : NetworkDesign
+    steppers : sequence of AgentStepper
+        From :func:`make_steppers`.
+    states : sequence of ndarray
+        s_i(t_k) = [x_i; phi_i], in agent order.
+    mode : int
+        sigma(t_k), index into ``design.adjacencies``.
+    t : float
+        t_k [s] (used in error messages).
+
+    Returns
+    -------
+    xi_hat : list of (r,) arrays at t_k
+    v : list of (1,) arrays, the inputs held over [t_k, t_{k+1})
+    new_states : list of arrays, s_i(t_{k+1})
+    """
+    adjacency = design.adjacencies[mode]
+    K, mu = design.K, design.mu
+    xi_hat = [st.xi_hat(s) for st, s in zip(steppers, states)]
+    v = []
+    for i, agent in enumerate(design.agents):
+        neighbours = {j: xi_hat[j] for j in sorted(agent.in_neighbours)}
+        v.append(cooperative_input(K, mu, adjacency[i], xi_hat[i], neighbours))
+    new_states = [st.advance(s, vi, t=t) for st, s, vi in zip(steppers, states, v)]
+    return xi_hat, v, new_states
+
+
+def simulate_reference(design: NetworkDesign, *, T: float | None = None, h: float | None = None,
+                       substeps: int | None = None, seed: int | None = None, path: MarkovPath | None = None,
+                       progress: Callable[[int, int], None] | None = None) -> Trajectory:
+    """Run the centralised sampled-data closed loop (see the module docstring).
+
+    Parameters
+    ----------
+    design : NetworkDesign
+        From :func:`consensus_core.design.design_network`.
+    T, h, substeps, seed : optional
+        Horizon [s], sample period [s], RK4 steps per sample, Markov seed; default
+        ``design.config.simulation``.
+    path : MarkovPath, optional
+        The switching signal to use instead of sampling one from ``seed`` (e.g. to share a path with
+        :func:`consensus_core.continuous.simulate_continuous`).
+    progress : callable (k, K) -> None, optional
+        Called after each sample k = 1..K has been computed.
+
+    Returns
+    -------
+    Trajectory
+        ``meta``: engine='reference', experiment, seed (None when ``path`` was given), T, h, substeps,
+        num_samples, switch_times and path_modes (the path's segments), graph_names.
+
+    Raises
+    ------
+    SimulationError
+        A state became non-finite (names the agent and the sample interval).
+    ConfigError, MarkovError
+        Invalid T, h, substeps, seed or path.
+    """
+    sim = resolve_simulation(design, T=T, h=h, substeps=substeps, seed=seed)
+    t = sample_times(sim)
+    Kn = sim.num_samples
+    given_path = path
+    path = resolve_path(design, horizon=sim.T, seed=sim.seed, path=path)
+    modes = markov.modes_on_grid(path, t).astype(np.int64)
+
+    steppers = make_steppers(design, sim)
+    N, r = design.N, design.r
+    y = np.zeros((Kn + 1, N, 1))
+    xi_hat = np.zeros((Kn + 1, N, r))
+    v = np.zeros((Kn + 1, N, 1))
+    u = [np.zeros((Kn + 1, 1)) for _ in range(N)]
+    x = [np.zeros((Kn + 1, st.n)) for st in steppers]
+    phi = [np.zeros((Kn + 1, st.q)) for st in steppers]
+
+    states = [st.initial_state() for st in steppers]
+    for k in range(Kn + 1):
+        for i, (st, s) in enumerate(zip(steppers, states)):
+            y[k, i] = st.output(s)
+            x[i][k] = s[: st.n]
+            phi[i][k] = s[st.n:]
+        if k == Kn:
+            xi_hat[k] = [st.xi_hat(s) for st, s in zip(steppers, states)]
+            break
+        xi_k, v_k, states = reference_step(design, steppers, states, int(modes[k]), float(t[k]))
+        xi_hat[k] = xi_k
+        for i, (st, s, vi) in enumerate(zip(steppers, states, v_k)):
+            v[k + 1, i] = vi
+            u[i][k + 1] = st.plant_input(s, vi)
+        if progress is not None:
+            progress(k + 1, Kn)
+
+    meta = {
+        "engine": "reference",
+        "experiment": design.config.name,
+        "seed": sim.seed if given_path is None else None,  # None: the caller supplied the path
+        "T": sim.T,
+        "h": sim.h,
+        "substeps": sim.substeps,
+        "num_samples": Kn,
+        "switch_times": path.switch_times.tolist(),
+        "path_modes": path.modes.tolist(),
+        "graph_names": list(design.graph_names),
+    }
+    return Trajectory(t=t, agent_names=tuple(a.name for a in design.agents), y=y, xi_hat=xi_hat, v=v, u=u, x=x,
+                      phi=phi, mode=modes, meta=meta)

@@ -1,0 +1,246 @@
+"""Batch engine: the sampled-data scheme of :mod:`consensus_core.reference`, vectorised over M Monte
+Carlo runs (different Markov realisations and, optionally, different initial states).
+
+The loops over samples and agents stay in Python; every operation inside acts on arrays whose last
+axis indexes runs. Per agent, the integrated state is an (n_i + q_i, M) array; the lambdified
+normal-form functions of :class:`~consensus_core.linearization.LinearizedAgent` accept (n_i, M)
+arguments (``parts(x)`` returns f, g as (n_i, M), alpha, beta as (M,), xi as (r_i, M)). The adjacency of
+run m at sample k is ``stack[mode[m, k]]`` from the (ell, N, N) stack of the design's graphs (fancy
+indexing). Per run the arithmetic is that of :class:`~consensus_core.agent_step.AgentStepper`
+(RK4 with ``substeps`` steps, u = (u_hat - alpha) / beta at each stage, compensator eq. 8) and of
+:func:`~consensus_core.agent_step.cooperative_input` (ascending j), so a run agrees with
+:func:`~consensus_core.reference.simulate_reference` for the same seed to round-off (not bit for bit:
+numpy may order or fuse floating-point operations differently on arrays than on scalars).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import markov
+from .design import AgentDesign, NetworkDesign
+from .errors import ConfigError, MarkovError, SimulationError
+from .markov import MarkovPath
+from .reference import resolve_path, resolve_simulation, sample_times
+
+__all__ = ["BatchTrajectory", "simulate_batch"]
+
+
+@dataclass
+class BatchTrajectory:
+    """Sampled histories of M runs on a common grid t_k = k h.
+
+    Attributes
+    ----------
+    t : ndarray, shape (K+1,)
+        Sample times [s].
+    y : ndarray, shape (M, K+1, N, p)
+        Outputs y_i(t_k) per run.
+    xi_hat : ndarray, shape (M, K+1, N, r)
+        xi_hat_i(t_k) per run.
+    mode : ndarray of int, shape (M, K+1)
+        sigma(t_k) per run.
+    seeds : ndarray of int, shape (M,)
+        Markov seed of each run (-1 where the run's path was given explicitly).
+    agent_names : tuple of str
+    meta : dict
+        engine='vectorized', T, h, substeps, experiment, switch_times (list per run).
+    """
+
+    t: np.ndarray
+    y: np.ndarray
+    xi_hat: np.ndarray
+    mode: np.ndarray
+    seeds: np.ndarray
+    agent_names: tuple[str, ...] = ()
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def runs(self) -> int:
+        return int(self.y.shape[0])
+
+    def output(self, channel: int = 0) -> np.ndarray:
+        """Outputs of one channel, shape (M, K+1, N)."""
+        return self.y[..., channel]
+
+
+class _BatchAgent:
+    """One agent's plant + linearizing feedback + compensator on (n + q, M) state arrays."""
+
+    def __init__(self, agent: AgentDesign):
+        self.agent = agent
+        self.name = agent.name
+        self.n = agent.lin.n
+        self.q = agent.comp.order
+        self.parts = agent.lin.parts
+        c = agent.comp
+        self.D, self.E, self.G = c.D, c.E, c.G[:, 0]
+        self.static_row = c.static_row
+
+    def xi_hat(self, S: np.ndarray) -> np.ndarray:
+        """(r, M): [xi(x); phi]."""
+        return np.concatenate([self.agent.lin.xi(S[: self.n]), S[self.n:]], axis=0)
+
+    def output(self, S: np.ndarray) -> np.ndarray:
+        """(M,)."""
+        return np.asarray(self.agent.lin.h(S[: self.n]), dtype=float)
+
+    def derivative(self, S: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """d/dt S for held inputs v (M,); the array form of AgentStepper.derivative."""
+        x, phi = S[: self.n], S[self.n:]
+        f, g, alpha, beta, xi = self.parts(x)
+        u_hat = phi[0] if self.q > 0 else self.static_row @ xi + v
+        u = (u_hat - alpha) / beta
+        dx = f + g * u
+        if self.q == 0:
+            return dx
+        dphi = self.D @ xi + self.E @ phi + self.G[:, None] * v
+        return np.concatenate([dx, dphi], axis=0)
+
+    def advance(self, S: np.ndarray, v: np.ndarray, h: float, substeps: int) -> np.ndarray:
+        """RK4 over one sample, as AgentStepper.advance."""
+        dt = h / substeps
+        f = self.derivative
+        for _ in range(substeps):
+            k1 = f(S, v)
+            k2 = f(S + 0.5 * dt * k1, v)
+            k3 = f(S + 0.5 * dt * k2, v)
+            k4 = f(S + dt * k3, v)
+            S = S + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        return S
+
+
+def _initial_states(design: NetworkDesign, M: int, x0_batch) -> list[np.ndarray]:
+    """Per agent the (n_i + q_i, M) initial state."""
+    N = design.N
+    if x0_batch is None:
+        return [np.repeat(a.s0[:, None], M, axis=1) for a in design.agents]
+    if isinstance(x0_batch, np.ndarray) and x0_batch.ndim == 3:
+        per_agent = [x0_batch[:, i, :] for i in range(x0_batch.shape[1])] if x0_batch.shape[1] == N else None
+        if per_agent is None or x0_batch.shape[0] != M:
+            raise ConfigError(f"expected x0_batch of shape (M, N, n) = ({M}, {N}, n), found {x0_batch.shape}",
+                              key="x0_batch")
+    else:
+        per_agent = list(x0_batch)
+        if len(per_agent) != N:
+            raise ConfigError(f"expected x0_batch as N = {N} arrays of shape (M, n_i), found {len(per_agent)}",
+                              key="x0_batch")
+    out = []
+    for a, x0 in zip(design.agents, per_agent):
+        x0 = np.asarray(x0, dtype=float)
+        if x0.shape != (M, a.lin.n):
+            raise ConfigError(f"expected initial states of shape (M, n_i) = ({M}, {a.lin.n}), found {x0.shape}",
+                              key="x0_batch", agent=a.name)
+        if not np.all(np.isfinite(x0)):
+            raise ConfigError("expected finite initial states, found non-finite values", key="x0_batch", agent=a.name)
+        beta = a.lin.beta(x0.T)
+        if np.any(np.abs(beta) < 1e-12):
+            m = int(np.flatnonzero(np.abs(beta) < 1e-12)[0])
+            raise ConfigError(f"beta_i(x0) = 0 in run {m}: the linearizing feedback does not exist there",
+                              key="x0_batch", agent=a.name)
+        phi0 = np.repeat(a.phi0[:, None], M, axis=1)
+        out.append(np.concatenate([x0.T.copy(), phi0], axis=0))
+    return out
+
+
+def simulate_batch(design: NetworkDesign, *, runs: int, seeds: Sequence[int] | None = None,
+                   x0_batch: np.ndarray | Sequence[np.ndarray] | None = None, T: float | None = None,
+                   h: float | None = None, substeps: int | None = None,
+                   paths: Sequence[MarkovPath] | None = None) -> BatchTrajectory:
+    """Run M = ``runs`` sampled-data closed loops at once.
+
+    Parameters
+    ----------
+    design : NetworkDesign
+    runs : int
+        M >= 1.
+    seeds : sequence of int, optional
+        Markov seed per run (length M); default ``config.simulation.seed + m`` for m = 0..M-1. Each
+        run's path is ``markov.sample_path_from_seed(Q, horizon=T, initial_mode=..., seed=seeds[m])``,
+        the path :func:`~consensus_core.reference.simulate_reference` uses for that seed.
+    x0_batch : ndarray (M, N, n) or sequence of N arrays (M, n_i), optional
+        Plant initial states per run (phi_i(0) stays the configured one); default the configured x0.
+    T, h, substeps : optional
+        As in :func:`~consensus_core.reference.simulate_reference`.
+    paths : sequence of MarkovPath, optional
+        Explicit switching signals (length M); overrides ``seeds`` (reported as -1).
+
+    Returns
+    -------
+    BatchTrajectory
+
+    Raises
+    ------
+    SimulationError
+        Non-finite state (names the agent, the first affected run and the sample interval).
+    ConfigError, MarkovError
+        Bad arguments.
+    """
+    if isinstance(runs, bool) or not isinstance(runs, (int, np.integer)) or runs < 1:
+        raise ConfigError(f"expected runs an integer >= 1, found {runs!r}", key="runs")
+    M = int(runs)
+    sim = resolve_simulation(design, T=T, h=h, substeps=substeps)
+    t = sample_times(sim)
+    Kn = sim.num_samples
+
+    if paths is not None:
+        paths = list(paths)
+        if len(paths) != M:
+            raise MarkovError(f"expected {M} paths (one per run), found {len(paths)}")
+        paths = [resolve_path(design, horizon=sim.T, seed=0, path=p) for p in paths]
+        seeds_arr = np.full(M, -1, dtype=np.int64)
+    else:
+        seeds_arr = (np.arange(M, dtype=np.int64) + sim.seed) if seeds is None else np.asarray(seeds, dtype=np.int64)
+        if seeds_arr.shape != (M,):
+            raise ConfigError(f"expected {M} seeds (one per run), found shape {seeds_arr.shape}", key="seeds")
+        paths = [resolve_path(design, horizon=sim.T, seed=int(s)) for s in seeds_arr]
+    modes = np.stack([markov.modes_on_grid(p, t) for p in paths]).astype(np.int64)  # (M, K+1)
+
+    agents = [_BatchAgent(a) for a in design.agents]
+    N, r = design.N, design.r
+    stack = np.stack(design.adjacencies)  # (ell, N, N)
+    Kg = np.asarray(design.K, dtype=float)  # (1, r)
+    mu = design.mu
+    nbrs = [tuple(sorted(a.in_neighbours)) for a in design.agents]
+
+    y = np.zeros((M, Kn + 1, N, 1))
+    xi_hat = np.zeros((M, Kn + 1, N, r))
+    states = _initial_states(design, M, x0_batch)
+    for k in range(Kn + 1):
+        xis = [ag.xi_hat(S) for ag, S in zip(agents, states)]  # each (r, M)
+        for i, (ag, S) in enumerate(zip(agents, states)):
+            y[:, k, i, 0] = ag.output(S)
+            xi_hat[:, k, i, :] = xis[i].T
+        if k == Kn:
+            break
+        a_k = stack[modes[:, k]]  # (M, N, N)
+        new_states = []
+        for i, ag in enumerate(agents):
+            acc = np.zeros((r, M))
+            for j in nbrs[i]:
+                acc += a_k[:, i, j] * (xis[i] - xis[j])  # a_ij = 0 adds exact zeros
+            v = -mu * (Kg @ acc)[0]  # (M,)
+            S_new = ag.advance(states[i], v, sim.h, sim.substeps)
+            if not np.all(np.isfinite(S_new)):
+                bad = int(np.flatnonzero(~np.all(np.isfinite(S_new), axis=0))[0])
+                raise SimulationError(f"agent {ag.name!r}: state became non-finite in run {bad} (seed "
+                                      f"{int(seeds_arr[bad])}) over [{t[k]:.6g}, {t[k] + sim.h:.6g}) s "
+                                      "(a finite escape or beta -> 0)")
+            new_states.append(S_new)
+        states = new_states
+
+    meta = {
+        "engine": "vectorized",
+        "experiment": design.config.name,
+        "T": sim.T,
+        "h": sim.h,
+        "substeps": sim.substeps,
+        "num_samples": Kn,
+        "switch_times": [p.switch_times.tolist() for p in paths],
+        "graph_names": list(design.graph_names),
+    }
+    return BatchTrajectory(t=t, y=y, xi_hat=xi_hat, mode=modes, seeds=seeds_arr,
+                           agent_names=tuple(a.name for a in design.agents), meta=meta)
