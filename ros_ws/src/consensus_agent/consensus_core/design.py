@@ -173,7 +173,8 @@ def design_network(config: ExperimentConfig) -> NetworkDesign:
         ev = theory.disagreement_eigenvalues(target.A, target.B, K, mu, a)
         if np.max(ev.real) >= 0:
             raise AssumptionError("Thm1", f"A - mu lambda_k B K is not Hurwitz for every non-zero Laplacian eigenvalue "
-                                          f"(max Re = {np.max(ev.real):.3g}); lower mu or change Q1/r_hat")
+                                          f"(max Re = {np.max(ev.real):.3g}); the full LQR gain does not tolerate every complex "
+                                          f"mu*lambda_k on a directed graph: change mu, Q1 or r_hat, or use gain: rank1")
         predictions["predicted_speed"] = theory.consensus_speed_numeric(target.A, target.B, K, mu, a)
         if gain.kind == "rank1":
             predictions["predicted_speed_formula"] = theory.consensus_speed_formula(target, mu, d.q1, d.r_hat, a)
