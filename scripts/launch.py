@@ -103,7 +103,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--discovery-timeout", type=float, default=60.0, metavar="SECONDS",
                    help="how long the topology manager waits for the graph before giving up (default 60)")
     g.add_argument("--start-delay", type=float, default=0.5, metavar="SECONDS",
-                   help="topology manager: pause between a connected graph and sample 0 (default 0.5)")
+                   help="topology manager start_delay: real-time mode, wall s from segment 0 to the common "
+                        "start (default 0.5)")
     g.add_argument("--sigint-timeout", type=float, default=10.0, metavar="SECONDS",
                    help="seconds between SIGINT and SIGTERM at shutdown (default 10)")
     g.add_argument("--sigterm-timeout", type=float, default=5.0, metavar="SECONDS",
@@ -477,6 +478,7 @@ def run_processes(args: argparse.Namespace, cfg, mode: str, run_dir: Path, out: 
             pass
         finally:
             stats.newest = dict(monitor.newest())
+            out.progress(f"launch: stopping {len(pm.running())} nodes (SIGINT)", force=True)
             results = pm.shutdown()
             if stats.done is not None:
                 run_time = stats.done - (stats.first_sample or stats.done)
@@ -681,13 +683,17 @@ class RosMonitor:
     """
 
     def __init__(self, design) -> None:
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.signals import SignalHandlerOptions
+        try:
+            import rclpy
+            from rclpy.context import Context
+            from rclpy.executors import SingleThreadedExecutor
+            from rclpy.signals import SignalHandlerOptions
 
-        from consensus_agent import qos
-        from consensus_agent.monitor import RunMonitor
+            from consensus_agent import qos
+            from consensus_agent.monitor import RunMonitor
+        except ImportError as exc:
+            raise UsageError(f"the progress monitor needs rclpy and consensus_agent.monitor ({exc}); "
+                             f"run with the project venv (source scripts/env.sh)") from None
 
         self._rclpy = rclpy
         cfg = design.config
@@ -771,6 +777,9 @@ def main(argv: list[str] | None = None) -> int:
     except LaunchError as exc:
         out.error(f"launch: error: {exc}")
         return EXIT_FAILED
+    except KeyboardInterrupt:  # Ctrl-C before any node was started
+        out.error("launch: interrupted")
+        return EXIT_SIGINT
 
 
 if __name__ == "__main__":
