@@ -1,0 +1,216 @@
+"""Run a whole experiment in one process: N agent nodes, the topology manager and a monitor node,
+in one Context, on one executor. For tests and for large N (no per-process cost).
+
+The nodes are the very classes the per-process launch runs (:class:`~consensus_agent.agent_node.AgentNode`,
+:class:`~topology_manager.topology_node.TopologyManagerNode`), constructed with an explicit Context
+and a shared precomputed design; messages still go through the middleware (rclpy has no
+intra-process shortcut), so the data flow is the distributed one.
+
+Example::
+
+    traj = run_inprocess("configs/paper_fixed.yaml", overrides={"simulation": {"T": 3.0}})
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from consensus_core.config import ExperimentConfig, load_experiment, parse_experiment
+from consensus_core.design import NetworkDesign, design_network
+from consensus_core.errors import ConfigError, ConsensusError
+from consensus_core.trajectory import Trajectory
+
+from .agent_node import AgentNode
+from .monitor import RunMonitor
+from .params import merge_overrides
+
+__all__ = ["run_inprocess", "InProcessRun", "RunTimeout", "EXECUTORS"]
+
+EXECUTORS = ("single", "events")
+
+
+class RunTimeout(ConsensusError, TimeoutError):
+    """The run did not complete within its deadline; the message lists each agent's progress."""
+
+
+def _load(config: str | Path | ExperimentConfig | NetworkDesign, overrides: dict | None,
+          mode: str | None) -> NetworkDesign:
+    over = merge_overrides(overrides or {}, {"runtime": {"mode": mode}}) if mode is not None else (overrides or {})
+    if isinstance(config, NetworkDesign):
+        if not over:
+            return config
+        config = config.config
+    if isinstance(config, ExperimentConfig):
+        cfg = parse_experiment(merge_overrides(config.raw, over), source=config.source) if over else config
+    else:
+        cfg = load_experiment(Path(config), overrides=over or None)
+    return design_network(cfg)
+
+
+def _make_executor(kind: str, context: Context):
+    if kind == "single":
+        return SingleThreadedExecutor(context=context)
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    raise ConfigError(f"expected executor one of {list(EXECUTORS)}, found {kind!r}", source="run_inprocess")
+
+
+class InProcessRun:
+    """The nodes of an in-process run; use as a context manager, or call :meth:`close`.
+
+    ``run()`` spins until every agent published sample K and returns the monitor's Trajectory.
+    Tests that need to look inside (node counters, links) build this directly.
+    """
+
+    def __init__(self, design: NetworkDesign, *, context: Context | None = None, domain_id: int | None = None,
+                 executor: str = "single", expect_recorder: bool = False, discovery_timeout: float = 30.0,
+                 start_delay: float = 0.5) -> None:
+        self.design = design
+        self._own_context = context is None
+        if context is None:
+            context = Context()
+            rclpy.init(context=context, domain_id=domain_id)
+        self.context = context
+        self.executor_kind = executor
+        self.nodes: list[Node] = []
+        self.agents: list[AgentNode] = []
+        self._done = False
+        try:
+            self.executor = _make_executor(executor, context)
+            # Imported here: topology_manager is a separate ROS package that depends on this one.
+            from topology_manager.topology_node import TopologyManagerNode
+            self.monitor_node = Node("run_monitor", context=context)
+            self.nodes.append(self.monitor_node)
+            self.monitor = RunMonitor(self.monitor_node, design, on_done=self._set_done)
+            self.manager = TopologyManagerNode(
+                context=context, design=design,
+                parameter_overrides=[Parameter("expect_recorder", value=True),   # the monitor is the recorder
+                                     Parameter("discovery_timeout", value=float(discovery_timeout)),
+                                     Parameter("start_delay", value=float(start_delay))])
+            self.nodes.append(self.manager)
+            for a in design.agents:
+                node = AgentNode(context=context, design=design,
+                                 parameter_overrides=[Parameter("agent", value=a.name)])
+                self.agents.append(node)
+                self.nodes.append(node)
+            for n in self.nodes:
+                self.executor.add_node(n)
+        except BaseException:
+            self.close()
+            raise
+
+    def _set_done(self) -> None:
+        self._done = True
+
+    def spin_until(self, predicate, timeout: float) -> bool:
+        """Spin until ``predicate()`` or ``timeout`` s (wall); True if the predicate holds."""
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return False
+            self.executor.spin_once(timeout_sec=min(0.1, remaining))
+        return True
+
+    def run(self, *, timeout: float) -> Trajectory:
+        """Spin until every agent published sample K; return the Trajectory.
+
+        Raises
+        ------
+        RunTimeout
+            Not complete within ``timeout`` s (the message lists each agent's newest sample).
+        IncompleteRun
+            Complete, but the monitor missed samples.
+        """
+        t0 = time.monotonic()
+        if not self.spin_until(lambda: self._done, timeout):
+            prog = {a.agent.name: a.k for a in self.agents}
+            seen = self.monitor.progress()
+            raise RunTimeout(
+                f"run {self.design.config.name!r} ({self.design.config.runtime.mode}) not complete after "
+                f"{timeout:g} s: K = {self.monitor.num_samples}; newest sample published per agent {prog}; "
+                f"received by the monitor {seen}; topology segments released "
+                f"{self.manager.released}/{len(self.manager.segments)}; manager started: {self.manager.started}")
+        wall = time.monotonic() - t0
+        meta = {
+            "engine": "ros2-inprocess",
+            "mode": self.design.config.runtime.mode,
+            "executor": self.executor_kind,
+            "config": self.design.config.name,
+            "seed": self.design.config.simulation.seed,
+            "wall_time_s": wall,
+            "steps_per_s": self.monitor.samples_per_second(),
+            "agent_samples_per_s": self.monitor.agent_samples_per_second(),
+            "late_ticks": {a.agent.name: a.overruns for a in self.agents},
+            "link_dropped": {a.agent.name: dict(a.link.dropped) for a in self.agents},
+        }
+        return self.monitor.trajectory(meta=meta)
+
+    def close(self) -> None:
+        ex = getattr(self, "executor", None)
+        if ex is not None:
+            for n in self.nodes:
+                try:
+                    ex.remove_node(n)
+                except Exception:   # noqa: BLE001 - teardown must not mask the original error
+                    pass
+            ex.shutdown()
+        for n in self.nodes:
+            n.destroy_node()
+        self.nodes = []
+        if self._own_context:
+            rclpy.try_shutdown(context=self.context)
+
+    def __enter__(self) -> "InProcessRun":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+def run_inprocess(config: str | Path | ExperimentConfig | NetworkDesign, *, mode: str | None = "lockstep",
+                  overrides: dict | None = None, context: Context | None = None, domain_id: int | None = None,
+                  timeout: float | None = None, executor: str = "single", discovery_timeout: float = 30.0,
+                  start_delay: float = 0.5) -> Trajectory:
+    """Run an experiment with every node in one process; return what the monitor recorded.
+
+    Parameters
+    ----------
+    config
+        A YAML path, an ExperimentConfig, or a NetworkDesign.
+    mode
+        ``"lockstep"`` or ``"realtime"`` (None: the config's runtime.mode).
+    overrides
+        Nested mapping merged over the config (e.g. ``{"simulation": {"T": 3.0}}``).
+    context
+        An initialised rclpy Context to use (not shut down here); None: a private one is created
+        (with ``domain_id``, default ``ROS_DOMAIN_ID``) and shut down at the end.
+    timeout
+        Wall-clock deadline [s]; default: 60 s + (real time) T / time_scale.
+    executor
+        ``"single"`` (SingleThreadedExecutor) or ``"events"`` (rclpy.experimental.EventsExecutor).
+
+    Raises
+    ------
+    RunTimeout, IncompleteRun, DiscoveryTimeout, SimulationError, ConfigError (and other design errors).
+    """
+    design = _load(config, overrides, mode)
+    cfg = design.config
+    if timeout is None:
+        timeout = 60.0 + (cfg.simulation.T / cfg.runtime.time_scale + start_delay
+                          if cfg.runtime.mode == "realtime" else 0.0)
+    if domain_id is None and context is None and "ROS_DOMAIN_ID" in os.environ:
+        domain_id = int(os.environ["ROS_DOMAIN_ID"])
+    with InProcessRun(design, context=context, domain_id=domain_id, executor=executor,
+                      discovery_timeout=discovery_timeout, start_delay=start_delay) as run:
+        return run.run(timeout=timeout)

@@ -1,0 +1,221 @@
+"""RunMonitor: watch a running experiment from any node (progress, rate, completion, trajectory).
+
+A plain class that borrows a :class:`rclpy.node.Node`: it subscribes to every agent's state topic
+and to the topology topic, tracks the newest sample per agent and the sample rate, tells when every
+agent has published sample K, and (``collect=True``) gathers the messages into a
+:class:`consensus_core.trajectory.Trajectory`. It holds no control math. The in-process runner and
+the multi-process launch script both use it.
+
+The monitor is not part of the lockstep flow control: it must lag behind the fastest agent by fewer
+than ``qos_depth`` samples (transient local history). It never hides a gap: :meth:`trajectory`
+raises :class:`IncompleteRun` naming the samples it did not receive.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from collections.abc import Callable
+
+import numpy as np
+from rclpy.node import Node
+
+from consensus_interfaces.msg import AgentState, Topology
+from consensus_core.design import NetworkDesign
+from consensus_core.errors import ConsensusError
+from consensus_core.trajectory import Trajectory
+
+from . import qos
+from .links import LogThrottle, TopologyBook, check_state
+
+__all__ = ["RunMonitor", "IncompleteRun", "age_statistics"]
+
+
+class IncompleteRun(ConsensusError, RuntimeError):
+    """The monitor did not receive every sample of every agent."""
+
+
+def age_statistics(ages: np.ndarray) -> dict:
+    """Summary of neighbour data ages [s, wall]: count, mean, p50, p95, p99, max."""
+    a = np.asarray(ages, dtype=float)
+    if a.size == 0:
+        return {"count": 0}
+    p50, p95, p99 = np.percentile(a, [50, 95, 99])
+    return {"count": int(a.size), "mean": float(a.mean()), "p50": float(p50), "p95": float(p95),
+            "p99": float(p99), "max": float(a.max()), "min": float(a.min())}
+
+
+class RunMonitor:
+    """Progress (and optionally the full history) of a run, from the agents' state topics.
+
+    Parameters
+    ----------
+    node
+        The node to create the subscriptions on.
+    design
+        The experiment's design (agent names and sizes; K from its config).
+    namespace, qos_depth
+        Default: the config's runtime section.
+    collect
+        Keep every sample for :meth:`trajectory` (False: progress only).
+    on_done
+        Called once when every agent has published sample K.
+    """
+
+    def __init__(self, node: Node, design: NetworkDesign, *, namespace: str | None = None,
+                 qos_depth: int | None = None, collect: bool = True,
+                 on_done: Callable[[], None] | None = None) -> None:
+        cfg = design.config
+        self.node = node
+        self.design = design
+        self.num_samples = cfg.simulation.num_samples
+        self.h = cfg.simulation.h
+        ns = cfg.runtime.namespace if namespace is None else namespace
+        depth = cfg.runtime.qos_depth if qos_depth is None else qos_depth
+        self.collect = collect
+        self._on_done = on_done
+        self.names = tuple(a.name for a in design.agents)
+        self.newest = [-1] * design.N
+        self.received = [0] * design.N
+        self.dropped: Counter = Counter()
+        self._throttle = LogThrottle(5.0)
+        self.topology = TopologyBook(design)
+        self.first_wall: float | None = None      # time.monotonic() of the first sample 0
+        self.done_wall: float | None = None       # ... and of the last sample K
+        self._done = False
+        self._sizes = [(1, a.lin.n, a.comp.order) for a in design.agents]
+        K1, N, r = self.num_samples + 1, design.N, design.r
+        if collect:
+            self._t = np.full(K1, np.nan)
+            self._have = np.zeros((K1, N), dtype=bool)
+            self._y = np.full((K1, N, 1), np.nan)
+            self._xi = np.full((K1, N, r), np.nan)
+            self._v = np.full((K1, N, 1), np.nan)
+            self._u = [np.full((K1, m), np.nan) for m, _, _ in self._sizes]
+            self._x = [np.full((K1, n), np.nan) for _, n, _ in self._sizes]
+            self._phi = [np.full((K1, q), np.nan) for _, _, q in self._sizes]
+            self._seg = np.full((K1, N), -1, dtype=np.int64)
+            self._ages: list[np.ndarray] = []
+            self._used_neighbours = np.zeros((K1, N), dtype=np.int64)
+        profile = qos.state_qos(depth)
+        self._subs = [
+            node.create_subscription(AgentState, qos.state_topic(ns, name), lambda m, i=i: self._on_state(i, m),
+                                     profile)
+            for i, name in enumerate(self.names)
+        ]
+        self._topo_sub = node.create_subscription(Topology, qos.topology_topic(ns), self._on_topology,
+                                                  qos.topology_qos())
+
+    # ------------------------------------------------------------------ progress
+    def all_done(self, K: int | None = None) -> bool:
+        """Every agent has published sample K (default: the config's K)."""
+        K = self.num_samples if K is None else K
+        return min(self.newest) >= K
+
+    def progress(self) -> dict[str, int]:
+        """Agent name -> newest sample received (-1: nothing yet)."""
+        return dict(zip(self.names, self.newest))
+
+    def samples_per_second(self) -> float:
+        """Lockstep steps per wall second: the slowest agent's samples since the first sample 0."""
+        if self.first_wall is None:
+            return 0.0
+        end = self.done_wall if self.done_wall is not None else time.monotonic()
+        return max(min(self.newest), 0) / max(end - self.first_wall, 1e-9)
+
+    def agent_samples_per_second(self) -> float:
+        """All agents' samples per wall second."""
+        if self.first_wall is None:
+            return 0.0
+        end = self.done_wall if self.done_wall is not None else time.monotonic()
+        return sum(max(n, 0) for n in self.newest) / max(end - self.first_wall, 1e-9)
+
+    # ------------------------------------------------------------------ reception
+    def _on_topology(self, msg: Topology) -> None:
+        _, problem = self.topology.add(msg)
+        if problem is not None:
+            self.dropped[("topology", "malformed")] += 1
+            if self._throttle("topology"):
+                self.node.get_logger().warning(f"monitor: dropped topology segment {msg.segment}: {problem}")
+
+    def _on_state(self, i: int, msg: AgentState) -> None:
+        name = self.names[i]
+        problem = check_state(msg, i, name, self.design.r, full=self.collect, sizes=self._sizes[i])
+        if problem is None and not 0 <= msg.sample <= self.num_samples:
+            problem = ("range", f"sample {msg.sample} outside 0..{self.num_samples}")
+        if problem is not None:
+            self.dropped[(name, problem[0])] += 1
+            if self._throttle(name):
+                self.node.get_logger().warning(f"monitor: dropped a message from {name!r}: {problem[1]}")
+            return
+        k = int(msg.sample)
+        if self.first_wall is None:
+            self.first_wall = time.monotonic()
+        self.received[i] += 1
+        if k > self.newest[i]:
+            self.newest[i] = k
+        if self.collect:
+            self._t[k] = msg.t
+            self._have[k, i] = True
+            self._y[k, i] = msg.y
+            self._xi[k, i] = msg.xi_hat
+            self._v[k, i] = msg.v
+            self._u[i][k] = msg.u
+            self._x[i][k] = msg.x
+            self._phi[i][k] = msg.phi
+            self._seg[k, i] = msg.topology_segment
+            self._used_neighbours[k, i] = len(msg.neighbor_ids)
+            if len(msg.neighbor_age):
+                self._ages.append(np.array(msg.neighbor_age))
+        if not self._done and self.all_done():
+            self._done = True
+            self.done_wall = time.monotonic()
+            if self._on_done is not None:
+                self._on_done()
+
+    # ------------------------------------------------------------------ results
+    def neighbour_ages(self) -> np.ndarray:
+        """Every neighbor_age value received (real-time mode; lockstep publishes zeros)."""
+        if not self.collect or not self._ages:
+            return np.zeros(0)
+        return np.concatenate(self._ages)
+
+    def missing(self) -> dict[str, list[int]]:
+        """Agent name -> sample indices not received (collect mode)."""
+        if not self.collect:
+            return {}
+        return {n: np.flatnonzero(~self._have[:, i]).tolist() for i, n in enumerate(self.names)
+                if not self._have[:, i].all()}
+
+    def trajectory(self, *, meta: dict | None = None) -> Trajectory:
+        """The run as a Trajectory (row k = sample k of every agent).
+
+        ``mode[k]`` is sigma(t_k) from the topology segments received; ``meta`` gets the monitor's
+        counters (dropped messages, ages summary, segments used) on top of ``meta``.
+
+        Raises
+        ------
+        IncompleteRun
+            Some sample of some agent was not received (named in the message).
+        """
+        if not self.collect:
+            raise IncompleteRun("monitor was created with collect=False")
+        missing = self.missing()
+        if missing:
+            summary = {n: (f"{len(ks)} samples, first {ks[:5]}") for n, ks in missing.items()}
+            raise IncompleteRun(f"monitor did not receive every sample: {summary}")
+        mode = np.full(self.num_samples + 1, -1, dtype=np.int64)
+        for k in range(self.num_samples + 1):
+            seg = self.topology.covering(k * self.h)
+            if seg is not None:
+                mode[k] = seg.mode
+        info = {
+            "dropped": dict(self.dropped),
+            "neighbor_age": age_statistics(self.neighbour_ages()),
+            "topology_segment": self._seg.copy(),
+            "neighbours_used": self._used_neighbours.copy(),
+            "segments_received": len(self.topology),
+        }
+        return Trajectory(t=self._t.copy(), agent_names=self.names, y=self._y.copy(), xi_hat=self._xi.copy(),
+                          v=self._v.copy(), u=[a.copy() for a in self._u], x=[a.copy() for a in self._x],
+                          phi=[a.copy() for a in self._phi], mode=mode, meta={**(meta or {}), **info})

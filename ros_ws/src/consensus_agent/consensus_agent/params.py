@@ -1,0 +1,283 @@
+"""ROS parameters of the runtime nodes: declaration, type checks, and resolution into a run's settings.
+
+Parameters override the experiment config's ``runtime`` section (the config is the default), and
+``overrides`` (a YAML mapping, passed as a string) is merged over the whole file before validation.
+rcl parses ``-p`` values as YAML, so the mapping must be quoted inside the argument:
+``-p "overrides:='{simulation: {T: 3.0}}'"``. All values are then validated by
+:mod:`consensus_core.config`, so a parameter is held to exactly the rules of the YAML key it
+replaces.
+
+Parameters are declared with dynamic typing and checked here, so ``-p time_scale:=2`` (an integer
+on the command line) is accepted for a float, and a wrong type is a one-line
+:class:`~consensus_core.errors.ConfigError` naming the parameter, never a traceback.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from consensus_core.config import ExperimentConfig, load_experiment, parse_experiment
+from consensus_core.design import AgentDesign, NetworkDesign, design_network
+from consensus_core.errors import ConfigError
+
+__all__ = [
+    "ParamSpec",
+    "COMMON_PARAMETERS",
+    "AGENT_PARAMETERS",
+    "MANAGER_PARAMETERS",
+    "RunSettings",
+    "declare_and_read",
+    "resolve_settings",
+    "select_agent",
+    "override_value",
+    "merge_overrides",
+    "describe_error",
+    "config_arg",
+]
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: its Python type (str, float, int, bool), default (None: not set) and meaning."""
+
+    kind: type
+    default: Any
+    description: str
+
+
+#: Parameters of every runtime node (None: take the value from the config's runtime section).
+COMMON_PARAMETERS: dict[str, ParamSpec] = {
+    "config": ParamSpec(str, None, "experiment YAML file (absolute path)"),
+    "mode": ParamSpec(str, None, "lockstep | realtime (default: runtime.mode)"),
+    "namespace": ParamSpec(str, None, "topic namespace (default: runtime.namespace)"),
+    "time_scale": ParamSpec(float, None, "real-time mode: simulated s per wall s (default: runtime.time_scale)"),
+    "qos_depth": ParamSpec(int, None, "agent state QoS depth (default: runtime.qos_depth)"),
+    "lockstep_window": ParamSpec(int, None, "lockstep flow-control window W (default: runtime.lockstep_window)"),
+    "overrides": ParamSpec(str, None, "YAML mapping merged over the config file, e.g. '{simulation: {T: 3.0}}'"),
+}
+AGENT_PARAMETERS: dict[str, ParamSpec] = {
+    **COMMON_PARAMETERS,
+    "agent": ParamSpec(str, None, "name of this node's agent in the config"),
+}
+MANAGER_PARAMETERS: dict[str, ParamSpec] = {
+    **COMMON_PARAMETERS,
+    "expect_recorder": ParamSpec(bool, False, "also wait for one recorder/monitor subscriber per topic before starting"),
+    "discovery_timeout": ParamSpec(float, 30.0, "s to wait for every endpoint to be discovered before giving up"),
+    "start_delay": ParamSpec(float, 0.5, "real-time mode: wall s between segment 0 and the common start time"),
+}
+_RUNTIME_KEYS = ("mode", "namespace", "time_scale", "qos_depth", "lockstep_window")
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    """What a runtime node needs: the validated config and design, and the resolved runtime section."""
+
+    config: ExperimentConfig
+    design: NetworkDesign
+    source: str
+
+    @property
+    def mode(self) -> str:
+        return self.config.runtime.mode
+
+    @property
+    def namespace(self) -> str:
+        return self.config.runtime.namespace
+
+    @property
+    def time_scale(self) -> float:
+        return self.config.runtime.time_scale
+
+    @property
+    def qos_depth(self) -> int:
+        return self.config.runtime.qos_depth
+
+    @property
+    def lockstep_window(self) -> int:
+        return self.config.runtime.lockstep_window
+
+    @property
+    def h(self) -> float:
+        return self.config.simulation.h
+
+    @property
+    def num_samples(self) -> int:
+        """K: the last sample is t_K = K h <= T."""
+        return self.config.simulation.num_samples
+
+
+def _type_name(v: Any) -> str:
+    return "bool" if isinstance(v, bool) else type(v).__name__
+
+
+def _check(name: str, spec: ParamSpec, value: Any, where: str) -> Any:
+    if value is None:
+        return None
+    ok = {
+        str: isinstance(value, str),
+        bool: isinstance(value, bool),
+        int: isinstance(value, int) and not isinstance(value, bool),
+        float: isinstance(value, (int, float)) and not isinstance(value, bool),
+    }[spec.kind]
+    if not ok:
+        raise ConfigError(f"expected a {spec.kind.__name__} ({spec.description}), found {_type_name(value)} {value!r}",
+                          source=where, key=name)
+    if spec.kind is float:
+        value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f"expected a finite number, found {value!r}", source=where, key=name)
+    return value
+
+
+def declare_and_read(node: Node, specs: dict[str, ParamSpec]) -> dict[str, Any]:
+    """Declare ``specs`` on ``node`` (dynamic typing) and return their checked values (None: not set).
+
+    Raises
+    ------
+    ConfigError
+        A parameter of the wrong type; ``source`` names the node's parameters.
+    """
+    where = f"ROS parameters of node {node.get_name()!r}"
+    values = {}
+    for name, spec in specs.items():
+        descriptor = ParameterDescriptor(description=spec.description, dynamic_typing=True)
+        param = node.declare_parameter(name, spec.default, descriptor)
+        value = param.value
+        if param.type_ == Parameter.Type.NOT_SET:
+            value = None
+        if spec.kind is str and value == "":
+            value = None                                   # an empty string means "not set"
+        values[name] = _check(name, spec, value, where)
+    return values
+
+
+def merge_overrides(base: Any, over: dict) -> dict:
+    """``over`` merged into a deep copy of ``base`` (nested mappings merged key by key)."""
+    if not isinstance(base, dict):
+        return copy.deepcopy(over)
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        out[k] = merge_overrides(out.get(k), v) if isinstance(v, dict) and isinstance(out.get(k), dict) else copy.deepcopy(v)
+    return out
+
+
+def _overrides(values: dict[str, Any], where: str) -> dict:
+    over: dict = {}
+    text = values.get("overrides")
+    if text is not None:
+        try:
+            parsed = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"expected a YAML mapping, found invalid YAML: {exc}".replace("\n", " "),
+                              source=where, key="overrides") from None
+        if parsed is not None and not isinstance(parsed, dict):
+            raise ConfigError(f"expected a YAML mapping like '{{simulation: {{T: 3.0}}}}', found {parsed!r}",
+                              source=where, key="overrides")
+        over = parsed or {}
+    runtime = {k: values[k] for k in _RUNTIME_KEYS if values.get(k) is not None}
+    if runtime:
+        over = merge_overrides(over, {"runtime": runtime})
+    return over
+
+
+def _blame_parameter(exc: ConfigError, values: dict[str, Any], where: str) -> ConfigError:
+    """A config error about ``runtime.X`` where X came from a parameter: name the parameter instead."""
+    key = exc.key or ""
+    name = key.split(".", 1)[1] if key.startswith("runtime.") else None
+    if name in _RUNTIME_KEYS and values.get(name) is not None:
+        return ConfigError(exc.detail, source=where, key=name)
+    if values.get("overrides") is not None and exc.source and "overrides" not in str(exc):
+        return ConfigError(f"{exc.detail} (the file with parameter 'overrides' merged over it)",
+                           source=exc.source, key=exc.key, agent=exc.agent)
+    return exc
+
+
+def resolve_settings(values: dict[str, Any], *, design: NetworkDesign | None = None,
+                     where: str = "ROS parameters") -> RunSettings:
+    """Load the config (parameter ``config``) or take ``design``, apply the parameter overrides, design.
+
+    Parameters
+    ----------
+    values
+        From :func:`declare_and_read`.
+    design
+        A ready design (in-process runs share one); then ``config`` is not read, and the design is
+        recomputed only if parameters override something.
+
+    Raises
+    ------
+    ConfigError, LinearizationError, AssumptionError, GraphError, MarkovError, RiccatiError
+        Bad input, with the file (or parameter) it came from.
+    """
+    over = _overrides(values, where)
+    if design is None:
+        path = values.get("config")
+        if path is None:
+            raise ConfigError("parameter 'config' is required (the experiment YAML file, e.g. "
+                              "-p config:=/abs/path/paper_fixed.yaml)", source=where, key="config")
+        p = Path(path).expanduser()
+        if not p.is_absolute():
+            p = Path.cwd() / p
+        try:
+            config = load_experiment(p, overrides=over or None)
+        except ConfigError as exc:
+            raise _blame_parameter(exc, values, where) from None
+        return RunSettings(config=config, design=design_network(config), source=str(p))
+    if not over:
+        return RunSettings(config=design.config, design=design, source=design.config.source)
+    source = f"{design.config.source} (with parameter overrides {sorted(over)})"
+    try:
+        config = parse_experiment(merge_overrides(design.config.raw, over), source=source)
+    except ConfigError as exc:
+        raise _blame_parameter(exc, values, where) from None
+    return RunSettings(config=config, design=design_network(config), source=source)
+
+
+def select_agent(settings: RunSettings, name: str | None, *, where: str = "ROS parameters") -> AgentDesign:
+    """The design of agent ``name``.
+
+    Raises
+    ------
+    ConfigError
+        ``name`` missing, or not an agent of the config (the message lists the agents).
+    """
+    names = [a.name for a in settings.design.agents]
+    if name is None:
+        raise ConfigError(f"parameter 'agent' is required (one of {names})", source=where, key="agent")
+    for a in settings.design.agents:
+        if a.name == name:
+            return a
+    raise ConfigError(f"agent {name!r} not found; agents are {names}", source=settings.source)
+
+
+def override_value(parameter_overrides: list[Parameter] | None, name: str) -> Any:
+    """The value of parameter ``name`` in a ``parameter_overrides`` list, or None."""
+    for p in parameter_overrides or ():
+        if p.name == name:
+            return p.value
+    return None
+
+
+def describe_error(prog: str, exc: BaseException, source: str | None = None) -> str:
+    """One line for a bad-input error: ``prog: [source: ]message`` (no traceback, no newlines)."""
+    text = " ".join(str(exc).split())
+    if source and source not in text:
+        text = f"{source}: {text}"
+    return f"{prog}: {text}"
+
+
+def config_arg(argv: list[str]) -> str | None:
+    """The ``config`` parameter given on a command line (``-p config:=X``), for error messages."""
+    for a, b in zip(argv, argv[1:]):
+        if a in ("-p", "--param") and b.startswith("config:="):
+            return b.split(":=", 1)[1]
+    return None

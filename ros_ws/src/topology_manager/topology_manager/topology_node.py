@@ -1,0 +1,286 @@
+"""topology_manager node: publishes the active communication graph of the experiment.
+
+It samples the Markov switching signal with
+``consensus_core.markov.sample_path_from_seed(design.generator, horizon=T,
+initial_mode=topology.initial_mode, seed=simulation.seed)`` -- the call the centralised reference
+makes, so both see the same path -- and publishes its segments on ``<ns>/topology``
+(``consensus_interfaces/msg/Topology``; reliable, transient local, keep last 100). A fixed
+topology is the one-segment case (valid_until = +inf). It also publishes the experiment
+description once on ``<ns>/experiment`` (transient local) so a recording is self-contained.
+
+Start: segment 0 is published only once the ROS graph is connected -- every agent state topic has
+a publisher and its expected subscribers (its in- and out-neighbours in lockstep mode, its
+out-neighbours in real-time mode; this manager when it runs the lockstep clock of a switching
+topology; a recorder or monitor if ``expect_recorder``), and the topology topic has N (+1) subscribers. On a timeout
+(``discovery_timeout``) it logs which topic misses whom and exits with code 1.
+
+Clock:
+
+lockstep
+    (Only with more than one segment; a fixed topology needs no clock.) Segment s is released once every agent has published the sample at which it is needed, i.e.
+    when t_start(s) <= tau = min_i t_{k_i}, k_i the newest sample of agent i (the earliest time any
+    agent still needs a graph for). An agent therefore always knows which graph holds at t_k before
+    it computes sample k, and no agent learns a switch before the slowest one reaches it.
+realtime
+    Segment 0 is stamped with the common wall start time t0 = now + start_delay; segment s is
+    published at wall time t0 + t_start(s) / time_scale.
+
+Usage::
+
+    python -m topology_manager.topology_node --ros-args -p config:=/abs/path.yaml [-p mode:=...]
+        [-p expect_recorder:=false] [-p discovery_timeout:=30.0] [-p start_delay:=0.5]
+
+Exit codes: 0 clean stop, 1 discovery timeout or run-time failure, 2 bad input (one line, no traceback).
+"""
+
+from __future__ import annotations
+
+import sys
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from consensus_agent import params, qos
+from consensus_agent.links import LogThrottle
+from consensus_interfaces.msg import AgentState, Experiment, Topology
+from consensus_core.design import NetworkDesign
+from consensus_core.errors import ConfigError, ConsensusError
+from consensus_core.markov import Segment, sample_path_from_seed
+
+__all__ = ["TopologyManagerNode", "DiscoveryTimeout", "NODE_NAME", "main"]
+
+NODE_NAME = "topology_manager"
+DISCOVERY_POLL = 0.1     # s between graph checks before the start
+
+
+class DiscoveryTimeout(ConsensusError, TimeoutError):
+    """Not every expected publisher/subscriber appeared within ``discovery_timeout``."""
+
+
+class TopologyManagerNode(Node):
+    """Samples sigma(t) and publishes its segments; see the module docstring.
+
+    Parameters
+    ----------
+    context, parameter_overrides
+        As for :class:`rclpy.node.Node`.
+    design
+        A precomputed design (in-process runs); then the ``config`` parameter is not read.
+
+    Raises
+    ------
+    ConsensusError
+        Bad parameters, config or design (the node is destroyed before raising).
+    """
+
+    def __init__(self, *, node_name: str = NODE_NAME, context=None,
+                 parameter_overrides: list[Parameter] | None = None, design: NetworkDesign | None = None) -> None:
+        super().__init__(node_name, context=context, parameter_overrides=parameter_overrides)
+        try:
+            values = params.declare_and_read(self, params.MANAGER_PARAMETERS)
+            where = f"ROS parameters of node {self.get_name()!r}"
+            self.settings = params.resolve_settings(values, design=design, where=where)
+            for key in ("discovery_timeout", "start_delay"):
+                if values[key] < 0:
+                    raise ConfigError(f"expected a number >= 0, found {values[key]}", source=where, key=key)
+        except BaseException:
+            self.destroy_node()
+            raise
+        st = self.settings
+        d = st.design
+        cfg = st.config
+        self.design = d
+        self.mode = st.mode
+        self.expect_recorder = bool(values["expect_recorder"])
+        self.discovery_timeout = float(values["discovery_timeout"])
+        self.start_delay = float(values["start_delay"])
+        self.path = sample_path_from_seed(d.generator, horizon=cfg.simulation.T,
+                                          initial_mode=cfg.topology.initial_mode, seed=cfg.simulation.seed)
+        self.segments: list[Segment] = self.path.segments(open_ended=True)
+        self.released = 0               # segments published so far
+        self.started = False
+        self.t0_ns: int | None = None
+        self._names = [a.name for a in d.agents]
+        self._newest = [-1] * d.N
+        self._all_done_logged = False
+        self._deadline_ns: int | None = None
+        self._throttle = LogThrottle(5.0)
+
+        self._topo_pub = self.create_publisher(Topology, qos.topology_topic(st.namespace), qos.topology_qos())
+        self._exp_pub = self.create_publisher(Experiment, qos.experiment_topic(st.namespace), qos.experiment_qos())
+        self._state_subs = []
+        # The lockstep clock needs the agents' progress only when there is a switch to release.
+        self.tracks_progress = self.mode == "lockstep" and len(self.segments) > 1
+        if self.tracks_progress:
+            profile = qos.state_qos(st.qos_depth)
+            self._state_subs = [
+                self.create_subscription(AgentState, qos.state_topic(st.namespace, name),
+                                         lambda msg, i=i: self._on_state(i, msg), profile)
+                for i, name in enumerate(self._names)
+            ]
+        self._discovery_timer = self.create_timer(DISCOVERY_POLL, self._check_discovery)
+        self._release_timer = self.create_timer(1.0, self._on_release_timer, autostart=False)
+        self._publish_experiment()
+        self.get_logger().info(
+            f"{cfg.name}: {self.mode}, {len(self.segments)} topology segment(s) over T = {cfg.simulation.T:g} s "
+            f"(seed {cfg.simulation.seed}); waiting for {d.N} agents")
+
+    # ------------------------------------------------------------------ discovery
+    def expected_subscribers(self) -> dict[str, tuple[int, list[str]]]:
+        """topic -> (minimum subscriber count, names of the expected subscriber nodes)."""
+        st, d = self.settings, self.design
+        rec = 1 if self.expect_recorder else 0
+        out: dict[str, tuple[int, list[str]]] = {}
+        for a in d.agents:
+            subs = set(a.out_neighbours) | (set(a.in_neighbours) if self.mode == "lockstep" else set())
+            names = [self._names[j] for j in sorted(subs)] + ([self.get_name()] if self.tracks_progress else [])
+            out[qos.state_topic(st.namespace, a.name)] = (len(names) + rec, names)
+        out[qos.topology_topic(st.namespace)] = (d.N + rec, list(self._names))
+        return out
+
+    def missing_endpoints(self) -> list[str]:
+        """What is not discovered yet, one line per topic (empty: ready to start)."""
+        st = self.settings
+        problems = []
+        for topic, (count, names) in self.expected_subscribers().items():
+            have = self.count_subscribers(topic)
+            if have < count:
+                present = {i.node_name for i in self.get_subscriptions_info_by_topic(topic)}
+                missing = [n for n in names if n not in present]
+                if self.expect_recorder and have - (len(names) - len(missing)) < 1:
+                    missing.append("<recorder/monitor>")
+                problems.append(f"{topic}: {have}/{count} subscribers, missing {missing or '(unnamed)'}")
+        for a in self.design.agents:
+            topic = qos.state_topic(st.namespace, a.name)
+            if self.count_publishers(topic) < 1:
+                problems.append(f"{topic}: no publisher (agent {a.name!r})")
+        return problems
+
+    def _check_discovery(self) -> None:
+        now = self.get_clock().now().nanoseconds
+        if self._deadline_ns is None:
+            self._deadline_ns = now + int(self.discovery_timeout * 1e9)
+        missing = self.missing_endpoints()
+        if not missing:
+            self._discovery_timer.cancel()
+            self._start(now)
+            return
+        if now >= self._deadline_ns:
+            self._discovery_timer.cancel()
+            for line in missing:
+                self.get_logger().error(f"discovery timeout: {line}")
+            raise DiscoveryTimeout(f"topology_manager: not every agent/recorder appeared within "
+                                   f"{self.discovery_timeout:g} s: " + "; ".join(missing))
+
+    # ------------------------------------------------------------------ publication
+    def _start(self, now_ns: int) -> None:
+        self.started = True
+        if self.mode == "lockstep":
+            self.t0_ns = now_ns
+            self._release(0, now_ns)
+            self._release_lockstep()
+        else:
+            self.t0_ns = now_ns + int(round(self.start_delay * 1e9))
+            self._release(0, self.t0_ns)
+            self._schedule_next(now_ns)
+        self.get_logger().info(f"all endpoints discovered; started ({self.mode})")
+
+    def _release(self, index: int, stamp_ns: int) -> None:
+        seg = self.segments[index]
+        d = self.design
+        m = Topology()
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
+        m.header.frame_id = ""
+        m.segment = seg.index
+        m.mode = seg.mode
+        m.graph_name = d.graph_names[seg.mode]
+        m.num_agents = d.N
+        m.adjacency = d.adjacencies[seg.mode].ravel()
+        m.valid_from = seg.t_start
+        m.valid_until = seg.t_end
+        self._topo_pub.publish(m)
+        self.released = index + 1
+        if index > 0 or len(self.segments) > 1:
+            self.get_logger().info(f"segment {seg.index}: graph {m.graph_name!r} on [{seg.t_start:.4f}, "
+                                   f"{seg.t_end:.4f}) s")
+
+    def _on_state(self, i: int, msg: AgentState) -> None:
+        if msg.agent_id != i or msg.header.frame_id != self._names[i]:
+            if self._throttle(i):
+                self.get_logger().warning(f"ignored a state with agent_id {msg.agent_id} / frame_id "
+                                          f"{msg.header.frame_id!r} on the topic of {self._names[i]!r}")
+            return
+        if msg.sample > self._newest[i]:
+            self._newest[i] = int(msg.sample)
+            self._release_lockstep()
+
+    def _release_lockstep(self) -> None:
+        if not self.started:
+            return
+        k_min = min(self._newest)
+        if k_min < 0:
+            return
+        tau = k_min * self.settings.h           # the earliest time some agent still needs a graph for
+        while self.released < len(self.segments) and self.segments[self.released].t_start <= tau:
+            self._release(self.released, self.get_clock().now().nanoseconds)
+        if k_min >= self.settings.num_samples and not self._all_done_logged:
+            self._all_done_logged = True
+            self.get_logger().info(f"all {self.design.N} agents published sample {k_min}: run complete")
+
+    def _due_ns(self, index: int) -> int:
+        return self.t0_ns + int(round(self.segments[index].t_start / self.settings.time_scale * 1e9))
+
+    def _schedule_next(self, now_ns: int) -> None:
+        if self.released >= len(self.segments):
+            return
+        self._release_timer.timer_period_ns = max(self._due_ns(self.released) - now_ns, 1)
+        self._release_timer.reset()
+
+    def _on_release_timer(self) -> None:
+        self._release_timer.cancel()
+        now = self.get_clock().now().nanoseconds
+        while self.released < len(self.segments) and self._due_ns(self.released) <= now:
+            self._release(self.released, now)
+        self._schedule_next(now)
+
+    def _publish_experiment(self) -> None:
+        m = Experiment()
+        m.header.stamp = self.get_clock().now().to_msg()
+        m.name = self.settings.config.name
+        m.config_yaml = self.settings.config.to_yaml()
+        m.design_yaml = self.design.to_yaml()
+        self._exp_pub.publish(m)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point (Jazzy pattern). Returns the process exit code."""
+    argv = list(sys.argv if args is None else args)
+    try:
+        rclpy.init(args=argv)
+    except Exception as exc:  # noqa: BLE001 - rcl rejects malformed --ros-args with a bare RCLError
+        print(params.describe_error("topology_manager", exc), file=sys.stderr)
+        return 2
+    node = None
+    rc = 0
+    try:
+        node = TopologyManagerNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except DiscoveryTimeout as exc:
+        print(" ".join(str(exc).split()), file=sys.stderr)
+        rc = 1
+    except ConsensusError as exc:
+        print(params.describe_error("topology_manager", exc, None if node else params.config_arg(argv)), file=sys.stderr)
+        rc = 2 if node is None else 1
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())

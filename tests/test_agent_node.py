@@ -1,0 +1,330 @@
+"""consensus_agent.agent_node: one agent node driven by a test node that plays its neighbours and
+the topology manager (private Context, unique domain id), and the node's command line.
+
+* lockstep: nothing before the topology; sample 0 = the initial state; sample k+1 only once the
+  sample-k xi_hat of every active in-neighbour is here, and equal bit for bit to the library calls;
+  flow control holds the agent within W samples of its out-neighbours;
+* malformed messages (wrong length, non-finite, wrong sender, stale, bad topology) are dropped and
+  counted per sender; the node carries on;
+* real time: a neighbour never heard from is left out of v (logged once) and the run does not stall;
+  the age of the data used is published and grows while the neighbour stays silent;
+* CLI: bad input exits 2 with one line naming its origin (no traceback); SIGINT exits 0.
+
+Every wait is a condition with a deadline; absence is checked only after a barrier message the
+node has provably processed.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import domain_coordinator
+import numpy as np
+import pytest
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from consensus_agent import qos
+from consensus_agent.agent_node import AgentNode
+from consensus_core.agent_step import AgentStepper, cooperative_input
+from consensus_core.config import load_experiment
+from consensus_core.design import design_network
+from consensus_interfaces.msg import AgentState, Topology
+
+ROOT = Path(__file__).resolve().parents[1]
+FIXED = ROOT / "configs" / "paper_fixed.yaml"
+WAIT = 30.0          # deadline of every condition (loaded 2-core CI); never an expectation
+CLI_TIMEOUT = 120.0
+
+
+@pytest.fixture
+def domain():
+    with domain_coordinator.domain_id() as did:
+        yield did
+
+
+@pytest.fixture
+def context(domain):
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    try:
+        yield ctx
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+def small_design(**runtime):
+    """paper_fixed with K = 5 samples, W = 2, depth 10 (and runtime overrides)."""
+    over = {"simulation": {"T": 0.05}, "runtime": {"lockstep_window": 2, "qos_depth": 10, **runtime}}
+    return design_network(load_experiment(FIXED, overrides=over))
+
+
+class Harness:
+    """An AgentNode plus a driver node that publishes the other agents' states and the topology."""
+
+    def __init__(self, context, design, agent: str, **params):
+        self.design = design
+        self.ns = design.config.runtime.namespace
+        overrides = [Parameter("agent", value=agent)] + [Parameter(k, value=v) for k, v in params.items()]
+        self.agent = AgentNode(context=context, design=design, parameter_overrides=overrides)
+        self.driver = Node("driver", context=context)
+        depth = design.config.runtime.qos_depth
+        self.pubs = {a.index: self.driver.create_publisher(AgentState, qos.state_topic(self.ns, a.name),
+                                                           qos.state_qos(depth))
+                     for a in design.agents if a.name != agent}
+        self.topo = self.driver.create_publisher(Topology, qos.topology_topic(self.ns), qos.topology_qos())
+        self.out: list[tuple[float, AgentState]] = []
+        self.driver.create_subscription(AgentState, qos.state_topic(self.ns, agent),
+                                        lambda m: self.out.append((time.time(), m)), qos.state_qos(depth))
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.agent)
+        self.executor.add_node(self.driver)
+
+    def close(self):
+        self.executor.shutdown()
+        self.agent.destroy_node()
+        self.driver.destroy_node()
+
+    def spin_until(self, predicate, what: str, timeout: float = WAIT):
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            if time.monotonic() > deadline:
+                raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def publish_topology(self, *, mode=0, segment=0, valid_from=0.0, valid_until=math.inf, stamp_ns=None,
+                         adjacency=None, num_agents=None):
+        d = self.design
+        m = Topology()
+        ns = time.time_ns() if stamp_ns is None else stamp_ns
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(ns, 1_000_000_000)
+        m.segment, m.mode, m.graph_name = segment, mode, d.graph_names[mode]
+        m.num_agents = d.N if num_agents is None else num_agents
+        m.adjacency = (d.adjacencies[mode] if adjacency is None else adjacency).ravel()
+        m.valid_from, m.valid_until = valid_from, valid_until
+        self.topo.publish(m)
+
+    def publish_state(self, j: int, k: int, xi_hat, *, agent_id=None, frame_id=None):
+        a = self.design.agents[j]
+        m = AgentState()
+        m.header.frame_id = a.name if frame_id is None else frame_id
+        m.agent_id = j if agent_id is None else agent_id
+        m.sample, m.t = k, k * self.design.config.simulation.h
+        m.xi_hat = np.asarray(xi_hat, dtype=float)
+        m.y, m.v, m.u = [float(xi_hat[0])], [0.0], [0.0]
+        m.x = a.x0
+        m.phi = a.phi0
+        self.pubs[j].publish(m)
+
+    def samples(self) -> list[int]:
+        return [m.sample for _, m in self.out]
+
+
+@pytest.fixture
+def harness(context):
+    made = []
+
+    def make(design, agent, **params):
+        h = Harness(context, design, agent, **params)
+        made.append(h)
+        return h
+
+    yield make
+    for h in made:
+        h.close()
+
+
+def xi(design, j, k):
+    """Some xi_hat for agent j at sample k (the node must use whatever it receives)."""
+    return design.agents[j].xi_hat0 + 0.01 * k
+
+
+# ------------------------------------------------------------------------------------------------
+# lockstep
+# ------------------------------------------------------------------------------------------------
+def test_lockstep_gating_and_flow_control(harness):
+    d = small_design()
+    h = harness(d, "agent3")                      # in-neighbours agent1, agent2; out-neighbour agent4
+    node, link = h.agent, h.agent.link
+    assert (node.index, node.agent.in_neighbours, node.agent.out_neighbours) == (2, (0, 1), (3,))
+    K = node.num_samples
+    assert K == 5 and node.window == 2
+
+    # no topology yet: a neighbour's sample arrives (barrier), the agent publishes nothing
+    h.publish_state(0, 0, xi(d, 0, 0))
+    h.spin_until(lambda: link.newest(0) == 0, "agent1 sample 0 at the agent")
+    assert node.k == -1 and h.out == []
+
+    # topology: sample 0 is the initial state, inputs zero
+    h.publish_topology()
+    h.spin_until(lambda: h.samples() == [0], "sample 0")
+    m0 = h.out[0][1]
+    a3 = d.agents[2]
+    assert (m0.agent_id, m0.header.frame_id, m0.t) == (2, "agent3", 0.0)
+    np.testing.assert_array_equal(m0.x, a3.x0)
+    np.testing.assert_array_equal(m0.xi_hat, a3.xi_hat0)
+    assert list(m0.v) == [0.0] and list(m0.u) == [0.0] and list(m0.neighbor_ids) == []
+
+    # agent2's sample 0 is missing: an out-neighbour's message (barrier) does not make it advance
+    h.publish_state(3, 0, xi(d, 3, 0))
+    h.spin_until(lambda: link.newest(3) == 0, "agent4 sample 0 at the agent")
+    assert node.k == 0
+
+    # agent2's sample 0 arrives: sample 1 = exactly the library's result
+    h.publish_state(1, 0, xi(d, 1, 0))
+    h.spin_until(lambda: len(h.out) >= 2, "sample 1")
+    m1 = h.out[1][1]
+    stepper = AgentStepper(a3, h=d.config.simulation.h, substeps=d.config.simulation.substeps)
+    v = cooperative_input(d.K, d.mu, d.adjacencies[0][2], a3.xi_hat0, {0: xi(d, 0, 0), 1: xi(d, 1, 0)})
+    s1 = stepper.advance(a3.s0, v)
+    assert m1.sample == 1 and m1.t == 0.01
+    np.testing.assert_array_equal(m1.v, v)
+    np.testing.assert_array_equal(m1.x, s1[:3])
+    np.testing.assert_array_equal(m1.xi_hat, stepper.xi_hat(s1))
+    np.testing.assert_array_equal(m1.u, stepper.plant_input(s1, v))
+    assert list(m1.neighbor_ids) == [0, 1] and list(m1.neighbor_age) == [0.0, 0.0]
+    assert m1.topology_segment == 0
+
+    # flow control, W = 2: with agent4 at sample 0 the agent may compute up to sample 2, not 3
+    for k in (1, 2, 3, 4):
+        h.publish_state(0, k, xi(d, 0, k))
+        h.publish_state(1, k, xi(d, 1, k))
+    h.spin_until(lambda: link.newest(0) == 4 and link.newest(1) == 4, "neighbour samples 1..4")
+    assert node.k == 2 and h.samples()[-1] <= 2
+    h.publish_state(3, 1, xi(d, 3, 1))
+    h.spin_until(lambda: node.k == 3, "sample 3 once agent4 reached sample 1")
+    h.publish_state(3, 2, xi(d, 3, 2))
+    h.publish_state(3, 3, xi(d, 3, 3))
+    h.spin_until(lambda: node.done, "sample K")
+    h.spin_until(lambda: h.samples() == list(range(K + 1)), "every sample at the driver")
+    # buffers keep only what is still needed (nothing once done)
+    assert link.buffered_count() <= 2
+
+
+def test_malformed_messages_are_dropped_and_counted(harness):
+    d = small_design()
+    h = harness(d, "agent3")
+    node, link = h.agent, h.agent.link
+    good = xi(d, 0, 0)
+    h.publish_state(0, 0, good[:2])                                  # wrong length
+    h.publish_state(0, 0, [math.nan, 0.0, 0.0])                      # non-finite
+    h.publish_state(0, 0, good, agent_id=4)                          # another agent's id on agent1's topic
+    h.publish_state(0, 0, good, agent_id=17)                         # unknown agent id
+    h.publish_state(0, 0, good, frame_id="agent5")                   # frame_id does not match the topic
+    h.publish_state(0, 0, good)                                      # valid
+    h.publish_state(0, 0, good)                                      # duplicate
+    h.spin_until(lambda: sum(link.dropped.values()) == 6, "six rejections")
+    assert link.newest(0) == 0
+    assert dict(link.dropped) == {("agent1", "length"): 1, ("agent1", "non_finite"): 1,
+                                  ("agent1", "sender"): 3, ("agent1", "stale"): 1}
+    np.testing.assert_array_equal(link.xi_hat_at(0, 0), good)
+
+    # malformed topology (wrong N; an edge from agent5, not an in-neighbour of agent3): ignored
+    h.publish_topology(num_agents=4)
+    bad = d.adjacencies[0].copy()
+    bad[2, 4] = 1.0
+    h.publish_topology(adjacency=bad)
+    h.spin_until(lambda: node.topology_dropped == 2, "both bad segments rejected")
+    assert node.k == -1 and h.out == []
+    h.publish_topology()
+    h.spin_until(lambda: h.samples() == [0], "sample 0 after a valid topology")
+
+
+def test_parameters_override_the_config(harness):
+    d = small_design()
+    h = harness(d, "agent1", mode="realtime", time_scale=2, qos_depth=20)   # int accepted for a float
+    st = h.agent.settings
+    assert (st.mode, st.time_scale, st.qos_depth) == ("realtime", 2.0, 20)
+    assert h.agent.mode == "realtime"
+    # real time: subscriptions to in-neighbours only (no flow control)
+    assert h.agent.link.peers == (1,)
+
+
+# ------------------------------------------------------------------------------------------------
+# real time
+# ------------------------------------------------------------------------------------------------
+def test_realtime_missing_neighbour_is_left_out_and_ages_grow(harness):
+    d = design_network(load_experiment(FIXED, overrides={"simulation": {"T": 0.2}, "runtime": {"mode": "realtime"}}))
+    h = harness(d, "agent3")
+    node = h.agent
+    K, P = node.num_samples, d.config.simulation.h / d.config.runtime.time_scale
+    assert K == 20
+    h.publish_state(0, 0, xi(d, 0, 0))                      # agent1 speaks once; agent2 never
+    h.spin_until(lambda: node.link.newest(0) == 0, "agent1 sample 0")
+    t0_ns = time.time_ns() + 200_000_000
+    h.publish_topology(stamp_ns=t0_ns)
+    h.spin_until(lambda: node.done, "sample K (the silent neighbour must not stall the run)")
+    h.spin_until(lambda: h.samples() == list(range(K + 1)), "every sample at the driver")
+    assert node._warned_missing == {1}                       # agent2: logged once, left out
+    msgs = [m for _, m in h.out]
+    assert all(list(m.neighbor_ids) == [0] for m in msgs[1:])
+    a3 = d.agents[2]
+    v0 = cooperative_input(d.K, d.mu, d.adjacencies[0][2], a3.xi_hat0, {0: xi(d, 0, 0)})
+    np.testing.assert_array_equal(msgs[1].v, v0)
+    ages = np.array([m.neighbor_age[0] for m in msgs[1:]])
+    # sample k+1 carries the age of agent1's sample 0 when v_k was computed, at wall t >= t0 + k P
+    k = np.arange(K)
+    assert np.all(ages >= k * P - 1e-3)
+    assert np.all(np.diff(ages) > 0)
+    # sample k is published at its tick, never before t0 + k P (1 ms slack for clock rounding)
+    recv = np.array([t for t, _ in h.out[1:]])
+    assert np.all(recv >= t0_ns / 1e9 + np.arange(1, K + 1) * P - 1e-3)
+
+
+# ------------------------------------------------------------------------------------------------
+# command line
+# ------------------------------------------------------------------------------------------------
+def _cli(domain: int, *ros_args: str) -> subprocess.CompletedProcess:
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    return subprocess.run([sys.executable, "-m", "consensus_agent.agent_node", "--ros-args", *ros_args],
+                          capture_output=True, text=True, timeout=CLI_TIMEOUT, env=env)
+
+
+@pytest.mark.parametrize("args, expected", [
+    ((f"config:={FIXED}", "agent:=agentX"),
+     f"agent_node: {FIXED}: agent 'agentX' not found; agents are ['agent1', 'agent2', 'agent3', 'agent4', 'agent5']"),
+    (("config:=/nonexistent/x.yaml", "agent:=agent1"), "agent_node: /nonexistent/x.yaml: cannot read file"),
+    ((f"config:={FIXED}", "agent:=agent1", "time_scale:=fast"), "key 'time_scale': expected a float"),
+    ((f"config:={FIXED}", "agent:=agent1", "mode:=turbo"),
+     "key 'mode': expected one of ['lockstep', 'realtime'], found 'turbo'"),
+    ((f"config:={FIXED}", "agent:=agent1", "overrides:='{simulation: {h: -1.0}}'"),
+     "key 'simulation.h': expected a number > 0"),
+], ids=["unknown-agent", "missing-file", "parameter-type", "parameter-value", "overrides"])
+def test_cli_bad_input_exits_2_with_one_line(domain, args, expected):
+    r = _cli(domain, *[x for a in args for x in ("-p", a)])
+    assert r.returncode == 2, r.stderr
+    assert "Traceback" not in r.stderr + r.stdout
+    lines = [ln for ln in r.stderr.splitlines() if ln.startswith("agent_node:")]
+    assert len(lines) == 1 and expected in lines[0], r.stderr
+
+
+def test_cli_sigint_exits_0(domain, tmp_path):
+    log = tmp_path / "agent.log"
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
+    with open(log, "w") as fh:
+        proc = subprocess.Popen([sys.executable, "-m", "consensus_agent.agent_node", "--ros-args",
+                                 "-p", f"config:={FIXED}", "-p", "agent:=agent2", "-r", "__node:=agent2"],
+                                stdout=fh, stderr=subprocess.STDOUT, env=env)
+    try:
+        deadline = time.monotonic() + CLI_TIMEOUT
+        while "ready" not in log.read_text():
+            assert proc.poll() is None, log.read_text()
+            assert time.monotonic() < deadline, "agent_node did not become ready"
+            time.sleep(0.05)                       # polling a file, not an assertion
+        assert "[agent2]" in log.read_text()       # the node is named after its agent
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=CLI_TIMEOUT) == 0, log.read_text()
+        assert "Traceback" not in log.read_text()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()

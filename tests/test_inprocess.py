@@ -1,0 +1,168 @@
+"""consensus_agent.inprocess: the whole distributed runtime (5 agent nodes + topology manager + a
+monitor) in one process, on the paper's example.
+
+* lockstep equals the centralised reference (consensus_core.reference.simulate_reference, same seed)
+  to 1e-9 on every recorded field -- in fact bit for bit, since nodes and reference make the same
+  library calls with the same arguments -- for the fixed graph and for Markov switching, with both
+  executors;
+* real-time mode reaches consensus (decreasing disagreement), publishes the age of the neighbour data
+  it used, and a longer horizon at a faster time scale gets much closer to agreement;
+* a run that cannot complete raises a named error that lists every agent's progress.
+
+Every wait is a condition with a deadline (the runner's ``timeout``); nothing sleeps.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import domain_coordinator
+import numpy as np
+import pytest
+import rclpy
+from rclpy.context import Context
+
+from consensus_agent.inprocess import InProcessRun, RunTimeout, run_inprocess
+from consensus_core.config import load_experiment
+from consensus_core.design import design_network
+from consensus_core.reference import simulate_reference
+
+ROOT = Path(__file__).resolve().parents[1]
+FIXED = ROOT / "configs" / "paper_fixed.yaml"
+SWITCHING = ROOT / "configs" / "paper_switching.yaml"
+SHORT = {"simulation": {"T": 3.0}}
+# Deadlines bound waits on a loaded 2-core CI machine; they are never expectations.
+RUN_TIMEOUT = 120.0
+
+
+@pytest.fixture
+def context():
+    """A private rclpy Context on a domain id no concurrent test uses."""
+    with domain_coordinator.domain_id() as did:
+        ctx = Context()
+        rclpy.init(context=ctx, domain_id=did)
+        try:
+            yield ctx
+        finally:
+            rclpy.try_shutdown(context=ctx)
+
+
+def disagreement(traj) -> np.ndarray:
+    """max_i y_i - min_i y_i at every sample."""
+    y = traj.y[:, :, 0]
+    return y.max(axis=1) - y.min(axis=1)
+
+
+def _fields(traj):
+    yield "y", traj.y
+    yield "xi_hat", traj.xi_hat
+    yield "v", traj.v
+    for name in ("x", "phi", "u"):
+        for i, a in enumerate(getattr(traj, name)):
+            yield f"{name}[{i}]", a
+
+
+# ------------------------------------------------------------------------------------------------
+# lockstep == centralised reference
+# ------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("path, executor", [(FIXED, "single"), (FIXED, "events"),
+                                            (SWITCHING, "single"), (SWITCHING, "events")],
+                         ids=["fixed-single", "fixed-events", "switching-single", "switching-events"])
+def test_lockstep_equals_reference(context, path, executor):
+    design = design_network(load_experiment(path, overrides=SHORT))
+    ref = simulate_reference(design)
+    run = run_inprocess(design, mode="lockstep", context=context, executor=executor, timeout=RUN_TIMEOUT)
+
+    assert run.agent_names == ref.agent_names
+    np.testing.assert_array_equal(run.t, ref.t)            # t_k = k*h, computed the same way
+    np.testing.assert_array_equal(run.mode, ref.mode)      # the manager's path is the reference's
+    worst = {}
+    for (name, a), (_, b) in zip(_fields(run), _fields(ref)):
+        assert a.shape == b.shape, name
+        worst[name] = float(np.max(np.abs(a - b))) if a.size else 0.0
+    # the contract is 1e-9; identical library calls on identical bits give identical bits
+    assert max(worst.values()) <= 1e-9, worst
+    assert max(worst.values()) == 0.0, worst
+    assert run.meta["dropped"] == {} and all(d == {} for d in run.meta["link_dropped"].values())
+
+    # the paper's example reaches consensus: over 3 s (speed >= 1 s^-1, Thm 2) the output spread
+    # (2.8 at t = 0) shrinks to a fraction and keeps decreasing over the last second
+    e = disagreement(run)
+    assert e[0] == pytest.approx(2.8)
+    assert e[-1] < 0.5 * e[0]
+    assert np.all(np.diff(e[-100:]) < 0)
+
+
+def test_lockstep_switching_uses_the_published_segments(context):
+    """Each sample k+1 names the segment used over [t_k, t_{k+1}); it is the one covering t_k."""
+    design = design_network(load_experiment(SWITCHING, overrides=SHORT))
+    ref = simulate_reference(design)
+    switch_times = np.asarray(ref.meta["switch_times"], dtype=float)
+    assert len(switch_times) >= 2, "the seed must give at least one switch within T for this test"
+    run = run_inprocess(design, mode="lockstep", context=context, timeout=RUN_TIMEOUT)
+    seg_used = run.meta["topology_segment"][1:]                           # (K, N)
+    expected = np.searchsorted(switch_times, run.t[:-1], side="right") - 1  # segment covering t_k
+    assert np.all(seg_used == expected[:, None])
+    # with graphs that leave agents without in-neighbours, those agents used none in that segment
+    used = run.meta["neighbours_used"][1:]
+    for k in (0, len(used) - 1):
+        a = design.adjacencies[run.mode[k]]
+        assert list(used[k]) == [int(np.count_nonzero(a[i])) for i in range(design.N)]
+
+
+# ------------------------------------------------------------------------------------------------
+# real time
+# ------------------------------------------------------------------------------------------------
+def _check_realtime(run, design):
+    assert run.meta["mode"] == "realtime"
+    assert np.all(np.isfinite(run.y)) and run.y.shape[0] == design.config.simulation.num_samples + 1
+    ages = run.meta["neighbor_age"]
+    # every v_k used the newest xi_hat of each active in-neighbour, and said how old it was
+    n_uses = int(run.meta["neighbours_used"][1:].sum())
+    assert ages["count"] == n_uses > 0
+    # an age is wall time since the sample's due time: not negative (timers never fire early; 1 ms
+    # of slack for clock rounding), and bounded by the run's wall time
+    assert ages["min"] >= -1e-3
+    assert ages["max"] <= run.meta["wall_time_s"]
+
+
+def test_realtime_reaches_consensus(context):
+    design = design_network(load_experiment(FIXED, overrides=SHORT))
+    run = run_inprocess(design, mode="realtime", context=context, executor="events", timeout=RUN_TIMEOUT,
+                        start_delay=0.3)
+    _check_realtime(run, design)
+    e = disagreement(run)
+    # decreasing disagreement (zero-order hold on data at least one period old: close to, not equal
+    # to, the lockstep run; the reference gives e(3 s) = 0.45)
+    assert e[0] == pytest.approx(2.8)
+    assert e[150] < 0.8 * e[0]
+    assert e[-1] < 0.6 * e[150]
+
+
+def test_realtime_longer_and_faster_reaches_agreement(context):
+    # 8 s of simulated time at twice real time: 4 s of wall time, 200 samples/s per agent
+    over = {"simulation": {"T": 8.0}, "runtime": {"time_scale": 2.0}}
+    design = design_network(load_experiment(FIXED, overrides=over))
+    run = run_inprocess(design, mode="realtime", context=context, executor="events", timeout=RUN_TIMEOUT,
+                        start_delay=0.3)
+    _check_realtime(run, design)
+    e = disagreement(run)
+    # the reference gives e(8 s) = 0.004 (0.15% of e(0)); allow for stale data on a loaded machine
+    assert e[-1] < 0.05 * e[0]
+    # ... and the outputs agree near the predicted agreement value (0.625, Thm 2's w^T xi_hat(0))
+    assert np.allclose(run.y[-1, :, 0], design.predictions["predicted_agreement"], atol=0.1)
+
+
+# ------------------------------------------------------------------------------------------------
+# failure is named
+# ------------------------------------------------------------------------------------------------
+def test_timeout_lists_each_agents_progress(context):
+    design = design_network(load_experiment(FIXED, overrides={"simulation": {"T": 20.0}}))
+    with InProcessRun(design, context=context) as run:
+        with pytest.raises(RunTimeout) as info:
+            run.run(timeout=0.5)
+    msg = str(info.value)
+    assert "not complete after 0.5 s" in msg and "K = 2000" in msg
+    for name in ("agent1", "agent2", "agent3", "agent4", "agent5"):
+        assert f"'{name}':" in msg
+

@@ -1,0 +1,260 @@
+"""topology_manager.topology_node: the manager in a private Context, with a driver node that plays
+the agents (their publishers and the subscriptions discovery waits for).
+
+* the expected endpoints follow the union graph (peers), the manager's own clock and a recorder;
+* segment 0 waits for discovery; a missing endpoint is named on timeout (in process, and via the
+  CLI: exit 1, one line);
+* lockstep: segment s is released exactly when the slowest agent has published the sample at which
+  it is needed, and the segments are those of consensus_core.markov.sample_path_from_seed (the
+  reference's path);
+* real time: segment 0 carries the common start time, segment s is published no earlier than
+  t0 + t_start / time_scale;
+* the experiment description is published once (transient local) and parses back.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import domain_coordinator
+import numpy as np
+import pytest
+import rclpy
+import yaml
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from consensus_agent import qos
+from consensus_core.config import load_experiment, parse_experiment
+from consensus_core.design import design_network
+from consensus_core.markov import sample_path_from_seed
+from consensus_interfaces.msg import AgentState, Experiment, Topology
+from topology_manager.topology_node import DiscoveryTimeout, TopologyManagerNode
+
+ROOT = Path(__file__).resolve().parents[1]
+FIXED = ROOT / "configs" / "paper_fixed.yaml"
+SWITCHING = ROOT / "configs" / "paper_switching.yaml"
+WAIT = 30.0          # deadline of every condition (loaded 2-core CI); never an expectation
+
+
+@pytest.fixture
+def domain():
+    with domain_coordinator.domain_id() as did:
+        yield did
+
+
+@pytest.fixture
+def context(domain):
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    try:
+        yield ctx
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+def design_of(path, **over):
+    return design_network(load_experiment(path, overrides={"simulation": {"T": 3.0}, **over}))
+
+
+class Harness:
+    """The manager plus a driver that provides (or not) the agents' endpoints."""
+
+    def __init__(self, context, design, *, agents: bool = True, **params):
+        overrides = [Parameter(k, value=v) for k, v in params.items()]
+        self.design = design
+        self.manager = TopologyManagerNode(context=context, design=design, parameter_overrides=overrides)
+        self.driver = Node("driver", context=context)
+        ns = design.config.runtime.namespace
+        depth = design.config.runtime.qos_depth
+        self.received: list[tuple[float, Topology]] = []
+        self.experiment: list[Experiment] = []
+        self.pubs = {}
+        if agents:
+            expected = self.manager.expected_subscribers()
+            own = 1 if self.manager.tracks_progress else 0
+            for a in design.agents:
+                topic = qos.state_topic(ns, a.name)
+                self.pubs[a.index] = self.driver.create_publisher(AgentState, topic, qos.state_qos(depth))
+                for _ in range(expected[topic][0] - own):
+                    self.driver.create_subscription(AgentState, topic, lambda m: None, qos.state_qos(depth))
+            self.driver.create_subscription(Topology, qos.topology_topic(ns),
+                                            lambda m: self.received.append((time.time(), m)), qos.topology_qos())
+            for _ in range(design.N - 1):
+                self.driver.create_subscription(Topology, qos.topology_topic(ns), lambda m: None,
+                                                qos.topology_qos())
+        self.driver.create_subscription(Experiment, qos.experiment_topic(ns), self.experiment.append,
+                                        qos.experiment_qos())
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.manager)
+        self.executor.add_node(self.driver)
+
+    def close(self):
+        self.executor.shutdown()
+        self.manager.destroy_node()
+        self.driver.destroy_node()
+
+    def spin_until(self, predicate, what: str, timeout: float = WAIT):
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            if time.monotonic() > deadline:
+                raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def publish_sample(self, i: int, k: int):
+        a = self.design.agents[i]
+        m = AgentState()
+        m.header.frame_id, m.agent_id, m.sample = a.name, i, k
+        m.t = k * self.design.config.simulation.h
+        self.pubs[i].publish(m)
+
+
+@pytest.fixture
+def harness(context):
+    made = []
+
+    def make(design, **kw):
+        h = Harness(context, design, **kw)
+        made.append(h)
+        return h
+
+    yield make
+    for h in made:
+        h.close()
+
+
+def test_expected_subscribers_follow_the_union_graph(harness):
+    fixed = harness(design_of(FIXED), agents=False).manager.expected_subscribers()
+    # fixed graph: agent1 <- agent2; agent2 <- agent1; agent3 <- agent1, agent2; ...: agent1's state is
+    # read by agent2 (in and out) and agent3 (out); no manager clock for a single segment
+    assert fixed["/consensus/agent1/state"] == (2, ["agent2", "agent3"])
+    assert fixed["/consensus/agent2/state"] == (3, ["agent1", "agent3", "agent5"])
+    assert fixed["/consensus/topology"] == (5, ["agent1", "agent2", "agent3", "agent4", "agent5"])
+    sw = harness(design_of(SWITCHING), agents=False, expect_recorder=True).manager.expected_subscribers()
+    # union ring agent1 -> agent2 -> ... -> agent5 -> agent1: out- and in-neighbour, the manager's
+    # lockstep clock, and one recorder
+    assert sw["/consensus/agent1/state"] == (4, ["agent2", "agent5", "topology_manager"])
+    assert sw["/consensus/topology"][0] == 6
+    rt = harness(design_of(SWITCHING), agents=False, mode="realtime").manager.expected_subscribers()
+    assert rt["/consensus/agent1/state"] == (1, ["agent2"])     # real time: readers of v only
+
+
+def test_discovery_timeout_names_what_is_missing(harness):
+    h = harness(design_of(SWITCHING), agents=False, discovery_timeout=0.3)
+    with pytest.raises(DiscoveryTimeout) as info:
+        h.spin_until(lambda: False, "the discovery timeout", timeout=WAIT)
+    msg = str(info.value)
+    for a in ("agent1", "agent2", "agent3", "agent4", "agent5"):
+        assert f"/consensus/{a}/state: no publisher (agent '{a}')" in msg
+    assert "/consensus/topology: 0/5 subscribers" in msg
+    assert h.manager.released == 0
+
+
+def test_lockstep_releases_each_segment_when_the_slowest_agent_needs_it(harness):
+    d = design_of(SWITCHING)
+    h = harness(d)
+    m = h.manager
+    path = sample_path_from_seed(d.generator, horizon=3.0, initial_mode=d.config.topology.initial_mode,
+                                 seed=d.config.simulation.seed)
+    segments = path.segments(open_ended=True)
+    assert m.tracks_progress and len(m.segments) == len(segments) >= 3
+    h.spin_until(lambda: len(h.received) == 1, "segment 0 after discovery")
+    for i in range(d.N):
+        h.publish_sample(i, 0)
+    h.spin_until(lambda: min(m._newest) == 0, "every sample 0 at the manager")
+    assert m.released == 1
+    hstep = d.config.simulation.h
+    for s in (1, 2):
+        k_s = next(k for k in range(10_000) if k * hstep >= segments[s].t_start)   # first sample in segment s
+        for i in range(d.N):
+            h.publish_sample(i, k_s - 1)
+        h.spin_until(lambda: min(m._newest) == k_s - 1, f"samples {k_s - 1}")
+        assert m.released == s                       # nobody needs segment s yet
+        for i in range(d.N - 1):
+            h.publish_sample(i, k_s)
+        h.spin_until(lambda: m._newest[: d.N - 1] == [k_s] * (d.N - 1), f"samples {k_s} of all but one")
+        assert m.released == s                       # the slowest agent does not need it yet
+        h.publish_sample(d.N - 1, k_s)
+        h.spin_until(lambda: len(h.received) == s + 1, f"segment {s}")
+    # the published segments are the sampled path's, with the configured graphs
+    for (_, msg), seg in zip(h.received, segments):
+        assert (msg.segment, msg.mode, msg.valid_from, msg.valid_until) == (seg.index, seg.mode, seg.t_start,
+                                                                            seg.t_end)
+        assert msg.graph_name == d.graph_names[seg.mode] and msg.num_agents == d.N
+        np.testing.assert_array_equal(np.reshape(msg.adjacency, (d.N, d.N)), d.adjacencies[seg.mode])
+
+
+def test_fixed_topology_is_one_open_segment(harness):
+    d = design_of(FIXED)
+    h = harness(d)
+    h.spin_until(lambda: len(h.received) == 1, "segment 0")
+    msg = h.received[0][1]
+    assert (msg.segment, msg.mode, msg.valid_from, msg.valid_until) == (0, 0, 0.0, math.inf)
+    assert not h.manager.tracks_progress
+
+
+def test_realtime_publishes_on_the_wall_clock(harness):
+    ts = 20.0                                  # 3 s of simulated time in 0.15 s of wall time
+    d = design_of(SWITCHING, runtime={"mode": "realtime", "time_scale": ts})
+    h = harness(d, start_delay=0.2)
+    n = len(h.manager.segments)
+    h.spin_until(lambda: len(h.received) == n, f"all {n} segments")
+    recv0, msg0 = h.received[0]
+    t0 = msg0.header.stamp.sec + msg0.header.stamp.nanosec * 1e-9
+    # segment 0 is published at once, stamped with the start time start_delay ahead
+    assert 0.0 < t0 - recv0 <= 0.2 + 1e-3
+    for recv, msg in h.received[1:]:
+        # never before its wall time t0 + t_start / time_scale (1 ms slack for clock rounding)
+        assert recv >= t0 + msg.valid_from / ts - 1e-3
+    assert [m.segment for _, m in h.received] == list(range(n))
+
+
+def test_experiment_description_is_published(harness):
+    d = design_of(FIXED)
+    h = harness(d, agents=False, discovery_timeout=60.0)
+    h.spin_until(lambda: h.experiment, "the experiment message")
+    e = h.experiment[0]
+    assert e.name == "paper_fixed"
+    cfg = parse_experiment(yaml.safe_load(e.config_yaml))
+    assert cfg.simulation.T == 3.0 and cfg.num_agents == 5
+    design = yaml.safe_load(e.design_yaml)
+    assert design["K"] == d.K.ravel().tolist() and design["mu"] == d.mu
+
+
+# ------------------------------------------------------------------------------------------------
+# command line
+# ------------------------------------------------------------------------------------------------
+def _cli(domain: int, *params: str) -> subprocess.CompletedProcess:
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    args = [x for p in params for x in ("-p", p)]
+    return subprocess.run([sys.executable, "-m", "topology_manager.topology_node", "--ros-args", *args],
+                          capture_output=True, text=True, timeout=120, env=env)
+
+
+def test_cli_discovery_timeout_exits_1(domain):
+    r = _cli(domain, f"config:={FIXED}", "discovery_timeout:=0.5")
+    assert r.returncode == 1, r.stderr
+    assert "Traceback" not in r.stderr
+    last = r.stderr.strip().splitlines()[-1]
+    assert last.startswith("topology_manager: not every agent/recorder appeared within 0.5 s")
+    assert "/consensus/agent3/state: no publisher (agent 'agent3')" in last
+
+
+@pytest.mark.parametrize("params, expected", [
+    ((f"config:={ROOT / 'nope.yaml'}",), "cannot read file"),
+    ((f"config:={FIXED}", "start_delay:=-1.0"), "key 'start_delay': expected a number >= 0"),
+    ((f"config:={FIXED}", "expect_recorder:=maybe"), "key 'expect_recorder': expected a bool"),
+], ids=["missing-file", "negative-delay", "bool-type"])
+def test_cli_bad_input_exits_2(domain, params, expected):
+    r = _cli(domain, *params)
+    assert r.returncode == 2, r.stderr
+    assert "Traceback" not in r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.startswith("topology_manager:")]
+    assert len(lines) == 1 and expected in lines[0], r.stderr
