@@ -8,7 +8,8 @@ discretisation) and sigma_k a discrete Markov chain with transition matrix expm(
 moments X_j(k) = E[d d^T 1{sigma_k = j}] of the disagreement coordinates d obey
 X_j(k+1) = sum_i P_ij F_i X_i(k) F_i^T, a deterministic recursion (no sampling of paths), and the
 asymptotic mean-square rate is -ln(spectral radius of that linear map) / h. In continuous time the
-generator of the second moments is X_k' = F_k X_k + X_k F_k^T + sum_j q_jk X_j.
+generator of the second moments is X_k' = F_k X_k + X_k F_k^T + sum_j q_jk X_j. Both live in
+consensus_core.moments (tested on closed forms in tests/test_moments.py).
 """
 
 from __future__ import annotations
@@ -19,9 +20,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import scipy.linalg
 
-from consensus_core import graphs, metrics
+from consensus_core import metrics, moments
 from consensus_core.config import load_experiment
 from consensus_core.design import design_network
 from consensus_core.errors import ConfigError, MarkovError
@@ -106,59 +106,6 @@ def test_bad_arguments_raise_named_errors():
 # ---------------------------------------------------------------- exact second moments
 
 
-def _disagreement_basis(N: int, r: int) -> np.ndarray:
-    """T2 = U2^T (x) I_r with U2 an orthonormal basis of 1^perp: d = T2 xi_hat kills the consensus part."""
-    U, _ = np.linalg.qr(np.column_stack([np.ones(N), np.eye(N)[:, : N - 1]]))
-    return np.kron(U[:, 1:].T, np.eye(r))
-
-
-def _sampled_second_moment(d, h: float, K: int):
-    """Exact E[squared_disagreement_mean of y](t_k), k = 0..K, and the asymptotic rate (1/s), for the
-    sampled-data scheme with initial mode config.topology.initial_mode."""
-    A, B, Kg, mu, N, r = d.target.A, d.target.B, d.K, d.mu, d.N, d.r
-    M = np.zeros((r + 1, r + 1))
-    M[:r, :r], M[:r, r:] = A * h, B * h
-    E = scipy.linalg.expm(M)
-    Ad, Bd = E[:r, :r], E[:r, r:]
-    T2 = _disagreement_basis(N, r)
-    F = [T2 @ (np.kron(np.eye(N), Ad) - mu * np.kron(graphs.laplacian(a), Bd @ Kg)) @ T2.T for a in d.adjacencies]
-    P = scipy.linalg.expm(d.generator * h)
-    ell, n2 = len(F), F[0].shape[0]
-    op = np.zeros((ell * n2 * n2, ell * n2 * n2))
-    for i in range(ell):
-        for j in range(ell):
-            op[j * n2 * n2:(j + 1) * n2 * n2, i * n2 * n2:(i + 1) * n2 * n2] = P[i, j] * np.kron(F[i], F[i])
-    rate = -np.log(np.max(np.abs(np.linalg.eigvals(op)))) / h
-    d0 = T2 @ np.concatenate([a.xi_hat0 for a in d.agents])
-    X = [np.zeros((n2, n2)) for _ in range(ell)]
-    X[d.config.topology.initial_mode] = np.outer(d0, d0)
-    Cy = np.kron(np.eye(N - 1), np.eye(r)[:1])  # the y entries of d
-    curve = np.zeros(K + 1)
-    for k in range(K + 1):
-        S = sum(X)
-        # squared_disagreement_mean = 2/(N-1) sum_i (y_i - ybar)^2 and sum_i (y_i - ybar)^2 = |U2^T y|^2
-        curve[k] = 2.0 / (N - 1) * np.trace(Cy @ S @ Cy.T)
-        X = [sum(P[i, j] * F[i] @ X[i] @ F[i].T for i in range(ell)) for j in range(ell)]
-    return curve, float(rate)
-
-
-def _continuous_ms_rate(d) -> float:
-    """Asymptotic mean-square rate of the continuous-time Markov jump linear system (1/s)."""
-    A, B, Kg, mu, N, r, Q = d.target.A, d.target.B, d.K, d.mu, d.N, d.r, d.generator
-    T2 = _disagreement_basis(N, r)
-    F = [T2 @ (np.kron(np.eye(N), A) - mu * np.kron(graphs.laplacian(a), B @ Kg)) @ T2.T for a in d.adjacencies]
-    ell, n2 = len(F), F[0].shape[0]
-    I = np.eye(n2)
-    op = np.zeros((ell * n2 * n2, ell * n2 * n2))
-    for k in range(ell):
-        for j in range(ell):
-            blk = Q[j, k] * np.eye(n2 * n2)
-            if j == k:
-                blk = blk + np.kron(F[k], I) + np.kron(I, F[k])
-            op[k * n2 * n2:(k + 1) * n2 * n2, j * n2 * n2:(j + 1) * n2 * n2] = blk
-    return float(-np.max(np.linalg.eigvals(op).real))
-
-
 def _fit_rate(t: np.ndarray, series: np.ndarray) -> float:
     return metrics.fit_decay_rate(t, series, t_start=MS_WINDOW[0], t_end=MS_WINDOW[1]).rate
 
@@ -168,7 +115,8 @@ def ms_batch():
     d = _design("paper_switching")
     batch = simulate_batch(d, runs=MS_RUNS, seeds=list(range(1, MS_RUNS + 1)), T=MS_T, h=MS_H, substeps=MS_SUBSTEPS)
     sq = metrics.squared_disagreement_mean(batch.y)  # (M, K+1): per run, mean over pairs of |y_i - y_j|^2
-    exact, sampled_rate = _sampled_second_moment(d, MS_H, batch.t.size - 1)
+    curve = moments.second_moment_curve(d, h=MS_H, num_samples=batch.t.size - 1)
+    exact, sampled_rate = curve.mean_square, curve.rate
     # bootstrap over runs for the statistical uncertainty of the fitted rate
     rng = np.random.default_rng(12345)
     boot = np.array([_fit_rate(batch.t, sq[rng.integers(0, MS_RUNS, MS_RUNS)].mean(axis=0)) for _ in range(400)])
@@ -219,7 +167,7 @@ def test_exact_ms_rates_and_thm4_bound(ms_batch):
     # E[delta^T sum_k pi_k (L_k + L_k^T) delta], which needs delta(t) independent of sigma(t); 0.691 is
     # the fast-switching limit, 2 x the rate 0.3455 of the averaged graph (L1 + L2) / 2.)
     d = ms_batch["design"]
-    cont = _continuous_ms_rate(d)
+    cont = moments.ms_rate_continuous(d)
     bound = d.predictions["predicted_ms_rate_thm4"]
     assert cont == pytest.approx(0.5189, abs=5e-4)
     assert ms_batch["sampled_rate"] == pytest.approx(cont, rel=1e-3)
