@@ -1,0 +1,198 @@
+#!/usr/bin/env python3
+"""Throughput benchmarks of the engines and of the distributed runtime (results go to BENCHMARKS.md).
+
+Measured, each ``--repeat`` times (median, min, max reported):
+
+* ``reference``   centralised sampled-data reference, paper_fixed (steps/s; a step = every agent one sample)
+* ``batch``       vectorised engine, paper_switching, M Monte Carlo runs at once (run-steps/s)
+* ``inproc-*``    all nodes in one process, lockstep, single-threaded / events executor (steps/s)
+* ``procs``       one OS process per node via scripts/launch.py, lockstep (steps/s after discovery)
+* ``realtime``    one OS process per node, real-time mode at time_scale 1: neighbour data age p50/p99
+* ``scale-N``     N agents (the paper's five agent types repeated, ring + chords graph), in one process,
+                  events executor (steps/s)
+
+Usage::
+
+    python scripts/benchmark.py                       # everything, 3 repeats
+    python scripts/benchmark.py --only procs inproc-events --repeat 5
+    python scripts/benchmark.py --markdown            # also print a table for BENCHMARKS.md
+
+Speed is never asserted in tests; this script is where it is measured.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+FIXED = ROOT / "configs" / "paper_fixed.yaml"
+SWITCHING = ROOT / "configs" / "paper_switching.yaml"
+
+
+def scaled_config(n: int, *, T: float) -> dict:
+    """N agents: the paper's five agent types repeated; graph = ring i <- i-1 plus chord i <- i-3."""
+    base = yaml.safe_load(FIXED.read_text())
+    types = base["agents"]
+    rng = np.random.default_rng(n)
+    agents = []
+    for i in range(n):
+        a = dict(types[i % len(types)])
+        a["name"] = f"agent{i + 1}"
+        a["x0"] = [float(v) for v in np.round(rng.uniform(-1.0, 1.0, 3), 3)]
+        agents.append(a)
+    edges = []
+    for i in range(n):
+        edges.append([f"agent{i + 1}", f"agent{(i - 1) % n + 1}", 1.0])
+        if n > 4:
+            edges.append([f"agent{i + 1}", f"agent{(i - 3) % n + 1}", 0.5])
+    return {"name": f"scale_{n}", "agents": agents, "design": base["design"],
+            "topology": {"graphs": [{"name": "ring_chords", "edges": edges}]},
+            "simulation": {"T": T, "h": 0.01, "substeps": 4, "seed": 0}}
+
+
+def bench_reference(T: float) -> dict:
+    from consensus_core.config import load_experiment
+    from consensus_core.design import design_network
+    from consensus_core.reference import simulate_reference
+    design = design_network(load_experiment(FIXED, overrides={"simulation": {"T": T}}))
+    t0 = time.perf_counter()
+    traj = simulate_reference(design)
+    dt = time.perf_counter() - t0
+    return {"steps_per_s": (traj.num_samples - 1) / dt}
+
+
+def bench_batch(T: float, runs: int) -> dict:
+    from consensus_core.config import load_experiment
+    from consensus_core.design import design_network
+    from consensus_core.vectorized import simulate_batch
+    design = design_network(load_experiment(SWITCHING, overrides={"simulation": {"T": T}}))
+    t0 = time.perf_counter()
+    b = simulate_batch(design, runs=runs)
+    dt = time.perf_counter() - t0
+    steps = b.t.shape[0] - 1
+    return {"steps_per_s": steps / dt, "run_steps_per_s": runs * steps / dt}
+
+
+def bench_inprocess(config, T: float, executor: str) -> dict:
+    from consensus_agent.inprocess import run_inprocess
+    over = {"simulation": {"T": T}}
+    traj = run_inprocess(config, overrides=over, executor=executor, timeout=600.0)
+    return {"steps_per_s": float(traj.meta["steps_per_s"]),
+            "agent_samples_per_s": float(traj.meta["agent_samples_per_s"])}
+
+
+def _launch(args: list[str]) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "run"
+        cmd = [sys.executable, str(ROOT / "scripts" / "launch.py"), "--out", str(out), "--quiet", *args]
+        r = subprocess.run(cmd, capture_output=True, text=True)
+        if r.returncode != 0:
+            raise RuntimeError(f"launch failed ({r.returncode}):\n{r.stdout[-2000:]}\n{r.stderr[-2000:]}")
+        summary = json.loads((out / "summary.json").read_text())
+        meta = {}
+        npz = out / "trajectory.npz"
+        if npz.is_file():
+            with np.load(npz, allow_pickle=True) as z:
+                meta = {k: z[k] for k in z.files}
+        return {"summary": summary, "npz": meta}
+
+
+def bench_procs(T: float) -> dict:
+    res = _launch(["--config", str(FIXED), "--mode", "lockstep", "--T", str(T)])
+    s = res["summary"]
+    return {"steps_per_s": float(s["samples_per_second"]), "discovery_s": float(s["discovery_time"]),
+            "wall_s": float(s["wall_time"])}
+
+
+def bench_realtime(T: float) -> dict:
+    res = _launch(["--config", str(FIXED), "--mode", "realtime", "--T", str(T)])
+    s = res["summary"]
+    out = {"steps_per_s": float(s["samples_per_second"])}
+    z = res["npz"]
+    meta = z["meta"].item() if "meta" in z else {}
+    if isinstance(meta, str):
+        meta = json.loads(meta)
+    ages = meta.get("neighbor_age") if isinstance(meta, dict) else None
+    if isinstance(ages, dict):
+        out.update({f"age_{k}_ms": 1e3 * float(v) for k, v in ages.items() if k in ("p50", "p95", "p99", "max")})
+    return out
+
+
+def run_case(name: str, args) -> dict:
+    if name == "reference":
+        return bench_reference(args.T)
+    if name == "batch":
+        return bench_batch(args.T, args.runs)
+    if name == "inproc-single":
+        return bench_inprocess(FIXED, args.T, "single")
+    if name == "inproc-events":
+        return bench_inprocess(FIXED, args.T, "events")
+    if name == "procs":
+        return bench_procs(args.T)
+    if name == "realtime":
+        return bench_realtime(min(args.T, 10.0))
+    if name.startswith("scale-"):
+        n = int(name.split("-", 1)[1])
+        from consensus_core.config import parse_experiment
+        cfg = parse_experiment(scaled_config(n, T=args.T_scale), source=f"<scaled {n}>")
+        return bench_inprocess(cfg, args.T_scale, "events")
+    raise SystemExit(f"benchmark: unknown case {name!r}")
+
+
+CASES = ("reference", "batch", "inproc-single", "inproc-events", "procs", "realtime", "scale-20", "scale-50")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--only", nargs="+", choices=CASES, default=list(CASES))
+    p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--T", type=float, default=10.0, help="horizon [s] of each run (h = 0.01: 100 samples/s)")
+    p.add_argument("--T-scale", type=float, default=2.0, help="horizon of the scale-N runs")
+    p.add_argument("--runs", type=int, default=200, help="Monte Carlo runs of the batch case")
+    p.add_argument("--json", type=Path, default=None, help="write raw results here")
+    p.add_argument("--markdown", action="store_true")
+    args = p.parse_args(argv)
+
+    machine = {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform(),
+               "processor": platform.processor() or platform.machine(),
+               "load_avg_start": os.getloadavg()}
+    results: dict[str, list[dict]] = {}
+    for name in args.only:
+        results[name] = []
+        for rep in range(args.repeat):
+            r = run_case(name, args)
+            results[name].append(r)
+            print(f"benchmark: {name:14s} run {rep + 1}/{args.repeat}: "
+                  + ", ".join(f"{k} {v:.4g}" for k, v in r.items()), flush=True)
+    machine["load_avg_end"] = os.getloadavg()
+    if args.json:
+        args.json.write_text(json.dumps({"machine": machine, "results": results}, indent=2))
+    if args.markdown:
+        print()
+        print(f"Machine: {machine['cpus']} cores, {machine['processor']}, Python {machine['python']}, "
+              f"{machine['platform']}; load average {machine['load_avg_start'][0]:.2f} at start, "
+              f"{machine['load_avg_end'][0]:.2f} at end.")
+        print()
+        print("| case | metric | median | min | max | runs |")
+        print("|---|---|---|---|---|---|")
+        for name, rs in results.items():
+            for key in rs[0]:
+                vals = [r[key] for r in rs]
+                print(f"| {name} | {key} | {statistics.median(vals):.4g} | {min(vals):.4g} | {max(vals):.4g} | {len(vals)} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
