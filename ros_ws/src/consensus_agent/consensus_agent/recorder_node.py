@@ -1,0 +1,703 @@
+"""recorder node: record an experiment's topics into a rosbag2 bag (MCAP or sqlite3), interruption-safe.
+
+Usage (the CLI contract ``scripts/launch.py --record`` and ``scripts/record.py`` rely on)::
+
+    python -m consensus_agent.recorder_node --ros-args -p output:=/abs/bag [-p storage:=mcap|sqlite3]
+        [-p config:=/abs/experiment.yaml] [-p "topics:=['/consensus/agent1/state', ...]"]
+        [-p namespace:=/consensus] [-p flush_every:=1000] [-p flush_interval:=1.0]
+        [-p discovery_timeout:=30.0] [-p drain_timeout:=2.0]
+
+What is recorded
+    With ``config``: every agent's ``<ns>/<name>/state`` (AgentState), ``<ns>/topology`` (Topology) and
+    ``<ns>/experiment`` (Experiment), with the QoS of :mod:`consensus_agent.qos` (reliable, transient
+    local: a recorder that matches a publisher late still receives its history). At start the recorder
+    also writes its own Experiment message (the config as loaded, and
+    ``design_network(config).to_yaml()``) into ``<ns>/experiment`` and the ``experiment.yaml`` sidecar,
+    so the bag is self-contained even if the topology manager's Experiment message never arrives
+    (when it does, ``<ns>/experiment`` holds both; they carry the same texts).
+    With ``topics`` (runs started some other way; may be combined with ``config``): those topics;
+    each one's type comes from the ROS graph (``get_topic_names_and_types``) once it has a publisher,
+    and its QoS is adapted to the publishers as ``ros2 bag record`` does (reliable / transient local
+    only if all of them are; keep all, since discovery does not tell the publishers' depth).
+    Every requested topic must appear within ``discovery_timeout`` seconds, else the recorder stops
+    (the bag holds what was recorded until then) and exits 1.
+
+How
+    Raw subscriptions (``raw=True``): the CDR bytes the middleware delivered go straight into
+    :class:`consensus_core.bag.BagRecorder` (these equal rosbags' serialization exactly; rclpy's
+    ``serialize_message`` would not); the bag timestamp is the receive time (wall clock, ns since the
+    epoch, from the middleware's ``received_timestamp``). Nothing is decoded except the
+    ``(agent_id, sample)`` prefix of AgentState (for progress and the completion line).
+
+Durability (facts in :mod:`consensus_core.bag.writer`)
+    The bag is flushed every ``flush_every`` messages and every ``flush_interval`` s (0 disables a
+    trigger), and the node logs ``recorder: N messages flushed to disk`` after each flush: a
+    SIGKILL then loses at most what came after the last such line; ``recover_bag`` salvages the rest.
+    SIGINT, SIGTERM (Python handlers installed here, rclpy's are off), KeyboardInterrupt and
+    ExternalShutdownException stop the spin; the messages already queued are drained (at most
+    ``drain_timeout`` s; a second signal skips this) and the bag is closed inside its ``with`` block
+    (index, ``metadata.yaml``), so nothing received is lost. Then the per-topic counts are logged.
+
+Late matches
+    DDS discovery is not symmetric: a publisher may see the recorder's subscription (which is what the
+    topology manager's start gate checks) seconds before the recorder has matched that publisher.
+    Transient local history (``runtime.qos_depth`` samples) covers such a delay; the progress lines
+    name topics without a matched publisher (``no publisher matched yet on [...]``).
+
+Log lines other tools rely on
+    ``recorder: complete ...`` (with ``config``, once samples 0..K of every agent are recorded;
+    ``scripts/launch.py`` waits for it), ``recorder: N messages flushed to disk``.
+
+Exit codes: 0 clean stop; 1 run-time failure (topics not discovered in time, a write failed);
+2 bad input (output exists, unknown storage, bad parameter or config), reported on one line without
+a traceback.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib
+import math
+import signal
+import struct
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+from consensus_core.bag import AGENT_STATE, EXPERIMENT, STORAGES, TOPOLOGY, BagRecorder, experiment_message
+from consensus_core.config import ExperimentConfig, load_experiment
+from consensus_core.design import design_network
+from consensus_core.errors import BagError, ConfigError, ConsensusError
+
+from . import qos
+
+__all__ = [
+    "NODE_NAME",
+    "COMPLETE_MARKER",
+    "FLUSH_MARKER",
+    "RecorderError",
+    "RecorderSettings",
+    "TopicPlan",
+    "RecorderNode",
+    "open_bag",
+    "state_sample",
+    "to_bag_qos",
+    "main",
+]
+
+NODE_NAME = "recorder"
+#: printed once samples 0..K of every agent are in the bag (scripts/launch.py waits for it)
+COMPLETE_MARKER = "recorder: complete"
+#: ``recorder: <N> messages flushed to disk``: everything up to N survives a SIGKILL (recover_bag)
+FLUSH_MARKER = "messages flushed to disk"
+DISCOVERY_POLL = 0.1   # s between graph look-ups for topics of unknown type
+DEFAULT_NAMESPACE = "/consensus"
+
+
+class RecorderError(ConsensusError, RuntimeError):
+    """The recording could not go on (a requested topic never appeared, a write failed)."""
+
+
+# ================================================================================================
+# settings
+# ================================================================================================
+@dataclass(frozen=True)
+class TopicPlan:
+    """One topic to record: its type (``pkg/msg/Name``), the QoS to subscribe with, whose state it is."""
+
+    topic: str
+    msgtype: str
+    qos: QoSProfile
+    agent: str | None = None          # agent name for ``<ns>/<agent>/state`` of a config
+
+
+@dataclass(frozen=True)
+class RecorderSettings:
+    """The validated parameters of a recorder."""
+
+    output: Path
+    storage: str
+    namespace: str
+    flush_every: int | None           # None: no count trigger
+    flush_interval: float | None      # None: no time trigger
+    discovery_timeout: float
+    drain_timeout: float
+    config: ExperimentConfig | None
+    config_path: Path | None
+    design_yaml: str | None
+    planned: tuple[TopicPlan, ...]    # known from the config
+    requested: tuple[str, ...]        # from ``topics``, type and QoS from the graph
+
+    @property
+    def num_samples(self) -> int | None:
+        return self.config.simulation.num_samples if self.config is not None else None
+
+
+#: name -> (kind, default, description); None: not set
+PARAMETERS: dict[str, tuple[type, Any, str]] = {
+    "output": (str, None, "bag directory to create (must not exist)"),
+    "storage": (str, "mcap", "bag storage: mcap (default) or sqlite3"),
+    "config": (str, None, "experiment YAML: record its agents' state, topology and experiment topics"),
+    "topics": (list, None, "topics to record (type and QoS discovered from the ROS graph)"),
+    "namespace": (str, None, "topic namespace (default: the config's runtime.namespace, else /consensus)"),
+    "flush_every": (int, 1000, "flush the bag every N messages (0: never by count)"),
+    "flush_interval": (float, 1.0, "flush the bag every S seconds when new messages came (0: never by time)"),
+    "discovery_timeout": (float, 30.0, "s to wait for the type of each topic of 'topics' to appear"),
+    "drain_timeout": (float, 2.0, "at shutdown, s to keep taking already queued messages"),
+}
+
+
+def _bad(where: str, key: str, message: str) -> ConfigError:
+    return ConfigError(message, source=where, key=key)
+
+
+def _read_parameters(node: Node) -> dict[str, Any]:
+    """Declare PARAMETERS (dynamic typing) and return their values, type-checked (None: not set)."""
+    where = f"ROS parameters of node {node.get_name()!r}"
+    out: dict[str, Any] = {}
+    for name, (kind, default, description) in PARAMETERS.items():
+        param = node.declare_parameter(name, default, ParameterDescriptor(description=description,
+                                                                          dynamic_typing=True))
+        value = None if param.type_ == Parameter.Type.NOT_SET else param.value
+        if value is None or (kind is str and value == ""):
+            out[name] = None
+            continue
+        if kind is list:
+            if isinstance(value, str):  # -p topics:=/a  or  -p topics:=/a,/b
+                value = [v for v in (s.strip() for s in value.split(",")) if v]
+            if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+                raise _bad(where, name, f"expected a string array like \"['/ns/agent1/state']\", found {value!r}")
+            out[name] = [v for v in value if v] or None
+            continue
+        ok = {str: isinstance(value, str), int: isinstance(value, int) and not isinstance(value, bool),
+              float: isinstance(value, (int, float)) and not isinstance(value, bool)}[kind]
+        if not ok:
+            raise _bad(where, name, f"expected {'an' if kind is int else 'a'} {kind.__name__} ({description}), found "
+                                    f"{type(value).__name__} {value!r}")
+        out[name] = float(value) if kind is float else value
+    return out
+
+
+def _absolute(namespace: str, topic: str) -> str:
+    if topic.startswith("/"):
+        return "/" + topic.strip("/")
+    ns = namespace.rstrip("/")
+    return f"{ns}/{topic.strip('/')}" if ns else "/" + topic.strip("/")
+
+
+def resolve_settings(values: dict[str, Any], *, where: str = "ROS parameters") -> RecorderSettings:
+    """Check the parameter values, load the config and compute its design.
+
+    Raises
+    ------
+    ConfigError
+        A missing/bad parameter, an existing output, an unknown storage; errors of the config file.
+    LinearizationError, AssumptionError, GraphError, MarkovError, RiccatiError
+        The config's design fails.
+    """
+    if values.get("output") is None:
+        raise _bad(where, "output", "parameter 'output' is required (the bag directory to create, "
+                                    "e.g. -p output:=/abs/path/run1_bag)")
+    output = Path(values["output"]).expanduser()
+    output = output if output.is_absolute() else Path.cwd() / output
+    if output.exists():
+        raise _bad(where, "output", f"{output} exists already; a recorder never overwrites: choose a new path")
+    storage = values.get("storage") or "mcap"
+    if storage not in STORAGES:
+        raise _bad(where, "storage", f"expected one of {list(STORAGES)}, found {storage!r}")
+    flush_every = values["flush_every"]
+    if flush_every < 0:
+        raise _bad(where, "flush_every", f"expected an int >= 0 (0: no count trigger), found {flush_every}")
+    for key in ("flush_interval", "discovery_timeout", "drain_timeout"):
+        v = values[key]
+        if not (math.isfinite(v) and v >= 0):
+            raise _bad(where, key, f"expected a finite number >= 0, found {v!r}")
+    if values.get("config") is None and values.get("topics") is None:
+        raise _bad(where, "config", "nothing to record: give 'config' (an experiment YAML) and/or "
+                                    "'topics' (a string array)")
+
+    config = design_yaml = config_path = None
+    planned: list[TopicPlan] = []
+    namespace = values.get("namespace")
+    if values.get("config") is not None:
+        config_path = Path(values["config"]).expanduser()
+        config_path = config_path if config_path.is_absolute() else Path.cwd() / config_path
+        config = load_experiment(config_path)
+        design_yaml = design_network(config).to_yaml()
+        if namespace is None:
+            namespace = config.runtime.namespace
+        state = qos.state_qos(config.runtime.qos_depth)
+        planned = [TopicPlan(qos.state_topic(namespace, a.name), AGENT_STATE, state, a.name) for a in config.agents]
+        planned.append(TopicPlan(qos.topology_topic(namespace), TOPOLOGY, qos.topology_qos()))
+        planned.append(TopicPlan(qos.experiment_topic(namespace), EXPERIMENT, qos.experiment_qos()))
+    namespace = namespace if namespace is not None else DEFAULT_NAMESPACE
+    if not namespace.startswith("/"):
+        raise _bad(where, "namespace", f"expected an absolute namespace like '/consensus', found {namespace!r}")
+    known = {p.topic for p in planned}
+    requested = []
+    for t in values.get("topics") or ():
+        name = _absolute(namespace, t)
+        if name not in known and name not in requested:
+            requested.append(name)
+    return RecorderSettings(
+        output=output, storage=storage, namespace=namespace,
+        flush_every=flush_every or None, flush_interval=values["flush_interval"] or None,
+        discovery_timeout=values["discovery_timeout"], drain_timeout=values["drain_timeout"],
+        config=config, config_path=config_path, design_yaml=design_yaml,
+        planned=tuple(planned), requested=tuple(requested))
+
+
+def open_bag(settings: RecorderSettings) -> BagRecorder:
+    """The (not yet opened) BagRecorder of ``settings``; use as ``with open_bag(s) as bag:``."""
+    return BagRecorder(settings.output, storage=settings.storage, flush_every=settings.flush_every,
+                       flush_interval_s=settings.flush_interval)
+
+
+# ================================================================================================
+# wire helpers
+# ================================================================================================
+_U32 = {"<": struct.Struct("<I"), ">": struct.Struct(">I")}
+_U64 = {"<": struct.Struct("<Q"), ">": struct.Struct(">Q")}
+
+
+def state_sample(raw: bytes) -> tuple[int, int] | None:
+    """``(agent_id, sample)`` of a CDR-serialized AgentState, read without decoding the rest.
+
+    Layout (XCDR1, offsets after the 4-byte encapsulation header, aligned to the field size):
+    ``header.stamp`` (2 x 4 bytes), ``header.frame_id`` (uint32 length incl. NUL, bytes), pad to 4,
+    ``agent_id`` uint32, pad to 8, ``sample`` uint64. Returns None for anything malformed.
+    """
+    if len(raw) < 16 or raw[0] != 0 or raw[1] not in (0, 1):
+        return None
+    e = "<" if raw[1] == 1 else ">"
+    (n,) = _U32[e].unpack_from(raw, 4 + 8)
+    pos = 12 + n
+    pos = (pos + 3) & ~3
+    if 4 + pos + 4 > len(raw):
+        return None
+    (agent_id,) = _U32[e].unpack_from(raw, 4 + pos)
+    pos = (pos + 4 + 7) & ~7
+    if 4 + pos + 8 > len(raw):
+        return None
+    (sample,) = _U64[e].unpack_from(raw, 4 + pos)
+    return int(agent_id), int(sample)
+
+
+def _qos_time(duration: Any) -> QosTime:
+    ns = int(getattr(duration, "nanoseconds", 0))
+    return QosTime(*divmod(ns, 1_000_000_000))
+
+
+def to_bag_qos(profile: QoSProfile) -> Qos:
+    """An rclpy QoSProfile as the rosbags record ``metadata.yaml`` stores (``offered_qos_profiles``).
+
+    rclpy's policy enums carry the rmw values, which are also rosbag2's (and rosbags') numbering.
+    """
+    return Qos(
+        history=QosHistory(int(profile.history)),
+        depth=int(profile.depth),
+        reliability=QosReliability(int(profile.reliability)),
+        durability=QosDurability(int(profile.durability)),
+        deadline=_qos_time(profile.deadline),
+        lifespan=_qos_time(profile.lifespan),
+        liveliness=QosLiveliness(int(profile.liveliness)),
+        liveliness_lease_duration=_qos_time(profile.liveliness_lease_duration),
+        avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions),
+    )
+
+
+def adapted_qos(publisher_profiles: list[QoSProfile]) -> QoSProfile:
+    """A subscription QoS compatible with every publisher, as ``ros2 bag record`` adapts it
+    (rosbag2's ``Rosbag2QoS::adapt_request_to_offers``): reliable / transient local only if all
+    publishers are; keep last the largest reported depth if that is > 1, else keep all (Fast DDS
+    discovery does not carry a remote writer's depth: the graph reports 0, hence keep all).
+    """
+    reliable = all(p.reliability == ReliabilityPolicy.RELIABLE for p in publisher_profiles)
+    latched = all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in publisher_profiles)
+    depth = max([int(p.depth) for p in publisher_profiles] + [0])
+    history = dict(history=HistoryPolicy.KEEP_LAST, depth=depth) if depth > 1 else dict(
+        history=HistoryPolicy.KEEP_ALL)
+    return QoSProfile(
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+        **history)
+
+
+def message_class(msgtype: str) -> type:
+    """The generated Python class of ``pkg/msg/Name``.
+
+    Raises
+    ------
+    RecorderError
+        The interface package is not importable here.
+    """
+    pkg, _, name = msgtype.rpartition("/")
+    module = pkg.replace("/", ".")
+    try:
+        return getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError) as exc:
+        raise RecorderError(f"message type {msgtype!r}: cannot import {module}.{name} ({exc}); "
+                            f"is its interface package installed and sourced?") from None
+
+
+# ================================================================================================
+# the node
+# ================================================================================================
+class RecorderNode(Node):
+    """Records topics into a :class:`~consensus_core.bag.BagRecorder` (see the module docstring).
+
+    The constructor reads and checks the parameters (``self.settings``); :meth:`start` attaches an
+    open bag and creates the subscriptions, so the bag's ``with`` block can live outside the node::
+
+        node = RecorderNode(context=ctx, parameter_overrides=[Parameter("output", value=...), ...])
+        with open_bag(node.settings) as bag:
+            node.start(bag)
+            ...spin...
+            node.drain(executor)
+            node.stop()
+        node.log_summary()
+
+    Raises
+    ------
+    ConsensusError
+        Bad parameters or config (the node is destroyed before raising).
+    """
+
+    def __init__(self, *, node_name: str = NODE_NAME, context=None,
+                 parameter_overrides: list[Parameter] | None = None) -> None:
+        super().__init__(node_name, context=context, parameter_overrides=parameter_overrides)
+        try:
+            values = _read_parameters(self)
+            self.settings = resolve_settings(values, where=f"ROS parameters of node {self.get_name()!r}")
+        except BaseException:
+            self.destroy_node()
+            raise
+        st = self.settings
+        self.bag: BagRecorder | None = None
+        self.failure: str | None = None
+        self.complete = False
+        self.unparsed = 0                      # AgentState messages whose (agent_id, sample) could not be read
+        self._subs: dict[str, Any] = {}
+        self._received: dict[str, int] = {}    # messages received per topic (the bag may hold more: our Experiment)
+        self._pending = list(st.requested)     # topics of unknown type
+        self._agent_of_topic = {p.topic: p.agent for p in st.planned if p.agent is not None}
+        K = st.num_samples
+        self._seen = {a: np.zeros(K + 1, dtype=bool) for a in self._agent_of_topic.values()} if K is not None else {}
+        self._seen_count = dict.fromkeys(self._seen, 0)
+        self._newest = dict.fromkeys(self._seen, -1)
+        self._flushed = 0                      # message count at the last logged flush
+        self._flush_time = 0.0
+        self._started_at = 0.0
+        self._timers: list[Any] = []
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self, bag: BagRecorder) -> None:
+        """Record into ``bag`` (open): experiment message and sidecar, subscriptions, timers."""
+        if self.bag is not None:
+            raise RecorderError("recorder already started")
+        if not bag.is_open:
+            raise RecorderError(f"{bag.path}: the bag is not open")
+        self.bag = bag
+        st = self.settings
+        self._started_at = self._flush_time = time.monotonic()
+        for plan in st.planned:
+            bag.add_topic(plan.topic, plan.msgtype, offered_qos=[to_bag_qos(plan.qos)])
+        if st.config is not None:
+            exp = qos.experiment_topic(st.namespace)
+            now = time.time_ns()
+            bag.write_message(exp, now, experiment_message(
+                bag.typestore, name=st.config.name, config_yaml=st.config.to_yaml(),
+                design_yaml=st.design_yaml or "", stamp_ns=now))
+            bag.write_sidecar(st.config.to_yaml(), st.design_yaml or "", name=st.config.name)
+        for plan in st.planned:
+            self._subscribe(plan.topic, plan.msgtype, plan.qos)
+        what = [p.topic for p in st.planned] + [f"{t} (type from the graph)" for t in self._pending]
+        self.get_logger().info(f"recorder: recording {len(what)} topics into {st.output} ({st.storage}): "
+                               + ", ".join(what))
+        if self._pending:
+            self._discovery_deadline = time.monotonic() + st.discovery_timeout
+            self._discovery_timer = self.create_timer(DISCOVERY_POLL, self._discover)
+            self._timers.append(self._discovery_timer)
+            self._discover()
+        if st.flush_interval is not None:
+            self._timers.append(self.create_timer(st.flush_interval, self._on_flush_timer))
+
+    def stop(self) -> None:
+        """No more callbacks: destroy the subscriptions and timers (the bag stays open)."""
+        for t in self._timers:
+            self.destroy_timer(t)
+        self._timers = []
+        for sub in self._subs.values():
+            self.destroy_subscription(sub)
+        self._subs = {}
+
+    def drain(self, executor, *, timeout: float | None = None, quiet: float = 0.2,
+              interrupted: Callable[[], bool] = lambda: False) -> int:
+        """Take what is already queued: spin until ``quiet`` s pass without a message (at most
+        ``timeout`` s, default ``drain_timeout``, or until ``interrupted()``). Returns messages taken."""
+        timeout = self.settings.drain_timeout if timeout is None else timeout
+        start = self.message_count
+        now = time.monotonic()
+        deadline, last_new, count = now + timeout, now, start
+        while now < deadline and not interrupted():
+            executor.spin_once(timeout_sec=min(0.05, max(deadline - now, 0.0)))
+            now = time.monotonic()
+            if self.message_count != count:
+                count, last_new = self.message_count, now
+            elif now - last_new >= quiet:
+                break
+        return self.message_count - start
+
+    # ------------------------------------------------------------------ state
+    @property
+    def message_count(self) -> int:
+        return self.bag.message_count if self.bag is not None else 0
+
+    @property
+    def message_counts(self) -> dict[str, int]:
+        return self.bag.message_counts if self.bag is not None else {}
+
+    def samples_recorded(self) -> dict[str, int]:
+        """Config mode: distinct samples 0..K recorded per agent."""
+        return dict(self._seen_count)
+
+    def missing_samples(self, limit: int = 5) -> dict[str, list[int]]:
+        """Config mode: up to ``limit`` of the samples 0..K not recorded, per agent that misses any."""
+        return {a: [int(k) for k in np.flatnonzero(~s)[:limit]] for a, s in self._seen.items() if not s.all()}
+
+    # ------------------------------------------------------------------ subscriptions
+    def _subscribe(self, topic: str, msgtype: str, profile: QoSProfile) -> None:
+        cls = message_class(msgtype)
+        agent = self._agent_of_topic.get(topic)
+        if agent is not None:
+            def callback(raw: bytes, info: dict, topic: str = topic, agent: str = agent) -> None:
+                self._write(topic, raw, info)
+                self._note_state(agent, raw)
+        else:
+            def callback(raw: bytes, info: dict, topic: str = topic) -> None:
+                self._write(topic, raw, info)
+        self._subs[topic] = self.create_subscription(cls, topic, callback, profile, raw=True)
+
+    def _write(self, topic: str, raw: bytes, info: dict) -> None:
+        bag = self.bag
+        assert bag is not None
+        stamp = int(info.get("received_timestamp") or 0) or time.time_ns()
+        bag.write_raw(topic, stamp, raw)
+        self._received[topic] = self._received.get(topic, 0) + 1
+        st = self.settings
+        if st.flush_every is not None and bag.message_count - self._flushed >= st.flush_every:
+            self._flush()
+
+    def _note_state(self, agent: str, raw: bytes) -> None:
+        seen = self._seen.get(agent)
+        if seen is None:
+            return
+        parsed = state_sample(raw)
+        if parsed is None:
+            self.unparsed += 1
+            return
+        k = parsed[1]
+        if k < seen.size and not seen[k]:
+            seen[k] = True
+            self._seen_count[agent] += 1
+            self._newest[agent] = max(self._newest[agent], k)
+            if not self.complete and self._seen_count[agent] == seen.size and all(
+                    c == seen.size for c in self._seen_count.values()):
+                self.complete = True
+                self._flush()
+                K = seen.size - 1
+                self.get_logger().info(
+                    f"{COMPLETE_MARKER}: samples 0..{K} of all {len(self._seen)} agents recorded "
+                    f"({self.message_count} messages, {time.monotonic() - self._started_at:.1f} s)")
+
+    def _discover(self) -> None:
+        if not self._pending:
+            return
+        types = dict(self.get_topic_names_and_types())
+        for topic in list(self._pending):
+            names = types.get(topic)
+            if not names:
+                continue
+            if len(names) > 1:
+                self._fail(f"topic {topic!r} has several types {names}; a bag topic has one")
+                return
+            pubs = self.get_publishers_info_by_topic(topic)
+            if not pubs:
+                continue  # only subscribers so far: no QoS to match yet
+            msgtype = names[0]
+            profile = adapted_qos([p.qos_profile for p in pubs])
+            try:
+                assert self.bag is not None
+                self.bag.add_topic(topic, msgtype, offered_qos=[to_bag_qos(p.qos_profile) for p in pubs])
+                self._subscribe(topic, msgtype, profile)
+            except (BagError, RecorderError) as exc:
+                self._fail(str(exc))
+                return
+            self._pending.remove(topic)
+            history = f"keep last {profile.depth}" if profile.history == HistoryPolicy.KEEP_LAST else "keep all"
+            self.get_logger().info(f"recorder: {topic}: {msgtype}, {len(pubs)} publisher(s); subscribed "
+                                   f"({profile.reliability.name.lower()}, {profile.durability.name.lower()}, "
+                                   f"{history})")
+        if not self._pending:
+            self._discovery_timer.cancel()
+            return
+        if time.monotonic() >= self._discovery_deadline:
+            present = sorted(types)
+            self._fail(f"topics not found with a publisher within discovery_timeout "
+                       f"{self.settings.discovery_timeout:g} s: {self._pending}; topics in the graph: {present}")
+
+    def _fail(self, message: str) -> None:
+        if self.failure is None:
+            self.failure = message
+            self.get_logger().error(f"recorder: {message}")
+
+    # ------------------------------------------------------------------ flushing and logging
+    def _on_flush_timer(self) -> None:
+        if self.bag is not None and self.bag.is_open and self.message_count > self._flushed:
+            self._flush()
+
+    def _flush(self) -> None:
+        bag = self.bag
+        if bag is None or not bag.is_open:
+            return
+        bag.flush()
+        now = time.monotonic()
+        n = bag.message_count
+        rate = (n - self._flushed) / (now - self._flush_time) if now > self._flush_time else 0.0
+        self._flushed, self._flush_time = n, now
+        progress = ""
+        if self._newest:
+            progress = f"; samples recorded per agent: min {min(self._seen_count.values())}/{self.settings.num_samples + 1}"
+        unmatched = self.unmatched_topics()
+        if unmatched:
+            progress += f"; no publisher matched yet on {unmatched}"
+        self.get_logger().info(f"recorder: {n} {FLUSH_MARKER} ({rate:.0f} msg/s){progress}")
+
+    def unmatched_topics(self) -> list[str]:
+        """Subscribed topics without a matched publisher (from this side) that delivered nothing yet."""
+        return [t for t, sub in self._subs.items() if not self._received.get(t) and sub.get_publisher_count() == 0]
+
+    def log_summary(self) -> None:
+        """Per-topic message counts (call after the bag is closed)."""
+        bag = self.bag
+        if bag is None:
+            return
+        counts = bag.message_counts
+        size = sum(p.stat().st_size for p in bag.path.iterdir() if p.is_file()) if bag.path.is_dir() else 0
+        elapsed = time.monotonic() - self._started_at
+        state = "closed" if not bag.is_open else "NOT closed"
+        lines = [f"recorder: bag {state}: {bag.path} ({self.settings.storage}, {size / 1e6:.2f} MB, "
+                 f"{sum(counts.values())} messages in {elapsed:.1f} s)"]
+        lines += [f"recorder:   {t}: {n}" for t, n in sorted(counts.items())]
+        if self._seen and not self.complete:
+            lines.append(f"recorder: incomplete: samples recorded per agent {self.samples_recorded()} of "
+                         f"{self.settings.num_samples + 1}; first missing {self.missing_samples()}")
+        if self.unparsed:
+            lines.append(f"recorder: {self.unparsed} AgentState messages had an unreadable (agent_id, sample)")
+        for line in lines:
+            self.get_logger().info(line)
+
+
+# ================================================================================================
+# main
+# ================================================================================================
+class _StopRequest:
+    """SIGINT/SIGTERM set a flag instead of raising (no exception can tear a write)."""
+
+    def __init__(self) -> None:
+        self.signals: list[int] = []
+        self._old: dict[int, Any] = {}
+
+    def install(self) -> None:
+        for s in (signal.SIGINT, signal.SIGTERM):
+            self._old[s] = signal.signal(s, self._handle)
+
+    def restore(self) -> None:
+        for s, h in self._old.items():
+            signal.signal(s, h)
+        self._old = {}
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        self.signals.append(signum)
+
+    @property
+    def requested(self) -> bool:
+        return bool(self.signals)
+
+    @property
+    def repeated(self) -> bool:
+        return len(self.signals) > 1
+
+
+def _one_line(exc: BaseException) -> str:
+    return "recorder: error: " + " ".join(str(exc).split())
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point: record until SIGINT/SIGTERM; returns the exit code (0, 1 or 2)."""
+    argv = list(sys.argv if args is None else args)
+    stop = _StopRequest()
+    stop.install()
+    try:
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # noqa: BLE001 - rcl rejects malformed --ros-args with a bare RCLError
+        print(_one_line(exc), file=sys.stderr)
+        stop.restore()
+        return 2
+    node: RecorderNode | None = None
+    executor = None
+    try:
+        try:
+            node = RecorderNode()
+        except ConsensusError as exc:
+            print(_one_line(exc), file=sys.stderr)
+            return 2
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        try:
+            bag = open_bag(node.settings)
+            bag.open()
+        except (BagError, OSError) as exc:
+            print(_one_line(exc), file=sys.stderr)
+            return 2
+        with contextlib.closing(bag):  # closes (index, metadata.yaml) whatever happens inside
+            try:
+                node.start(bag)
+                while not stop.requested and node.failure is None and rclpy.ok():
+                    executor.spin_once(timeout_sec=0.1)
+                if node.failure is None and rclpy.ok():
+                    node.drain(executor, interrupted=lambda: stop.repeated)
+            except (KeyboardInterrupt, ExternalShutdownException):
+                pass
+            except (ConsensusError, OSError) as exc:  # a write or an add_topic failed
+                node._fail(" ".join(str(exc).split()))
+            finally:
+                node.stop()
+        node.log_summary()
+        return 1 if node.failure is not None else 0
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return 0
+    finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+        stop.restore()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,175 @@
+"""analyse_bag: one recorded bag -> ``report.json`` and figures (PNG + SVG), and a short text summary.
+
+The pieces are :func:`consensus_core.bag.read_run`, :func:`consensus_core.analysis.analyse_run` and
+:mod:`consensus_core.plotting`; this module only strings them together and writes files::
+
+    report = analyse_bag("runs/paper_fixed/bag", "runs/paper_fixed/analysis")
+    print("\\n".join(summary_lines(report)))
+
+Files written into ``out_dir`` (created):
+
+* ``report.json``: :meth:`RunReport.to_dict` plus ``"bag"`` (storage, topic counts, durations).
+* ``outputs.{png,svg}``: y_i(t) of every agent.
+* ``disagreement.{png,svg}``: max_ij |y_i - y_j| on a log scale with the fitted rate and a line of the
+  predicted slope (Thm 2 consensus speed) through the fit's anchor.
+* ``topology.{png,svg}``: the mode sigma(t) timeline (only when the bag has topology messages).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any, NamedTuple
+
+from .analysis import RunReport, analyse_run
+from .bag import RecordedRun, read_run
+from .errors import BagError
+
+__all__ = ["REPORT_NAME", "BagAnalysis", "analyse_bag", "write_report", "summary_lines"]
+
+REPORT_NAME = "report.json"
+
+
+class BagAnalysis(NamedTuple):
+    """What :func:`analyse_bag` read, computed and wrote."""
+
+    run: RecordedRun
+    report: RunReport
+    report_path: Path
+    figures: dict[str, tuple[Path, Path]]   # name -> (png, svg)
+
+
+def _bag_info(run: RecordedRun) -> dict[str, Any]:
+    return {
+        "path": str(run.path),
+        "storage": run.storage,
+        "topic_counts": dict(run.topic_counts),
+        "duration_s": run.duration_s,
+        "wall_duration_s": run.wall_duration_s,
+        "start_time_ns": run.start_time_ns,
+        "num_samples": int(run.trajectory.num_samples),
+        "experiment_source": run.experiment.get("source") if run.experiment else None,
+    }
+
+
+def write_report(report: RunReport, path: str | Path, *, extra: dict[str, Any] | None = None) -> Path:
+    """``report.to_dict()`` (plus ``extra`` keys) as JSON (no NaN/inf), written atomically."""
+    path = Path(path)
+    data = report.to_dict()
+    if extra:
+        data.update(extra)
+    text = json.dumps(data, indent=2, allow_nan=False)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text + "\n", encoding="utf-8")
+    tmp.replace(path)
+    return path
+
+
+def analyse_bag(
+    bag: str | Path,
+    out_dir: str | Path,
+    *,
+    eps: float = 1e-3,
+    namespace: str = "/consensus",
+    predicted_speed: float | None = None,
+    progress: bool = False,
+    figures: bool = True,
+) -> BagAnalysis:
+    """Read ``bag``, analyse it against the design's predictions, write the report and figures.
+
+    Parameters
+    ----------
+    bag
+        Bag directory (or one ``.mcap`` / ``.db3`` file).
+    out_dir
+        Directory for ``report.json`` and the figures (created).
+    eps
+        Agreement band half-width for the time-to-band metric.
+    namespace
+        Topic namespace of the run.
+    predicted_speed
+        Override of the design's Thm 2 consensus speed [1/s].
+    progress
+        Text progress bar on stderr while reading.
+    figures
+        Write the figures (False: only ``report.json``).
+
+    Raises
+    ------
+    BagError
+        From :func:`read_run` (missing, interrupted, malformed bags), or ``out_dir`` not creatable.
+    """
+    from .plotting import plot_disagreement, plot_outputs, plot_topology_timeline, save_figure  # noqa: PLC0415
+
+    run = read_run(bag, namespace=namespace, progress=progress)
+    report = analyse_run(run, eps=eps, predicted_speed=predicted_speed)
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise BagError(f"{out}: cannot create the analysis directory: {exc.strerror or exc}") from exc
+    report_path = write_report(report, out / REPORT_NAME, extra={"bag": _bag_info(run)})
+    written: dict[str, tuple[Path, Path]] = {}
+    if figures:
+        traj = run.trajectory
+        name = report.experiment_name or Path(run.path).name
+        written["outputs"] = save_figure(plot_outputs(traj, title=f"{name}: outputs"), out / "outputs")
+        written["disagreement"] = save_figure(
+            plot_disagreement(traj, fit=report.fit, predicted_speed=report.predicted_speed,
+                              title=f"{name}: output disagreement"), out / "disagreement")
+        if run.topology:
+            t_end = float(traj.t[-1]) if traj.t.size else None
+            written["topology"] = save_figure(
+                plot_topology_timeline(run.topology, t_end=t_end, title=f"{name}: topology"), out / "topology")
+    return BagAnalysis(run, report, report_path, written)
+
+
+def _fmt(v: float | None, spec: str = ".4g") -> str:
+    return "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, spec)
+
+
+def summary_lines(report: RunReport, run: RecordedRun | None = None) -> list[str]:
+    """A few lines: predicted vs measured speed, agreement, band time, mode occupancy, gaps."""
+    lines = []
+    head = report.experiment_name or report.path
+    if run is not None:
+        lines.append(f"{head}: {run.trajectory.num_samples} samples of {len(report.agent_names)} agents, "
+                     f"t = {_fmt(float(report.t[0]) if report.t.size else None)}..{_fmt(float(report.t[-1]) if report.t.size else None)} s "
+                     f"({run.storage}, {sum(run.topic_counts.values())} messages)")
+    else:
+        lines.append(f"{head}: {len(report.agent_names)} agents")
+    fit = report.fit
+    if fit is not None:
+        lines.append(f"  consensus speed: measured {_fmt(fit.rate)} 1/s (fit over [{fit.t_start:.3g}, "
+                     f"{fit.t_end:.3g}] s, R^2 {fit.r_squared:.4f}), predicted {_fmt(report.predicted_speed)} 1/s"
+                     + (f", relative error {report.speed_rel_error:+.2%}" if report.speed_rel_error is not None else ""))
+        for key, rel in sorted(report.speed_rel_errors.items()):
+            if key != "predicted_speed":
+                lines.append(f"    vs {key} {_fmt(report.speed_predictions[key])} 1/s: {rel:+.2%}")
+    else:
+        lines.append(f"  consensus speed: no fit ({report.fit_error}); predicted {_fmt(report.predicted_speed)} 1/s")
+    final = ", ".join(_fmt(float(v)) for v in report.final_agreement)
+    if report.predicted_agreement is not None:
+        pred = ", ".join(_fmt(float(v)) for v in report.predicted_agreement)
+        lines.append(f"  agreement: final mean output [{final}], predicted [{pred}], "
+                     f"max error {_fmt(report.agreement_error, '.3g')}")
+    else:
+        lines.append(f"  agreement: final mean output [{final}] (no prediction)")
+    band = report.time_to_band
+    band_text = f"{band:.4g} s" if math.isfinite(band) else "not reached within the run"
+    lines.append(f"  time to disagreement <= {report.eps:g}: {band_text}")
+    if report.ms_rate_bound is not None and report.fit_mean_square is not None:
+        lines.append(f"  mean-square decay: {_fmt(report.fit_mean_square.rate)} 1/s vs Thm 4 bound "
+                     f"{_fmt(report.ms_rate_bound)} 1/s (ratio {_fmt(report.ms_rate_ratio, '.3g')})")
+    if report.mode_occupancy and (report.switch_count or len(report.mode_occupancy) > 1):
+        occ = ", ".join(f"{m}: {v:.3f}" for m, v in report.mode_occupancy.items())
+        pi = ", ".join(f"{p:.3f}" for p in report.stationary_distribution) if report.stationary_distribution else "n/a"
+        lines.append(f"  modes: occupancy {{{occ}}} vs pi [{pi}], {report.switch_count} switches")
+    gaps = {c.agent_name: len(c.missing_samples) for c in report.comm if c.missing_samples}
+    dups = {c.agent_name: c.duplicate_count for c in report.comm if c.duplicate_count}
+    if gaps:
+        lines.append(f"  missing samples per agent: {gaps}")
+    if dups:
+        lines.append(f"  duplicate messages per agent: {dups}")
+    return lines

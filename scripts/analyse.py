@@ -1,0 +1,75 @@
+#!/usr/bin/env python3
+"""Analyse a recorded run: report.json and figures, predicted vs measured.
+
+    python scripts/analyse.py runs/paper_fixed-.../bag                 # -> <bag>/../analysis
+    python scripts/analyse.py BAG --out DIR --eps 1e-4 --no-figures
+
+Reads the bag with ``consensus_core.bag.read_run`` (progress bar on stderr), measures it with
+``consensus_core.analysis.analyse_run`` against the design stored in the bag (Experiment message or
+``experiment.yaml`` sidecar) and writes ``DIR/report.json`` plus ``outputs``, ``disagreement`` (log
+scale, with the fitted rate and the predicted slope) and ``topology`` as PNG and SVG
+(``consensus_core.report.analyse_bag``). Needs only the ROS-free library (rosbags, numpy,
+matplotlib): works on a machine without ROS.
+
+A bag whose recorder was killed (no ``metadata.yaml``) is refused with a hint; ``--recover`` first
+rewrites its flushed part with ``consensus_core.bag.recover_bag`` (into ``<bag>-recovered``).
+
+Exit status: 0 ok, 2 bad input (missing or unreadable bag, bad options).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="analyse.py", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("bag", help="bag directory (or one .mcap / .db3 file)")
+    p.add_argument("--out", metavar="DIR", help="output directory (default: <bag's parent>/analysis)")
+    p.add_argument("--eps", type=float, default=1e-3, help="agreement band half-width (default 1e-3)")
+    p.add_argument("--namespace", default="/consensus", help="topic namespace of the run (default /consensus)")
+    p.add_argument("--predicted-speed", type=float, metavar="RATE",
+                   help="override the design's predicted consensus speed [1/s]")
+    p.add_argument("--no-figures", action="store_true", help="only write report.json")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--recover", action="store_true",
+                   help="the bag has no metadata.yaml (recorder killed): recover its flushed part first")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from consensus_core.bag import needs_recovery, recover_bag
+    from consensus_core.errors import ConsensusError
+    from consensus_core.report import analyse_bag, summary_lines
+
+    if not (math.isfinite(args.eps) and args.eps > 0):
+        print(f"analyse.py: error: --eps: expected a positive number, found {args.eps}", file=sys.stderr)
+        return 2
+    bag = Path(args.bag)
+    try:
+        if args.recover and needs_recovery(bag):
+            rec = recover_bag(bag)
+            print(f"analyse.py: recovered {rec.message_count} messages into {rec.output} "
+                  f"({rec.discarded_bytes} trailing bytes discarded)", file=sys.stderr)
+            bag = rec.output
+        out = Path(args.out) if args.out else bag.parent / "analysis"
+        result = analyse_bag(bag, out, eps=args.eps, namespace=args.namespace,
+                             predicted_speed=args.predicted_speed, progress=not args.no_progress,
+                             figures=not args.no_figures)
+    except ConsensusError as exc:
+        print("analyse.py: error: " + " ".join(str(exc).split()), file=sys.stderr)
+        return 2
+    print("\n".join(summary_lines(result.report, result.run)))
+    print(f"  report: {result.report_path}")
+    for name, (png, svg) in result.figures.items():
+        print(f"  figure {name}: {png} (+ .svg)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

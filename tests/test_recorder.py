@@ -1,0 +1,540 @@
+"""Tests of consensus_agent.recorder_node, scripts/record.py, scripts/analyse.py and consensus_core.report.
+
+1. Wire helpers against rosbags (an independent CDR implementation): the (agent_id, sample) prefix
+   parser, the QoS conversion for metadata.yaml.
+2. The node in process, config mode: the reference trajectory of a short run is published as
+   AgentState BEFORE the recorder exists (transient local: a late recorder must still get the whole
+   history); the bag read back equals the reference exactly, every stored message is byte-identical
+   to rosbags' serialization of its decoded value (no padding garbage), the bag carries the
+   experiment (message + sidecar), the completion flag is set, metadata.yaml has rosbag2 Jazzy's
+   version-9 fields and the MCAP schemas are 'ros2msg' (what Foxglove reads).
+3. The node in process, topics mode: types from the graph, QoS adapted to the publishers, a topic
+   that never appears makes it fail after discovery_timeout.
+4. Subprocesses: bad input gives one line and exit 2; scripts/record.py stopped by SIGINT or SIGTERM
+   closes a complete bag and exits 0.
+5. scripts/analyse.py on a bag exported from the reference: report.json equals analyse_run, figures.
+6. The round trip of the brief: scripts/launch.py --record on the paper example (T = 2 s): the bag
+   equals the centralised reference to 1e-9 and its metrics equal those of the reference.
+
+Every wait is a condition with a deadline (generous: a loaded 2-core machine); no timing is asserted.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+rclpy = pytest.importorskip("rclpy")
+
+from rclpy.context import Context  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+
+from consensus_agent import qos  # noqa: E402
+from consensus_agent.recorder_node import (  # noqa: E402
+    COMPLETE_MARKER,
+    FLUSH_MARKER,
+    RecorderNode,
+    open_bag,
+    state_sample,
+    to_bag_qos,
+)
+from consensus_core.analysis import analyse_run  # noqa: E402
+from consensus_core.bag import (  # noqa: E402
+    AGENT_STATE,
+    Sidecar,
+    TopologySegmentRecord,
+    agent_state_message,
+    consensus_typestore,
+    read_run,
+    read_sidecar,
+    write_trajectory_bag,
+)
+from consensus_core.config import load_experiment  # noqa: E402
+from consensus_core.design import design_network  # noqa: E402
+from consensus_core.reference import simulate_reference  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "configs" / "paper_fixed.yaml"
+LAUNCH = ROOT / "scripts" / "launch.py"
+RECORD = ROOT / "scripts" / "record.py"
+ANALYSE = ROOT / "scripts" / "analyse.py"
+# Deadlines bound waits on a loaded 2-core machine; they are never expectations.
+DEADLINE = 60.0
+
+
+def wait_for(predicate, timeout: float, what: str, interval: float = 0.02):
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() >= deadline:
+            raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+        time.sleep(interval)
+
+
+def spin_until(executor, predicate, timeout: float, what: str):
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() >= deadline:
+            raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+        executor.spin_once(timeout_sec=0.05)
+
+
+@pytest.fixture
+def domain():
+    """A ROS_DOMAIN_ID no concurrent test uses (held for the test)."""
+    domain_coordinator = pytest.importorskip("domain_coordinator")
+    with domain_coordinator.domain_id() as did:
+        yield did
+
+
+@pytest.fixture
+def ctx(domain):
+    context = Context()
+    rclpy.init(context=context, domain_id=domain)
+    yield context
+    rclpy.try_shutdown(context=context)
+
+
+def _small_config(tmp_path: Path, T: float, namespace: str = "/consensus") -> Path:
+    cfg = load_experiment(PAPER, overrides={"simulation": {"T": T}, "runtime": {"namespace": namespace}})
+    path = tmp_path / "config.yaml"
+    path.write_text(cfg.to_yaml())
+    return path
+
+
+# ------------------------------------------------------------------------------------------------
+# 1. wire helpers
+# ------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["a", "agent1", "abc", "agent_with_a_long_name", ""])
+@pytest.mark.parametrize("little", [True, False])
+def test_state_sample_reads_what_rosbags_serializes(name, little):
+    """Every frame_id length (all paddings mod 4 and mod 8) and both byte orders."""
+    store = consensus_typestore()
+    msg = agent_state_message(store, agent_id=7, name=name, sample=2**40 + 3, t=1.25, xi_hat=[1.0, 2.0],
+                              y=[1.0], v=[0.5], u=[0.1], x=[1.0, 2.0, 3.0])
+    raw = bytes(store.serialize_cdr(msg, AGENT_STATE, little_endian=little))
+    assert state_sample(raw) == (7, 2**40 + 3)
+
+
+def test_state_sample_rejects_malformed_bytes():
+    assert state_sample(b"") is None
+    assert state_sample(b"\x00\x01\x00\x00" + b"\x00" * 8) is None            # too short
+    assert state_sample(b"\x00\x07\x00\x00" + b"\x00" * 40) is None           # not XCDR1 (encapsulation 7)
+    assert state_sample(b"\x00\x01\x00\x00" + b"\x00" * 8 + b"\xff\xff\x00\x00" + b"\x00" * 20) is None
+
+
+def test_bag_qos_of_our_profiles():
+    q = to_bag_qos(qos.state_qos(1000))
+    assert (q.history.name, q.depth, q.reliability.name, q.durability.name) == (
+        "KEEP_LAST", 1000, "RELIABLE", "TRANSIENT_LOCAL")
+    q = to_bag_qos(QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT,
+                              durability=DurabilityPolicy.VOLATILE))
+    assert (q.depth, q.reliability.name, q.durability.name) == (5, "BEST_EFFORT", "VOLATILE")
+
+
+# ------------------------------------------------------------------------------------------------
+# 2. in process, config mode
+# ------------------------------------------------------------------------------------------------
+def _state_msg(cls, traj, r: int, i: int, adjacency: np.ndarray):
+    m = cls()
+    t = float(traj.t[r])
+    m.header.stamp.sec, m.header.stamp.nanosec = divmod(round(t * 1e9), 1_000_000_000)
+    m.header.frame_id = traj.agent_names[i]
+    m.agent_id = i
+    m.sample = r
+    m.t = t
+    m.xi_hat = traj.xi_hat[r, i].tolist()
+    m.y = traj.y[r, i].tolist()
+    m.v = traj.v[r, i].tolist()
+    m.u = traj.u[i][r].tolist()
+    m.x = traj.x[i][r].tolist()
+    m.phi = traj.phi[i][r].tolist()
+    nbrs = np.flatnonzero(adjacency[i] > 0)
+    m.neighbor_ids = [int(j) for j in nbrs]
+    m.neighbor_age = [0.0] * len(nbrs)
+    return m
+
+
+def _metadata(bag: Path) -> dict:
+    return yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+
+
+def _mcap_schemas(path: Path) -> dict[str, str]:
+    """Schema name -> encoding, from the MCAP records (the layout of the MCAP spec; op 0x03 = Schema)."""
+    import struct
+    data = path.read_bytes()
+    assert data[:8] == b"\x89MCAP0\r\n" and data[-8:] == b"\x89MCAP0\r\n"  # header and footer magic
+    out, pos = {}, 8
+    while pos + 9 <= len(data) - 8:
+        op, n = data[pos], struct.unpack_from("<Q", data, pos + 1)[0]
+        body = data[pos + 9: pos + 9 + n]
+        if op == 0x03:
+            ln = struct.unpack_from("<I", body, 2)[0]
+            name = body[6: 6 + ln].decode()
+            le = struct.unpack_from("<I", body, 6 + ln)[0]
+            out[name] = body[10 + ln: 10 + ln + le].decode()
+        pos += 9 + n
+    return out
+
+
+@pytest.mark.timeout(180)
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_inprocess_config_mode_round_trip(tmp_path, ctx, storage):
+    from consensus_interfaces.msg import AgentState, Experiment, Topology
+
+    config = _small_config(tmp_path, T=0.05, namespace="/rec_test")   # K = 5
+    cfg = load_experiment(config)
+    design = design_network(cfg)
+    ref = simulate_reference(design)
+    K = cfg.simulation.num_samples
+    assert K == 5
+    ns = "/rec_test"
+    adjacency = design.adjacencies[0]
+
+    # The run happens first: every message is published before the recorder exists.
+    pub_node = rclpy.create_node("fake_run", context=ctx)
+    pubs = [pub_node.create_publisher(AgentState, qos.state_topic(ns, a.name), qos.state_qos(cfg.runtime.qos_depth))
+            for a in cfg.agents]
+    topo_pub = pub_node.create_publisher(Topology, qos.topology_topic(ns), qos.topology_qos())
+    exp_pub = pub_node.create_publisher(Experiment, qos.experiment_topic(ns), qos.experiment_qos())
+    topo = Topology(segment=0, mode=0, graph_name=design.graph_names[0], num_agents=design.N,
+                    adjacency=adjacency.ravel().tolist(), valid_from=0.0, valid_until=math.inf)
+    topo_pub.publish(topo)
+    exp_pub.publish(Experiment(name=cfg.name, config_yaml=cfg.to_yaml(), design_yaml=design.to_yaml()))
+    for r in range(K + 1):
+        for i, p in enumerate(pubs):
+            p.publish(_state_msg(AgentState, ref, r, i, adjacency))
+
+    bag_path = tmp_path / "bag"
+    node = RecorderNode(context=ctx, parameter_overrides=[
+        Parameter("output", value=str(bag_path)), Parameter("config", value=str(config)),
+        Parameter("storage", value=storage), Parameter("flush_every", value=7)])
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(pub_node)
+    executor.add_node(node)
+    try:
+        with open_bag(node.settings) as bag:
+            node.start(bag)
+            # transient local: the history published before the recorder joined arrives
+            spin_until(executor, lambda: node.complete and node.message_counts.get(f"{ns}/experiment", 0) >= 2,
+                       DEADLINE, "the recorder to receive the whole run")
+            node.drain(executor, timeout=1.0)
+            node.stop()
+        assert not bag.is_open
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        pub_node.destroy_node()
+
+    assert node.samples_recorded() == {a.name: K + 1 for a in cfg.agents}
+    assert node.missing_samples() == {} and node.unparsed == 0
+
+    run = read_run(bag_path, namespace=ns)
+    tr = run.trajectory
+    # published floats travel as IEEE doubles: the bag holds exactly the reference
+    np.testing.assert_array_equal(tr.t, ref.t)
+    for field in ("y", "xi_hat", "v"):
+        np.testing.assert_array_equal(getattr(tr, field), getattr(ref, field))
+    for i in range(design.N):
+        for field in ("x", "u", "phi"):
+            np.testing.assert_array_equal(getattr(tr, field)[i], getattr(ref, field)[i])
+    assert tr.meta["lenient_decodes"] == 0
+    assert run.topology[0].graph_name == design.graph_names[0]
+    assert run.experiment["source"] == "topic" and run.experiment["design"]["r"] == design.r
+    # the recorder's own Experiment (written at start) + the published one
+    assert run.topic_counts[f"{ns}/experiment"] == 2
+    side = read_sidecar(bag_path)
+    assert side is not None and side.name == cfg.name and side.design_yaml == design.to_yaml()
+
+    # every stored message is byte-identical to rosbags' serialization of its decoded value
+    from rosbags.highlevel import AnyReader
+    with AnyReader([bag_path]) as reader:
+        n = 0
+        for conn, _, raw in reader.messages():
+            again = reader.typestore.serialize_cdr(reader.deserialize(raw, conn.msgtype), conn.msgtype)
+            assert bytes(again) == bytes(raw), conn.topic
+            n += 1
+    assert n == design.N * (K + 1) + 1 + 2
+
+    md = _metadata(bag_path)
+    # the keys rosbag2 Jazzy's metadata decoder reads for version 9 (rosbag2_storage/yaml.hpp)
+    assert md["version"] == 9
+    assert {"storage_identifier", "duration", "starting_time", "message_count", "topics_with_message_count",
+            "compression_format", "compression_mode", "relative_file_paths", "files", "custom_data",
+            "ros_distro"} <= set(md)
+    assert md["storage_identifier"] == storage and md["message_count"] == n
+    for t in md["topics_with_message_count"]:
+        tm = t["topic_metadata"]
+        assert {"name", "type", "serialization_format", "offered_qos_profiles", "type_description_hash"} <= set(tm)
+        assert tm["serialization_format"] == "cdr" and tm["type_description_hash"].startswith("RIHS01_")
+        assert isinstance(tm["offered_qos_profiles"], list) and tm["offered_qos_profiles"][0]["reliability"] == "reliable"
+        assert tm["offered_qos_profiles"][0]["durability"] == "transient_local"
+    if storage == "mcap":
+        schemas = _mcap_schemas(bag_path / "bag.mcap")
+        assert schemas == {"consensus_interfaces/msg/AgentState": "ros2msg",
+                           "consensus_interfaces/msg/Topology": "ros2msg",
+                           "consensus_interfaces/msg/Experiment": "ros2msg"}
+
+
+# ------------------------------------------------------------------------------------------------
+# 3. in process, topics mode
+# ------------------------------------------------------------------------------------------------
+@pytest.mark.timeout(180)
+def test_inprocess_topics_mode_discovers_types_and_qos(tmp_path, ctx):
+    from std_msgs.msg import String
+
+    from consensus_interfaces.msg import Topology
+
+    pub_node = rclpy.create_node("talker", context=ctx)
+    chatter = pub_node.create_publisher(String, "/rec_topics/chatter",
+                                        QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+    topo_pub = pub_node.create_publisher(Topology, "/rec_topics/topology", qos.topology_qos())
+    topo_pub.publish(Topology(segment=0, num_agents=1, adjacency=[0.0], valid_until=math.inf))
+
+    bag_path = tmp_path / "bag"
+    # 'topology' is relative: resolved under the namespace
+    node = RecorderNode(context=ctx, parameter_overrides=[
+        Parameter("output", value=str(bag_path)), Parameter("namespace", value="/rec_topics"),
+        Parameter("topics", value=["/rec_topics/chatter", "topology"])])
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(pub_node)
+    executor.add_node(node)
+    try:
+        with open_bag(node.settings) as bag:
+            node.start(bag)
+            spin_until(executor, lambda: not node._pending, DEADLINE, "both topics to be discovered")
+            # volatile best-effort: only what is published after the match can arrive
+            spin_until(executor, lambda: chatter.get_subscription_count() >= 1, DEADLINE, "the match")
+            sent = 0
+
+            def more():
+                nonlocal sent
+                chatter.publish(String(data=f"hello {sent}"))
+                sent += 1
+                return node.message_counts.get("/rec_topics/chatter", 0) >= 5
+
+            spin_until(executor, more, DEADLINE, "5 chatter messages recorded")
+            spin_until(executor, lambda: node.message_counts.get("/rec_topics/topology", 0) >= 1, DEADLINE,
+                       "the latched topology message")
+            node.stop()
+        assert node.failure is None
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        pub_node.destroy_node()
+
+    md = {t["topic_metadata"]["name"]: t for t in _metadata(bag_path)["topics_with_message_count"]}
+    assert md["/rec_topics/chatter"]["topic_metadata"]["type"] == "std_msgs/msg/String"
+    assert md["/rec_topics/chatter"]["topic_metadata"]["offered_qos_profiles"][0]["reliability"] == "best_effort"
+    assert md["/rec_topics/topology"]["topic_metadata"]["type"] == "consensus_interfaces/msg/Topology"
+    assert md["/rec_topics/topology"]["topic_metadata"]["offered_qos_profiles"][0]["durability"] == "transient_local"
+    from rosbags.highlevel import AnyReader
+    with AnyReader([bag_path]) as reader:
+        texts = [reader.deserialize(raw, c.msgtype).data for c, _, raw in reader.messages()
+                 if c.topic == "/rec_topics/chatter"]
+    assert len(texts) >= 5 and all(t.startswith("hello ") for t in texts)
+
+
+@pytest.mark.timeout(120)
+def test_topic_that_never_appears_fails_after_the_deadline(tmp_path, ctx):
+    bag_path = tmp_path / "bag"
+    node = RecorderNode(context=ctx, parameter_overrides=[
+        Parameter("output", value=str(bag_path)), Parameter("topics", value=["/rec_never/there"]),
+        Parameter("discovery_timeout", value=0.5)])
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
+    try:
+        with open_bag(node.settings) as bag:
+            node.start(bag)
+            spin_until(executor, lambda: node.failure is not None, DEADLINE, "the discovery deadline")
+            node.stop()
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+    assert "/rec_never/there" in node.failure and "discovery_timeout 0.5 s" in node.failure
+    assert (bag_path / "metadata.yaml").is_file()  # still a complete (empty) bag
+
+
+# ------------------------------------------------------------------------------------------------
+# 4. subprocesses
+# ------------------------------------------------------------------------------------------------
+def _recorder(*params: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    args = [sys.executable, "-m", "consensus_agent.recorder_node", "--ros-args"]
+    for p in params:
+        args += ["-p", p]
+    return subprocess.run(args, capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.mark.timeout(240)
+def test_bad_input_is_one_line_and_exit_2(tmp_path):
+    bad_cfg = tmp_path / "bad.yaml"
+    bad_cfg.write_text(PAPER.read_text().replace("mu: 1.0", "mu: -1.0"))
+    (tmp_path / "exists").mkdir()
+    cases = [
+        ((f"output:={tmp_path / 'exists'}", f"config:={PAPER}"), "exists already"),
+        ((f"output:={tmp_path / 'b1'}", "storage:=zip", f"config:={PAPER}"), "expected one of ['mcap', 'sqlite3']"),
+        ((f"output:={tmp_path / 'b2'}", f"config:={tmp_path / 'missing.yaml'}"), "missing.yaml"),
+        ((f"output:={tmp_path / 'b3'}", f"config:={bad_cfg}"), "mu"),
+        ((f"output:={tmp_path / 'b4'}",), "nothing to record"),
+        ((f"config:={PAPER}",), "parameter 'output' is required"),
+        ((f"output:={tmp_path / 'b5'}", "topics:=/a", "flush_every:=-1"), "flush_every"),
+    ]
+    for params, expected in cases:
+        r = _recorder(*params)
+        assert r.returncode == 2, (params, r.stdout, r.stderr)
+        lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+        assert len(lines) == 1 and lines[0].startswith("recorder: error: "), (params, r.stderr)
+        assert expected in lines[0], (params, lines[0])
+        assert "Traceback" not in r.stdout + r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.yaml", "exists"]  # no bag was created
+
+    r = subprocess.run([sys.executable, str(RECORD), "--output", str(tmp_path / "b6")], capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 2 and "--config FILE and/or --topics" in r.stderr
+
+
+@pytest.mark.timeout(240)
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_record_script_stops_cleanly_on_signal(tmp_path, ctx, domain, sig):
+    """scripts/record.py (topics mode) against a publisher here: the signal closes a complete bag."""
+    from consensus_interfaces.msg import AgentState
+
+    pub_node = rclpy.create_node("rec_script_pub", context=ctx)
+    pub = pub_node.create_publisher(AgentState, "/rec_script/agent1/state", qos.state_qos(1000))
+    n = 50
+    for k in range(n):   # before the recorder exists: it gets them as transient-local history
+        pub.publish(AgentState(agent_id=0, sample=k, t=0.01 * k, xi_hat=[float(k)], y=[float(k)], v=[0.0],
+                               header=_hdr("agent1")))
+    bag_path = tmp_path / "bag"
+    log = tmp_path / "record.log"
+    with open(log, "w") as fh:
+        proc = subprocess.Popen([sys.executable, str(RECORD), "--output", str(bag_path), "--topics",
+                                 "/rec_script/agent1/state", "--domain-id", str(domain), "--flush-every", "10"],
+                                stdout=fh, stderr=subprocess.STDOUT, text=True)
+    try:
+        executor = SingleThreadedExecutor(context=ctx)
+        executor.add_node(pub_node)
+        spin_until(executor, lambda: _flushed(log) >= n or proc.poll() is not None, DEADLINE,
+                   f"the recorder to log {n} messages flushed")
+        assert proc.poll() is None, log.read_text()
+        proc.send_signal(sig)
+        assert proc.wait(timeout=DEADLINE) == 0, log.read_text()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        pub_node.destroy_node()
+    text = log.read_text()
+    assert "bag closed" in text and "/rec_script/agent1/state: 50" in text, text
+    run = read_run(bag_path, namespace="/rec_script")
+    np.testing.assert_array_equal(run.trajectory.meta["sample"], np.arange(n))
+    np.testing.assert_array_equal(run.trajectory.y[:, 0, 0], np.arange(n, dtype=float))
+
+
+def _hdr(frame: str):
+    from std_msgs.msg import Header
+    return Header(frame_id=frame)
+
+
+def _flushed(log: Path) -> int:
+    """The largest N of 'recorder: N messages flushed to disk' lines in a log."""
+    try:
+        text = log.read_text(errors="replace")
+    except OSError:
+        return 0
+    return max((int(m) for m in re.findall(rf"recorder: (\d+) {FLUSH_MARKER}", text)), default=0)
+
+
+# ------------------------------------------------------------------------------------------------
+# 5. analysis
+# ------------------------------------------------------------------------------------------------
+def _reference_bag(tmp_path: Path, cfg, name: str = "ref_bag") -> Path:
+    design = design_network(cfg)
+    ref = simulate_reference(design)
+    seg = TopologySegmentRecord(0, 0, design.graph_names[0], 0.0, math.inf, design.adjacencies[0], 0)
+    return write_trajectory_bag(tmp_path / name, ref, segments=[seg],
+                                experiment=Sidecar(cfg.name, cfg.to_yaml(), design.to_yaml()))
+
+
+@pytest.mark.timeout(240)
+def test_analyse_script_writes_report_and_figures(tmp_path):
+    cfg = load_experiment(PAPER, overrides={"simulation": {"T": 8.0}})
+    bag = _reference_bag(tmp_path, cfg)
+    out = tmp_path / "analysis"
+    r = subprocess.run([sys.executable, str(ANALYSE), str(bag), "--out", str(out), "--eps", "0.05"],
+                       capture_output=True, text=True, timeout=200)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "consensus speed: measured" in r.stdout and "predicted" in r.stdout
+    assert "reading ref_bag" in r.stderr and "100%" in r.stderr   # the progress bar
+    for stem in ("outputs", "disagreement", "topology"):
+        assert (out / f"{stem}.png").stat().st_size > 0 and (out / f"{stem}.svg").stat().st_size > 0
+    report = json.loads((out / "report.json").read_text())
+    expected = analyse_run(read_run(bag), eps=0.05)
+    assert report["fit"]["rate"] == pytest.approx(expected.fit.rate, rel=1e-12)
+    assert report["predicted_speed"] == pytest.approx(expected.predicted_speed, rel=1e-12)
+    assert report["time_to_band"] == pytest.approx(expected.time_to_band, rel=1e-12)
+    assert report["bag"]["storage"] == "mcap" and report["bag"]["num_samples"] == cfg.simulation.num_samples + 1
+
+    r = subprocess.run([sys.executable, str(ANALYSE), str(tmp_path / "missing")], capture_output=True, text=True,
+                       timeout=200)
+    assert r.returncode == 2 and "no such bag" in r.stderr and "Traceback" not in r.stderr
+
+
+# ------------------------------------------------------------------------------------------------
+# 6. the round trip through the launcher
+# ------------------------------------------------------------------------------------------------
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_launch_record_round_trip_equals_reference(tmp_path):
+    """launch.py --record, paper example, T = 2 s: bag == reference to 1e-9, metrics equal."""
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, str(LAUNCH), "--config", str(PAPER), "--set", "simulation.T=2",
+                        "--out", str(out), "--record", "--timeout", "400", "--discovery-timeout", "200", "--quiet"],
+                       capture_output=True, text=True, timeout=500)
+    assert r.returncode == 0, r.stdout + r.stderr
+    rec_log = (out / "logs" / "recorder.log").read_text()
+    assert COMPLETE_MARKER in rec_log, rec_log
+    bag = out / "bag"
+    cfg = load_experiment(out / "config.yaml")
+    ref = simulate_reference(design_network(cfg))
+    run = read_run(bag)
+    tr = run.trajectory
+    K = cfg.simulation.num_samples
+    assert K == 200 and tr.num_samples == K + 1
+    assert all(c.message_count == K + 1 and not c.missing_samples and c.duplicate_count == 0 for c in run.comm)
+    np.testing.assert_allclose(tr.t, ref.t, rtol=0, atol=1e-12)
+    for field in ("y", "xi_hat", "v"):
+        np.testing.assert_allclose(getattr(tr, field), getattr(ref, field), rtol=0, atol=1e-9)
+    for i in range(cfg.num_agents):
+        for field in ("x", "u", "phi"):
+            np.testing.assert_allclose(getattr(tr, field)[i], getattr(ref, field)[i], rtol=0, atol=1e-9)
+    assert tr.meta["lenient_decodes"] == 0   # raw subscription bytes: no padding garbage
+
+    # metrics: the recorded run and the reference (exported as a bag with the same experiment)
+    mine = analyse_run(run)
+    theirs = analyse_run(read_run(_reference_bag(tmp_path, cfg)))
+    assert mine.fit is not None and theirs.fit is not None
+    assert mine.fit.rate == pytest.approx(theirs.fit.rate, rel=1e-9)
+    assert (mine.fit.t_start, mine.fit.t_end, mine.fit.n_points) == (theirs.fit.t_start, theirs.fit.t_end,
+                                                                      theirs.fit.n_points)
+    assert mine.predicted_speed == theirs.predicted_speed is not None
+    np.testing.assert_allclose(mine.disagreement, theirs.disagreement, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(mine.final_agreement, theirs.final_agreement, rtol=0, atol=1e-9)
+    assert mine.agreement_error == pytest.approx(theirs.agreement_error, abs=1e-9)
+    assert mine.time_to_band == theirs.time_to_band
+    assert run.experiment["source"] == "topic" and run.experiment["config"]["simulation"]["T"] == 2.0
+    assert (bag / "experiment.yaml").is_file()
