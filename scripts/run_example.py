@@ -1,28 +1,28 @@
 #!/usr/bin/env python3
-"""Run the paper's example (Section V) with the centralised reference and compare with the theory.
+"""Run the paper's example (Section V) end to end: distributed ROS 2 run, bag, offline analysis, plots.
 
 For each configuration (default: configs/paper_fixed.yaml and configs/paper_switching.yaml):
 
 1. design the network (:func:`consensus_core.design.design_network`) and print a summary
    (r, relative degrees, nu, K, predicted speed / agreement or the Thm 4 rate);
-2. run the centralised sampled-data reference (:func:`consensus_core.reference.simulate_reference`);
-3. compute the metrics (disagreement decay rate, time to the 1e-3 band, agreement value, ...);
-4. write ``<out>/<experiment>/``: ``trajectory.npz``, ``metrics.json``, ``design.yaml``,
-   ``outputs.{png,svg}``, ``disagreement.{png,svg}`` (and ``topology.{png,svg}`` when switching);
-5. print predicted vs measured side by side.
+2. run it distributed with ``scripts/launch.py --record``: one OS process per agent plus the topology
+   manager (lockstep by default), recorded by the recorder node into ``<out>/<experiment>/bag``;
+3. analyse the bag offline (:func:`consensus_core.report.analyse_bag`): ``analysis/report.json`` and
+   the figures ``analysis/{outputs,disagreement,topology}.{png,svg}``, all read back from the bag;
+4. run the centralised reference (:func:`consensus_core.reference.simulate_reference`) with the same
+   configuration and seed, and compare: in lockstep mode the distributed run must equal it;
+5. print predicted (theory) vs measured (bag) vs reference side by side and write ``metrics.json``.
 
-Optionally (``--ms-runs M``) the switching example is also run M times with the batch engine and the
-mean-square disagreement rate is compared with the Thm 4 bound.
+``--engine reference`` skips the ROS part (steps 2-4 then use the reference run; figures are written
+from the reference trajectory). ``--ms-runs M`` also estimates the mean-square disagreement rate of a
+switching configuration over M Markov realisations (batch engine) against Thm 4.
 
 Usage::
 
     python scripts/run_example.py                         # both paper configs, into out/
     python scripts/run_example.py --config configs/paper_fixed.yaml --T 30 --out /tmp/out
-    python scripts/run_example.py --config configs/paper_switching.yaml --ms-runs 200
-
-The steps are separate functions (``load_design``, ``run_reference``, ``compute_metrics``,
-``write_outputs``, ``print_comparison``) so that further engines (the distributed ROS run, bag
-recording) can be added next to ``run_reference`` and share the rest.
+    python scripts/run_example.py --mode realtime         # wall-clock runtime instead of lockstep
+    python scripts/run_example.py --engine reference --config configs/paper_switching.yaml --ms-runs 200
 """
 
 from __future__ import annotations
@@ -30,6 +30,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shutil
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -42,7 +44,7 @@ from consensus_core.config import load_experiment
 from consensus_core.design import NetworkDesign, design_network
 from consensus_core.errors import ConsensusError, MetricError
 from consensus_core.reference import simulate_reference
-from consensus_core.trajectory import Trajectory
+from consensus_core.trajectory import Trajectory, save_npz
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_CONFIGS = (ROOT / "configs" / "paper_fixed.yaml", ROOT / "configs" / "paper_switching.yaml")
@@ -143,8 +145,11 @@ def run_mean_square(design: NetworkDesign, runs: int, *, boot: int = 400) -> dic
 # ================================================================================================
 # metrics
 # ================================================================================================
-def compute_metrics(design: NetworkDesign, traj: Trajectory) -> dict[str, Any]:
-    """Measured quantities of one run next to the design's predictions (plain data for JSON)."""
+def compute_metrics(design: NetworkDesign, traj: Trajectory, *, switch_times=None, path_modes=None) -> dict[str, Any]:
+    """Measured quantities of one run next to the design's predictions (plain data for JSON).
+
+    ``switch_times`` / ``path_modes`` give the Markov path (default: ``traj.meta``, as the reference records it;
+    a bag gives it as topology segments)."""
     p = design.predictions
     e = metrics.disagreement(traj.y)
     out: dict[str, Any] = {
@@ -186,8 +191,11 @@ def compute_metrics(design: NetworkDesign, traj: Trajectory) -> dict[str, Any]:
             out["path_sq_disagreement_rate"] = None
             out["path_sq_fit_error"] = str(exc)
         out["predicted_ms_rate_thm4"] = p.get("predicted_ms_rate_thm4")
-        switch_times = np.asarray(traj.meta.get("switch_times", [0.0]))
-        modes = np.asarray(traj.meta.get("path_modes", [0]))
+        from consensus_core import moments
+        out["exact_ms_rate_continuous"] = moments.ms_rate_continuous(design)
+        out["exact_ms_rate_sampled"] = moments.ms_rate_sampled(design, design.config.simulation.h)
+        switch_times = np.asarray(traj.meta.get("switch_times", [0.0]) if switch_times is None else switch_times)
+        modes = np.asarray(traj.meta.get("path_modes", [0]) if path_modes is None else path_modes, dtype=int)
         durations = np.diff(np.append(switch_times, traj.t[-1]))
         occ = np.bincount(modes, weights=durations, minlength=len(design.adjacencies)) / traj.t[-1]
         out["switches"] = int(switch_times.size - 1)
@@ -200,19 +208,8 @@ def compute_metrics(design: NetworkDesign, traj: Trajectory) -> dict[str, Any]:
 # output files
 # ================================================================================================
 def save_trajectory_npz(traj: Trajectory, path: Path) -> Path:
-    """``.npz`` in the layout of scripts/launch.py (t, y, xi_hat, v, mode, agent_names, x_<i>, u_<i>,
-    phi_<i>, meta as JSON text), so reference and distributed runs load the same way."""
-    arrays: dict[str, Any] = {"t": traj.t, "y": traj.y, "xi_hat": traj.xi_hat, "v": traj.v, "mode": traj.mode,
-                              "agent_names": np.array(traj.agent_names)}
-    for i in range(len(traj.agent_names)):
-        arrays[f"x_{i}"] = traj.x[i]
-        arrays[f"u_{i}"] = traj.u[i]
-        arrays[f"phi_{i}"] = traj.phi[i]
-    arrays["meta"] = np.array(json.dumps(traj.meta, default=_json_default))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, **arrays)
-    tmp.replace(path)
+    """``.npz`` via :func:`consensus_core.trajectory.save_npz` (the launcher writes the same layout)."""
+    save_npz(traj, path)
     return path
 
 
@@ -303,6 +300,9 @@ def comparison_rows(report: dict[str, Any]) -> list[tuple[str, str, str, str]]:
     if "predicted_ms_rate_thm4" in report:
         rows.append(("mean-square rate [1/s] (Thm 4)", _fmt(report["predicted_ms_rate_thm4"]),
                      _fmt(report.get("path_sq_disagreement_rate")), "one path (Thm 4 is about E over paths)"))
+        rows.append(("  exact mean-square rate [1/s]", _fmt(report.get("exact_ms_rate_sampled")), "",
+                     "second moments of the Markov jump system (continuous time "
+                     f"{_fmt(report.get('exact_ms_rate_continuous'), '.4g')}); Thm 4's number is not a bound here"))
         rows.append(("disagreement decay [1/s]", "", _fmt(report.get("measured_speed")), "one path"))
         rows.append(("mode occupancy", _fmt(report["stationary_distribution"], ".3f"), _fmt(report["mode_occupancy"], ".3f"),
                      f"{report['switches']} switches"))
@@ -328,21 +328,105 @@ def print_comparison(report: dict[str, Any], wall_time: float | None = None, fil
 
 
 # ================================================================================================
+# distributed run
+# ================================================================================================
+def run_distributed(config_path: Path, out_dir: Path, *, T: float | None, mode: str,
+                    quiet: bool = False) -> tuple[Path, Path, float]:
+    """``scripts/launch.py --record``: one process per node; returns (bag, run_dir, wall time [s]).
+
+    Raises
+    ------
+    RuntimeError
+        The launcher exited non-zero (its summary, naming the failed node, was printed above).
+    """
+    run_dir = out_dir / "run"
+    bag = out_dir / "bag"
+    for old in (run_dir, bag):
+        if old.exists():
+            shutil.rmtree(old)
+    cmd = [sys.executable, str(ROOT / "scripts" / "launch.py"), "--config", str(config_path), "--mode", mode,
+           "--out", str(run_dir), "--record", str(bag)]
+    if T is not None:
+        cmd += ["--T", repr(float(T))]
+    if quiet:
+        cmd.append("--quiet")
+    print(f"   distributed run ({mode}): {' '.join(Path(c).name if c.endswith('.py') else c for c in cmd[1:])}",
+          flush=True)
+    t0 = time.perf_counter()
+    rc = subprocess.run(cmd).returncode
+    wall = time.perf_counter() - t0
+    if rc != 0:
+        raise RuntimeError(f"scripts/launch.py exited with status {rc}; node logs are in {run_dir / 'logs'}")
+    return bag, run_dir, wall
+
+
+def compare_with_reference(dist: Trajectory, ref: Trajectory) -> dict[str, float]:
+    """max |distributed - reference| per recorded field (both on the same sample grid)."""
+    if dist.t.shape != ref.t.shape:
+        return {"samples_distributed": int(dist.t.size), "samples_reference": int(ref.t.size)}
+    out = {"t": float(np.max(np.abs(dist.t - ref.t))),
+           "y": float(np.max(np.abs(dist.y - ref.y))),
+           "xi_hat": float(np.max(np.abs(dist.xi_hat - ref.xi_hat))),
+           "v": float(np.max(np.abs(dist.v - ref.v)))}
+    out["x"] = float(max(np.max(np.abs(a - b)) for a, b in zip(dist.x, ref.x)))
+    out["u"] = float(max(np.max(np.abs(a - b)) for a, b in zip(dist.u, ref.u)))
+    phis = [np.max(np.abs(a - b)) for a, b in zip(dist.phi, ref.phi) if a.size]
+    out["phi"] = float(max(phis)) if phis else 0.0
+    return out
+
+
+# ================================================================================================
 # main
 # ================================================================================================
 def run_experiment(config_path: str | Path, out_root: Path, *, T: float | None = None, plots: bool = True,
-                   ms_runs: int = 0, show_progress: bool = False) -> dict[str, Any]:
-    """Design, run the reference, measure, write files, print; returns the metrics."""
+                   ms_runs: int = 0, show_progress: bool = False, engine: str = "distributed",
+                   mode: str = "lockstep", quiet: bool = False) -> dict[str, Any]:
+    """Design, run (distributed + reference), analyse, write files, print; returns the metrics."""
+    from consensus_core.report import analyse_bag, summary_lines
+
+    config_path = Path(config_path).resolve()
     design = load_design(config_path, T=T)
     print_design_summary(design)
-    traj, wall = run_reference(design, show_progress=show_progress)
-    report = compute_metrics(design, traj)
-    report["wall_time_s"] = wall
+    out_dir = out_root / design.config.name
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ref, ref_wall = run_reference(design, show_progress=show_progress)
+    files: list[Path] = []
+    if engine == "distributed":
+        bag, run_dir, wall = run_distributed(config_path, out_dir, T=T, mode=mode, quiet=quiet)
+        analysis = analyse_bag(bag, out_dir / "analysis", namespace=design.config.runtime.namespace,
+                               progress=show_progress, figures=plots)
+        traj = analysis.run.trajectory
+        segs = [sg for sg in analysis.run.topology if sg.valid_from < float(traj.t[-1])]
+        report = compute_metrics(design, traj, switch_times=[sg.valid_from for sg in segs],
+                                 path_modes=[sg.mode for sg in segs])
+        report["engine"] = f"distributed ({mode}, {len(design.agents) + 1} processes), read from the bag"
+        report["bag"] = str(bag)
+        report["bag_messages"] = int(sum(analysis.run.topic_counts.values()))
+        report["wall_time_s"] = wall
+        report["reference_wall_time_s"] = ref_wall
+        report["max_abs_difference_to_reference"] = compare_with_reference(traj, ref)
+        files += [bag, analysis.report_path, *(p for pair in analysis.figures.values() for p in pair)]
+        files.append(save_trajectory_npz(ref, out_dir / "reference_trajectory.npz"))
+        (out_dir / "metrics.json").write_text(json.dumps(_json_ready(report), indent=2) + "\n")
+        (out_dir / "design.yaml").write_text(design.to_yaml())
+        files += [out_dir / "metrics.json", out_dir / "design.yaml"]
+        print("   offline analysis of the bag:")
+        for line in summary_lines(analysis.report, analysis.run):
+            print("   " + line)
+    else:
+        traj, wall = ref, ref_wall
+        report = compute_metrics(design, traj)
+        report["wall_time_s"] = wall
     if ms_runs and design.switching:
         report["mean_square"] = run_mean_square(design, ms_runs)
-    out_dir = out_root / design.config.name
-    files = write_outputs(design, traj, report, out_dir, plots=plots)
-    print_comparison(report, wall)
+    if engine != "distributed":
+        files += write_outputs(design, traj, report, out_dir, plots=plots)
+    print_comparison(report, report["wall_time_s"])
+    diff = report.get("max_abs_difference_to_reference")
+    if diff:
+        worst = max(v for k, v in diff.items() if not k.startswith("samples"))
+        print(f"   distributed vs centralised reference: max |difference| over y, xi_hat, x, phi, v, u = {worst:.3g}"
+              + (" (lockstep: expected 0)" if mode == "lockstep" else " (real time: differs by design)"))
     print(f"   wrote {', '.join(str(f.relative_to(out_root)) if f.is_relative_to(out_root) else str(f) for f in files)}"
           f" under {out_root}")
     return report
@@ -357,6 +441,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--T", type=float, default=None, help="override simulation.T [s]")
     ap.add_argument("--ms-runs", type=int, default=0,
                     help="for switching configs: also estimate the mean-square rate over this many runs (batch engine)")
+    ap.add_argument("--engine", choices=("distributed", "reference"), default="distributed",
+                    help="distributed ROS 2 run recorded to a bag (default), or the centralised reference only")
+    ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="distributed time mode")
+    ap.add_argument("--quiet", action="store_true", help="less launcher output")
     ap.add_argument("--no-plots", action="store_true", help="skip the figures")
     ap.add_argument("--progress", action="store_true", help="show sample progress")
     return ap
@@ -368,10 +456,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for cfg in configs:
             run_experiment(cfg, args.out, T=args.T, plots=not args.no_plots, ms_runs=args.ms_runs,
-                           show_progress=args.progress)
+                           show_progress=args.progress, engine=args.engine, mode=args.mode, quiet=args.quiet)
     except ConsensusError as exc:
         print(f"run_example: error: {exc}", file=sys.stderr)
         return 2
+    except RuntimeError as exc:
+        print(f"run_example: error: {exc}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Run the paper's example with the centralised reference: scripts/setup.sh (fast when nothing
+# Run the paper's example end to end (distributed run, bag, analysis, plots): scripts/setup.sh (fast when nothing
 # changed), then scripts/run_example.py with the venv python. Arguments go to run_example.py, e.g.
 #   bash scripts/run_example.sh                                  # both paper configs -> out/
 #   bash scripts/run_example.sh --config configs/paper_fixed.yaml --T 30 --out /tmp/out

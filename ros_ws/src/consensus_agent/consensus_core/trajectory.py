@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Trajectory"]
+__all__ = ["Trajectory", "save_npz", "load_npz"]
 
 
 @dataclass
@@ -62,3 +62,54 @@ class Trajectory:
     def output(self, channel: int = 0) -> np.ndarray:
         """Outputs of one channel, shape (K+1, N)."""
         return self.y[:, :, channel]
+
+
+def _json_default(v):
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    return str(v)
+
+
+def save_npz(traj: Trajectory, path) -> None:
+    """Write a Trajectory as ``.npz``: t, y, xi_hat, v, mode, agent_names, x_<i>, u_<i>, phi_<i>,
+    ``meta`` (JSON text of the non-array entries) and ``meta.<key>`` for every array in ``meta``.
+
+    Written to a temporary file first and renamed, so a reader never sees a half-written file.
+    """
+    import json
+    from pathlib import Path
+
+    path = Path(path)
+    arrays: dict = {"t": traj.t, "y": traj.y, "xi_hat": traj.xi_hat, "v": traj.v, "mode": traj.mode,
+                    "agent_names": np.array(traj.agent_names)}
+    for i in range(len(traj.agent_names)):
+        arrays[f"x_{i}"] = traj.x[i]
+        arrays[f"u_{i}"] = traj.u[i]
+        arrays[f"phi_{i}"] = traj.phi[i]
+    meta = {}
+    for k, v in traj.meta.items():
+        if isinstance(v, np.ndarray):
+            arrays[f"meta.{k}"] = v
+        else:
+            meta[k] = v
+    arrays["meta"] = np.array(json.dumps(meta, default=_json_default))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, **arrays)
+    tmp.replace(path)
+
+
+def load_npz(path) -> Trajectory:
+    """Read back what :func:`save_npz` wrote."""
+    import json
+
+    with np.load(path, allow_pickle=False) as z:
+        names = tuple(str(n) for n in z["agent_names"])
+        n = len(names)
+        return Trajectory(t=z["t"], agent_names=names, y=z["y"], xi_hat=z["xi_hat"], v=z["v"],
+                          u=[z[f"u_{i}"] for i in range(n)], x=[z[f"x_{i}"] for i in range(n)],
+                          phi=[z[f"phi_{i}"] for i in range(n)], mode=z["mode"],
+                          meta={**json.loads(str(z["meta"])),
+                                **{k[5:]: z[k] for k in z.files if k.startswith("meta.")}})

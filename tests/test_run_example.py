@@ -1,0 +1,49 @@
+"""scripts/run_example.py, the README's main command: its numbers come from the run, not the script.
+
+The expectations are the design's predictions (Thm 2 speed, agreement value), computed independently of
+the simulation, and, for the distributed engine, the centralised reference (lockstep must equal it).
+"""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "scripts" / "run_example.py"
+
+
+def _run(args, tmp_path, timeout):
+    r = subprocess.run([sys.executable, str(SCRIPT), "--out", str(tmp_path), "--quiet", *args],
+                       capture_output=True, text=True, timeout=timeout)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    return r
+
+
+def test_reference_engine_reports_prediction_and_measurement(tmp_path):
+    _run(["--engine", "reference", "--config", str(ROOT / "configs" / "paper_fixed.yaml"), "--T", "12"],
+         tmp_path, 120)
+    m = json.loads((tmp_path / "paper_fixed" / "metrics.json").read_text())
+    # Thm 2 with lambda_min(-A) = 1 < 1.5 mu sqrt(q1 r_hat): speed 1/s; fit within 2 %
+    assert m["predicted_speed"] == pytest.approx(1.0, rel=1e-9)
+    assert abs(m["speed_relative_error"]) < 0.02
+    # agreement y* = sum_i w_i nu^T xi_hat_i(0) / nu_1 = 0.625 for configs/paper_fixed.yaml
+    assert m["predicted_agreement"] == pytest.approx(0.625, rel=1e-12)
+    assert m["agreement_error"] < 1e-4        # e(12 s) ~ 3e-6 x e(0): the outputs are that close
+    for f in ("outputs.png", "disagreement.png", "trajectory.npz", "design.yaml"):
+        assert (tmp_path / "paper_fixed" / f).is_file()
+
+
+@pytest.mark.slow
+def test_distributed_engine_records_a_bag_equal_to_the_reference(tmp_path):
+    _run(["--config", str(ROOT / "configs" / "paper_switching.yaml"), "--T", "2"], tmp_path, 240)
+    d = tmp_path / "paper_switching"
+    m = json.loads((d / "metrics.json").read_text())
+    assert (d / "bag" / "metadata.yaml").is_file()
+    assert (d / "analysis" / "report.json").is_file() and (d / "analysis" / "topology.png").is_file()
+    diff = m["max_abs_difference_to_reference"]
+    # lockstep runs the same per-agent step with the same neighbour order: equal to 1e-9 (in fact 0)
+    assert max(diff[k] for k in ("y", "xi_hat", "x", "phi", "v", "u")) <= 1e-9, diff
+    assert m["bag_messages"] >= 5 * 201       # every agent's 201 samples are in the bag
