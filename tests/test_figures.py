@@ -63,12 +63,11 @@ def test_jsonable_and_set_arguments():
     assert fc.rel_error(1.0, None) is None
 
 
-@pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_mu_sweep_pipeline_smoke(tmp_path):
-    # One distributed run (5 agents + topology manager + recorder, one process each), T = 2 s. Typically
-    # 12-25 s on the 2-core machine (discovery ~5 s; shutdown up to 15 s if a node has to be killed),
-    # hence `slow`.
+    # One distributed run (5 agents + topology manager + recorder, one process each), T = 2 s: 14 s on
+    # the 2-core machine (discovery ~5 s), up to ~30 s if a node has to be killed at shutdown; not
+    # marked slow (< 30 s).
     pytest.importorskip("rclpy")
     mod = _load("fig_mu_sweep")
     assert mod.main(["--out", str(tmp_path), "--mu", "1", "--T", "2"]) == 0
