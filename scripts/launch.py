@@ -8,7 +8,9 @@
 The effective configuration (file + ``--set``/``--T``/``--mode``) is validated, written to
 ``<out>/config.yaml`` and handed to every node as ``-p config:=<that file>``. The nodes run on an
 isolated ROS_DOMAIN_ID (a free one from domain_coordinator unless ``--domain-id``). The topology
-manager holds sample 0 back until the ROS graph is connected; this script shows discovery and
+manager holds sample 0 back until the ROS graph is connected and the observers (this script's
+monitor, the recorder with ``--record``) have announced on ``<ns>/ready`` that their own
+subscriptions have matched (``expect_ready``); this script shows discovery and
 progress through a thin rclpy monitor in its own process, stops everything once every agent has
 published its last sample K (t_K <= T), and prints a per-node summary. The collected trajectory is
 saved as ``<out>/trajectory.npz``.
@@ -60,6 +62,8 @@ TOPOLOGY_MODULE = "topology_manager.topology_node"
 RECORDER_MODULE = "consensus_agent.recorder_node"
 TOPOLOGY_NAME = "topology_manager"
 RECORDER_NAME = "recorder"
+#: node name of this script's monitor (an observer the topology manager waits for: expect_ready)
+MONITOR_NAME = "launch_monitor"
 #: the recorder prints this line once it holds sample K of every agent (see docs/launch.md)
 RECORDER_COMPLETE = "recorder: complete"
 MODES = ("lockstep", "realtime")
@@ -202,6 +206,8 @@ def ros_args(params: dict[str, Any], remaps: dict[str, str] | None = None) -> li
     for k, v in params.items():
         if isinstance(v, bool):
             text = "true" if v else "false"
+        elif isinstance(v, (list, tuple)):
+            text = "[" + ", ".join(str(x) for x in v) + "]"   # a string array (rcl parses YAML)
         elif isinstance(v, float):
             text = repr(float(v))
         else:
@@ -213,11 +219,12 @@ def ros_args(params: dict[str, Any], remaps: dict[str, str] | None = None) -> li
 
 
 def node_specs(args: argparse.Namespace, cfg, mode: str, config_path: Path, bag: Path | None, *,
-               expect_listener: bool) -> list[ProcessSpec]:
+               observers: list[str] = (MONITOR_NAME,)) -> list[ProcessSpec]:
     """Recorder (if any, stopped last), topology manager, agents: in start order.
 
-    ``expect_listener``: the topology manager waits for one recorder/monitor subscription per topic
-    before sample 0 (``expect_recorder``).
+    ``observers``: node names the topology manager waits for before sample 0 (their subscription on
+    every topic and their readiness on ``<ns>/ready``: ``expect_ready``); with a bag, also the
+    recorder (``expect_recorder``).
     """
     py = args.python
     ns = cfg.runtime.namespace
@@ -226,7 +233,8 @@ def node_specs(args: argparse.Namespace, cfg, mode: str, config_path: Path, bag:
         specs.append(ProcessSpec(RECORDER_NAME, (py, "-m", args.recorder_module, *ros_args(
             {"config": str(config_path), "output": str(bag), "storage": args.storage})), stop_stage=1))
     specs.append(ProcessSpec(TOPOLOGY_NAME, (py, "-m", args.topology_module, *ros_args(
-        {"config": str(config_path), "mode": mode, "namespace": ns, "expect_recorder": bool(expect_listener),
+        {"config": str(config_path), "mode": mode, "namespace": ns, "expect_recorder": bag is not None,
+         **({"expect_ready": list(observers)} if observers else {}),
          "discovery_timeout": float(args.discovery_timeout), "start_delay": float(args.start_delay)}))))
     for a in cfg.agents:
         specs.append(ProcessSpec(a.name, (py, "-m", args.agent_module, *ros_args(
@@ -381,10 +389,10 @@ def run_processes(args: argparse.Namespace, cfg, mode: str, run_dir: Path, out: 
         out.info(f"launch: {cfg.name}: {cfg.num_agents} agents, mode {mode}, T = {cfg.simulation.T:g} s "
                  f"(K = {K} samples of h = {h:g} s), ROS_DOMAIN_ID={domain_id}")
         out.info(f"launch: run directory {run_dir}  (logs in {run_dir / 'logs'})")
-        # the monitor comes first so that it listens before sample 0; the topology manager then also
-        # waits for it (expect_recorder: one recorder/monitor subscription per topic)
+        # the monitor comes first; the topology manager waits for its subscriptions and its readiness
+        # (expect_ready), and for the recorder's (expect_recorder) with --record
         monitor = RosMonitor(design)
-        specs = node_specs(args, cfg, mode, config_path, bag, expect_listener=True)
+        specs = node_specs(args, cfg, mode, config_path, bag, observers=[MONITOR_NAME])
         pm = ProcessManager(run_dir / "logs", sigint_timeout=args.sigint_timeout,
                             sigterm_timeout=args.sigterm_timeout)
         latch.manager = pm
@@ -418,25 +426,11 @@ def run_processes(args: argparse.Namespace, cfg, mode: str, run_dir: Path, out: 
 
         try:
             try:
-                first = [s for s in specs if s.name == RECORDER_NAME]
-                for spec in first:
-                    pm.start(spec)
-                if first:
-                    # the recorder must have subscribed (ours + its own) before any node can publish
-                    rec_deadline = time.monotonic() + args.discovery_timeout
-                    while not monitor.subscribers_everywhere(2):
-                        if stop_reason() is not None:
-                            raise _StopRun
-                        if time.monotonic() >= rec_deadline:
-                            stats.cause = RECORDER_NAME
-                            out.error(f"launch: the recorder did not subscribe to every topic within "
-                                      f"{args.discovery_timeout:g} s")
-                            raise _StopRun
-                        out.progress("launch: waiting for the recorder to subscribe")
-                        monitor.spin(0.05)
+                # Recorder first, but without waiting for it: the topology manager holds sample 0 back
+                # until the recorder's subscriptions are in the graph AND the recorder has announced
+                # that its own readers have matched every publisher (expect_recorder/expect_ready).
                 for spec in specs:
-                    if spec not in first:
-                        pm.start(spec)
+                    pm.start(spec)
             finally:
                 record_pids()
             while stop_reason() is None:
@@ -448,8 +442,9 @@ def run_processes(args: argparse.Namespace, cfg, mode: str, run_dir: Path, out: 
                     out.progress(f"launch: graph connected after {now - stats.wall_start:.1f} s; running",
                                  force=True)
                 if stats.first_sample is None:
+                    ready = f", ready: {', '.join(sorted(monitor.ready))}" if monitor.ready else ""
                     out.progress(f"launch: waiting for discovery ({monitor.agents_discovered()}/{cfg.num_agents} "
-                                 f"agents seen, {now - stats.wall_start:.1f} s)")
+                                 f"agents seen{ready}, {now - stats.wall_start:.1f} s)")
                     continue
                 k_min = max(min(newest.values()), 0)
                 out.progress(f"launch: t = {k_min * h:.2f} / {cfg.simulation.T:g} s  sample {k_min}/{K}  "
@@ -679,7 +674,9 @@ class RosMonitor:
     """consensus_agent.monitor.RunMonitor on one node in a private Context of this process.
 
     No rclpy signal handlers: the launcher owns SIGINT and SIGTERM. The node subscribes to every
-    state topic (transient local, so it also gets what was published before it matched).
+    state topic (transient local, so it also gets what was published before it matched), announces
+    its readiness on ``<ns>/ready`` once those subscriptions (and the topology one) have matched
+    (the topology manager waits for it: ``expect_ready``), and listens there to show who is ready.
     """
 
     def __init__(self, design) -> None:
@@ -689,8 +686,11 @@ class RosMonitor:
             from rclpy.executors import SingleThreadedExecutor
             from rclpy.signals import SignalHandlerOptions
 
+            from std_msgs.msg import String
+
             from consensus_agent import qos
             from consensus_agent.monitor import RunMonitor
+            from consensus_agent.readiness import parse_ready
         except ImportError as exc:
             raise UsageError(f"the progress monitor needs rclpy and consensus_agent.monitor ({exc}); "
                              f"run with the project venv (source scripts/env.sh)") from None
@@ -700,10 +700,20 @@ class RosMonitor:
         self.context = Context()
         rclpy.init(args=[], context=self.context, signal_handler_options=SignalHandlerOptions.NO)
         try:
-            self.node = rclpy.create_node("launch_monitor", context=self.context)
+            self.node = rclpy.create_node(MONITOR_NAME, context=self.context)
             self.executor = SingleThreadedExecutor(context=self.context)
             self.executor.add_node(self.node)
             self.monitor = RunMonitor(self.node, design)
+            self.monitor.announce_ready_when_matched()
+            self.ready: set[str] = set()
+
+            def on_ready(msg) -> None:
+                name, waiting = parse_ready(msg.data)
+                if waiting is None:
+                    self.ready.add(name)
+
+            self._ready_sub = self.node.create_subscription(String, qos.ready_topic(cfg.runtime.namespace),
+                                                            on_ready, qos.ready_qos())
         except BaseException:
             rclpy.try_shutdown(context=self.context)
             raise
@@ -726,10 +736,6 @@ class RosMonitor:
     def agents_discovered(self) -> int:
         """Agents whose state publisher this node has discovered."""
         return sum(1 for t in self.state_topics if self.node.count_publishers(t) > 0)
-
-    def subscribers_everywhere(self, count: int) -> bool:
-        """Every state topic and the topology topic has at least ``count`` subscribers (ours included)."""
-        return all(self.node.count_subscribers(t) >= count for t in [*self.state_topics, self.topology_topic])
 
     def samples_per_second(self) -> float:
         return self.monitor.samples_per_second()

@@ -556,12 +556,14 @@ def test_inprocess_mode(tmp_path):
 
 
 FAKE_RECORDER = textwrap.dedent('''
-    """Stand-in recorder: an rclpy node on every state topic; at SIGINT writes the samples it got."""
+    """Stand-in recorder: an rclpy node on every state topic; at SIGINT writes the samples it got.
+    Like any recorder given to --record, it announces its readiness (the topology manager waits)."""
     import json, sys
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from consensus_interfaces.msg import AgentState, Topology
     from consensus_agent import qos
+    from consensus_agent.readiness import announce_ready_when_matched
     from consensus_core.config import load_experiment
 
     param = {a.split(":=", 1)[0]: a.split(":=", 1)[1] for a in sys.argv if ":=" in a}
@@ -574,6 +576,7 @@ FAKE_RECORDER = textwrap.dedent('''
                                      lambda m, n=a.name: seen[n].add(int(m.sample)), qos.state_qos(cfg.runtime.qos_depth))
             for a in cfg.agents]
     topo = node.create_subscription(Topology, qos.topology_topic(ns), lambda m: None, qos.topology_qos())
+    announcer = announce_ready_when_matched(node, [*subs, topo], namespace=ns)
     K = cfg.simulation.num_samples
 
     def check():
@@ -612,4 +615,5 @@ def test_recorder_started_first_and_stopped_last(tmp_path):
     nodes = [n["name"] for n in json.loads((out / "summary.json").read_text())["nodes"]]
     assert nodes[0] == "recorder"  # started first
     log = (out / "logs" / "topology_manager.log").read_text()
-    assert "-p expect_recorder:=true" in log
+    assert "-p expect_recorder:=true" in log and "expect_ready:=[launch_monitor]" in log
+    assert "observers ready: ['launch_monitor', 'recorder']; started" in log

@@ -229,9 +229,10 @@ def test_inprocess_config_mode_round_trip(tmp_path, ctx, storage):
     try:
         with open_bag(node.settings) as bag:
             node.start(bag)
-            # transient local: the history published before the recorder joined arrives
-            spin_until(executor, lambda: node.complete and node.message_counts.get(f"{ns}/experiment", 0) >= 2,
-                       DEADLINE, "the recorder to receive the whole run")
+            # transient local: the history published before the recorder joined arrives; every
+            # recorded topic has a publisher, so the recorder also announces its readiness
+            spin_until(executor, lambda: node.complete and node.message_counts.get(f"{ns}/experiment", 0) >= 2
+                       and node.ready, DEADLINE, "the recorder to receive the whole run and be ready")
             node.drain(executor, timeout=1.0)
             node.stop()
         assert not bag.is_open

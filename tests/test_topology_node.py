@@ -4,6 +4,8 @@ the agents (their publishers and the subscriptions discovery waits for).
 * the expected endpoints follow the union graph (peers), the manager's own clock and a recorder;
 * segment 0 waits for discovery; a missing endpoint is named on timeout (in process, and via the
   CLI: exit 1, one line);
+* segment 0 also waits for the readiness of every expected observer (``expect_ready``) on
+  <ns>/ready; one that never becomes ready is named, with the subscriptions it lacks;
 * lockstep: segment s is released exactly when the slowest agent has published the sample at which
   it is needed, and the segments are those of consensus_core.markov.sample_path_from_seed (the
   reference's path);
@@ -32,6 +34,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from consensus_agent import qos
+from consensus_agent.readiness import ReadinessAnnouncer
 from consensus_core.config import load_experiment, parse_experiment
 from consensus_core.design import design_network
 from consensus_core.markov import sample_path_from_seed
@@ -95,11 +98,14 @@ class Harness:
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.manager)
         self.executor.add_node(self.driver)
+        self.extra_nodes: list[Node] = []
 
     def close(self):
         self.executor.shutdown()
         self.manager.destroy_node()
         self.driver.destroy_node()
+        for n in self.extra_nodes:
+            n.destroy_node()
 
     def spin_until(self, predicate, what: str, timeout: float = WAIT):
         deadline = time.monotonic() + timeout
@@ -144,6 +150,49 @@ def test_expected_subscribers_follow_the_union_graph(harness):
     assert sw["/consensus/topology"][0] == 6
     rt = harness(design_of(SWITCHING), agents=False, mode="realtime").manager.expected_subscribers()
     assert rt["/consensus/agent1/state"] == (1, ["agent2"])     # real time: readers of v only
+    # every observer is one more subscriber; expect_recorder adds 'recorder' to expect_ready
+    m = harness(design_of(FIXED), agents=False, expect_recorder=True,
+                expect_ready=["launch_monitor", "recorder"]).manager
+    assert m.observers == ["launch_monitor", "recorder"]
+    assert m.expected_subscribers()["/consensus/agent1/state"] == (4, ["agent2", "agent3"])
+    assert m.expected_subscribers()["/consensus/topology"][0] == 7
+
+
+def _observer(h, name: str, waiting: list[str]) -> ReadinessAnnouncer:
+    """A stand-in observer node (subscribed to the topology; the driver has one state subscription per
+    observer already) whose readiness check returns (a copy of) ``waiting``."""
+    node = Node(name, context=h.manager.context)
+    node.create_subscription(Topology, qos.topology_topic(h.design.config.runtime.namespace), lambda m: None,
+                             qos.topology_qos())
+    h.executor.add_node(node)
+    h.extra_nodes.append(node)
+    return ReadinessAnnouncer(node, lambda: list(waiting), namespace=h.design.config.runtime.namespace, poll=0.02)
+
+
+def test_start_waits_for_the_expected_observers_readiness(harness):
+    h = harness(design_of(FIXED), expect_ready=["ghost"])
+    m = h.manager
+    waiting = ["/consensus/agent2/state"]
+    _observer(h, "ghost", waiting)
+    # everything else is there; the observer reports a subscription without a publisher on its side
+    spin = lambda: m.observer_waiting.get("ghost") == waiting  # noqa: E731
+    h.spin_until(spin, "the observer's status at the manager")
+    h.spin_until(lambda: m.missing_endpoints() == [
+        "/consensus/ready: observer 'ghost' not ready: its subscriptions without a matched publisher: "
+        "['/consensus/agent2/state']"], "every endpoint but the observer's readiness")
+    assert m.released == 0 and not m.started and h.received == []
+    waiting.clear()                                 # its reader matched: it announces, the manager starts
+    h.spin_until(lambda: len(h.received) == 1, "segment 0 after the observer is ready")
+    assert m.started and list(m.ready_observers) == ["ghost"]
+
+
+def test_observer_never_ready_is_named_on_timeout(harness):
+    h = harness(design_of(FIXED), expect_ready=["ghost"], discovery_timeout=1.0)
+    _observer(h, "ghost", ["/consensus/agent2/state"])
+    with pytest.raises(DiscoveryTimeout) as info:
+        h.spin_until(lambda: False, "the discovery timeout", timeout=WAIT)
+    assert "/consensus/ready: observer 'ghost' not ready" in str(info.value)
+    assert h.manager.released == 0 and h.received == []
 
 
 def test_discovery_timeout_names_what_is_missing(harness):
@@ -247,11 +296,24 @@ def test_cli_discovery_timeout_exits_1(domain):
     assert "/consensus/agent3/state: no publisher (agent 'agent3')" in last
 
 
+def test_cli_observer_never_ready_exits_1(domain):
+    r = _cli(domain, f"config:={FIXED}", "discovery_timeout:=0.5", "expect_ready:=[ghost]")
+    assert r.returncode == 1, r.stderr
+    assert "Traceback" not in r.stderr
+    last = r.stderr.strip().splitlines()[-1]
+    assert last.startswith("topology_manager: not every agent/recorder appeared within 0.5 s")
+    assert ("/consensus/ready: observer 'ghost' not ready: no readiness message from it, and no node of that "
+            "name in the ROS graph") in last
+    assert "/consensus/topology: 0/6 subscribers, missing ['agent1', 'agent2', 'agent3', 'agent4', 'agent5', " \
+           "'ghost']" in last
+
+
 @pytest.mark.parametrize("params, expected", [
     ((f"config:={ROOT / 'nope.yaml'}",), "cannot read file"),
     ((f"config:={FIXED}", "start_delay:=-1.0"), "key 'start_delay': expected a number >= 0"),
     ((f"config:={FIXED}", "expect_recorder:=maybe"), "key 'expect_recorder': expected a bool"),
-], ids=["missing-file", "negative-delay", "bool-type"])
+    ((f"config:={FIXED}", "expect_ready:=[1, 2]"), "key 'expect_ready': expected a string array"),
+], ids=["missing-file", "negative-delay", "bool-type", "string-array"])
 def test_cli_bad_input_exits_2(domain, params, expected):
     r = _cli(domain, *params)
     assert r.returncode == 2, r.stderr

@@ -4,7 +4,9 @@ in one Context, on one executor. For tests and for large N (no per-process cost)
 The nodes are the very classes the per-process launch runs (:class:`~consensus_agent.agent_node.AgentNode`,
 :class:`~topology_manager.topology_node.TopologyManagerNode`), constructed with an explicit Context
 and a shared precomputed design; messages still go through the middleware (rclpy has no
-intra-process shortcut), so the data flow is the distributed one.
+intra-process shortcut), so the data flow is the distributed one. The monitor announces its
+readiness on ``<ns>/ready`` like any observer (:meth:`RunMonitor.announce_ready_when_matched`) and
+the topology manager waits for it (``expect_ready=['run_monitor']``) before segment 0.
 
 Example::
 
@@ -36,6 +38,7 @@ from .params import merge_overrides
 __all__ = ["run_inprocess", "InProcessRun", "RunTimeout", "EXECUTORS"]
 
 EXECUTORS = ("single", "events")
+MONITOR_NODE = "run_monitor"
 
 
 class RunTimeout(ConsensusError, TimeoutError):
@@ -69,7 +72,8 @@ class InProcessRun:
     """The nodes of an in-process run; use as a context manager, or call :meth:`close`.
 
     ``run()`` spins until every agent published sample K and returns the monitor's Trajectory.
-    Tests that need to look inside (node counters, links) build this directly.
+    Tests that need to look inside (node counters, links) build this directly. ``expect_recorder``:
+    the manager also waits for a node named ``recorder`` (e.g. a RecorderNode in the same domain).
     """
 
     def __init__(self, design: NetworkDesign, *, context: Context | None = None, domain_id: int | None = None,
@@ -89,12 +93,14 @@ class InProcessRun:
             self.executor = _make_executor(executor, context)
             # Imported here: topology_manager is a separate ROS package that depends on this one.
             from topology_manager.topology_node import TopologyManagerNode
-            self.monitor_node = Node("run_monitor", context=context)
+            self.monitor_node = Node(MONITOR_NODE, context=context)
             self.nodes.append(self.monitor_node)
             self.monitor = RunMonitor(self.monitor_node, design, on_done=self._set_done)
+            self.monitor.announce_ready_when_matched()
+            observers = [MONITOR_NODE] + (["recorder"] if expect_recorder else [])
             self.manager = TopologyManagerNode(
                 context=context, design=design,
-                parameter_overrides=[Parameter("expect_recorder", value=True),   # the monitor is the recorder
+                parameter_overrides=[Parameter("expect_ready", value=observers),
                                      Parameter("discovery_timeout", value=float(discovery_timeout)),
                                      Parameter("start_delay", value=float(start_delay))])
             self.nodes.append(self.manager)
@@ -140,7 +146,8 @@ class InProcessRun:
                 f"run {self.design.config.name!r} ({self.design.config.runtime.mode}) not complete after "
                 f"{timeout:g} s: K = {self.monitor.num_samples}; newest sample published per agent {prog}; "
                 f"received by the monitor {seen}; topology segments released "
-                f"{self.manager.released}/{len(self.manager.segments)}; manager started: {self.manager.started}")
+                f"{self.manager.released}/{len(self.manager.segments)}; manager started: {self.manager.started}"
+                f"; observers ready: {sorted(self.manager.ready_observers)} of {self.manager.observers}")
         wall = time.monotonic() - t0
         meta = {
             "engine": "ros2-inprocess",

@@ -8,7 +8,11 @@ the multi-process launch script both use it.
 
 The monitor is not part of the lockstep flow control: it must lag behind the fastest agent by fewer
 than ``qos_depth`` samples (transient local history). It never hides a gap: :meth:`trajectory`
-raises :class:`IncompleteRun` naming the samples it did not receive.
+raises :class:`IncompleteRun` naming the samples it did not receive. So that discovery does not eat
+into that margin, :meth:`RunMonitor.announce_ready_when_matched` publishes the node's name on
+``<ns>/ready`` once its own subscriptions (every agent's state and the topology) have matched a
+publisher; a topology manager given the node's name in ``expect_ready`` starts only after that
+(:mod:`consensus_agent.readiness`).
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from consensus_core.trajectory import Trajectory
 
 from . import qos
 from .links import LogThrottle, TopologyBook, check_state
+from .readiness import ReadinessAnnouncer, announce_ready_when_matched
 
 __all__ = ["RunMonitor", "IncompleteRun", "age_statistics"]
 
@@ -80,6 +85,8 @@ class RunMonitor:
         self.dropped: Counter = Counter()
         self._throttle = LogThrottle(5.0)
         self.topology = TopologyBook(design)
+        self.namespace = ns
+        self.readiness: ReadinessAnnouncer | None = None
         self.first_wall: float | None = None      # time.monotonic() of the first sample 0
         self.done_wall: float | None = None       # ... and of the last sample K
         self._done = False
@@ -105,6 +112,27 @@ class RunMonitor:
         ]
         self._topo_sub = node.create_subscription(Topology, qos.topology_topic(ns), self._on_topology,
                                                   qos.topology_qos())
+
+    # ------------------------------------------------------------------ readiness
+    @property
+    def subscriptions(self) -> list:
+        """The monitor's subscriptions: every agent's state topic, then the topology topic."""
+        return [*self._subs, self._topo_sub]
+
+    def announce_ready_when_matched(self, **kwargs) -> ReadinessAnnouncer:
+        """Publish the node's name on ``<ns>/ready`` once every subscription of this monitor (each
+        agent's state, the topology) has a matched publisher, checked on this side
+        (``get_publisher_count``). Needs the node to be spun; idempotent. ``kwargs`` go to
+        :class:`~consensus_agent.readiness.ReadinessAnnouncer` (``poll``, ``on_ready``, ...)."""
+        if self.readiness is None:
+            self.readiness = announce_ready_when_matched(self.node, self.subscriptions, namespace=self.namespace,
+                                                         label="monitor: ", **kwargs)
+        return self.readiness
+
+    @property
+    def ready(self) -> bool:
+        """Readiness announced (see :meth:`announce_ready_when_matched`)."""
+        return self.readiness is not None and self.readiness.ready
 
     # ------------------------------------------------------------------ progress
     def all_done(self, K: int | None = None) -> bool:

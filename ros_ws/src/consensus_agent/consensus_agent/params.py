@@ -47,7 +47,8 @@ __all__ = [
 
 @dataclass(frozen=True)
 class ParamSpec:
-    """One parameter: its Python type (str, float, int, bool), default (None: not set) and meaning."""
+    """One parameter: its Python type (str, float, int, bool, list: a string array), default (None: not
+    set) and meaning."""
 
     kind: type
     default: Any
@@ -70,7 +71,10 @@ AGENT_PARAMETERS: dict[str, ParamSpec] = {
 }
 MANAGER_PARAMETERS: dict[str, ParamSpec] = {
     **COMMON_PARAMETERS,
-    "expect_recorder": ParamSpec(bool, False, "also wait for one recorder/monitor subscriber per topic before starting"),
+    "expect_recorder": ParamSpec(bool, False, "also wait for the node 'recorder': its subscription on every topic "
+                                              "and its readiness (same as 'recorder' in expect_ready)"),
+    "expect_ready": ParamSpec(list, None, "observer node names (e.g. ['recorder', 'launch_monitor']) whose "
+                                          "subscription on every topic and readiness on <ns>/ready to wait for"),
     "discovery_timeout": ParamSpec(float, 30.0, "s to wait for every endpoint to be discovered before giving up"),
     "start_delay": ParamSpec(float, 0.5, "real-time mode: wall s between segment 0 and the common start time"),
 }
@@ -122,6 +126,13 @@ def _type_name(v: Any) -> str:
 def _check(name: str, spec: ParamSpec, value: Any, where: str) -> Any:
     if value is None:
         return None
+    if spec.kind is list:   # a string array; "a" or "a,b" on a command line is a plain string
+        if isinstance(value, str):
+            value = [v.strip() for v in value.split(",")]
+        if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+            raise ConfigError(f"expected a string array like \"['recorder', 'launch_monitor']\" ({spec.description}), "
+                              f"found {_type_name(value)} {value!r}", source=where, key=name)
+        return [v for v in value if v]
     ok = {
         str: isinstance(value, str),
         bool: isinstance(value, bool),

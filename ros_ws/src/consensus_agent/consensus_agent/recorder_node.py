@@ -38,15 +38,26 @@ Durability (facts in :mod:`consensus_core.bag.writer`)
     ``drain_timeout`` s; a second signal skips this) and the bag is closed inside its ``with`` block
     (index, ``metadata.yaml``), so nothing received is lost. Then the per-topic counts are logged.
 
-Late matches
+Readiness (late matches)
     DDS discovery is not symmetric: a publisher may see the recorder's subscription (which is what the
-    topology manager's start gate checks) seconds before the recorder has matched that publisher.
-    Transient local history (``runtime.qos_depth`` samples) covers such a delay; the progress lines
-    name topics without a matched publisher (``no publisher matched yet on [...]``).
+    topology manager's graph check sees) seconds before the recorder has matched that publisher.
+    So the recorder checks its own side: once every subscription it records has a matched publisher
+    (``Subscription.get_publisher_count()``; with ``topics``, also once every requested topic has
+    been found and subscribed), it publishes its node name on ``<ns>/ready``
+    (:mod:`consensus_agent.readiness`) and logs ``recorder: ready: ...``; before that it publishes
+    ``"recorder waiting for <topics>"`` status lines there. A topology manager started with
+    ``expect_recorder:=true`` (or ``recorder`` in ``expect_ready``) releases segment 0 only after
+    that, so no sample is published before the recorder has matched every agent, the topology and
+    the experiment publisher (all of them exist before the manager's gate opens, so waiting for them
+    cannot deadlock), and the bag no longer depends on the transient-local history depth. Without
+    such a manager (e.g. ``scripts/record.py`` on a run started elsewhere), the history still covers
+    a match up to ``runtime.qos_depth`` samples late; the progress lines name topics without a
+    matched publisher (``no publisher matched yet on [...]``).
 
 Log lines other tools rely on
     ``recorder: complete ...`` (with ``config``, once samples 0..K of every agent are recorded;
-    ``scripts/launch.py`` waits for it), ``recorder: N messages flushed to disk``.
+    ``scripts/launch.py`` waits for it), ``recorder: N messages flushed to disk``,
+    ``recorder: ready: ...`` (readiness announced).
 
 Exit codes: 0 clean stop; 1 run-time failure (topics not discovered in time, a write failed);
 2 bad input (output exists, unknown storage, bad parameter or config), reported on one line without
@@ -83,6 +94,7 @@ from consensus_core.design import design_network
 from consensus_core.errors import BagError, ConfigError, ConsensusError
 
 from . import qos
+from .readiness import ReadinessAnnouncer
 
 __all__ = [
     "NODE_NAME",
@@ -402,6 +414,7 @@ class RecorderNode(Node):
         self._flush_time = 0.0
         self._started_at = 0.0
         self._timers: list[Any] = []
+        self.readiness: ReadinessAnnouncer | None = None
 
     # ------------------------------------------------------------------ lifecycle
     def start(self, bag: BagRecorder) -> None:
@@ -434,12 +447,25 @@ class RecorderNode(Node):
             self._discover()
         if st.flush_interval is not None:
             self._timers.append(self.create_timer(st.flush_interval, self._on_flush_timer))
+        self.readiness = ReadinessAnnouncer(self, self.unready_topics, namespace=st.namespace, label="recorder: ")
+
+    @property
+    def ready(self) -> bool:
+        """Readiness announced on ``<ns>/ready``: every recorded topic has a matched publisher."""
+        return self.readiness is not None and self.readiness.ready
+
+    def unready_topics(self) -> list[str]:
+        """Topics to record that hold readiness back: not yet found (``topics``) or subscribed with no
+        matched publisher on this side (``get_publisher_count() == 0``)."""
+        return list(self._pending) + [t for t, sub in self._subs.items() if sub.get_publisher_count() < 1]
 
     def stop(self) -> None:
         """No more callbacks: destroy the subscriptions and timers (the bag stays open)."""
         for t in self._timers:
             self.destroy_timer(t)
         self._timers = []
+        if self.readiness is not None:
+            self.readiness.close()
         for sub in self._subs.values():
             self.destroy_subscription(sub)
         self._subs = {}

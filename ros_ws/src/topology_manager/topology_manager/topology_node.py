@@ -11,8 +11,15 @@ description once on ``<ns>/experiment`` (transient local) so a recording is self
 Start: segment 0 is published only once the ROS graph is connected -- every agent state topic has
 a publisher and its expected subscribers (its in- and out-neighbours in lockstep mode, its
 out-neighbours in real-time mode; this manager when it runs the lockstep clock of a switching
-topology; a recorder or monitor if ``expect_recorder``), and the topology topic has N (+1) subscribers. On a timeout
-(``discovery_timeout``) it logs which topic misses whom and exits with code 1.
+topology; every expected observer), the topology topic has N + (number of observers) subscribers,
+and every expected observer has announced on ``<ns>/ready`` that ITS OWN subscriptions have matched
+their publishers (:mod:`consensus_agent.readiness`). The graph counts above are what the publishers'
+side sees; DDS discovery is not symmetric, and an observer (recorder, monitor: outside the lockstep
+flow control) may match a publisher seconds after that publisher has matched it, which the
+transient-local history covers only up to ``qos_depth`` samples. Expected observers: the node names
+in ``expect_ready``, plus ``recorder`` if ``expect_recorder``. On a timeout (``discovery_timeout``)
+it logs which topic misses whom and which observer is not ready (with the subscriptions it reported
+as lacking a publisher) and exits with code 1.
 
 Clock:
 
@@ -28,7 +35,8 @@ realtime
 Usage::
 
     python -m topology_manager.topology_node --ros-args -p config:=/abs/path.yaml [-p mode:=...]
-        [-p expect_recorder:=false] [-p discovery_timeout:=30.0] [-p start_delay:=0.5]
+        [-p expect_recorder:=false] [-p "expect_ready:=[recorder, launch_monitor]"]
+        [-p discovery_timeout:=30.0] [-p start_delay:=0.5]
 
 Exit codes: 0 clean stop, 1 discovery timeout or run-time failure, 2 bad input (one line, no traceback).
 """
@@ -42,8 +50,11 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from std_msgs.msg import String
+
 from consensus_agent import params, qos
 from consensus_agent.links import LogThrottle
+from consensus_agent.readiness import parse_ready
 from consensus_interfaces.msg import AgentState, Experiment, Topology
 from consensus_core.design import NetworkDesign
 from consensus_core.errors import ConfigError, ConsensusError
@@ -85,6 +96,10 @@ class TopologyManagerNode(Node):
             for key in ("discovery_timeout", "start_delay"):
                 if values[key] < 0:
                     raise ConfigError(f"expected a number >= 0, found {values[key]}", source=where, key=key)
+            for name in values["expect_ready"] or ():
+                if any(c in name for c in " /"):
+                    raise ConfigError(f"expected node names (no spaces or slashes), found {name!r}", source=where,
+                                      key="expect_ready")
         except BaseException:
             self.destroy_node()
             raise
@@ -94,6 +109,11 @@ class TopologyManagerNode(Node):
         self.design = d
         self.mode = st.mode
         self.expect_recorder = bool(values["expect_recorder"])
+        #: observer node names that must subscribe to every topic and announce readiness before segment 0
+        self.observers: list[str] = list(dict.fromkeys(
+            [*(values["expect_ready"] or ()), *(["recorder"] if self.expect_recorder else [])]))
+        self.ready_observers: dict[str, float] = {}        # name -> s after this node's start
+        self.observer_waiting: dict[str, list[str]] = {}   # name -> topics it reported without a publisher
         self.discovery_timeout = float(values["discovery_timeout"])
         self.start_delay = float(values["start_delay"])
         self.path = sample_path_from_seed(d.generator, horizon=cfg.simulation.T,
@@ -107,6 +127,8 @@ class TopologyManagerNode(Node):
         self._all_done_logged = False
         self._deadline_ns: int | None = None
         self._throttle = LogThrottle(5.0)
+        self._created_ns = self.get_clock().now().nanoseconds
+        self._graph_logged = False
 
         self._topo_pub = self.create_publisher(Topology, qos.topology_topic(st.namespace), qos.topology_qos())
         self._exp_pub = self.create_publisher(Experiment, qos.experiment_topic(st.namespace), qos.experiment_qos())
@@ -120,18 +142,24 @@ class TopologyManagerNode(Node):
                                          lambda msg, i=i: self._on_state(i, msg), profile)
                 for i, name in enumerate(self._names)
             ]
+        self._ready_sub = None
+        if self.observers:
+            self._ready_sub = self.create_subscription(String, qos.ready_topic(st.namespace), self._on_ready,
+                                                       qos.ready_qos())
         self._discovery_timer = self.create_timer(DISCOVERY_POLL, self._check_discovery)
         self._release_timer = self.create_timer(1.0, self._on_release_timer, autostart=False)
         self._publish_experiment()
         self.get_logger().info(
             f"{cfg.name}: {self.mode}, {len(self.segments)} topology segment(s) over T = {cfg.simulation.T:g} s "
-            f"(seed {cfg.simulation.seed}); waiting for {d.N} agents")
+            f"(seed {cfg.simulation.seed}); waiting for {d.N} agents"
+            + (f" and the readiness of {self.observers}" if self.observers else ""))
 
     # ------------------------------------------------------------------ discovery
     def expected_subscribers(self) -> dict[str, tuple[int, list[str]]]:
-        """topic -> (minimum subscriber count, names of the expected subscriber nodes)."""
+        """topic -> (minimum subscriber count, names of the expected agent/manager subscriber nodes);
+        the count includes one subscription per expected observer (:attr:`observers`)."""
         st, d = self.settings, self.design
-        rec = 1 if self.expect_recorder else 0
+        rec = len(self.observers)
         out: dict[str, tuple[int, list[str]]] = {}
         for a in d.agents:
             subs = set(a.out_neighbours) | (set(a.in_neighbours) if self.mode == "lockstep" else set())
@@ -141,16 +169,18 @@ class TopologyManagerNode(Node):
         return out
 
     def missing_endpoints(self) -> list[str]:
-        """What is not discovered yet, one line per topic (empty: ready to start)."""
+        """What is not discovered or not ready yet, one line per topic / observer (empty: ready to start)."""
+        return self.missing_in_graph() + self.unready_observers()
+
+    def missing_in_graph(self) -> list[str]:
+        """Publishers and subscriptions not in the ROS graph yet, one line per topic (readiness aside)."""
         st = self.settings
         problems = []
         for topic, (count, names) in self.expected_subscribers().items():
             have = self.count_subscribers(topic)
             if have < count:
                 present = {i.node_name for i in self.get_subscriptions_info_by_topic(topic)}
-                missing = [n for n in names if n not in present]
-                if self.expect_recorder and have - (len(names) - len(missing)) < 1:
-                    missing.append("<recorder/monitor>")
+                missing = [n for n in [*names, *self.observers] if n not in present]
                 problems.append(f"{topic}: {have}/{count} subscribers, missing {missing or '(unnamed)'}")
         for a in self.design.agents:
             topic = qos.state_topic(st.namespace, a.name)
@@ -158,21 +188,62 @@ class TopologyManagerNode(Node):
                 problems.append(f"{topic}: no publisher (agent {a.name!r})")
         return problems
 
+    def unready_observers(self) -> list[str]:
+        """One line per expected observer that has not announced readiness on ``<ns>/ready``."""
+        pending = [n for n in self.observers if n not in self.ready_observers]
+        if not pending:
+            return []
+        topic = qos.ready_topic(self.settings.namespace)
+        in_graph = set(self.get_node_names())
+        lines = []
+        for name in pending:
+            waiting = self.observer_waiting.get(name)
+            if waiting:
+                why = f"its subscriptions without a matched publisher: {waiting}"
+            elif waiting is not None:
+                why = "it reported itself not ready"
+            elif name in in_graph:
+                why = "no readiness message from it yet (the node is in the ROS graph)"
+            else:
+                why = "no readiness message from it, and no node of that name in the ROS graph"
+            lines.append(f"{topic}: observer {name!r} not ready: {why}")
+        return lines
+
+    def _on_ready(self, msg: String) -> None:
+        name, waiting = parse_ready(msg.data)
+        if name not in self.observers or name in self.ready_observers:
+            return
+        if waiting is not None:
+            self.observer_waiting[name] = waiting
+            return
+        after = (self.get_clock().now().nanoseconds - self._created_ns) * 1e-9
+        self.ready_observers[name] = after
+        self.observer_waiting.pop(name, None)
+        self.get_logger().info(f"observer {name!r} ready after {after:.2f} s "
+                               f"({len(self.ready_observers)}/{len(self.observers)})")
+
     def _check_discovery(self) -> None:
         now = self.get_clock().now().nanoseconds
         if self._deadline_ns is None:
             self._deadline_ns = now + int(self.discovery_timeout * 1e9)
-        missing = self.missing_endpoints()
+        in_graph, unready = self.missing_in_graph(), self.unready_observers()
+        missing = in_graph + unready
         if not missing:
             self._discovery_timer.cancel()
             self._start(now)
             return
+        if not in_graph and not self._graph_logged:
+            self._graph_logged = True
+            self.get_logger().info(f"graph connected {(now - self._created_ns) * 1e-9:.2f} s after this node's "
+                                   f"start; waiting for the readiness of "
+                                   f"{[n for n in self.observers if n not in self.ready_observers]}")
         if now >= self._deadline_ns:
             self._discovery_timer.cancel()
             for line in missing:
                 self.get_logger().error(f"discovery timeout: {line}")
             raise DiscoveryTimeout(f"topology_manager: not every agent/recorder appeared within "
-                                   f"{self.discovery_timeout:g} s: " + "; ".join(missing))
+                                   f"{self.discovery_timeout:g} s (or an observer was not ready): "
+                                   + "; ".join(missing))
 
     # ------------------------------------------------------------------ publication
     def _start(self, now_ns: int) -> None:
@@ -185,7 +256,10 @@ class TopologyManagerNode(Node):
             self.t0_ns = now_ns + int(round(self.start_delay * 1e9))
             self._release(0, self.t0_ns)
             self._schedule_next(now_ns)
-        self.get_logger().info(f"all endpoints discovered; started ({self.mode})")
+        after = (now_ns - self._created_ns) * 1e-9
+        ready = f", observers ready: {sorted(self.ready_observers)}" if self.observers else ""
+        self.get_logger().info(f"all endpoints discovered{ready}; started ({self.mode}) {after:.2f} s after "
+                               f"this node's start")
 
     def _release(self, index: int, stamp_ns: int) -> None:
         seg = self.segments[index]
