@@ -38,7 +38,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import yaml
 
 from consensus_agent.launch import (
@@ -625,46 +624,17 @@ def run_inprocess_mode(args: argparse.Namespace, cfg, mode: str, run_dir: Path, 
 # trajectory file
 # ================================================================================================
 def save_trajectory_npz(traj, path: Path) -> None:
-    """Write a Trajectory as ``.npz``: t, y, xi_hat, v, mode, agent_names, x_<i>, u_<i>, phi_<i>, meta
-    (JSON text), and ``meta.<key>`` for every array in ``meta``."""
-    arrays: dict[str, Any] = {"t": traj.t, "y": traj.y, "xi_hat": traj.xi_hat, "v": traj.v, "mode": traj.mode,
-                              "agent_names": np.array(traj.agent_names)}
-    for i in range(len(traj.agent_names)):
-        arrays[f"x_{i}"] = traj.x[i]
-        arrays[f"u_{i}"] = traj.u[i]
-        arrays[f"phi_{i}"] = traj.phi[i]
-    meta = {}
-    for k, v in traj.meta.items():
-        if isinstance(v, np.ndarray):
-            arrays[f"meta.{k}"] = v
-        else:
-            meta[k] = v
-    arrays["meta"] = np.array(json.dumps(meta, default=_json_default))
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, **arrays)
-    tmp.replace(path)
+    """Write a Trajectory as ``.npz`` (:func:`consensus_core.trajectory.save_npz`)."""
+    from consensus_core.trajectory import save_npz
 
-
-def _json_default(v: Any) -> Any:
-    if isinstance(v, np.generic):
-        return v.item()
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    return str(v)
+    save_npz(traj, path)
 
 
 def load_trajectory_npz(path: str | os.PathLike):
-    """Read back what :func:`save_trajectory_npz` wrote, as a consensus_core Trajectory."""
-    from consensus_core.trajectory import Trajectory
+    """Read back what :func:`save_trajectory_npz` wrote (:func:`consensus_core.trajectory.load_npz`)."""
+    from consensus_core.trajectory import load_npz
 
-    with np.load(path, allow_pickle=False) as z:
-        names = tuple(str(n) for n in z["agent_names"])
-        n = len(names)
-        return Trajectory(t=z["t"], agent_names=names, y=z["y"], xi_hat=z["xi_hat"], v=z["v"],
-                          u=[z[f"u_{i}"] for i in range(n)], x=[z[f"x_{i}"] for i in range(n)],
-                          phi=[z[f"phi_{i}"] for i in range(n)], mode=z["mode"],
-                          meta={**json.loads(str(z["meta"])),
-                                **{k[5:]: z[k] for k in z.files if k.startswith("meta.")}})
+    return load_npz(path)
 
 
 # ================================================================================================
