@@ -126,8 +126,8 @@ def main(argv: list[str] | None = None) -> int:
             if row["paper_stated"] is not None:
                 slopes["paper's stated speed"] = row["paper_stated"]
             fc.draw_log_decay(axes[1, c], run.t, run.report.disagreement, fit=run.report.fit, slopes=slopes,
-                              title=f"q1 = {q1:g}: disagreement\nspeed = min(1.5 sqrt(q1) = {row['coupling_term']:.3g}, "
-                                    f"lambda_min(-A) = {row['lambda_min_neg_A']:g})")
+                              title=f"q1 = {q1:g}: disagreement\neq. 13 = min(1.5 sqrt(q1), lambda_min(-A))"
+                                    f" = min({row['coupling_term']:.3g}, {row['lambda_min_neg_A']:g})")
         fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="outside lower center", ncol=len(names),
                    fontsize="small", frameon=False)
         fig.suptitle("q1 sweep, paper_fixed.yaml (b2 = 2, b3 = 3: poles 0, -1, -2; mu = r_hat = 1), "

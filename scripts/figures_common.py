@@ -424,7 +424,7 @@ def draw_log_decay(ax: Axes, t: np.ndarray, e: np.ndarray, *, fit: DecayFit | No
     ax.set_ylabel(ylabel)
     ax.grid(True, which="both", alpha=0.3)
     if title:
-        ax.set_title(title, fontsize="medium")
+        ax.set_title(title, fontsize="medium" if max(map(len, title.split("\n"))) <= 40 else "small")
     ax.legend(fontsize="x-small", loc="best")
 
 
