@@ -41,6 +41,8 @@ from consensus_agent.launch import (
     tail,
 )
 
+from waiting import wait_for  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 LAUNCH = ROOT / "scripts" / "launch.py"
 PAPER = ROOT / "configs" / "paper_fixed.yaml"
@@ -49,16 +51,6 @@ PAPER = ROOT / "configs" / "paper_fixed.yaml"
 STARTUP = 60.0
 
 
-def wait_for(predicate, timeout: float, what: str, interval: float = 0.02):
-    """Poll ``predicate`` until it returns something truthy; fail with ``what`` after ``timeout`` s."""
-    deadline = time.monotonic() + timeout
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() >= deadline:
-            raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
-        time.sleep(interval)
 
 
 # ------------------------------------------------------------------------------------------------

@@ -65,6 +65,7 @@ from consensus_core.config import load_experiment  # noqa: E402
 from consensus_core.design import design_network  # noqa: E402
 from consensus_core.reference import simulate_reference  # noqa: E402
 
+
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "configs" / "paper_fixed.yaml"
 LAUNCH = ROOT / "scripts" / "launch.py"
@@ -74,15 +75,6 @@ ANALYSE = ROOT / "scripts" / "analyse.py"
 DEADLINE = 60.0
 
 
-def wait_for(predicate, timeout: float, what: str, interval: float = 0.02):
-    deadline = time.monotonic() + timeout
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() >= deadline:
-            raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
-        time.sleep(interval)
 
 
 def spin_until(executor, predicate, timeout: float, what: str):

@@ -28,7 +28,6 @@ import re
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +40,8 @@ from consensus_core.bag import needs_recovery, read_run, recover_bag  # noqa: E4
 from consensus_core.config import load_experiment  # noqa: E402
 from consensus_core.errors import BagError  # noqa: E402
 
+from waiting import wait_for  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "configs" / "paper_fixed.yaml"
 LAUNCH = ROOT / "scripts" / "launch.py"
@@ -50,15 +51,6 @@ MID_RUN = 1000        # messages flushed before the signal (5 agents: ~ sample 2
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 
 
-def wait_for(predicate, timeout: float, what: str, interval: float = 0.05):
-    deadline = time.monotonic() + timeout
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() >= deadline:
-            raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
-        time.sleep(interval)
 
 
 FLUSH_LINE = re.compile(rf"recorder: (\d+) {FLUSH_MARKER} .*samples recorded per agent: min (\d+)/")
