@@ -50,6 +50,7 @@ from consensus_core.errors import ConsensusError, SimulationError
 
 from . import params, qos
 from .links import LogThrottle, NeighbourLink, SegmentInfo, TopologyBook
+from .spinning import spin_until_stopped
 
 __all__ = ["AgentNode", "main", "MAX_SAMPLES_PER_CALLBACK", "MAX_TICKS_PER_CALLBACK", "DEFAULT_NODE_NAME"]
 
@@ -365,7 +366,7 @@ def main(args: list[str] | None = None) -> int:
     rc = 0
     try:
         node = AgentNode(node_name=_node_name_from_argv(argv))
-        rclpy.spin(node)
+        spin_until_stopped(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except SimulationError as exc:

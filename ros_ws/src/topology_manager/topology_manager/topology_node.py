@@ -55,6 +55,7 @@ from std_msgs.msg import String
 from consensus_agent import params, qos
 from consensus_agent.links import LogThrottle
 from consensus_agent.readiness import parse_ready
+from consensus_agent.spinning import spin_until_stopped
 from consensus_interfaces.msg import AgentState, Experiment, Topology
 from consensus_core.design import NetworkDesign
 from consensus_core.errors import ConfigError, ConsensusError
@@ -340,7 +341,7 @@ def main(args: list[str] | None = None) -> int:
     rc = 0
     try:
         node = TopologyManagerNode()
-        rclpy.spin(node)
+        spin_until_stopped(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except DiscoveryTimeout as exc:
