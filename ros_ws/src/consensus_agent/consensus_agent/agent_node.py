@@ -38,19 +38,17 @@ from __future__ import annotations
 import sys
 
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from consensus_interfaces.msg import AgentState, Topology
 from consensus_core.agent_step import AgentStepper, cooperative_input
 from consensus_core.design import NetworkDesign
-from consensus_core.errors import ConsensusError, SimulationError
+from consensus_core.errors import SimulationError
 
 from . import params, qos
 from .links import LogThrottle, NeighbourLink, SegmentInfo, TopologyBook
-from .spinning import spin_until_stopped
+from .spinning import run_node_main
 
 __all__ = ["AgentNode", "main", "MAX_SAMPLES_PER_CALLBACK", "MAX_TICKS_PER_CALLBACK", "DEFAULT_NODE_NAME"]
 
@@ -357,29 +355,8 @@ def _node_name_from_argv(argv: list[str]) -> str:
 def main(args: list[str] | None = None) -> int:
     """Entry point (Jazzy pattern). Returns the process exit code."""
     argv = list(sys.argv if args is None else args)
-    try:
-        rclpy.init(args=argv)
-    except Exception as exc:  # noqa: BLE001 - rcl rejects malformed --ros-args with a bare RCLError
-        print(params.describe_error("agent_node", exc), file=sys.stderr)
-        return 2
-    node = None
-    rc = 0
-    try:
-        node = AgentNode(node_name=_node_name_from_argv(argv))
-        spin_until_stopped(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except SimulationError as exc:
-        print(params.describe_error("agent_node", exc), file=sys.stderr)
-        rc = 1
-    except ConsensusError as exc:
-        print(params.describe_error("agent_node", exc, None if node else params.config_arg(argv)), file=sys.stderr)
-        rc = 2 if node is None else 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return rc
+    return run_node_main("agent_node", lambda: AgentNode(node_name=_node_name_from_argv(argv)), argv,
+                         failures=(SimulationError,))
 
 
 if __name__ == "__main__":

@@ -45,8 +45,6 @@ from __future__ import annotations
 
 import sys
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -55,7 +53,7 @@ from std_msgs.msg import String
 from consensus_agent import params, qos
 from consensus_agent.links import LogThrottle
 from consensus_agent.readiness import parse_ready
-from consensus_agent.spinning import spin_until_stopped
+from consensus_agent.spinning import run_node_main
 from consensus_interfaces.msg import AgentState, Experiment, Topology
 from consensus_core.design import NetworkDesign
 from consensus_core.errors import ConfigError, ConsensusError
@@ -242,7 +240,7 @@ class TopologyManagerNode(Node):
             self._discovery_timer.cancel()
             for line in missing:
                 self.get_logger().error(f"discovery timeout: {line}")
-            raise DiscoveryTimeout(f"topology_manager: not every agent/recorder appeared within "
+            raise DiscoveryTimeout(f"not every agent/recorder appeared within "
                                    f"{self.discovery_timeout:g} s (or an observer was not ready): "
                                    + "; ".join(missing))
 
@@ -332,29 +330,7 @@ class TopologyManagerNode(Node):
 def main(args: list[str] | None = None) -> int:
     """Entry point (Jazzy pattern). Returns the process exit code."""
     argv = list(sys.argv if args is None else args)
-    try:
-        rclpy.init(args=argv)
-    except Exception as exc:  # noqa: BLE001 - rcl rejects malformed --ros-args with a bare RCLError
-        print(params.describe_error("topology_manager", exc), file=sys.stderr)
-        return 2
-    node = None
-    rc = 0
-    try:
-        node = TopologyManagerNode()
-        spin_until_stopped(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except DiscoveryTimeout as exc:
-        print(" ".join(str(exc).split()), file=sys.stderr)
-        rc = 1
-    except ConsensusError as exc:
-        print(params.describe_error("topology_manager", exc, None if node else params.config_arg(argv)), file=sys.stderr)
-        rc = 2 if node is None else 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return rc
+    return run_node_main("topology_manager", TopologyManagerNode, argv, failures=(DiscoveryTimeout,))
 
 
 if __name__ == "__main__":
