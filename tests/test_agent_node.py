@@ -24,11 +24,8 @@ import sys
 import time
 from pathlib import Path
 
-import domain_coordinator
 import numpy as np
 import pytest
-import rclpy
-from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -40,26 +37,12 @@ from consensus_core.config import load_experiment
 from consensus_core.design import design_network
 from consensus_interfaces.msg import AgentState, Topology
 
+from rosfixtures import context, domain  # noqa: E402,F401  (pytest fixtures)
+
 ROOT = Path(__file__).resolve().parents[1]
 FIXED = ROOT / "configs" / "paper_fixed.yaml"
 WAIT = 30.0          # deadline of every condition (loaded 2-core CI); never an expectation
 CLI_TIMEOUT = 120.0
-
-
-@pytest.fixture
-def domain():
-    with domain_coordinator.domain_id() as did:
-        yield did
-
-
-@pytest.fixture
-def context(domain):
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=domain)
-    try:
-        yield ctx
-    finally:
-        rclpy.try_shutdown(context=ctx)
 
 
 def small_design(**runtime):

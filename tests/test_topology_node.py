@@ -23,12 +23,9 @@ import sys
 import time
 from pathlib import Path
 
-import domain_coordinator
 import numpy as np
 import pytest
-import rclpy
 import yaml
-from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -41,26 +38,12 @@ from consensus_core.markov import sample_path_from_seed
 from consensus_interfaces.msg import AgentState, Experiment, Topology
 from topology_manager.topology_node import DiscoveryTimeout, TopologyManagerNode
 
+from rosfixtures import context, domain  # noqa: E402,F401  (pytest fixtures)
+
 ROOT = Path(__file__).resolve().parents[1]
 FIXED = ROOT / "configs" / "paper_fixed.yaml"
 SWITCHING = ROOT / "configs" / "paper_switching.yaml"
 WAIT = 30.0          # deadline of every condition (loaded 2-core CI); never an expectation
-
-
-@pytest.fixture
-def domain():
-    with domain_coordinator.domain_id() as did:
-        yield did
-
-
-@pytest.fixture
-def context(domain):
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=domain)
-    try:
-        yield ctx
-    finally:
-        rclpy.try_shutdown(context=ctx)
 
 
 def design_of(path, **over):
