@@ -309,7 +309,8 @@ def test_run_example_writes_the_reference_results(tmp_path):
     spec = importlib.util.spec_from_file_location("run_example", Path(__file__).resolve().parents[1] / "scripts" / "run_example.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    assert mod.main(["--config", str(CONFIGS / "paper_fixed.yaml"), "--T", "3", "--out", str(tmp_path)]) == 0
+    assert mod.main(["--engine", "reference", "--config", str(CONFIGS / "paper_fixed.yaml"), "--T", "3",
+                     "--out", str(tmp_path)]) == 0
     out = tmp_path / "paper_fixed"
     for name in ("trajectory.npz", "metrics.json", "design.yaml", "outputs.png", "outputs.svg",
                  "disagreement.png", "disagreement.svg"):

@@ -80,24 +80,41 @@ class AgentStepper:
     def plant_input(self, s: np.ndarray, v: np.ndarray) -> np.ndarray:
         """u_i at state s with cooperative input v, shape (1,)."""
         _, _, alpha, beta, xi = self._parts(s[: self.n])
-        return np.array([(self._u_hat(xi, s[self.n:], float(v[0])) - alpha) / beta])
+        return np.array([(float(self._u_hat(xi, s[self.n:], float(v[0]))) - alpha) / beta])
 
     # ---------------------------------------------------------------- dynamics
-    def _u_hat(self, xi: np.ndarray, phi: np.ndarray, v: float) -> float:
+    def _u_hat(self, xi: np.ndarray, phi: np.ndarray, v):
         if self.q > 0:
-            return float(phi[0])
-        return float(self._static_row @ xi) + v
+            return phi[0]
+        return self._static_row @ xi + v
 
-    def derivative(self, s: np.ndarray, v: float) -> np.ndarray:
-        """d/dt [x; phi] for a held cooperative input v (scalar)."""
+    def derivative(self, s: np.ndarray, v) -> np.ndarray:
+        """d/dt [x; phi] for a held cooperative input v.
+
+        Works on one state (s of shape (n + q,), v a float) and on M states at once (s of shape
+        (n + q, M), v of shape (M,)): the batch engine and this class share the dynamics.
+        """
         x, phi = s[: self.n], s[self.n:]
         f, g, alpha, beta, xi = self._parts(x)
         u = (self._u_hat(xi, phi, v) - alpha) / beta
         dx = f + g * u
         if self.q == 0:
             return dx
-        dphi = self._D @ xi + self._E @ phi + self._G * v
+        G = self._G if np.ndim(v) == 0 else self._G[:, None]
+        dphi = self._D @ xi + self._E @ phi + G * v
         return np.concatenate([dx, dphi])
+
+    def integrate(self, s: np.ndarray, v) -> np.ndarray:
+        """``substeps`` classical RK4 steps over one sample with v held (shapes as in :meth:`derivative`)."""
+        dt = self.h / self.substeps
+        f = self.derivative
+        for _ in range(self.substeps):
+            k1 = f(s, v)
+            k2 = f(s + 0.5 * dt * k1, v)
+            k3 = f(s + 0.5 * dt * k2, v)
+            k4 = f(s + dt * k3, v)
+            s = s + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        return s
 
     def advance(self, s: np.ndarray, v: np.ndarray, *, t: float = float("nan")) -> np.ndarray:
         """State at t_k + h from s at t_k with v held over the sample (RK4, ``substeps`` steps).
@@ -107,15 +124,7 @@ class AgentStepper:
         SimulationError
             A non-finite state (e.g. beta_i(x) reached 0, or a finite escape) — names the agent and t_k.
         """
-        vv = float(v[0])
-        dt = self.h / self.substeps
-        f = self.derivative
-        for _ in range(self.substeps):
-            k1 = f(s, vv)
-            k2 = f(s + 0.5 * dt * k1, vv)
-            k3 = f(s + 0.5 * dt * k2, vv)
-            k4 = f(s + dt * k3, vv)
-            s = s + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        s = self.integrate(s, float(v[0]))
         if not np.all(np.isfinite(s)):
             beta = self.agent.lin.beta(np.where(np.isfinite(s[: self.n]), s[: self.n], 0.0))
             raise SimulationError(

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import markov
+from .agent_step import AgentStepper
 from .design import AgentDesign, NetworkDesign
 from .errors import ConfigError, MarkovError, SimulationError
 from .markov import MarkovPath
@@ -68,49 +69,25 @@ class BatchTrajectory:
 
 
 class _BatchAgent:
-    """One agent's plant + linearizing feedback + compensator on (n + q, M) state arrays."""
+    """One agent on (n + q, M) state arrays: AgentStepper's dynamics, applied to M runs at once."""
 
-    def __init__(self, agent: AgentDesign):
+    def __init__(self, agent: AgentDesign, h: float, substeps: int):
         self.agent = agent
         self.name = agent.name
         self.n = agent.lin.n
-        self.q = agent.comp.order
-        self.parts = agent.lin.parts
-        c = agent.comp
-        self.D, self.E, self.G = c.D, c.E, c.G[:, 0]
-        self.static_row = c.static_row
+        self.stepper = AgentStepper(agent, h=h, substeps=substeps)
 
     def xi_hat(self, S: np.ndarray) -> np.ndarray:
         """(r, M): [xi(x); phi]."""
-        return np.concatenate([self.agent.lin.xi(S[: self.n]), S[self.n:]], axis=0)
+        return self.stepper.xi_hat(S)
 
     def output(self, S: np.ndarray) -> np.ndarray:
         """(M,)."""
         return np.asarray(self.agent.lin.h(S[: self.n]), dtype=float)
 
-    def derivative(self, S: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """d/dt S for held inputs v (M,); the array form of AgentStepper.derivative."""
-        x, phi = S[: self.n], S[self.n:]
-        f, g, alpha, beta, xi = self.parts(x)
-        u_hat = phi[0] if self.q > 0 else self.static_row @ xi + v
-        u = (u_hat - alpha) / beta
-        dx = f + g * u
-        if self.q == 0:
-            return dx
-        dphi = self.D @ xi + self.E @ phi + self.G[:, None] * v
-        return np.concatenate([dx, dphi], axis=0)
-
-    def advance(self, S: np.ndarray, v: np.ndarray, h: float, substeps: int) -> np.ndarray:
-        """RK4 over one sample, as AgentStepper.advance."""
-        dt = h / substeps
-        f = self.derivative
-        for _ in range(substeps):
-            k1 = f(S, v)
-            k2 = f(S + 0.5 * dt * k1, v)
-            k3 = f(S + 0.5 * dt * k2, v)
-            k4 = f(S + dt * k3, v)
-            S = S + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        return S
+    def advance(self, S: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """RK4 over one sample (AgentStepper.integrate), v of shape (M,)."""
+        return self.stepper.integrate(S, v)
 
 
 def _initial_states(design: NetworkDesign, M: int, x0_batch) -> list[np.ndarray]:
@@ -199,7 +176,7 @@ def simulate_batch(design: NetworkDesign, *, runs: int, seeds: Sequence[int] | N
         paths = [resolve_path(design, horizon=sim.T, seed=int(s)) for s in seeds_arr]
     modes = np.stack([markov.modes_on_grid(p, t) for p in paths]).astype(np.int64)  # (M, K+1)
 
-    agents = [_BatchAgent(a) for a in design.agents]
+    agents = [_BatchAgent(a, sim.h, sim.substeps) for a in design.agents]
     N, r = design.N, design.r
     stack = np.stack(design.adjacencies)  # (ell, N, N)
     Kg = np.asarray(design.K, dtype=float)  # (1, r)
@@ -223,7 +200,7 @@ def simulate_batch(design: NetworkDesign, *, runs: int, seeds: Sequence[int] | N
             for j in nbrs[i]:
                 acc += a_k[:, i, j] * (xis[i] - xis[j])  # a_ij = 0 adds exact zeros
             v = -mu * (Kg @ acc)[0]  # (M,)
-            S_new = ag.advance(states[i], v, sim.h, sim.substeps)
+            S_new = ag.advance(states[i], v)
             if not np.all(np.isfinite(S_new)):
                 bad = int(np.flatnonzero(~np.all(np.isfinite(S_new), axis=0))[0])
                 raise SimulationError(f"agent {ag.name!r}: state became non-finite in run {bad} (seed "
