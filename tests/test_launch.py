@@ -453,12 +453,12 @@ def test_launcher_bad_input(tmp_path):
     assert r.returncode == 2 and "--domain-id" in r.stderr
 
 
-@pytest.mark.skipif(importlib.util.find_spec("consensus_agent.recorder_node") is not None,
-                    reason="the recorder node exists")
 def test_launcher_record_without_recorder(tmp_path):
-    r = _run_cli("--config", str(PAPER), "--record", "--out", str(tmp_path / "a"))
+    # a recorder module that is not installed (the hidden --recorder-module option names it)
+    r = _run_cli("--config", str(PAPER), "--record", "--recorder-module", "consensus_agent.no_such_recorder",
+                 "--out", str(tmp_path / "a"))
     assert r.returncode == 2
-    assert "--record needs the recorder node consensus_agent.recorder_node" in r.stderr
+    assert "--record needs the recorder node consensus_agent.no_such_recorder" in r.stderr
 
 
 @needs_monitor
