@@ -13,7 +13,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import signal
@@ -345,8 +344,6 @@ FAKE_NODE = textwrap.dedent('''
 
 
 # scripts/launch.py's monitor is consensus_agent.monitor.RunMonitor (rclpy)
-MONITOR_PRESENT = importlib.util.find_spec("consensus_agent.monitor") is not None
-needs_monitor = pytest.mark.skipif(not MONITOR_PRESENT, reason="consensus_agent.monitor not installed yet")
 
 
 @pytest.fixture
@@ -388,7 +385,6 @@ def _all_ready(run_dir: Path, n: int) -> bool:
     return len(logs) == n and all("ready" in p.read_text() for p in logs)
 
 
-@needs_monitor
 def test_launcher_names_the_failing_node(launcher):
     proc, out = launcher(env={"FAKE_agent3": "fail"})
     stdout, stderr = proc.communicate(timeout=240)
@@ -410,7 +406,6 @@ def test_launcher_names_the_failing_node(launcher):
     assert "-r __node:=agent2" in log
 
 
-@needs_monitor
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_launcher_signal_stops_every_node(launcher, sig, code):
     proc, out = launcher("--sigint-timeout", "2", "--sigterm-timeout", "2", env={"FAKE_agent4": "deaf"})
@@ -429,7 +424,6 @@ def test_launcher_signal_stops_every_node(launcher, sig, code):
     assert "node 'agent4' failed: ignored SIGINT" in stderr
 
 
-@needs_monitor
 def test_launcher_timeout(launcher):
     proc, out = launcher("--timeout", "3", "--quiet")
     stdout, stderr = proc.communicate(timeout=180)
@@ -461,7 +455,6 @@ def test_launcher_record_without_recorder(tmp_path):
     assert "--record needs the recorder node consensus_agent.no_such_recorder" in r.stderr
 
 
-@needs_monitor
 def test_effective_config_reaches_the_nodes(launcher):
     proc, out = launcher("--set", "design.mu=0.25", "--mode", "realtime", "--timeout", "2", "--quiet")
     proc.communicate(timeout=180)
@@ -474,14 +467,10 @@ def test_effective_config_reaches_the_nodes(launcher):
 # ------------------------------------------------------------------------------------------------
 # 3. end to end: 6 processes, lockstep, paper example
 # ------------------------------------------------------------------------------------------------
-NODES_PRESENT = all(importlib.util.find_spec(m) is not None
-                    for m in ("consensus_agent.agent_node", "topology_manager.topology_node",
-                              "consensus_agent.monitor"))
 
 
 @pytest.mark.slow
 @pytest.mark.timeout(900)
-@pytest.mark.skipif(not NODES_PRESENT, reason="agent/topology nodes not installed yet")
 def test_end_to_end_paper_fixed_lockstep(tmp_path):
     out = tmp_path / "run"
     # generous: 6 Python processes with DDS discovery on a loaded 2-core CI machine
@@ -524,8 +513,6 @@ def test_end_to_end_paper_fixed_lockstep(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.timeout(600)
-@pytest.mark.skipif(not NODES_PRESENT or importlib.util.find_spec("consensus_agent.inprocess") is None,
-                    reason="nodes / in-process runner not installed yet")
 def test_inprocess_mode(tmp_path):
     out = tmp_path / "run"
     r = _run_cli("--config", str(PAPER), "--T", "0.5", "--inprocess", "--out", str(out), "--timeout", "400",
@@ -591,7 +578,6 @@ FAKE_RECORDER = textwrap.dedent('''
 
 @pytest.mark.slow
 @pytest.mark.timeout(900)
-@pytest.mark.skipif(not NODES_PRESENT, reason="agent/topology nodes not installed yet")
 def test_recorder_started_first_and_stopped_last(tmp_path):
     """--record: the recorder starts first; the agents stay up until it has every sample; it stops last."""
     (tmp_path / "fake_recorder.py").write_text(FAKE_RECORDER)
