@@ -26,14 +26,13 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from consensus_core.config import ExperimentConfig, load_experiment, parse_experiment
+from consensus_core.config import ExperimentConfig, load_experiment, merge_overrides, parse_experiment
 from consensus_core.design import NetworkDesign, design_network
 from consensus_core.errors import ConfigError, ConsensusError
 from consensus_core.trajectory import Trajectory
 
 from .agent_node import AgentNode
 from .monitor import RunMonitor
-from .params import merge_overrides
 
 __all__ = ["run_inprocess", "InProcessRun", "RunTimeout", "EXECUTORS"]
 

@@ -14,7 +14,6 @@ on the command line) is accepted for a float, and a wrong type is a one-line
 
 from __future__ import annotations
 
-import copy
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,7 +24,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from consensus_core.config import ExperimentConfig, load_experiment, parse_experiment
+from consensus_core.config import ExperimentConfig, load_experiment, merge_overrides, parse_experiment
 from consensus_core.design import AgentDesign, NetworkDesign, design_network
 from consensus_core.errors import ConfigError
 
@@ -39,7 +38,6 @@ __all__ = [
     "resolve_settings",
     "select_agent",
     "override_value",
-    "merge_overrides",
     "describe_error",
     "config_arg",
 ]
@@ -169,16 +167,6 @@ def declare_and_read(node: Node, specs: dict[str, ParamSpec]) -> dict[str, Any]:
             value = None                                   # an empty string means "not set"
         values[name] = _check(name, spec, value, where)
     return values
-
-
-def merge_overrides(base: Any, over: dict) -> dict:
-    """``over`` merged into a deep copy of ``base`` (nested mappings merged key by key)."""
-    if not isinstance(base, dict):
-        return copy.deepcopy(over)
-    out = copy.deepcopy(base)
-    for k, v in over.items():
-        out[k] = merge_overrides(out.get(k), v) if isinstance(v, dict) and isinstance(out.get(k), dict) else copy.deepcopy(v)
-    return out
 
 
 def _overrides(values: dict[str, Any], where: str) -> dict:

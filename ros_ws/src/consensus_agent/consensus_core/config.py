@@ -32,6 +32,7 @@ __all__ = [
     "ExperimentConfig",
     "load_experiment",
     "parse_experiment",
+    "merge_overrides",
 ]
 
 #: Defaults of every optional key, in one place (README's configuration reference lists the same).
@@ -486,14 +487,15 @@ def load_experiment(path: str | Path, *, overrides: dict | None = None) -> Exper
     except yaml.YAMLError as exc:
         raise ConfigError(f"not valid YAML: {exc}", source=source) from None
     if overrides:
-        data = _merge(data, overrides)
+        data = merge_overrides(data, overrides)
     return parse_experiment(data, source=source)
 
 
-def _merge(base: Any, over: dict) -> Any:
+def merge_overrides(base: Any, over: dict) -> Any:
+    """``over`` merged into a deep copy of ``base`` (nested mappings merged key by key, other values replaced)."""
     if not isinstance(base, dict):
         return copy.deepcopy(over)
     out = copy.deepcopy(base)
     for k, v in over.items():
-        out[k] = _merge(out.get(k), v) if isinstance(v, dict) and isinstance(out.get(k), dict) else copy.deepcopy(v)
+        out[k] = merge_overrides(out.get(k), v) if isinstance(v, dict) and isinstance(out.get(k), dict) else copy.deepcopy(v)
     return out
