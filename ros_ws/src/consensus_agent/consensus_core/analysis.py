@@ -94,7 +94,8 @@ class RunReport:
         All speed predictions found (``predicted_speed``, ``predicted_speed_formula``,
         ``predicted_speed_sampled``) and the relative error of the fit against each.
     fit_mean_square, ms_rate_bound, ms_rate_ratio
-        Fit of the pairwise mean squared disagreement, the Thm 4 bound and ``fit.rate / bound``.
+        Fit of the pairwise mean squared disagreement, the rate stated by Thm 4 (eq. 36; not a bound
+        at slow switching, see consensus_core.moments) and ``fit.rate / stated``.
     mode_occupancy, stationary_distribution, occupancy_error
         Fraction of time per mode, pi, and ``max_m |occupancy_m - pi_m|``.
     switch_count

@@ -160,7 +160,7 @@ def summary_lines(report: RunReport, run: RecordedRun | None = None) -> list[str
     band_text = f"{band:.4g} s" if math.isfinite(band) else "not reached within the run"
     lines.append(f"  time to disagreement <= {report.eps:g}: {band_text}")
     if report.ms_rate_bound is not None and report.fit_mean_square is not None:
-        lines.append(f"  mean-square decay: {_fmt(report.fit_mean_square.rate)} 1/s vs Thm 4 bound "
+        lines.append(f"  mean-square decay: {_fmt(report.fit_mean_square.rate)} 1/s vs Thm 4's stated rate "
                      f"{_fmt(report.ms_rate_bound)} 1/s (ratio {_fmt(report.ms_rate_ratio, '.3g')})")
     if report.mode_occupancy and (report.switch_count or len(report.mode_occupancy) > 1):
         occ = ", ".join(f"{m}: {v:.3f}" for m, v in report.mode_occupancy.items())
