@@ -103,22 +103,12 @@ def main(argv: list[str] | None = None) -> int:
                 ref = fc.reference_check(run)
             pred = run.design.predictions
             rep = run.report
-            fit_rate = rep.fit.rate if rep.fit is not None else None
             lin = late_window_rate(run.design, pred["predicted_speed"], h, rep.fit)
             paper = min(1.5 * mu, PAPER_LAMBDA_MIN_NEG_A)
             row = {
                 "mu": mu, "T": T, "h": h, "substeps": sub,
                 "paper_implied": paper,
-                "speed_formula": pred.get("predicted_speed_formula"),
-                "speed_eigen": pred["predicted_speed"],
-                "speed_sampled": pred["predicted_speed_sampled"],
-                "fit_bag": fit_rate,
-                "fit_window": None if rep.fit is None else [rep.fit.t_start, rep.fit.t_end],
-                "fit_r2": None if rep.fit is None else rep.fit.r_squared,
-                "rel_err_formula": fc.rel_error(fit_rate, pred.get("predicted_speed_formula")),
-                "rel_err_sampled": fc.rel_error(fit_rate, pred["predicted_speed_sampled"]),
-                "fit_reference": ref["fit_rate"],
-                "bag_vs_reference_max_abs_dy": ref["max_abs_output_difference_vs_bag"],
+                **fc.speed_fields(run, ref),
                 **lin,
                 "rk4_rel_diff_vs_4x_substeps": rk4_check(run.design, T, h, sub) if h > 0.01 else None,
                 "agreement_predicted": pred.get("predicted_agreement"),

@@ -445,3 +445,22 @@ def save_png(fig: Figure, out_dir: Path, name: str, *, publish: bool = False, dp
         shutil.copyfile(png, dest)
         log(f"published {dest}")
     return png
+
+
+def speed_fields(run, ref: dict) -> dict[str, Any]:
+    """The columns every speed table shares: predictions, the bag's fit and the reference cross-check."""
+    pred = run.design.predictions
+    rep = run.report
+    fit_rate = rep.fit.rate if rep.fit is not None else None
+    return {
+        "speed_formula": pred.get("predicted_speed_formula"),
+        "speed_eigen": pred["predicted_speed"],
+        "speed_sampled": pred["predicted_speed_sampled"],
+        "fit_bag": fit_rate,
+        "fit_window": None if rep.fit is None else [rep.fit.t_start, rep.fit.t_end],
+        "fit_r2": None if rep.fit is None else rep.fit.r_squared,
+        "rel_err_formula": rel_error(fit_rate, pred.get("predicted_speed_formula")),
+        "rel_err_sampled": rel_error(fit_rate, pred["predicted_speed_sampled"]),
+        "fit_reference": ref["fit_rate"],
+        "bag_vs_reference_max_abs_dy": ref["max_abs_output_difference_vs_bag"],
+    }

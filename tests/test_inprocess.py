@@ -16,16 +16,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import domain_coordinator
 import numpy as np
 import pytest
-import rclpy
-from rclpy.context import Context
 
 from consensus_agent.inprocess import InProcessRun, RunTimeout, run_inprocess
 from consensus_core.config import load_experiment
 from consensus_core.design import design_network
 from consensus_core.reference import simulate_reference
+
+from rosfixtures import context, domain  # noqa: E402,F401  (pytest fixtures)
 
 ROOT = Path(__file__).resolve().parents[1]
 FIXED = ROOT / "configs" / "paper_fixed.yaml"
@@ -33,18 +32,6 @@ SWITCHING = ROOT / "configs" / "paper_switching.yaml"
 SHORT = {"simulation": {"T": 3.0}}
 # Deadlines bound waits on a loaded 2-core CI machine; they are never expectations.
 RUN_TIMEOUT = 120.0
-
-
-@pytest.fixture
-def context():
-    """A private rclpy Context on a domain id no concurrent test uses."""
-    with domain_coordinator.domain_id() as did:
-        ctx = Context()
-        rclpy.init(context=ctx, domain_id=did)
-        try:
-            yield ctx
-        finally:
-            rclpy.try_shutdown(context=ctx)
 
 
 def disagreement(traj) -> np.ndarray:

@@ -11,10 +11,7 @@ from __future__ import annotations
 
 import time
 
-import domain_coordinator
-import pytest
 import rclpy
-from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from std_msgs.msg import String
 
@@ -23,19 +20,10 @@ from consensus_agent.readiness import announce_ready_when_matched, parse_ready, 
 from consensus_interfaces.msg import AgentState
 
 WAIT = 30.0          # deadline of every condition (loaded 2-core CI); never an expectation
+from rosfixtures import context, domain  # noqa: E402,F401  (pytest fixtures)
+
 NS = "/ready_test"
 TOPIC = qos.state_topic(NS, "agent1")
-
-
-@pytest.fixture
-def context():
-    with domain_coordinator.domain_id() as did:
-        ctx = Context()
-        rclpy.init(context=ctx, domain_id=did)
-        try:
-            yield ctx
-        finally:
-            rclpy.try_shutdown(context=ctx)
 
 
 def spin_until(executor, predicate, what: str, timeout: float = WAIT) -> None:
