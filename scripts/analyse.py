@@ -5,10 +5,10 @@
     python scripts/analyse.py BAG --out DIR --eps 1e-4 --no-figures
 
 Reads the bag with ``consensus_core.bag.read_run`` (progress bar on stderr), measures it with
-``consensus_core.analysis.analyse_run`` against the design stored in the bag (Experiment message or
+``consensus_core.analysis.run_report.analyse_run`` against the design stored in the bag (Experiment message or
 ``experiment.yaml`` sidecar) and writes ``DIR/report.json`` plus ``outputs``, ``disagreement`` (log
 scale, with the fitted rate and the predicted slope) and ``topology`` as PNG and SVG
-(``consensus_core.report.analyse_bag``). Needs only the ROS-free library (rosbags, numpy,
+(``consensus_core.analysis.bag_report.analyse_bag``). Needs only the ROS-free library (rosbags, numpy,
 matplotlib): works on a machine without ROS.
 
 A bag whose recorder was killed (no ``metadata.yaml``) is refused with a hint; ``--recover`` first
@@ -45,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from consensus_core.bag import needs_recovery, recover_bag
     from consensus_core.errors import ConsensusError
-    from consensus_core.report import analyse_bag, summary_lines
+    from consensus_core.analysis.bag_report import analyse_bag, summary_lines
 
     if not (math.isfinite(args.eps) and args.eps > 0):
         print(f"analyse.py: error: --eps: expected a positive number, found {args.eps}", file=sys.stderr)

@@ -64,8 +64,8 @@ def scaled_config(n: int, *, T: float) -> dict:
 
 def bench_reference(T: float) -> dict:
     from consensus_core.config import load_experiment
-    from consensus_core.design import design_network
-    from consensus_core.reference import simulate_reference
+    from consensus_core.design.network_design import design_network
+    from consensus_core.simulation.reference import simulate_reference
     design = design_network(load_experiment(FIXED, overrides={"simulation": {"T": T}}))
     t0 = time.perf_counter()
     traj = simulate_reference(design)
@@ -75,8 +75,8 @@ def bench_reference(T: float) -> dict:
 
 def bench_batch(T: float, runs: int) -> dict:
     from consensus_core.config import load_experiment
-    from consensus_core.design import design_network
-    from consensus_core.vectorized import simulate_batch
+    from consensus_core.design.network_design import design_network
+    from consensus_core.simulation.batch import simulate_batch
     design = design_network(load_experiment(SWITCHING, overrides={"simulation": {"T": T}}))
     t0 = time.perf_counter()
     b = simulate_batch(design, runs=runs)

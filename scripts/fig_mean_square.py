@@ -7,7 +7,7 @@ by < 0.1% against continuous time: 0.5184 vs 0.5189/s).
 1. Monte Carlo: ``simulate_batch`` (the vectorised centralised reference) over M >= 500 Markov
    realisations (seeds 1..M), squared disagreement s(t) = mean over pairs of |y_i - y_j|^2 per run;
    spread across realisations (median, 10-90% band), the mean with a bootstrap 95% CI;
-2. exact: the second moments of the jump-linear network (consensus_core.moments), the curve E[s](t_k)
+2. exact: the second moments of the jump-linear network (consensus_core.theory.moments), the curve E[s](t_k)
    and the asymptotic rate (0.519/s), plus the fast-switching limit (Q x 1e3: Thm 4's 0.691/s);
 3. distributed cross-check: a few multi-process lockstep runs (scripts/launch.py --record) with seeds
    outside 1..M; each must lie within the Monte Carlo spread, and equal the batch engine's run of the
@@ -34,10 +34,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import figures_common as fc  # noqa: E402
-from consensus_core import metrics, moments  # noqa: E402
+from consensus_core.theory import moments  # noqa: E402
+from consensus_core.analysis import metrics  # noqa: E402
 from consensus_core.config import load_experiment  # noqa: E402
-from consensus_core.design import design_network  # noqa: E402
-from consensus_core.vectorized import simulate_batch  # noqa: E402
+from consensus_core.design.network_design import design_network  # noqa: E402
+from consensus_core.simulation.batch import simulate_batch  # noqa: E402
 
 NAME = "mean_square"
 CONFIG = fc.CONFIGS / "paper_switching.yaml"

@@ -34,8 +34,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import figures_common as fc  # noqa: E402
-from consensus_core import metrics  # noqa: E402
-from consensus_core.reference import simulate_reference  # noqa: E402
+from consensus_core.analysis import metrics  # noqa: E402
+from consensus_core.simulation.reference import simulate_reference  # noqa: E402
 
 NAME = "mu_sweep"
 CONFIG = fc.CONFIGS / "paper_fixed.yaml"

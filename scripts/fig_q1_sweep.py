@@ -30,7 +30,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import figures_common as fc  # noqa: E402
-from consensus_core import metrics  # noqa: E402
+from consensus_core.analysis import metrics  # noqa: E402
 
 NAME = "q1_sweep"
 CONFIG = fc.CONFIGS / "paper_fixed.yaml"

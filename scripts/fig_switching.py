@@ -9,8 +9,8 @@ Q = [[-1, 1], [1, -1]], pi = (1/2, 1/2), initial mode G1, seed 1. One multi-proc
 * outputs y_i(t);
 * the path's squared disagreement (mean over pairs of |y_i - y_j|^2) on a log scale with its fitted
   rate, Thm 4's rate (eq. 36: 0.691/s) and the exact mean-square rate of the jump-linear network
-  (consensus_core.moments: 0.519/s) (one path is one sample; fig_mean_square.py does the average);
-* the topology timeline (consensus_core.plotting.plot_topology_timeline) -> ``switching_topology.png``;
+  (consensus_core.theory.moments: 0.519/s) (one path is one sample; fig_mean_square.py does the average);
+* the topology timeline (consensus_core.analysis.plotting.plot_topology_timeline) -> ``switching_topology.png``;
 * the empirical mode occupancy against pi, with the occupancy spread of 500 paths of the same sampler
   and the CLT standard deviation sqrt(2 pi_0 pi_1 / ((q_01 + q_10) T)).
 
@@ -32,9 +32,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import figures_common as fc  # noqa: E402
-from consensus_core import graphs, markov, metrics, moments  # noqa: E402
-from consensus_core.analysis import mode_occupancy, switch_count  # noqa: E402
-from consensus_core.plotting import plot_topology_timeline  # noqa: E402
+from consensus_core.theory import moments  # noqa: E402
+from consensus_core.analysis import metrics  # noqa: E402
+from consensus_core.network import graphs, markov  # noqa: E402
+from consensus_core.analysis.run_report import mode_occupancy, switch_count  # noqa: E402
+from consensus_core.analysis.plotting import plot_topology_timeline  # noqa: E402
 
 NAME = "switching"
 CONFIG = fc.CONFIGS / "paper_switching.yaml"

@@ -6,7 +6,7 @@ A figure script
    the topology manager, the recorder), lockstep, with ``--record`` into a bag
    (:func:`run_distributed`);
 2. reads the bag back (:func:`consensus_core.bag.read_run`) and measures it
-   (:func:`consensus_core.analysis.analyse_run`); the figures are drawn from the bag's trajectory;
+   (:func:`consensus_core.analysis.run_report.analyse_run`); the figures are drawn from the bag's trajectory;
 3. cross-checks against the centralised reference engine on the same effective configuration
    (:func:`reference_check`) and the exact linearized network (:func:`linear_disagreement`);
 4. writes ``<out>/<name>.json`` (numbers) and ``<out>/<name>.png`` (+ ``.svg``); with ``--publish`` the
@@ -35,14 +35,15 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from consensus_core import metrics, moments
-from consensus_core.analysis import RunReport, analyse_run
+from consensus_core.theory import moments
+from consensus_core.analysis import metrics
+from consensus_core.analysis.run_report import RunReport, analyse_run
 from consensus_core.bag import RecordedRun, read_run
 from consensus_core.config import load_experiment
-from consensus_core.design import NetworkDesign, design_network
-from consensus_core.metrics import DecayFit
-from consensus_core.plotting import save_figure
-from consensus_core.reference import simulate_reference
+from consensus_core.design.network_design import NetworkDesign, design_network
+from consensus_core.analysis.metrics import DecayFit
+from consensus_core.analysis.plotting import save_figure
+from consensus_core.simulation.reference import simulate_reference
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
@@ -368,7 +369,7 @@ class Timer:
 
 
 # ================================================================================================
-# plotting (axes-level; consensus_core.plotting draws whole single-panel figures)
+# plotting (axes-level; consensus_core.analysis.plotting draws whole single-panel figures)
 # ================================================================================================
 def new_figure(width: float, height: float) -> Figure:
     fig = Figure(figsize=(width, height), layout="constrained")

@@ -40,14 +40,9 @@ from typing import Any
 
 import yaml
 
-from consensus_agent.launch import (
-    LaunchError,
-    OverrideError,
-    ProcessManager,
-    ProcessResult,
-    ProcessSpec,
-    apply_overrides,
-)
+from consensus_agent.launch import LaunchError, ProcessManager, ProcessResult, ProcessSpec
+from consensus_core.config import apply_overrides
+from consensus_core.errors import OverrideError
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -366,7 +361,7 @@ class RunStats:
 
 
 def run_processes(args: argparse.Namespace, cfg, mode: str, run_dir: Path, out: Console) -> int:
-    from consensus_core.design import design_network
+    from consensus_core.design.network_design import design_network
     from consensus_core.errors import ConsensusError
 
     K = cfg.simulation.num_samples
@@ -624,15 +619,15 @@ def run_inprocess_mode(args: argparse.Namespace, cfg, mode: str, run_dir: Path, 
 # trajectory file
 # ================================================================================================
 def save_trajectory_npz(traj, path: Path) -> None:
-    """Write a Trajectory as ``.npz`` (:func:`consensus_core.trajectory.save_npz`)."""
-    from consensus_core.trajectory import save_npz
+    """Write a Trajectory as ``.npz`` (:func:`consensus_core.simulation.trajectory.save_npz`)."""
+    from consensus_core.simulation.trajectory import save_npz
 
     save_npz(traj, path)
 
 
 def load_trajectory_npz(path: str | os.PathLike):
-    """Read back what :func:`save_trajectory_npz` wrote (:func:`consensus_core.trajectory.load_npz`)."""
-    from consensus_core.trajectory import load_npz
+    """Read back what :func:`save_trajectory_npz` wrote (:func:`consensus_core.simulation.trajectory.load_npz`)."""
+    from consensus_core.simulation.trajectory import load_npz
 
     return load_npz(path)
 

@@ -3,13 +3,13 @@
 
 For each configuration (default: configs/paper_fixed.yaml and configs/paper_switching.yaml):
 
-1. design the network (:func:`consensus_core.design.design_network`) and print a summary
+1. design the network (:func:`consensus_core.design.network_design.design_network`) and print a summary
    (r, relative degrees, nu, K, predicted speed / agreement or the Thm 4 rate);
 2. run it distributed with ``scripts/launch.py --record``: one OS process per agent plus the topology
    manager (lockstep by default), recorded by the recorder node into ``<out>/<experiment>/bag``;
-3. analyse the bag offline (:func:`consensus_core.report.analyse_bag`): ``analysis/report.json`` and
+3. analyse the bag offline (:func:`consensus_core.analysis.bag_report.analyse_bag`): ``analysis/report.json`` and
    the figures ``analysis/{outputs,disagreement,topology}.{png,svg}``, all read back from the bag;
-4. run the centralised reference (:func:`consensus_core.reference.simulate_reference`) with the same
+4. run the centralised reference (:func:`consensus_core.simulation.reference.simulate_reference`) with the same
    configuration and seed, and compare: in lockstep mode the distributed run must equal it;
 5. print predicted (theory) vs measured (bag) vs reference side by side and write ``metrics.json``.
 
@@ -39,12 +39,13 @@ from typing import Any
 
 import numpy as np
 
-from consensus_core import graphs, metrics
+from consensus_core.analysis import metrics
+from consensus_core.network import graphs
 from consensus_core.config import load_experiment
-from consensus_core.design import NetworkDesign, design_network
+from consensus_core.design.network_design import NetworkDesign, design_network
 from consensus_core.errors import ConsensusError, MetricError
-from consensus_core.reference import simulate_reference
-from consensus_core.trajectory import Trajectory, save_npz
+from consensus_core.simulation.reference import simulate_reference
+from consensus_core.simulation.trajectory import Trajectory, save_npz
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_CONFIGS = (ROOT / "configs" / "paper_fixed.yaml", ROOT / "configs" / "paper_switching.yaml")
@@ -120,7 +121,7 @@ def run_reference(design: NetworkDesign, *, show_progress: bool = False) -> tupl
 def run_mean_square(design: NetworkDesign, runs: int, *, boot: int = 400) -> dict[str, Any]:
     """Monte Carlo mean-square disagreement over ``runs`` Markov realisations (batch engine), its fitted
     decay rate (bootstrap sd over runs) and the Thm 4 rate for comparison."""
-    from consensus_core.vectorized import simulate_batch
+    from consensus_core.simulation.batch import simulate_batch
 
     sim = design.config.simulation
     t0 = time.perf_counter()
@@ -191,7 +192,7 @@ def compute_metrics(design: NetworkDesign, traj: Trajectory, *, switch_times=Non
             out["path_sq_disagreement_rate"] = None
             out["path_sq_fit_error"] = str(exc)
         out["predicted_ms_rate_thm4"] = p.get("predicted_ms_rate_thm4")
-        from consensus_core import moments
+        from consensus_core.theory import moments
         out["exact_ms_rate_continuous"] = moments.ms_rate_continuous(design)
         out["exact_ms_rate_sampled"] = moments.ms_rate_sampled(design, design.config.simulation.h)
         switch_times = np.asarray(traj.meta.get("switch_times", [0.0]) if switch_times is None else switch_times)
@@ -208,7 +209,7 @@ def compute_metrics(design: NetworkDesign, traj: Trajectory, *, switch_times=Non
 # output files
 # ================================================================================================
 def save_trajectory_npz(traj: Trajectory, path: Path) -> Path:
-    """``.npz`` via :func:`consensus_core.trajectory.save_npz` (the launcher writes the same layout)."""
+    """``.npz`` via :func:`consensus_core.simulation.trajectory.save_npz` (the launcher writes the same layout)."""
     save_npz(traj, path)
     return path
 
@@ -236,7 +237,7 @@ def _json_ready(obj: Any) -> Any:
 
 def write_plots(design: NetworkDesign, traj: Trajectory, report: dict[str, Any], out_dir: Path) -> list[Path]:
     """outputs.{png,svg}, disagreement.{png,svg} (+ topology.{png,svg} when switching)."""
-    from consensus_core import plotting
+    from consensus_core.analysis import plotting
 
     files: list[Path] = []
     name = design.config.name
@@ -382,7 +383,7 @@ def run_experiment(config_path: str | Path, out_root: Path, *, T: float | None =
                    ms_runs: int = 0, show_progress: bool = False, engine: str = "distributed",
                    mode: str = "lockstep", quiet: bool = False) -> dict[str, Any]:
     """Design, run (distributed + reference), analyse, write files, print; returns the metrics."""
-    from consensus_core.report import analyse_bag, summary_lines
+    from consensus_core.analysis.bag_report import analyse_bag, summary_lines
 
     config_path = Path(config_path).resolve()
     design = load_design(config_path, T=T)

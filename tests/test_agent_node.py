@@ -32,9 +32,9 @@ from rclpy.parameter import Parameter
 
 from consensus_agent import qos
 from consensus_agent.agent_node import AgentNode
-from consensus_core.agent_step import AgentStepper, cooperative_input
+from consensus_core.simulation.agent_step import AgentStepper, cooperative_input
 from consensus_core.config import load_experiment
-from consensus_core.design import design_network
+from consensus_core.design.network_design import design_network
 from consensus_interfaces.msg import AgentState, Topology
 
 from rosfixtures import context, domain  # noqa: E402,F401  (pytest fixtures)

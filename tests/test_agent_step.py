@@ -1,4 +1,4 @@
-"""Tests of consensus_core.agent_step: one agent over one sample against a tight ODE solve, against the
+"""Tests of consensus_core.simulation.agent_step: one agent over one sample against a tight ODE solve, against the
 exact linear closed loop of eq. (10), RK4's order, the cooperative input, and non-finite states."""
 
 from __future__ import annotations
@@ -10,9 +10,9 @@ import pytest
 import scipy.linalg
 from scipy.integrate import solve_ivp
 
-from consensus_core.agent_step import AgentStepper, cooperative_input
+from consensus_core.simulation.agent_step import AgentStepper, cooperative_input
 from consensus_core.config import parse_experiment
-from consensus_core.design import design_network
+from consensus_core.design.network_design import design_network
 from consensus_core.errors import SimulationError
 from models import agent, paper_config, two_agent_config
 

@@ -1,4 +1,4 @@
-"""consensus_core.analysis on synthetic bags whose answers are known in closed form.
+"""consensus_core.analysis.run_report on synthetic bags whose answers are known in closed form.
 
 The outputs are y_i(t) = c + d_i exp(-lambda t) with sum(d_i) = 0: the disagreement is exactly
 (max d - min d) exp(-lambda t), the agent mean is exactly c, and the pairwise mean squared
@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 import yaml
 
-from consensus_core.analysis import RunReport, analyse_run, mode_occupancy, switch_count
+from consensus_core.analysis.run_report import RunReport, analyse_run, mode_occupancy, switch_count
 from consensus_core.bag import Sidecar, TopologySegmentRecord, read_run, write_trajectory_bag
-from consensus_core.trajectory import Trajectory
+from consensus_core.simulation.trajectory import Trajectory
 
 LAM = 1.3
 C = 0.7

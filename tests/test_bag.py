@@ -42,7 +42,7 @@ from consensus_core.bag import (
 )
 from consensus_core.bag.writer import _sigint_deferred
 from consensus_core.errors import BagError, ConsensusError
-from consensus_core.trajectory import Trajectory
+from consensus_core.simulation.trajectory import Trajectory
 
 NS = "/consensus"
 NAMES = ("alpha", "bravo", "charlie")

@@ -1,11 +1,11 @@
-"""Tests of consensus_core.closed_loop: the identical target A, B, nu of eqs. (9)-(10)."""
+"""Tests of consensus_core.design.closed_loop: the identical target A, B, nu of eqs. (9)-(10)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from consensus_core.closed_loop import coefficients_from_poles, companion_target, poles_from_coefficients
+from consensus_core.design.closed_loop import coefficients_from_poles, companion_target, poles_from_coefficients
 from consensus_core.errors import AssumptionError, ConfigError
 
 

@@ -1,4 +1,4 @@
-"""Tests of consensus_core.compensator: the local dynamic controller (eq. 8) makes every agent's
+"""Tests of consensus_core.design.compensator: the local dynamic controller (eq. 8) makes every agent's
 [xi; phi] follow the identical closed loop of eq. (10)."""
 
 from __future__ import annotations
@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from consensus_core.closed_loop import coefficients_from_poles, companion_target
-from consensus_core.compensator import make_compensator
+from consensus_core.design.closed_loop import coefficients_from_poles, companion_target
+from consensus_core.design.compensator import make_compensator
 
 
 def paper_A(b):

@@ -1,4 +1,4 @@
-"""consensus_core.continuous: the continuous-time closed loop, and the sampled-data reference's
+"""consensus_core.simulation.continuous: the continuous-time closed loop, and the sampled-data reference's
 convergence to it.
 
 Independent answers used here:
@@ -18,14 +18,16 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from consensus_core import continuous, graphs, metrics
-from consensus_core.agent_step import cooperative_input
+from consensus_core.analysis import metrics
+from consensus_core.network import graphs
+from consensus_core.simulation import continuous
+from consensus_core.simulation.agent_step import cooperative_input
 from consensus_core.config import load_experiment
-from consensus_core.continuous import closed_loop_rhs, simulate_continuous
-from consensus_core.design import design_network
+from consensus_core.simulation.continuous import closed_loop_rhs, simulate_continuous
+from consensus_core.design.network_design import design_network
 from consensus_core.errors import ConfigError
-from consensus_core.markov import MarkovPath, sample_path_from_seed
-from consensus_core.reference import simulate_reference
+from consensus_core.network.markov import MarkovPath, sample_path_from_seed
+from consensus_core.simulation.reference import simulate_reference
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 

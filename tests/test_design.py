@@ -1,4 +1,4 @@
-"""Tests of consensus_core.design: the whole design of the paper's example (Section V) reproduced from
+"""Tests of consensus_core.design.network_design: the whole design of the paper's example (Section V) reproduced from
 independent numbers, the assumption checks (A1, A4, Markov chain, Thm 1) and the design record."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from consensus_core.config import load_experiment, parse_experiment
-from consensus_core.design import design_network
+from consensus_core.design.network_design import design_network
 from consensus_core.errors import AssumptionError, ConfigError, MarkovError
 from models import paper_agents, paper_config, paper_switching_config, ring_edges, two_agent_config
 

@@ -1,4 +1,4 @@
-"""Tests of consensus_core.expressions: what a config expression may contain, and that nothing else runs."""
+"""Tests of consensus_core.config.expressions: what a config expression may contain, and that nothing else runs."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import pytest
 import sympy as sp
 
 from consensus_core.errors import ConfigError, ExpressionError
-from consensus_core.expressions import ALLOWED_FUNCTIONS, make_symbols, parse_expression
+from consensus_core.config.expressions import ALLOWED_FUNCTIONS, make_symbols, parse_expression
 
 X1, X2 = sp.symbols("x1 x2", real=True)
 SYMS = {"x1": X1, "x2": X2}

@@ -21,11 +21,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from consensus_core import metrics
+from consensus_core.analysis import metrics
 from consensus_core.bag import read_run
 from consensus_core.config import load_experiment
-from consensus_core.design import design_network
-from consensus_core.reference import simulate_reference
+from consensus_core.design.network_design import design_network
+from consensus_core.simulation.reference import simulate_reference
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPTS = ROOT / "scripts"

@@ -1,4 +1,4 @@
-"""Tests of consensus_core.gains against closed forms and Riccati residuals (Thm 1, Thm 2 and its proof)."""
+"""Tests of consensus_core.design.gains against closed forms and Riccati residuals (Thm 1, Thm 2 and its proof)."""
 
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from consensus_core.closed_loop import companion_target
+from consensus_core.design.closed_loop import companion_target
 from consensus_core.errors import RiccatiError
-from consensus_core.gains import lqr_gain, rank1_gain, riccati_residual
+from consensus_core.design.gains import lqr_gain, rank1_gain, riccati_residual
 
 # (q1, r_hat, non-zero poles): the paper's design first
 CASES = [(1.0, 1.0, (-1.0, -2.0)), (10.0, 1.0, (-1.0, -2.0)), (100.0, 0.5, (-1.0, -2.0)), (0.3, 4.0, (-0.5,)),

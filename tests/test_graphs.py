@@ -1,4 +1,4 @@
-"""Tests of consensus_core.graphs against closed forms, Lemma 1 and independent computations."""
+"""Tests of consensus_core.network.graphs against closed forms, Lemma 1 and independent computations."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import pytest
 from scipy.linalg import expm
 
 from consensus_core.errors import AssumptionError, ConsensusError, GraphError
-from consensus_core.graphs import (
+from consensus_core.network.graphs import (
     check_spanning_tree,
     check_union_assumption_a4,
     has_spanning_tree,

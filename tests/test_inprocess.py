@@ -1,7 +1,7 @@
 """consensus_agent.inprocess: the whole distributed runtime (5 agent nodes + topology manager + a
 monitor) in one process, on the paper's example.
 
-* lockstep equals the centralised reference (consensus_core.reference.simulate_reference, same seed)
+* lockstep equals the centralised reference (consensus_core.simulation.reference.simulate_reference, same seed)
   to 1e-9 on every recorded field -- in fact bit for bit, since nodes and reference make the same
   library calls with the same arguments -- for the fixed graph and for Markov switching, with both
   executors;
@@ -21,8 +21,8 @@ import pytest
 
 from consensus_agent.inprocess import InProcessRun, RunTimeout, run_inprocess
 from consensus_core.config import load_experiment
-from consensus_core.design import design_network
-from consensus_core.reference import simulate_reference
+from consensus_core.design.network_design import design_network
+from consensus_core.simulation.reference import simulate_reference
 
 from rosfixtures import context, domain  # noqa: E402,F401  (pytest fixtures)
 

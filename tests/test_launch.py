@@ -29,13 +29,10 @@ import pytest
 from consensus_agent.launch import (
     Ending,
     LaunchError,
-    OverrideError,
     ProcessManager,
     ProcessSpec,
     ProcessStartError,
-    apply_overrides,
     group_members,
-    parse_override,
     pid_alive,
     tail,
 )
@@ -301,26 +298,6 @@ def test_launch_package_is_ros_free():
 
 
 # ------------------------------------------------------------------------------------------------
-# overrides
-# ------------------------------------------------------------------------------------------------
-def test_overrides():
-    data = {"design": {"mu": 1.0}, "agents": [{"name": "agent1", "x0": [0, 0]}, {"name": "agent2", "x0": [1, 1]}],
-            "simulation": {"T": 20.0}}
-    out = apply_overrides(data, ["design.mu=0.1", "simulation.T=2", "agents.agent2.x0=[3, 4]",
-                                 "agents.0.x0=[5, 6]", "runtime.mode=realtime", "design.gain='lqr'"])
-    assert out["design"] == {"mu": 0.1, "gain": "lqr"}
-    assert out["simulation"]["T"] == 2 and out["runtime"] == {"mode": "realtime"}
-    assert out["agents"][1]["x0"] == [3, 4] and out["agents"][0]["x0"] == [5, 6]
-    assert data["design"]["mu"] == 1.0  # input untouched
-    assert parse_override("a.b=x=y") == (["a", "b"], "x=y")
-    for bad, msg in [("design.mu", "KEY=VALUE"), ("design..mu=1", "empty part"), ("design.mu=", "value"),
-                     ("agents.agent9.x0=[1]", "agent1"), ("agents.5.x0=[1]", "out of range"),
-                     ("design.mu.x=1", "has no key"), ("design.mu=[1", "not valid YAML")]:
-        with pytest.raises(OverrideError, match=msg):
-            apply_overrides(data, [bad])
-
-
-# ------------------------------------------------------------------------------------------------
 # 2. scripts/launch.py with stand-in nodes
 # ------------------------------------------------------------------------------------------------
 FAKE_NODE = textwrap.dedent('''
@@ -488,7 +465,7 @@ def test_end_to_end_paper_fixed_lockstep(tmp_path):
     traj = launch_script.load_trajectory_npz(out / "trajectory.npz")
     assert traj.t.shape == (201,) and traj.y.shape == (201, 5, 1)
     np.testing.assert_allclose(traj.t, 0.01 * np.arange(201), rtol=0, atol=1e-12)
-    from consensus_core.metrics import disagreement
+    from consensus_core.analysis.metrics import disagreement
     e = disagreement(traj.y)
     # the outputs start spread over [-1.2, 1.6] and contract (speed 1.5 s^-1, Thm 2): after 2 s the
     # disagreement is well below its initial value and decreasing over the last second
@@ -496,8 +473,8 @@ def test_end_to_end_paper_fixed_lockstep(tmp_path):
     assert e[-1] < 0.5 * e[0]
     assert np.all(np.diff(e[100:]) < 0)
     try:
-        from consensus_core.design import design_network
-        from consensus_core.reference import simulate_reference
+        from consensus_core.design.network_design import design_network
+        from consensus_core.simulation.reference import simulate_reference
         from consensus_core.config import load_experiment
     except ImportError:
         return
@@ -528,8 +505,8 @@ def test_inprocess_mode(tmp_path):
     traj = launch_script.load_trajectory_npz(out / "trajectory.npz")
     assert traj.y.shape == (51, 5, 1) and np.isfinite(traj.y).all()
     from consensus_core.config import load_experiment
-    from consensus_core.design import design_network
-    from consensus_core.reference import simulate_reference
+    from consensus_core.design.network_design import design_network
+    from consensus_core.simulation.reference import simulate_reference
     ref = simulate_reference(design_network(load_experiment(out / "config.yaml")))
     np.testing.assert_allclose(traj.y, ref.y, rtol=0, atol=1e-9)
 

@@ -1,4 +1,4 @@
-"""Tests of consensus_core.linearization: exact symbolic results for the paper's agents (Section V),
+"""Tests of consensus_core.models.linearization: exact symbolic results for the paper's agents (Section V),
 numeric checks of the normal form (eq. 7) and of the lambdify boundary, and every refusal."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import pytest
 import sympy as sp
 
 from consensus_core.errors import LinearizationError
-from consensus_core.linearization import lie_derivative, linearize_agent
+from consensus_core.models.linearization import lie_derivative, linearize_agent
 from models import agent, agent_spec, paper_agents
 
 X1, X2, X3 = sp.symbols("x1 x2 x3", real=True)

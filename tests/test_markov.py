@@ -1,4 +1,4 @@
-"""Tests of consensus_core.markov against closed forms and statistically justified bounds.
+"""Tests of consensus_core.network.markov against closed forms and statistically justified bounds.
 
 Every random test uses a fixed seed, so it is deterministic; the bounds are 5 standard errors, so a
 correct sampler would fail one with probability below 1e-6 for a fresh seed.
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from consensus_core.errors import MarkovError
-from consensus_core.markov import (
+from consensus_core.network.markov import (
     MarkovPath,
     Segment,
     modes_on_grid,

@@ -1,4 +1,4 @@
-"""consensus_core.metrics against synthetic signals whose answers are known in closed form."""
+"""consensus_core.analysis.metrics against synthetic signals whose answers are known in closed form."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from consensus_core.errors import ConsensusError, MetricError
-from consensus_core.metrics import (
+from consensus_core.analysis.metrics import (
     MIN_FIT_POINTS,
     DecayFit,
     disagreement,

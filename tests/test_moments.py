@@ -1,4 +1,4 @@
-"""consensus_core.moments: exact mean-square disagreement of the Markov jump linearized network.
+"""consensus_core.theory.moments: exact mean-square disagreement of the Markov jump linearized network.
 
 Checked against answers the module does not produce itself:
 
@@ -26,11 +26,14 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from consensus_core import graphs, metrics, moments, theory
+from consensus_core.theory import moments
+from consensus_core.analysis import metrics
+from consensus_core.network import graphs
+from consensus_core.theory import predictions as theory
 from consensus_core.config import load_experiment
-from consensus_core.design import design_network
+from consensus_core.design.network_design import design_network
 from consensus_core.errors import ConfigError, MarkovError
-from consensus_core.reference import simulate_reference
+from consensus_core.simulation.reference import simulate_reference
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 

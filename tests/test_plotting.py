@@ -1,4 +1,4 @@
-"""consensus_core.plotting: figures build from data objects and save as PNG + SVG, without pyplot."""
+"""consensus_core.analysis.plotting: figures build from data objects and save as PNG + SVG, without pyplot."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from consensus_core.bag import TopologySegmentRecord
-from consensus_core.metrics import disagreement, fit_decay_rate
-from consensus_core.plotting import plot_disagreement, plot_outputs, plot_topology_timeline, save_figure
-from consensus_core.trajectory import Trajectory
+from consensus_core.analysis.metrics import disagreement, fit_decay_rate
+from consensus_core.analysis.plotting import plot_disagreement, plot_outputs, plot_topology_timeline, save_figure
+from consensus_core.simulation.trajectory import Trajectory
 
 
 def _traj() -> Trajectory:
@@ -48,6 +48,6 @@ def test_figures_and_files(tmp_path):
 
 
 def test_plotting_does_not_import_pyplot():
-    code = "import consensus_core.plotting, sys; print('matplotlib.pyplot' in sys.modules)"
+    code = "import consensus_core.analysis.plotting, sys; print('matplotlib.pyplot' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip().splitlines()[-1] == "False"

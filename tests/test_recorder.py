@@ -1,4 +1,4 @@
-"""Tests of consensus_agent.recorder_node, scripts/record.py, scripts/analyse.py and consensus_core.report.
+"""Tests of consensus_agent.recorder_node, scripts/record.py, scripts/analyse.py and consensus_core.analysis.bag_report.
 
 1. Wire helpers against rosbags (an independent CDR implementation): the (agent_id, sample) prefix
    parser, the QoS conversion for metadata.yaml.
@@ -50,7 +50,7 @@ from consensus_agent.recorder_node import (  # noqa: E402
     state_sample,
     to_bag_qos,
 )
-from consensus_core.analysis import analyse_run  # noqa: E402
+from consensus_core.analysis.run_report import analyse_run  # noqa: E402
 from consensus_core.bag import (  # noqa: E402
     AGENT_STATE,
     Sidecar,
@@ -62,8 +62,8 @@ from consensus_core.bag import (  # noqa: E402
     write_trajectory_bag,
 )
 from consensus_core.config import load_experiment  # noqa: E402
-from consensus_core.design import design_network  # noqa: E402
-from consensus_core.reference import simulate_reference  # noqa: E402
+from consensus_core.design.network_design import design_network  # noqa: E402
+from consensus_core.simulation.reference import simulate_reference  # noqa: E402
 
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,4 +1,4 @@
-"""consensus_core.reference against answers it does not produce itself.
+"""consensus_core.simulation.reference against answers it does not produce itself.
 
 * Thm 2 (eq. 13): the output disagreement on the fixed graph of paper_fixed.yaml decays at the
   consensus speed min{mu sqrt(q1 r_hat) B^T nu Re lambda_min(L), lambda_min(-A)} (1.0/s for mu = 1,
@@ -19,13 +19,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from consensus_core import graphs, metrics, theory
-from consensus_core.agent_step import AgentStepper, cooperative_input
+from consensus_core.analysis import metrics
+from consensus_core.network import graphs
+from consensus_core.theory import predictions as theory
+from consensus_core.simulation.agent_step import AgentStepper, cooperative_input
 from consensus_core.config import load_experiment, parse_experiment
-from consensus_core.design import design_network
+from consensus_core.design.network_design import design_network
 from consensus_core.errors import ConfigError, MarkovError, SimulationError
-from consensus_core.markov import MarkovPath, sample_path_from_seed
-from consensus_core.reference import reference_step, sample_times, simulate_reference
+from consensus_core.network.markov import MarkovPath, sample_path_from_seed
+from consensus_core.simulation.reference import reference_step, sample_times, simulate_reference
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 

@@ -7,7 +7,7 @@ the agents (their publishers and the subscriptions discovery waits for).
 * segment 0 also waits for the readiness of every expected observer (``expect_ready``) on
   <ns>/ready; one that never becomes ready is named, with the subscriptions it lacks;
 * lockstep: segment s is released exactly when the slowest agent has published the sample at which
-  it is needed, and the segments are those of consensus_core.markov.sample_path_from_seed (the
+  it is needed, and the segments are those of consensus_core.network.markov.sample_path_from_seed (the
   reference's path);
 * real time: segment 0 carries the common start time, segment s is published no earlier than
   t0 + t_start / time_scale;
@@ -33,8 +33,8 @@ from rclpy.parameter import Parameter
 from consensus_agent import qos
 from consensus_agent.readiness import ReadinessAnnouncer
 from consensus_core.config import load_experiment, parse_experiment
-from consensus_core.design import design_network
-from consensus_core.markov import sample_path_from_seed
+from consensus_core.design.network_design import design_network
+from consensus_core.network.markov import sample_path_from_seed
 from consensus_interfaces.msg import AgentState, Experiment, Topology
 from topology_manager.topology_node import DiscoveryTimeout, TopologyManagerNode
 

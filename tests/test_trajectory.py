@@ -1,8 +1,8 @@
-"""consensus_core.trajectory: the .npz round trip keeps every field bit for bit."""
+"""consensus_core.simulation.trajectory: the .npz round trip keeps every field bit for bit."""
 
 import numpy as np
 
-from consensus_core.trajectory import Trajectory, load_npz, save_npz
+from consensus_core.simulation.trajectory import Trajectory, load_npz, save_npz
 
 
 def _traj(rng):

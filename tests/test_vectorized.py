@@ -1,4 +1,4 @@
-"""consensus_core.vectorized: the batch engine against the reference, and the mean-square behaviour
+"""consensus_core.simulation.batch: the batch engine against the reference, and the mean-square behaviour
 of the switching example against an exact second-moment computation and against Thm 4.
 
 Independent answer for the mean square: xi_hat follows a linear Markov jump system exactly (the
@@ -9,7 +9,7 @@ moments X_j(k) = E[d d^T 1{sigma_k = j}] of the disagreement coordinates d obey
 X_j(k+1) = sum_i P_ij F_i X_i(k) F_i^T, a deterministic recursion (no sampling of paths), and the
 asymptotic mean-square rate is -ln(spectral radius of that linear map) / h. In continuous time the
 generator of the second moments is X_k' = F_k X_k + X_k F_k^T + sum_j q_jk X_j. Both live in
-consensus_core.moments (tested on closed forms in tests/test_moments.py).
+consensus_core.theory.moments (tested on closed forms in tests/test_moments.py).
 """
 
 from __future__ import annotations
@@ -21,13 +21,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from consensus_core import metrics, moments
+from consensus_core.theory import moments
+from consensus_core.analysis import metrics
 from consensus_core.config import load_experiment
-from consensus_core.design import design_network
+from consensus_core.design.network_design import design_network
 from consensus_core.errors import ConfigError, MarkovError
-from consensus_core.markov import sample_path_from_seed
-from consensus_core.reference import simulate_reference
-from consensus_core.vectorized import BatchTrajectory, simulate_batch
+from consensus_core.network.markov import sample_path_from_seed
+from consensus_core.simulation.reference import simulate_reference
+from consensus_core.simulation.batch import BatchTrajectory, simulate_batch
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 

@@ -3,7 +3,7 @@
 The node simulates its own plant, computes xi from x with its own feedback linearization, runs its
 compensator, and computes v_i = -mu K sum_j a_ij(t) (xi_hat_i - xi_hat_j) from the xi_hat its
 in-neighbours publish. It holds no control math: every sample is the same sequence of
-:mod:`consensus_core.agent_step` calls the centralised reference makes
+:mod:`consensus_core.simulation.agent_step` calls the centralised reference makes
 (``cooperative_input`` -> ``AgentStepper.advance`` -> ``xi_hat`` / ``output`` / ``plant_input``),
 so a lockstep run equals the reference bit for bit.
 
@@ -42,8 +42,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from consensus_interfaces.msg import AgentState, Topology
-from consensus_core.agent_step import AgentStepper, cooperative_input
-from consensus_core.design import NetworkDesign
+from consensus_core.simulation.agent_step import AgentStepper, cooperative_input
+from consensus_core.design.network_design import NetworkDesign
 from consensus_core.errors import SimulationError
 
 from . import params, qos
@@ -79,7 +79,7 @@ class AgentNode(Node):
     context, parameter_overrides
         As for :class:`rclpy.node.Node`.
     design
-        A precomputed :class:`~consensus_core.design.NetworkDesign` (in-process runs share one);
+        A precomputed :class:`~consensus_core.design.network_design.NetworkDesign` (in-process runs share one);
         then the ``config`` parameter is not read.
     link_factory
         The neighbour transport (default :class:`~consensus_agent.links.NeighbourLink`).

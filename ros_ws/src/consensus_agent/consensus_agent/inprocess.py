@@ -27,9 +27,9 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from consensus_core.config import ExperimentConfig, load_experiment, merge_overrides, parse_experiment
-from consensus_core.design import NetworkDesign, design_network
+from consensus_core.design.network_design import NetworkDesign, design_network
 from consensus_core.errors import ConfigError, ConsensusError
-from consensus_core.trajectory import Trajectory
+from consensus_core.simulation.trajectory import Trajectory
 
 from .agent_node import AgentNode
 from .monitor import RunMonitor

@@ -27,7 +27,7 @@ import numpy as np
 from rclpy.node import Node
 
 from consensus_interfaces.msg import AgentState
-from consensus_core.design import NetworkDesign
+from consensus_core.design.network_design import NetworkDesign
 
 from . import qos
 
@@ -211,7 +211,7 @@ class TopologyBook:
     """The topology segments an agent (or monitor) has received, and which one holds at t.
 
     ``covering(t)`` returns the segment with ``valid_from <= t < valid_until`` (the convention of
-    ``docs/ARCHITECTURE.md`` and :func:`consensus_core.markov.modes_on_grid`); queries with
+    ``docs/ARCHITECTURE.md`` and :func:`consensus_core.network.markov.modes_on_grid`); queries with
     non-decreasing t are O(1) amortised.
     """
 

@@ -3,7 +3,7 @@
 A plain class that borrows a :class:`rclpy.node.Node`: it subscribes to every agent's state topic
 and to the topology topic, tracks the newest sample per agent and the sample rate, tells when every
 agent has published sample K, and (``collect=True``) gathers the messages into a
-:class:`consensus_core.trajectory.Trajectory`. It holds no control math. The in-process runner and
+:class:`consensus_core.simulation.trajectory.Trajectory`. It holds no control math. The in-process runner and
 the multi-process launch script both use it.
 
 The monitor is not part of the lockstep flow control: it must lag behind the fastest agent by fewer
@@ -25,9 +25,9 @@ import numpy as np
 from rclpy.node import Node
 
 from consensus_interfaces.msg import AgentState, Topology
-from consensus_core.design import NetworkDesign
+from consensus_core.design.network_design import NetworkDesign
 from consensus_core.errors import ConsensusError
-from consensus_core.trajectory import Trajectory
+from consensus_core.simulation.trajectory import Trajectory
 
 from . import qos
 from .links import LogThrottle, TopologyBook, check_state

@@ -25,7 +25,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from consensus_core.config import ExperimentConfig, load_experiment, merge_overrides, parse_experiment
-from consensus_core.design import AgentDesign, NetworkDesign, design_network
+from consensus_core.design.network_design import AgentDesign, NetworkDesign, design_network
 from consensus_core.errors import ConfigError
 
 __all__ = [

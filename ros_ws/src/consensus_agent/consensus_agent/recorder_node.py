@@ -90,7 +90,7 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 
 from consensus_core.bag import AGENT_STATE, EXPERIMENT, STORAGES, TOPOLOGY, BagRecorder, experiment_message
 from consensus_core.config import ExperimentConfig, load_experiment
-from consensus_core.design import design_network
+from consensus_core.design.network_design import design_network
 from consensus_core.errors import BagError, ConfigError, ConsensusError
 
 from . import qos

@@ -1,23 +1,21 @@
-"""ROS-free design library for distributed output consensus (never imports rclpy)."""
+"""ROS-free design library for distributed output consensus (never imports rclpy).
 
+The sub-packages follow the data's path:
 
-# ---- simulation engines (facade; imported lazily so `import consensus_core` stays light) --------
-def simulate_reference(design, **kwargs):
-    """Centralised sampled-data run; see :func:`consensus_core.reference.simulate_reference`."""
-    from .reference import simulate_reference as _simulate_reference
+* :mod:`.config`: experiment files (records, loading and validation, expressions, overrides);
+* :mod:`.models`: agent models and their feedback linearisation;
+* :mod:`.design`: closed loop, compensators, gains, the network's design with assumptions checked;
+* :mod:`.network`: directed graphs and the Markov switching chain;
+* :mod:`.theory`: the predictions (speeds, eigenvalues, agreement, exact second moments);
+* :mod:`.simulation`: the per-agent step, the engines (reference, continuous, batch), Trajectory;
+* :mod:`.wire`: the wire contract of the distributed runtime (topics, QoS, message encoding);
+* :mod:`.bag`: rosbag2 recording and reading (rosbags);
+* :mod:`.analysis`: metrics, run reports against the predictions, figures;
+* :mod:`.errors`: the named errors; :mod:`.jsonio`: the one JSON serialiser.
 
-    return _simulate_reference(design, **kwargs)
+The engines are also reachable from here (imported lazily, so ``import consensus_core`` stays light).
+"""
 
+from .simulation import simulate_batch, simulate_continuous, simulate_reference
 
-def simulate_continuous(design, **kwargs):
-    """Continuous-time closed loop (solve_ivp); see :func:`consensus_core.continuous.simulate_continuous`."""
-    from .continuous import simulate_continuous as _simulate_continuous
-
-    return _simulate_continuous(design, **kwargs)
-
-
-def simulate_batch(design, **kwargs):
-    """Sampled-data runs vectorised over Monte Carlo runs; see :func:`consensus_core.vectorized.simulate_batch`."""
-    from .vectorized import simulate_batch as _simulate_batch
-
-    return _simulate_batch(design, **kwargs)
+__all__ = ["simulate_batch", "simulate_continuous", "simulate_reference"]

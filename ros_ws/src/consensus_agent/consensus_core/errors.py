@@ -12,6 +12,7 @@ __all__ = [
     "ConsensusError",
     "ConfigError",
     "ExpressionError",
+    "OverrideError",
     "LinearizationError",
     "AssumptionError",
     "GraphError",
@@ -72,6 +73,10 @@ class ConfigError(ConsensusError, ValueError):
 
 class ExpressionError(ConfigError):
     """A symbolic expression in the configuration cannot be parsed or uses unknown symbols."""
+
+
+class OverrideError(ConfigError):
+    """A ``--set key=value`` override is malformed or names no place in the configuration."""
 
 
 class LinearizationError(ConsensusError, ValueError):

@@ -1,1 +1,1 @@
-"""rclpy node publishing the active communication graph (Markov maths: consensus_core.markov)."""
+"""rclpy node publishing the active communication graph (Markov maths: consensus_core.network.markov)."""

@@ -1,7 +1,7 @@
 """topology_manager node: publishes the active communication graph of the experiment.
 
 It samples the Markov switching signal with
-``consensus_core.markov.sample_path_from_seed(design.generator, horizon=T,
+``consensus_core.network.markov.sample_path_from_seed(design.generator, horizon=T,
 initial_mode=topology.initial_mode, seed=simulation.seed)`` -- the call the centralised reference
 makes, so both see the same path -- and publishes its segments on ``<ns>/topology``
 (``consensus_interfaces/msg/Topology``; reliable, transient local, keep last 100). A fixed
@@ -55,9 +55,9 @@ from consensus_agent.links import LogThrottle
 from consensus_agent.readiness import parse_ready
 from consensus_agent.spinning import run_node_main
 from consensus_interfaces.msg import AgentState, Experiment, Topology
-from consensus_core.design import NetworkDesign
+from consensus_core.design.network_design import NetworkDesign
 from consensus_core.errors import ConfigError, ConsensusError
-from consensus_core.markov import Segment, sample_path_from_seed
+from consensus_core.network.markov import Segment, sample_path_from_seed
 
 __all__ = ["TopologyManagerNode", "DiscoveryTimeout", "NODE_NAME", "main"]
 

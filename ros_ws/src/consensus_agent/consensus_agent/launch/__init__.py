@@ -6,10 +6,9 @@ SIGINT -> SIGTERM -> SIGKILL deadlines; :class:`ProcessResult` says how each one
 ``scripts/launch.py`` builds the specs of an experiment and adds the thin rclpy monitor.
 """
 
-from .errors import LaunchError, OverrideError, ProcessStartError
+from .errors import LaunchError, ProcessStartError
 from .logs import tail
 from .manager import DEFAULT_SIGINT_TIMEOUT, DEFAULT_SIGKILL_TIMEOUT, DEFAULT_SIGTERM_TIMEOUT, ProcessManager
-from .overrides import apply_overrides, parse_override
 from .procfs import group_alive, group_members, pid_alive
 from .spec import Ending, ProcessResult, ProcessSpec, describe_returncode
 
@@ -19,16 +18,13 @@ __all__ = [
     "DEFAULT_SIGTERM_TIMEOUT",
     "Ending",
     "LaunchError",
-    "OverrideError",
     "ProcessManager",
     "ProcessResult",
     "ProcessSpec",
     "ProcessStartError",
-    "apply_overrides",
     "describe_returncode",
     "group_alive",
     "group_members",
-    "parse_override",
     "pid_alive",
     "tail",
 ]

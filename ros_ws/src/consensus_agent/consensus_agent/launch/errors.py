@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["LaunchError", "ProcessStartError", "OverrideError"]
+__all__ = ["LaunchError", "ProcessStartError"]
 
 
 class LaunchError(RuntimeError):
@@ -23,7 +23,3 @@ class ProcessStartError(LaunchError):
     def __init__(self, name: str, message: str) -> None:
         self.name = name
         super().__init__(f"cannot start {name!r}: {message}")
-
-
-class OverrideError(LaunchError, ValueError):
-    """A ``--set key=value`` override is malformed or names no place in the configuration."""

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import BagError
-from ..trajectory import Trajectory
+from ..simulation.trajectory import Trajectory
 from .messages import agent_state_message, experiment_message, topology_message
 from .reader import agent_topic, experiment_topic, topology_topic
 from .records import TopologySegmentRecord

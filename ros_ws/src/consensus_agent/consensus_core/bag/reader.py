@@ -20,7 +20,7 @@ import yaml
 from rosbags.highlevel import AnyReader
 
 from ..errors import BagError
-from ..trajectory import Trajectory
+from ..simulation.trajectory import Trajectory
 from .records import CommStats, RecordedRun, Stats, TopologySegmentRecord, modes_at
 from .recover import needs_recovery
 from .sidecar import read_sidecar

@@ -10,7 +10,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from ..trajectory import Trajectory
+from ..simulation.trajectory import Trajectory
 
 __all__ = [
     "Stats",

@@ -37,7 +37,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .errors import MarkovError
+from ..errors import MarkovError
 from .graphs import _transitive_closure, left_null_vector
 
 __all__ = [

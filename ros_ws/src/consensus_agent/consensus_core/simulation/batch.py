@@ -20,11 +20,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import markov
+from ..network import markov
 from .agent_step import AgentStepper
-from .design import AgentDesign, NetworkDesign
-from .errors import ConfigError, MarkovError, SimulationError
-from .markov import MarkovPath
+from ..design import AgentDesign, NetworkDesign
+from ..errors import ConfigError, MarkovError, SimulationError
+from ..network.markov import MarkovPath
 from .reference import resolve_path, resolve_simulation, sample_times
 
 __all__ = ["BatchTrajectory", "simulate_batch"]

@@ -21,11 +21,11 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.integrate import solve_ivp
 
-from . import markov
+from ..network import markov
 from .agent_step import AgentStepper, cooperative_input
-from .design import NetworkDesign
-from .errors import ConfigError, SimulationError
-from .markov import MarkovPath
+from ..design import NetworkDesign
+from ..errors import ConfigError, SimulationError
+from ..network.markov import MarkovPath
 from .reference import resolve_path, resolve_simulation, sample_times
 from .trajectory import Trajectory
 

@@ -1,4 +1,7 @@
-"""``--set key=value`` overrides of an experiment configuration (a plain YAML mapping).
+"""Overrides of an experiment configuration (a plain YAML mapping): nested mappings merged over a
+configuration (:func:`merge_overrides`) and ``--set key=value`` dotted overrides (:func:`apply_overrides`).
+
+Dotted overrides:
 
 Keys are dotted paths. A part that names a list element is its 0-based index or, for lists of
 mappings with a ``name`` (agents, graphs), that name: ``design.mu=0.1``, ``simulation.T=2``,
@@ -14,9 +17,9 @@ from typing import Any, Iterable
 
 import yaml
 
-from .errors import OverrideError
+from ..errors import OverrideError
 
-__all__ = ["parse_override", "apply_overrides"]
+__all__ = ["merge_overrides", "parse_override", "apply_overrides"]
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
@@ -84,3 +87,13 @@ def _list_index(node: list, part: str, text: str, where: str) -> int:
     if not -len(node) <= idx < len(node):
         raise OverrideError(f"--set {text!r}: {where!r} has {len(node)} elements, index {idx} is out of range")
     return idx
+
+
+def merge_overrides(base: Any, over: dict) -> Any:
+    """``over`` merged into a deep copy of ``base`` (nested mappings merged key by key, other values replaced)."""
+    if not isinstance(base, dict):
+        return copy.deepcopy(over)
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        out[k] = merge_overrides(out.get(k), v) if isinstance(v, dict) and isinstance(out.get(k), dict) else copy.deepcopy(v)
+    return out

@@ -13,9 +13,9 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from .bag.records import TopologySegmentRecord
+from ..bag.records import TopologySegmentRecord
 from .metrics import DecayFit, disagreement
-from .trajectory import Trajectory
+from ..simulation.trajectory import Trajectory
 
 __all__ = ["plot_outputs", "plot_disagreement", "plot_topology_timeline", "save_figure"]
 

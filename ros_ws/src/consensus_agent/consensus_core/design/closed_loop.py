@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import AssumptionError, ConfigError
+from ..errors import AssumptionError, ConfigError
 
 __all__ = ["ClosedLoopTarget", "companion_target", "coefficients_from_poles", "poles_from_coefficients"]
 

@@ -1,8 +1,8 @@
-"""Experiment configuration: one YAML file describes agents, design, graphs, switching and simulation.
+"""Loading and validating an experiment file: one YAML file describes agents, design, graphs,
+switching, simulation and runtime.
 
-The schema (every key, unit and default) is documented in the README's "Configuration reference"
-and mirrored by :data:`DEFAULTS`. Loading validates everything that can be checked without the
-symbolic design: unknown keys, types, shapes, finiteness, expression syntax and symbols. Errors are
+Loading validates everything that can be checked without the symbolic design: unknown keys, types,
+shapes, finiteness, expression syntax and symbols. Errors are
 :class:`~consensus_core.errors.ConfigError` naming the file, the key path and the agent.
 """
 
@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import copy
 import math
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -18,157 +17,16 @@ import numpy as np
 import sympy as sp
 import yaml
 
-from .errors import ConfigError
+from ..errors import ConfigError
 from .expressions import make_symbols, parse_expression
+from .overrides import merge_overrides
+from .specs import (
+    _AGENT_KEYS, _DESIGN_KEYS, _GRAPH_KEYS, _RUNTIME_KEYS, _SIM_KEYS, _TOP_KEYS, _TOPOLOGY_KEYS, DEFAULTS,
+    GAIN_KINDS, RUNTIME_MODES, AgentSpec, DesignSpec, ExperimentConfig, GraphSpec, RuntimeSpec, SimulationSpec,
+    TopologySpec,
+)
 
-__all__ = [
-    "DEFAULTS",
-    "AgentSpec",
-    "DesignSpec",
-    "GraphSpec",
-    "TopologySpec",
-    "SimulationSpec",
-    "RuntimeSpec",
-    "ExperimentConfig",
-    "load_experiment",
-    "parse_experiment",
-    "merge_overrides",
-]
-
-#: Defaults of every optional key, in one place (README's configuration reference lists the same).
-DEFAULTS: dict[str, Any] = {
-    "description": "",
-    "agent": {"params": {}, "phi0": None},
-    "design": {"mu": 1.0, "q1": 1.0, "r_hat": 1.0, "gain": "rank1", "Q1": None},
-    "topology": {"generator": None, "initial_mode": 0},
-    "simulation": {"T": 20.0, "h": 0.01, "substeps": 4, "seed": 0},
-    "runtime": {"mode": "lockstep", "namespace": "/consensus", "time_scale": 1.0, "qos_depth": 1000,
-                "lockstep_window": 100},
-}
-
-_TOP_KEYS = {"name", "description", "agents", "design", "topology", "simulation", "runtime"}
-_AGENT_KEYS = {"name", "states", "params", "f", "g", "h", "x0", "phi0"}
-_DESIGN_KEYS = {"b", "poles", "mu", "q1", "r_hat", "gain", "Q1"}
-_TOPOLOGY_KEYS = {"graphs", "generator", "initial_mode"}
-_GRAPH_KEYS = {"name", "adjacency", "edges"}
-_SIM_KEYS = {"T", "h", "substeps", "seed"}
-_RUNTIME_KEYS = set(DEFAULTS["runtime"])
-GAIN_KINDS = ("rank1", "lqr")
-RUNTIME_MODES = ("lockstep", "realtime")
-
-
-@dataclass(frozen=True)
-class AgentSpec:
-    """One agent, x_dot = f(x) + g(x) u, y = h(x) (SISO affine, Section III.A).
-
-    ``f``, ``g`` are tuples of sympy expressions over ``states`` (parameters already substituted),
-    ``h`` a sympy expression; ``f_text`` etc. keep the user's strings for provenance.
-    """
-
-    name: str
-    index: int
-    states: tuple[str, ...]
-    symbols: tuple[sp.Symbol, ...]
-    params: dict[str, float]
-    f: tuple[sp.Expr, ...]
-    g: tuple[sp.Expr, ...]
-    h: sp.Expr
-    x0: np.ndarray
-    phi0: np.ndarray | None
-    text: dict[str, Any]
-
-    @property
-    def n(self) -> int:
-        return len(self.states)
-
-
-@dataclass(frozen=True)
-class DesignSpec:
-    """Design parameters: closed-loop polynomial s^r + b_r s^{r-1} + ... + b_2 s (eq. 9), mu, q1, r_hat."""
-
-    b: tuple[float, ...] | None
-    poles: tuple[float, ...] | None
-    mu: float
-    q1: float
-    r_hat: float
-    gain: str
-    Q1: np.ndarray | None
-
-
-@dataclass(frozen=True)
-class GraphSpec:
-    """One directed graph; ``adjacency[i, j] = a_ij > 0`` iff agent i receives from agent j."""
-
-    name: str
-    adjacency: np.ndarray
-
-
-@dataclass(frozen=True)
-class TopologySpec:
-    """The graph set and the continuous-time Markov chain over it (one graph: fixed topology)."""
-
-    graphs: tuple[GraphSpec, ...]
-    generator: np.ndarray
-    initial_mode: int | str
-
-    @property
-    def switching(self) -> bool:
-        return len(self.graphs) > 1
-
-
-@dataclass(frozen=True)
-class SimulationSpec:
-    """Horizon ``T`` [s], sample period ``h`` [s], RK4 ``substeps`` per sample, random ``seed``."""
-
-    T: float
-    h: float
-    substeps: int
-    seed: int
-
-    @property
-    def num_samples(self) -> int:
-        """K such that t_K = K h is the last sample (t_K <= T)."""
-        return int(math.floor(self.T / self.h + 1e-9))
-
-
-@dataclass(frozen=True)
-class RuntimeSpec:
-    """How the distributed runtime runs the experiment (ignored by the centralised reference)."""
-
-    mode: str
-    namespace: str
-    time_scale: float
-    qos_depth: int
-    lockstep_window: int
-
-
-@dataclass(frozen=True)
-class ExperimentConfig:
-    """A validated experiment. ``raw`` is the configuration as loaded with defaults filled in."""
-
-    name: str
-    description: str
-    agents: tuple[AgentSpec, ...]
-    design: DesignSpec
-    topology: TopologySpec
-    simulation: SimulationSpec
-    runtime: RuntimeSpec
-    source: str
-    raw: dict = field(repr=False)
-
-    @property
-    def num_agents(self) -> int:
-        return len(self.agents)
-
-    def agent_index(self, name: str) -> int:
-        for a in self.agents:
-            if a.name == name:
-                return a.index
-        raise ConfigError(f"no agent named {name!r}; agents are {[a.name for a in self.agents]}", source=self.source)
-
-    def to_yaml(self) -> str:
-        """The configuration as loaded, defaults filled in (round-trips through :func:`parse_experiment`)."""
-        return yaml.safe_dump(self.raw, sort_keys=False)
+__all__ = ["load_experiment", "parse_experiment"]
 
 
 # --------------------------------------------------------------------------------------------------
@@ -489,13 +347,3 @@ def load_experiment(path: str | Path, *, overrides: dict | None = None) -> Exper
     if overrides:
         data = merge_overrides(data, overrides)
     return parse_experiment(data, source=source)
-
-
-def merge_overrides(base: Any, over: dict) -> Any:
-    """``over`` merged into a deep copy of ``base`` (nested mappings merged key by key, other values replaced)."""
-    if not isinstance(base, dict):
-        return copy.deepcopy(over)
-    out = copy.deepcopy(base)
-    for k, v in over.items():
-        out[k] = merge_overrides(out.get(k), v) if isinstance(v, dict) and isinstance(out.get(k), dict) else copy.deepcopy(v)
-    return out

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
-from .config import AgentSpec
-from .errors import LinearizationError
+from ..config import AgentSpec
+from ..errors import LinearizationError
 
 __all__ = ["lie_derivative", "LinearizedAgent", "linearize_agent"]
 

@@ -29,9 +29,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from . import graphs
-from .design import NetworkDesign
-from .errors import ConfigError, MarkovError
+from ..network import graphs
+from ..design import NetworkDesign
+from ..errors import ConfigError, MarkovError
 
 __all__ = [
     "SecondMomentCurve",

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 
-from . import graphs
+from ..network import graphs
 
 __all__ = [
     "network_matrix",

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import MetricError
+from ..errors import MetricError
 
 __all__ = [
     "DecayFit",

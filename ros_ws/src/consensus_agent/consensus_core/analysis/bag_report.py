@@ -22,9 +22,9 @@ import math
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from .analysis import RunReport, analyse_run
-from .bag import RecordedRun, read_run
-from .errors import BagError
+from .run_report import RunReport, analyse_run
+from ..bag import RecordedRun, read_run
+from ..errors import BagError
 
 __all__ = ["REPORT_NAME", "BagAnalysis", "analyse_bag", "write_report", "summary_lines"]
 

@@ -11,13 +11,14 @@ from dataclasses import dataclass, field
 import numpy as np
 import yaml
 
-from . import graphs, markov, theory
+from ..network import graphs, markov
+from ..theory import predictions as theory
 from .closed_loop import ClosedLoopTarget, companion_target
 from .compensator import Compensator, make_compensator
-from .config import AgentSpec, ExperimentConfig
-from .errors import AssumptionError, ConfigError
+from ..config import AgentSpec, ExperimentConfig
+from ..errors import AssumptionError, ConfigError
 from .gains import GainDesign, lqr_gain, rank1_gain
-from .linearization import LinearizedAgent, linearize_agent
+from ..models.linearization import LinearizedAgent, linearize_agent
 
 __all__ = ["AgentDesign", "NetworkDesign", "design_network", "design_agent"]
 

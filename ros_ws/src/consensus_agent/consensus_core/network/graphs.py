@@ -17,7 +17,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .errors import AssumptionError, GraphError
+from ..errors import AssumptionError, GraphError
 
 __all__ = [
     "validate_adjacency",

@@ -27,8 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from .bag.records import CommStats, RecordedRun, TopologySegmentRecord
-from .errors import MetricError
+from ..bag.records import CommStats, RecordedRun, TopologySegmentRecord
+from ..errors import MetricError
 from .metrics import DecayFit, disagreement, final_value, fit_decay_rate, squared_disagreement_mean, time_to_band
 
 __all__ = ["RunReport", "analyse_run", "mode_occupancy", "switch_count"]
@@ -210,7 +210,7 @@ def _stationary(run: RecordedRun, notes: list[str]) -> list[float] | None:
     if gen is None:
         return None
     try:
-        from .markov import stationary_distribution  # noqa: PLC0415 (only needed here)
+        from ..network.markov import stationary_distribution  # noqa: PLC0415 (only needed here)
 
         return [float(x) for x in stationary_distribution(np.asarray(gen, dtype=float))]
     except Exception as exc:  # noqa: BLE001 (a bad generator must not stop the analysis)

@@ -17,7 +17,7 @@ from sympy.parsing.sympy_parser import (
     standard_transformations,
 )
 
-from .errors import ExpressionError
+from ..errors import ExpressionError
 
 __all__ = ["ALLOWED_FUNCTIONS", "parse_expression", "make_symbols"]
 

@@ -25,12 +25,12 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from . import markov
+from ..network import markov
 from .agent_step import AgentStepper, cooperative_input
-from .config import SimulationSpec
-from .design import NetworkDesign
-from .errors import ConfigError, MarkovError
-from .markov import MarkovPath
+from ..config import SimulationSpec
+from ..design import NetworkDesign
+from ..errors import ConfigError, MarkovError
+from ..network.markov import MarkovPath
 from .trajectory import Trajectory
 
 __all__ = [

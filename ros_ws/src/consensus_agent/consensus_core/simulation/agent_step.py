@@ -12,8 +12,8 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from .design import AgentDesign
-from .errors import SimulationError
+from ..design import AgentDesign
+from ..errors import SimulationError
 
 __all__ = ["AgentStepper", "cooperative_input"]
 

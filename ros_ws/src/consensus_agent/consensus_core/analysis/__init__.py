@@ -1,0 +1,11 @@
+"""A run measured against the design's predictions, and its figures.
+
+* :mod:`.metrics`: disagreement, decay-rate fit, time to an epsilon band, final value.
+* :mod:`.run_report`: :class:`RunReport` / :func:`analyse_run` (a recorded run vs the predictions).
+* :mod:`.bag_report`: :func:`analyse_bag` (bag -> report.json + figures) and :func:`summary_lines`.
+* :mod:`.plotting`: matplotlib Figures (no pyplot state) and :func:`save_figure`.
+"""
+
+from .run_report import RunReport, analyse_run, mode_occupancy, switch_count
+
+__all__ = ["RunReport", "analyse_run", "mode_occupancy", "switch_count"]

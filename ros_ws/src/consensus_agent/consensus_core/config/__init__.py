@@ -1,0 +1,32 @@
+"""Experiment files: the records a validated YAML file becomes, loading and validation, expression
+parsing, and overrides.
+
+* :mod:`.specs`: :class:`ExperimentConfig` and its parts (agents, design, topology, simulation,
+  runtime) and :data:`DEFAULTS`, the one place defaults live.
+* :mod:`.loader`: :func:`load_experiment` / :func:`parse_experiment` (every check that needs no
+  symbolic design; errors name file, key and agent).
+* :mod:`.expressions`: safe parsing of f, g, h strings into sympy.
+* :mod:`.overrides`: :func:`merge_overrides` (nested mappings) and ``--set key=value`` dotted
+  overrides (:func:`apply_overrides`).
+"""
+
+from .loader import load_experiment, parse_experiment
+from .overrides import apply_overrides, merge_overrides, parse_override
+from .specs import (
+    DEFAULTS,
+    GAIN_KINDS,
+    RUNTIME_MODES,
+    AgentSpec,
+    DesignSpec,
+    ExperimentConfig,
+    GraphSpec,
+    RuntimeSpec,
+    SimulationSpec,
+    TopologySpec,
+)
+
+__all__ = [
+    "DEFAULTS", "GAIN_KINDS", "RUNTIME_MODES", "AgentSpec", "DesignSpec", "ExperimentConfig", "GraphSpec",
+    "RuntimeSpec", "SimulationSpec", "TopologySpec", "apply_overrides", "load_experiment", "merge_overrides",
+    "parse_experiment", "parse_override",
+]

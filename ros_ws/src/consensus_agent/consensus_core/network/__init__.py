@@ -1,0 +1,7 @@
+"""The communication network: directed graphs and the Markov chain that switches between them.
+
+* :mod:`.graphs`: Laplacian, spanning tree (by graph search), balance, union, left null vector; the
+  one place adjacency matrices are validated.
+* :mod:`.markov`: generator validation, stationary law, the seeded switching path sigma(t) and its
+  segments ``[valid_from, valid_until)``.
+"""
