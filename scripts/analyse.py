@@ -31,7 +31,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("bag", help="bag directory (or one .mcap / .db3 file)")
     p.add_argument("--out", metavar="DIR", help="output directory (default: <bag's parent>/analysis)")
     p.add_argument("--eps", type=float, default=1e-3, help="agreement band half-width (default 1e-3)")
-    p.add_argument("--namespace", default="/consensus", help="topic namespace of the run (default /consensus)")
+    p.add_argument("--namespace", default=None,
+                   help="namespace of the run's topics (default: the one namespace the bag holds an experiment in)")
     p.add_argument("--predicted-speed", type=float, metavar="RATE",
                    help="override the design's predicted consensus speed [1/s]")
     p.add_argument("--no-figures", action="store_true", help="only write report.json")

@@ -40,6 +40,7 @@ from typing import Any
 
 import yaml
 
+from consensus_core import wire
 from consensus_agent.launch import LaunchError, ProcessManager, ProcessResult, ProcessSpec
 from consensus_core.config import apply_overrides
 from consensus_core.errors import OverrideError
@@ -221,18 +222,17 @@ def node_specs(args: argparse.Namespace, cfg, mode: str, config_path: Path, bag:
     recorder (``expect_recorder``).
     """
     py = args.python
-    ns = cfg.runtime.namespace
     specs = []
     if bag is not None:
         specs.append(ProcessSpec(RECORDER_NAME, (py, "-m", args.recorder_module, *ros_args(
             {"config": str(config_path), "output": str(bag), "storage": args.storage})), stop_stage=1))
     specs.append(ProcessSpec(TOPOLOGY_NAME, (py, "-m", args.topology_module, *ros_args(
-        {"config": str(config_path), "mode": mode, "namespace": ns, "expect_recorder": bag is not None,
+        {"config": str(config_path), "mode": mode, "expect_recorder": bag is not None,
          **({"expect_ready": list(observers)} if observers else {}),
          "discovery_timeout": float(args.discovery_timeout), "start_delay": float(args.start_delay)}))))
     for a in cfg.agents:
         specs.append(ProcessSpec(a.name, (py, "-m", args.agent_module, *ros_args(
-            {"config": str(config_path), "agent": a.name, "mode": mode, "namespace": ns},
+            {"config": str(config_path), "agent": a.name, "mode": mode},
             {"__node": a.name}))))
     return specs
 
@@ -665,7 +665,7 @@ class RosMonitor:
         self.context = Context()
         rclpy.init(args=[], context=self.context, signal_handler_options=SignalHandlerOptions.NO)
         try:
-            self.node = rclpy.create_node(MONITOR_NAME, context=self.context)
+            self.node = rclpy.create_node(MONITOR_NAME, namespace=cfg.runtime.namespace, context=self.context)
             self.executor = SingleThreadedExecutor(context=self.context)
             self.executor.add_node(self.node)
             self.monitor = RunMonitor(self.node, design)
@@ -677,14 +677,14 @@ class RosMonitor:
                 if waiting is None:
                     self.ready.add(name)
 
-            self._ready_sub = self.node.create_subscription(String, qos.ready_topic(cfg.runtime.namespace),
+            self._ready_sub = self.node.create_subscription(String, wire.READY_TOPIC,
                                                             on_ready, qos.ready_qos())
         except BaseException:
             rclpy.try_shutdown(context=self.context)
             raise
         ns = cfg.runtime.namespace
-        self.state_topics = [qos.state_topic(ns, a.name) for a in cfg.agents]
-        self.topology_topic = qos.topology_topic(ns)
+        self.state_topics = [wire.resolve(ns, wire.state_topic(a.name)) for a in cfg.agents]
+        self.topology_topic = wire.resolve(ns, wire.TOPOLOGY_TOPIC)
 
     def spin(self, timeout: float) -> None:
         """Handle what arrives within ``timeout`` s, then whatever is already queued."""

@@ -37,7 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "relative names are under --namespace")
     p.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap", help="bag storage (default mcap)")
     p.add_argument("--namespace", metavar="NS",
-                   help="topic namespace (default: the config's runtime.namespace, else /consensus)")
+                   help="the recorder node's namespace (default: the config's runtime.namespace, else /consensus)")
     p.add_argument("--flush-every", type=int, default=1000, metavar="N",
                    help="flush the bag every N messages; 0: never by count (default 1000)")
     p.add_argument("--flush-interval", type=float, default=1.0, metavar="S",
@@ -56,13 +56,13 @@ def ros_arguments(args: argparse.Namespace) -> list[str]:
         params.append(("config", str(Path(args.config).expanduser().absolute())))
     if args.topics:
         params.append(("topics", "[" + ", ".join(f"'{t}'" for t in args.topics) + "]"))
-    if args.namespace:
-        params.append(("namespace", args.namespace))
     params += [("flush_every", str(int(args.flush_every))), ("flush_interval", repr(float(args.flush_interval))),
                ("discovery_timeout", repr(float(args.discovery_timeout)))]
     out = ["--ros-args"]
     for k, v in params:
         out += ["-p", f"{k}:={v}"]
+    if args.namespace:
+        out += ["-r", f"__ns:={args.namespace}"]    # the recorder node's namespace: relative topics resolve under it
     return out
 
 

@@ -30,6 +30,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from consensus_core import wire
 from consensus_agent import qos
 from consensus_agent.agent_node import AgentNode
 from consensus_core.simulation.agent_step import AgentStepper, cooperative_input
@@ -61,12 +62,12 @@ class Harness:
         self.agent = AgentNode(context=context, design=design, parameter_overrides=overrides)
         self.driver = Node("driver", context=context)
         depth = design.config.runtime.qos_depth
-        self.pubs = {a.index: self.driver.create_publisher(AgentState, qos.state_topic(self.ns, a.name),
+        self.pubs = {a.index: self.driver.create_publisher(AgentState, wire.resolve(self.ns, wire.state_topic(a.name)),
                                                            qos.state_qos(depth))
                      for a in design.agents if a.name != agent}
-        self.topo = self.driver.create_publisher(Topology, qos.topology_topic(self.ns), qos.topology_qos())
+        self.topo = self.driver.create_publisher(Topology, wire.resolve(self.ns, wire.TOPOLOGY_TOPIC), qos.topology_qos())
         self.out: list[tuple[float, AgentState]] = []
-        self.driver.create_subscription(AgentState, qos.state_topic(self.ns, agent),
+        self.driver.create_subscription(AgentState, wire.resolve(self.ns, wire.state_topic(agent)),
                                         lambda m: self.out.append((time.time(), m)), qos.state_qos(depth))
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.agent)
@@ -303,7 +304,7 @@ def test_cli_sigint_exits_0(domain, tmp_path):
             assert proc.poll() is None, log.read_text()
             assert time.monotonic() < deadline, "agent_node did not become ready"
             time.sleep(0.05)                       # polling a file, not an assertion
-        assert "[agent2]" in log.read_text()       # the node is named after its agent
+        assert ".agent2]: agent" in log.read_text()  # the node is named after its agent, in its namespace (consensus.agent2)
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=CLI_TIMEOUT) == 0, log.read_text()
         assert "Traceback" not in log.read_text()

@@ -20,29 +20,26 @@ import pytest
 from rosbags.highlevel import AnyReader
 
 from consensus_core.bag import (
-    AGENT_STATE,
-    EXPERIMENT,
     SIDECAR_NAME,
     STORAGES,
-    TOPOLOGY,
     BagRecorder,
     Sidecar,
     TopologySegmentRecord,
-    agent_state_message,
     consensus_typestore,
-    experiment_message,
     message_definitions,
     needs_recovery,
     read_run,
     read_sidecar,
     recover_bag,
-    topology_message,
     write_sidecar,
     write_trajectory_bag,
 )
 from consensus_core.bag.writer import _sigint_deferred
 from consensus_core.errors import BagError, ConsensusError
 from consensus_core.simulation.trajectory import Trajectory
+from consensus_core.wire import AGENT_STATE, EXPERIMENT, TOPOLOGY
+
+from messages import agent_state_message, experiment_message, topology_message  # noqa: E402 (tests/)
 
 NS = "/consensus"
 NAMES = ("alpha", "bravo", "charlie")

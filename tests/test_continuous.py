@@ -133,7 +133,7 @@ def test_continuous_z_matches_matrix_exponential_closed_form():
         # propagate from 0 to t through the segments
         zt = zs.copy()
         for seg in path.segments():
-            a, b = seg.t_start, min(seg.t_end, t)
+            a, b = seg.valid_from, min(seg.valid_until, t)
             if b <= a:
                 break
             zt = scipy.linalg.expm(-d.mu * Ls[seg.mode] * (b - a)) @ zt
@@ -159,7 +159,7 @@ def test_integration_never_crosses_a_switch(monkeypatch):
     segs = path.segments()
     assert len(spans) == len(segs)
     for (a, b), seg in zip(spans, segs):
-        assert (a, b) == (seg.t_start, seg.t_end)
+        assert (a, b) == (seg.valid_from, seg.valid_until)
     # rows use the mode in force at t_eval (right-continuous), and v is the instantaneous input
     assert traj.mode.tolist() == [path.mode_at(t) for t in traj.t]
     k = 4

@@ -520,19 +520,20 @@ FAKE_RECORDER = textwrap.dedent('''
     from consensus_interfaces.msg import AgentState, Topology
     from consensus_agent import qos
     from consensus_agent.readiness import announce_ready_when_matched
+    from consensus_core import wire
     from consensus_core.config import load_experiment
 
     param = {a.split(":=", 1)[0]: a.split(":=", 1)[1] for a in sys.argv if ":=" in a}
     cfg = load_experiment(param["config"])
     ns = cfg.runtime.namespace
     rclpy.init(args=sys.argv)
-    node = rclpy.create_node("recorder")
+    node = rclpy.create_node("recorder", namespace=ns)
     seen = {a.name: set() for a in cfg.agents}
-    subs = [node.create_subscription(AgentState, qos.state_topic(ns, a.name),
+    subs = [node.create_subscription(AgentState, wire.resolve(ns, wire.state_topic(a.name)),
                                      lambda m, n=a.name: seen[n].add(int(m.sample)), qos.state_qos(cfg.runtime.qos_depth))
             for a in cfg.agents]
-    topo = node.create_subscription(Topology, qos.topology_topic(ns), lambda m: None, qos.topology_qos())
-    announcer = announce_ready_when_matched(node, [*subs, topo], namespace=ns)
+    topo = node.create_subscription(Topology, wire.resolve(ns, wire.TOPOLOGY_TOPIC), lambda m: None, qos.topology_qos())
+    announcer = announce_ready_when_matched(node, [*subs, topo])
     K = cfg.simulation.num_samples
 
     def check():

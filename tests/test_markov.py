@@ -84,14 +84,14 @@ def test_shorter_horizon_is_a_prefix_of_longer_one():
 def test_segments_tile_the_horizon_and_modes_alternate():
     path = sample_path_from_seed(Q3, horizon=20.0, initial_mode=2, seed=1)
     segs = path.segments()
-    assert segs[0] == Segment(index=0, mode=2, t_start=0.0, t_end=segs[1].t_start)
+    assert segs[0] == Segment(index=0, mode=2, valid_from=0.0, valid_until=segs[1].valid_from)
     assert [s.index for s in segs] == list(range(len(segs)))
-    assert segs[-1].t_end == 20.0
+    assert segs[-1].valid_until == 20.0
     for s0, s1 in zip(segs, segs[1:]):
-        assert s0.t_end == s1.t_start and s0.t_start < s0.t_end
+        assert s0.valid_until == s1.valid_from and s0.valid_from < s0.valid_until
         assert s0.mode != s1.mode
-    assert path.segments(open_ended=True)[-1].t_end == math.inf
-    assert sum(s.t_end - s.t_start for s in segs) == pytest.approx(20.0, rel=1e-14)
+    assert path.segments(open_ended=True)[-1].valid_until == math.inf
+    assert sum(s.valid_until - s.valid_from for s in segs) == pytest.approx(20.0, rel=1e-14)
 
 
 def test_mode_at_switch_time_is_the_new_mode():
@@ -101,7 +101,7 @@ def test_mode_at_switch_time_is_the_new_mode():
     assert path.mode_at(1.0) == 1  # right-continuous
     assert path.mode_at(2.5) == 0
     assert path.mode_at(4.0) == 0
-    assert path.segment_at(1.0) == Segment(index=1, mode=1, t_start=1.0, t_end=2.5)
+    assert path.segment_at(1.0) == Segment(index=1, mode=1, valid_from=1.0, valid_until=2.5)
     np.testing.assert_allclose(path.occupancy(), [2.5 / 4.0, 1.5 / 4.0])
     with pytest.raises(MarkovError, match="expected times in"):
         path.mode_at(4.0001)
@@ -121,7 +121,7 @@ def test_modes_on_grid_matches_mode_at():
 
 def test_one_state_chain_has_one_segment():
     path = sample_path_from_seed([[0.0]], horizon=12.0, initial_mode="stationary", seed=0)
-    assert path.segments() == [Segment(index=0, mode=0, t_start=0.0, t_end=12.0)]
+    assert path.segments() == [Segment(index=0, mode=0, valid_from=0.0, valid_until=12.0)]
     np.testing.assert_array_equal(path.occupancy(), [1.0])
 
 

@@ -15,6 +15,7 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from std_msgs.msg import String
 
+from consensus_core import wire
 from consensus_agent import qos
 from consensus_agent.readiness import announce_ready_when_matched, parse_ready, ready_text, waiting_text
 from consensus_interfaces.msg import AgentState
@@ -23,7 +24,7 @@ WAIT = 30.0          # deadline of every condition (loaded 2-core CI); never an 
 from rosfixtures import context, domain  # noqa: E402,F401  (pytest fixtures)
 
 NS = "/ready_test"
-TOPIC = qos.state_topic(NS, "agent1")
+TOPIC = wire.resolve(NS, wire.state_topic("agent1"))
 
 
 def spin_until(executor, predicate, what: str, timeout: float = WAIT) -> None:
@@ -42,13 +43,13 @@ def test_wire_format_round_trips():
 
 def test_announces_only_after_its_own_subscription_matched(context):
     executor = SingleThreadedExecutor(context=context)
-    observer = rclpy.create_node("observer", context=context)
+    observer = rclpy.create_node("observer", namespace=NS, context=context)
     listener = rclpy.create_node("listener", context=context)
     got: list[str] = []
-    listener.create_subscription(String, qos.ready_topic(NS), lambda m: got.append(m.data), qos.ready_qos())
+    listener.create_subscription(String, wire.resolve(NS, wire.READY_TOPIC), lambda m: got.append(m.data), qos.ready_qos())
     sub = observer.create_subscription(AgentState, TOPIC, lambda m: None, qos.state_qos(10))
     counts_at_announcement: list[int] = []
-    announcer = announce_ready_when_matched(observer, [sub], namespace=NS, poll=0.02,
+    announcer = announce_ready_when_matched(observer, [sub], poll=0.02,
                                             on_ready=lambda: counts_at_announcement.append(sub.get_publisher_count()))
     nodes = [observer, listener]
     for n in nodes:
@@ -81,7 +82,7 @@ def test_announces_only_after_its_own_subscription_matched(context):
         late: list[str] = []
         late_node = rclpy.create_node("late_listener", context=context)
         nodes.append(late_node)
-        late_node.create_subscription(String, qos.ready_topic(NS), lambda m: late.append(m.data), qos.ready_qos())
+        late_node.create_subscription(String, wire.resolve(NS, wire.READY_TOPIC), lambda m: late.append(m.data), qos.ready_qos())
         executor.add_node(late_node)
         spin_until(executor, lambda: "observer" in late, "the latched announcement at a late listener")
         assert late[-1] == "observer"

@@ -41,6 +41,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 
+from consensus_core import wire
 from consensus_agent import qos  # noqa: E402
 from consensus_agent.recorder_node import (  # noqa: E402
     COMPLETE_MARKER,
@@ -52,16 +53,17 @@ from consensus_agent.recorder_node import (  # noqa: E402
 )
 from consensus_core.analysis.run_report import analyse_run  # noqa: E402
 from consensus_core.bag import (  # noqa: E402
-    AGENT_STATE,
     Sidecar,
     TopologySegmentRecord,
-    agent_state_message,
     consensus_typestore,
     read_run,
     read_sidecar,
     write_trajectory_bag,
 )
 from consensus_core.config import load_experiment  # noqa: E402
+from consensus_core.wire import AGENT_STATE  # noqa: E402
+
+from messages import agent_state_message  # noqa: E402 (tests/)
 from consensus_core.design.network_design import design_network  # noqa: E402
 from consensus_core.simulation.reference import simulate_reference  # noqa: E402
 
@@ -199,10 +201,10 @@ def test_inprocess_config_mode_round_trip(tmp_path, ctx, storage):
 
     # The run happens first: every message is published before the recorder exists.
     pub_node = rclpy.create_node("fake_run", context=ctx)
-    pubs = [pub_node.create_publisher(AgentState, qos.state_topic(ns, a.name), qos.state_qos(cfg.runtime.qos_depth))
+    pubs = [pub_node.create_publisher(AgentState, wire.resolve(ns, wire.state_topic(a.name)), qos.state_qos(cfg.runtime.qos_depth))
             for a in cfg.agents]
-    topo_pub = pub_node.create_publisher(Topology, qos.topology_topic(ns), qos.topology_qos())
-    exp_pub = pub_node.create_publisher(Experiment, qos.experiment_topic(ns), qos.experiment_qos())
+    topo_pub = pub_node.create_publisher(Topology, wire.resolve(ns, wire.TOPOLOGY_TOPIC), qos.topology_qos())
+    exp_pub = pub_node.create_publisher(Experiment, wire.resolve(ns, wire.EXPERIMENT_TOPIC), qos.experiment_qos())
     topo = Topology(segment=0, mode=0, graph_name=design.graph_names[0], num_agents=design.N,
                     adjacency=adjacency.ravel().tolist(), valid_from=0.0, valid_until=math.inf)
     topo_pub.publish(topo)
@@ -299,10 +301,9 @@ def test_inprocess_topics_mode_discovers_types_and_qos(tmp_path, ctx):
     topo_pub.publish(Topology(segment=0, num_agents=1, adjacency=[0.0], valid_until=math.inf))
 
     bag_path = tmp_path / "bag"
-    # 'topology' is relative: resolved under the namespace
-    node = RecorderNode(context=ctx, parameter_overrides=[
-        Parameter("output", value=str(bag_path)), Parameter("namespace", value="/rec_topics"),
-        Parameter("topics", value=["/rec_topics/chatter", "topology"])])
+    # 'topology' is relative: resolved under the node's namespace
+    node = RecorderNode(namespace="/rec_topics", context=ctx, parameter_overrides=[
+        Parameter("output", value=str(bag_path)), Parameter("topics", value=["/rec_topics/chatter", "topology"])])
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(pub_node)
     executor.add_node(node)

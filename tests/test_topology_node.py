@@ -10,7 +10,7 @@ the agents (their publishers and the subscriptions discovery waits for).
   it is needed, and the segments are those of consensus_core.network.markov.sample_path_from_seed (the
   reference's path);
 * real time: segment 0 carries the common start time, segment s is published no earlier than
-  t0 + t_start / time_scale;
+  t0 + valid_from / time_scale;
 * the experiment description is published once (transient local) and parses back.
 """
 
@@ -30,6 +30,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from consensus_core import wire
 from consensus_agent import qos
 from consensus_agent.readiness import ReadinessAnnouncer
 from consensus_core.config import load_experiment, parse_experiment
@@ -67,16 +68,16 @@ class Harness:
             expected = self.manager.expected_subscribers()
             own = 1 if self.manager.tracks_progress else 0
             for a in design.agents:
-                topic = qos.state_topic(ns, a.name)
+                topic = wire.resolve(ns, wire.state_topic(a.name))
                 self.pubs[a.index] = self.driver.create_publisher(AgentState, topic, qos.state_qos(depth))
                 for _ in range(expected[topic][0] - own):
                     self.driver.create_subscription(AgentState, topic, lambda m: None, qos.state_qos(depth))
-            self.driver.create_subscription(Topology, qos.topology_topic(ns),
+            self.driver.create_subscription(Topology, wire.resolve(ns, wire.TOPOLOGY_TOPIC),
                                             lambda m: self.received.append((time.time(), m)), qos.topology_qos())
             for _ in range(design.N - 1):
-                self.driver.create_subscription(Topology, qos.topology_topic(ns), lambda m: None,
+                self.driver.create_subscription(Topology, wire.resolve(ns, wire.TOPOLOGY_TOPIC), lambda m: None,
                                                 qos.topology_qos())
-        self.driver.create_subscription(Experiment, qos.experiment_topic(ns), self.experiment.append,
+        self.driver.create_subscription(Experiment, wire.resolve(ns, wire.EXPERIMENT_TOPIC), self.experiment.append,
                                         qos.experiment_qos())
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.manager)
@@ -144,12 +145,11 @@ def test_expected_subscribers_follow_the_union_graph(harness):
 def _observer(h, name: str, waiting: list[str]) -> ReadinessAnnouncer:
     """A stand-in observer node (subscribed to the topology; the driver has one state subscription per
     observer already) whose readiness check returns (a copy of) ``waiting``."""
-    node = Node(name, context=h.manager.context)
-    node.create_subscription(Topology, qos.topology_topic(h.design.config.runtime.namespace), lambda m: None,
-                             qos.topology_qos())
+    node = Node(name, namespace=h.design.config.runtime.namespace, context=h.manager.context)
+    node.create_subscription(Topology, wire.TOPOLOGY_TOPIC, lambda m: None, qos.topology_qos())
     h.executor.add_node(node)
     h.extra_nodes.append(node)
-    return ReadinessAnnouncer(node, lambda: list(waiting), namespace=h.design.config.runtime.namespace, poll=0.02)
+    return ReadinessAnnouncer(node, lambda: list(waiting), poll=0.02)
 
 
 def test_start_waits_for_the_expected_observers_readiness(harness):
@@ -204,7 +204,7 @@ def test_lockstep_releases_each_segment_when_the_slowest_agent_needs_it(harness)
     assert m.released == 1
     hstep = d.config.simulation.h
     for s in (1, 2):
-        k_s = next(k for k in range(10_000) if k * hstep >= segments[s].t_start)   # first sample in segment s
+        k_s = next(k for k in range(10_000) if k * hstep >= segments[s].valid_from)   # first sample in segment s
         for i in range(d.N):
             h.publish_sample(i, k_s - 1)
         h.spin_until(lambda: min(m._newest) == k_s - 1, f"samples {k_s - 1}")
@@ -217,8 +217,8 @@ def test_lockstep_releases_each_segment_when_the_slowest_agent_needs_it(harness)
         h.spin_until(lambda: len(h.received) == s + 1, f"segment {s}")
     # the published segments are the sampled path's, with the configured graphs
     for (_, msg), seg in zip(h.received, segments):
-        assert (msg.segment, msg.mode, msg.valid_from, msg.valid_until) == (seg.index, seg.mode, seg.t_start,
-                                                                            seg.t_end)
+        assert (msg.segment, msg.mode, msg.valid_from, msg.valid_until) == (seg.index, seg.mode, seg.valid_from,
+                                                                            seg.valid_until)
         assert msg.graph_name == d.graph_names[seg.mode] and msg.num_agents == d.N
         np.testing.assert_array_equal(np.reshape(msg.adjacency, (d.N, d.N)), d.adjacencies[seg.mode])
 
@@ -243,7 +243,7 @@ def test_realtime_publishes_on_the_wall_clock(harness):
     # segment 0 is published at once, stamped with the start time start_delay ahead
     assert 0.0 < t0 - recv0 <= 0.2 + 1e-3
     for recv, msg in h.received[1:]:
-        # never before its wall time t0 + t_start / time_scale (1 ms slack for clock rounding)
+        # never before its wall time t0 + valid_from / time_scale (1 ms slack for clock rounding)
         assert recv >= t0 + msg.valid_from / ts - 1e-3
     assert [m.segment for _, m in h.received] == list(range(n))
 

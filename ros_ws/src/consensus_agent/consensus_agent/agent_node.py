@@ -10,7 +10,11 @@ so a lockstep run equals the reference bit for bit.
 Usage (the CLI contract the launch script relies on)::
 
     python -m consensus_agent.agent_node --ros-args -p config:=/abs/path.yaml -p agent:=agent1 \\
-        [-p mode:=lockstep|realtime] [-p namespace:=/consensus] [-r __node:=agent1]
+        [-p mode:=lockstep|realtime] [-r __ns:=/consensus] [-r __node:=agent1]
+
+Topics are relative to the node namespace (:mod:`consensus_core.wire`): the node publishes
+``<agent>/state`` and subscribes to its peers' ``<peer>/state`` and to ``topology``. The namespace is
+the config's ``runtime.namespace`` unless ``-r __ns:=...`` moves the node (and so its experiment).
 
 Optional parameters: ``time_scale``, ``qos_depth``, ``lockstep_window`` (override the config's
 ``runtime`` section) and ``overrides`` (YAML merged over the config, e.g. ``'{simulation: {T: 3.0}}'``).
@@ -42,12 +46,13 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from consensus_interfaces.msg import AgentState, Topology
-from consensus_core.simulation.agent_step import AgentStepper, cooperative_input
-from consensus_core.design.network_design import NetworkDesign
+from consensus_core import wire
+from consensus_core.design import NetworkDesign
 from consensus_core.errors import SimulationError
+from consensus_core.simulation.agent_step import AgentStepper, cooperative_input, gather_neighbours
 
 from . import params, qos
-from .links import LogThrottle, NeighbourLink, SegmentInfo, TopologyBook
+from .links import LogThrottle, NeighbourLink, TopologyBook
 from .spinning import run_node_main
 
 __all__ = ["AgentNode", "main", "MAX_SAMPLES_PER_CALLBACK", "MAX_TICKS_PER_CALLBACK", "DEFAULT_NODE_NAME"]
@@ -63,12 +68,6 @@ MAX_TICKS_PER_CALLBACK = 1
 DEFAULT_NODE_NAME = "consensus_agent"
 
 
-def stamp_of(t: float, msg_stamp) -> None:
-    """Write simulation time t [s] into a builtin_interfaces/Time (rounded to ns)."""
-    ns = int(round(t * 1e9))
-    msg_stamp.sec, msg_stamp.nanosec = divmod(ns, 1_000_000_000)
-
-
 class AgentNode(Node):
     """One agent. Construct with ROS parameters (per process) or with a ready ``design`` (in process).
 
@@ -76,6 +75,10 @@ class AgentNode(Node):
     ----------
     node_name
         Default: the ``agent`` parameter override, else ``consensus_agent`` (``-r __node:=`` wins).
+    namespace
+        The node's namespace (its topics are relative to it); default the design's
+        ``runtime.namespace`` (in process) or ``/`` (``main`` passes the config file's). A
+        ``-r __ns:=...`` remap wins over both.
     context, parameter_overrides
         As for :class:`rclpy.node.Node`.
     design
@@ -90,11 +93,14 @@ class AgentNode(Node):
         Bad parameters, config or design (the node is destroyed before raising).
     """
 
-    def __init__(self, *, node_name: str | None = None, context=None,
+    def __init__(self, *, node_name: str | None = None, namespace: str | None = None, context=None,
                  parameter_overrides: list[Parameter] | None = None, design: NetworkDesign | None = None,
-                 link_factory=NeighbourLink) -> None:
+                 link_factory=NeighbourLink, cli_args: list[str] | None = None) -> None:
         name = node_name or params.override_value(parameter_overrides, "agent") or DEFAULT_NODE_NAME
-        super().__init__(name, context=context, parameter_overrides=parameter_overrides)
+        if namespace is None:
+            namespace = design.config.runtime.namespace if design is not None else "/"
+        super().__init__(name, namespace=namespace, context=context, parameter_overrides=parameter_overrides,
+                         cli_args=cli_args)
         try:
             values = params.declare_and_read(self, params.AGENT_PARAMETERS)
             where = f"ROS parameters of node {self.get_name()!r}"
@@ -135,19 +141,19 @@ class AgentNode(Node):
         lockstep = self.mode == "lockstep"
         peers = set(self._in) | (set(self._out) if lockstep else set())
         self._topology = TopologyBook(d)
-        self._pub = self.create_publisher(AgentState, qos.state_topic(st.namespace, self.agent.name),
-                                          qos.state_qos(st.qos_depth))
-        self._topo_sub = self.create_subscription(Topology, qos.topology_topic(st.namespace), self._on_topology,
-                                                  qos.topology_qos())
-        self.link = link_factory(self, design=d, peers=peers, buffered=self._in, namespace=st.namespace,
-                                 depth=st.qos_depth, keep_history=lockstep, on_receive=self._on_neighbour)
+        self._types = qos.message_types()
+        self._pub = self.create_publisher(AgentState, wire.state_topic(self.agent.name), qos.state_qos(st.qos_depth))
+        self._topo_sub = self.create_subscription(Topology, wire.TOPOLOGY_TOPIC, self._on_topology, qos.topology_qos())
+        self.link = link_factory(self, design=d, peers=peers, buffered=self._in, depth=st.qos_depth,
+                                 keep_history=lockstep, on_receive=self._on_neighbour)
         self._kick = self.create_timer(0.0, self._on_kick, autostart=False)
         self._period = st.h / st.time_scale
         self._tick = self.create_timer(self._period, self._on_tick, autostart=False)
         self.get_logger().info(
             f"agent {self.agent.name!r} (index {self.index}) ready: {self.mode}, r = {d.r}, r_i = {self.agent.r_i}, "
             f"in-neighbours {[self._names[j] for j in self._in]}, out-neighbours "
-            f"{[self._names[j] for j in self._out]}, K = {self.num_samples} samples of h = {st.h} s")
+            f"{[self._names[j] for j in self._out]}, samples 0..{self.num_samples} of h = {st.h} s, "
+            f"namespace {self.get_namespace()!r}")
 
     # ------------------------------------------------------------------ callbacks
     def _on_topology(self, msg: Topology) -> None:
@@ -166,7 +172,7 @@ class AgentNode(Node):
         else:
             self._on_segment_realtime(seg)
 
-    def _check_row(self, seg: SegmentInfo) -> str | None:
+    def _check_row(self, seg: wire.TopologySegment) -> str | None:
         extra = [self._names[j] for j in np.flatnonzero(seg.adjacency[self.index] > 0) if j not in self._in]
         if extra:
             return f"agent {self.agent.name!r} would receive from {extra}, not in-neighbours in any graph of the config"
@@ -208,18 +214,15 @@ class AgentNode(Node):
                 if self.link.newest(o) < k + 1 - self.window:
                     return                                       # flow control: o is too far behind
             row = seg.adjacency[self.index]
-            active = [j for j in self._in if row[j] > 0]
-            nb = {}
-            for j in active:
-                xi = self.link.xi_hat_at(j, k)
-                if xi is None:
-                    return                                       # wait for j's sample k
-                nb[j] = xi
-            v = cooperative_input(self._K, self._mu, row, self._xi, nb)
+            nb = gather_neighbours(row, self._in, lambda j: self.link.xi_hat_at(j, k))
+            if not nb.complete:
+                return                                           # wait for the missing sample k
+            v = cooperative_input(self._K, self._mu, row, self._xi, nb.xi_hat)
             self._s = self.stepper.advance(self._s, v, t=t_k)
             self._xi = self.stepper.xi_hat(self._s)
             self.k = k + 1
-            self._publish(self.k, v, self.stepper.plant_input(self._s, v), seg.index, active, (0.0,) * len(active))
+            self._publish(self.k, v, self.stepper.plant_input(self._s, v), seg.index, nb.active,
+                          (0.0,) * len(nb.active))
             self.link.release_before(self.k)
             budget -= 1
         self._finish()
@@ -234,7 +237,7 @@ class AgentNode(Node):
     def _now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
 
-    def _on_segment_realtime(self, seg: SegmentInfo) -> None:
+    def _on_segment_realtime(self, seg: wire.TopologySegment) -> None:
         if not self._started:
             if seg.index == 0:
                 self._t0_ns = seg.stamp_ns
@@ -301,22 +304,17 @@ class AgentNode(Node):
                 self.get_logger().warning(f"no topology segment covers t = {t_k:.4f} s yet; using segment "
                                           f"{seg.index} (valid [{seg.valid_from:.4f}, {seg.valid_until:.4f}))")
         row = seg.adjacency[self.index]
-        nb, ids, ages = {}, [], []
+        newest = {j: self.link.newest_sample(j) for j in self._in}
+        nb = gather_neighbours(row, self._in, lambda j: newest[j].xi_hat if newest[j] is not None else None)
+        for j in nb.missing:
+            if j not in self._warned_missing:
+                self._warned_missing.add(j)
+                self.get_logger().warning(f"in-neighbour {self._names[j]!r} not heard from yet at t = "
+                                          f"{t_k:.4f} s; left out of v until it is (logged once)")
+        ids = list(nb.xi_hat)
         ts = self.settings.time_scale
-        for j in self._in:
-            if row[j] <= 0:
-                continue
-            sample = self.link.newest_sample(j)
-            if sample is None:
-                if j not in self._warned_missing:
-                    self._warned_missing.add(j)
-                    self.get_logger().warning(f"in-neighbour {self._names[j]!r} not heard from yet at t = "
-                                              f"{t_k:.4f} s; left out of v until it is (logged once)")
-                continue
-            nb[j] = sample.xi_hat
-            ids.append(j)
-            ages.append((now_ns - self._t0_ns) / 1e9 - sample.t / ts)
-        v = cooperative_input(self._K, self._mu, row, self._xi, nb)
+        ages = [(now_ns - self._t0_ns) / 1e9 - newest[j].t / ts for j in ids]
+        v = cooperative_input(self._K, self._mu, row, self._xi, nb.xi_hat)
         self._s = self.stepper.advance(self._s, v, t=t_k)
         self._xi = self.stepper.xi_hat(self._s)
         self._pending = (v, self.stepper.plant_input(self._s, v), seg.index, ids, ages)
@@ -324,23 +322,10 @@ class AgentNode(Node):
     # ------------------------------------------------------------------ output
     def _publish(self, k: int, v, u, segment: int, ids, ages) -> None:
         s = self._s
-        m = AgentState()
-        t = k * self.h
-        stamp_of(t, m.header.stamp)
-        m.header.frame_id = self.agent.name
-        m.agent_id = self.index
-        m.sample = k
-        m.t = t
-        m.xi_hat = self._xi
-        m.y = self.stepper.output(s)
-        m.v = np.asarray(v, dtype=np.float64)
-        m.u = np.asarray(u, dtype=np.float64)
-        m.x = s[: self._n]
-        m.phi = s[self._n:]
-        m.topology_segment = int(segment)
-        m.neighbor_ids = [int(j) for j in ids]
-        m.neighbor_age = [float(a) for a in ages]
-        self._pub.publish(m)
+        self._pub.publish(wire.encode_state(self._types, wire.StateSample(
+            agent_id=self.index, name=self.agent.name, sample=k, t=k * self.h, xi_hat=self._xi,
+            y=self.stepper.output(s), v=v, u=u, x=s[: self._n], phi=s[self._n:], topology_segment=int(segment),
+            neighbor_ids=ids, neighbor_age=ages)))
 
 
 def _node_name_from_argv(argv: list[str]) -> str:
@@ -355,7 +340,8 @@ def _node_name_from_argv(argv: list[str]) -> str:
 def main(args: list[str] | None = None) -> int:
     """Entry point (Jazzy pattern). Returns the process exit code."""
     argv = list(sys.argv if args is None else args)
-    return run_node_main("agent_node", lambda: AgentNode(node_name=_node_name_from_argv(argv)), argv,
+    return run_node_main("agent_node", lambda: AgentNode(node_name=_node_name_from_argv(argv),
+                                                         namespace=params.config_namespace(argv)), argv,
                          failures=(SimulationError,))
 
 

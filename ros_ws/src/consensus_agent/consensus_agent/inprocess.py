@@ -77,8 +77,10 @@ class InProcessRun:
 
     def __init__(self, design: NetworkDesign, *, context: Context | None = None, domain_id: int | None = None,
                  executor: str = "single", expect_recorder: bool = False, discovery_timeout: float = 30.0,
-                 start_delay: float = 0.5) -> None:
+                 start_delay: float = 0.5, namespace: str | None = None) -> None:
         self.design = design
+        #: every node of the run lives here (its topics are relative to it): default runtime.namespace
+        self.namespace = design.config.runtime.namespace if namespace is None else namespace
         self._own_context = context is None
         if context is None:
             context = Context()
@@ -92,19 +94,19 @@ class InProcessRun:
             self.executor = _make_executor(executor, context)
             # Imported here: topology_manager is a separate ROS package that depends on this one.
             from topology_manager.topology_node import TopologyManagerNode
-            self.monitor_node = Node(MONITOR_NODE, context=context)
+            self.monitor_node = Node(MONITOR_NODE, namespace=self.namespace, context=context)
             self.nodes.append(self.monitor_node)
             self.monitor = RunMonitor(self.monitor_node, design, on_done=self._set_done)
             self.monitor.announce_ready_when_matched()
             observers = [MONITOR_NODE] + (["recorder"] if expect_recorder else [])
             self.manager = TopologyManagerNode(
-                context=context, design=design,
+                namespace=self.namespace, context=context, design=design,
                 parameter_overrides=[Parameter("expect_ready", value=observers),
                                      Parameter("discovery_timeout", value=float(discovery_timeout)),
                                      Parameter("start_delay", value=float(start_delay))])
             self.nodes.append(self.manager)
             for a in design.agents:
-                node = AgentNode(context=context, design=design,
+                node = AgentNode(namespace=self.namespace, context=context, design=design,
                                  parameter_overrides=[Parameter("agent", value=a.name)])
                 self.agents.append(node)
                 self.nodes.append(node)
@@ -187,7 +189,7 @@ class InProcessRun:
 def run_inprocess(config: str | Path | ExperimentConfig | NetworkDesign, *, mode: str | None = "lockstep",
                   overrides: dict | None = None, context: Context | None = None, domain_id: int | None = None,
                   timeout: float | None = None, executor: str = "single", discovery_timeout: float = 30.0,
-                  start_delay: float = 0.5) -> Trajectory:
+                  start_delay: float = 0.5, namespace: str | None = None) -> Trajectory:
     """Run an experiment with every node in one process; return what the monitor recorded.
 
     Parameters
@@ -205,6 +207,9 @@ def run_inprocess(config: str | Path | ExperimentConfig | NetworkDesign, *, mode
         Wall-clock deadline [s]; default: 60 s + (real time) T / time_scale.
     executor
         ``"single"`` (SingleThreadedExecutor) or ``"events"`` (rclpy.experimental.EventsExecutor).
+    namespace
+        The namespace of every node (so of every topic) of the run; default ``runtime.namespace``.
+        Two runs in different namespaces share a ROS domain without seeing each other.
 
     Raises
     ------
@@ -218,5 +223,5 @@ def run_inprocess(config: str | Path | ExperimentConfig | NetworkDesign, *, mode
     if domain_id is None and context is None and "ROS_DOMAIN_ID" in os.environ:
         domain_id = int(os.environ["ROS_DOMAIN_ID"])
     with InProcessRun(design, context=context, domain_id=domain_id, executor=executor,
-                      discovery_timeout=discovery_timeout, start_delay=start_delay) as run:
+                      discovery_timeout=discovery_timeout, start_delay=start_delay, namespace=namespace) as run:
         return run.run(timeout=timeout)

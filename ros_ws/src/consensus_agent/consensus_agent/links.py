@@ -12,8 +12,8 @@ The control loop of :mod:`consensus_agent.agent_node` sees only this interface:
 (delay, loss, quantisation) is another class with the same constructor and methods, passed to the
 node as ``link_factory``; the control loop does not change.
 
-Also here: :class:`TopologyBook` (received Topology segments; which one holds at t), the message
-checks shared with the monitor (:func:`check_state`), and :class:`LogThrottle`.
+Also here: :class:`TopologyBook` (received Topology segments; which one holds at t) and
+:class:`LogThrottle`. Messages are checked and decoded by :mod:`consensus_core.wire`.
 """
 
 from __future__ import annotations
@@ -27,11 +27,12 @@ import numpy as np
 from rclpy.node import Node
 
 from consensus_interfaces.msg import AgentState
-from consensus_core.design.network_design import NetworkDesign
+from consensus_core import wire
+from consensus_core.design import NetworkDesign
 
 from . import qos
 
-__all__ = ["Sample", "NeighbourLink", "check_state", "SegmentInfo", "TopologyBook", "LogThrottle"]
+__all__ = ["Sample", "NeighbourLink", "TopologyBook", "LogThrottle"]
 
 
 class LogThrottle:
@@ -62,39 +63,6 @@ class Sample(NamedTuple):
     xi_hat: np.ndarray
 
 
-def check_state(msg: AgentState, j: int, name: str, r: int, *, full: bool = False,
-                sizes: tuple[int, int, int] | None = None) -> tuple[str, str] | None:
-    """Why ``msg`` (received on agent ``j``'s topic) is malformed, or None if it is acceptable.
-
-    Returns ``(reason, detail)``: reason is one of ``sender`` (agent_id / frame_id do not match the
-    topic), ``length``, ``non_finite``; detail says what was expected and found.
-
-    Checks the sender identity (``agent_id``, ``header.frame_id``), the length of xi_hat (r), and
-    that xi_hat and t are finite. With ``full``, also y, v, u, x, phi (lengths ``sizes`` = (m, n, q)
-    when given, and finiteness).
-    """
-    if msg.agent_id != j:
-        return "sender", f"agent_id {msg.agent_id} on the topic of agent {j} ({name!r})"
-    if msg.header.frame_id != name:
-        return "sender", f"frame_id {msg.header.frame_id!r} on the topic of agent {name!r}"
-    if len(msg.xi_hat) != r:
-        return "length", f"xi_hat of length {len(msg.xi_hat)}, expected r = {r}"
-    if not np.isfinite(msg.t) or not np.all(np.isfinite(msg.xi_hat)):
-        return "non_finite", "non-finite t or xi_hat"
-    if full:
-        for field in ("y", "v", "u", "x", "phi"):
-            if not np.all(np.isfinite(getattr(msg, field))):
-                return "non_finite", f"non-finite {field}"
-        if len(msg.y) != 1 or len(msg.v) != 1:
-            return "length", f"y/v of length {len(msg.y)}/{len(msg.v)}, expected 1 (SISO)"
-        if sizes is not None:
-            m, n, q = sizes
-            if (len(msg.u), len(msg.x), len(msg.phi)) != (m, n, q):
-                return "length", (f"u/x/phi of lengths {len(msg.u)}/{len(msg.x)}/{len(msg.phi)}, "
-                        f"expected {m}/{n}/{q}")
-    return None
-
-
 class NeighbourLink:
     """Subscriptions to peers' ``<ns>/<name>/state`` topics, with validation and xi_hat buffers.
 
@@ -109,8 +77,8 @@ class NeighbourLink:
     buffered
         The subset whose xi_hat is kept per sample (in-neighbours); for the others only the newest
         sample index is tracked (flow control needs no more).
-    namespace, depth
-        Topic namespace and state QoS depth.
+    depth
+        State QoS depth (topics are the peers' ``<name>/state``, relative to the node's namespace).
     keep_history
         True (lockstep): keep every buffered sample until :meth:`release_before`; False (real time):
         keep only the newest.
@@ -119,7 +87,7 @@ class NeighbourLink:
     """
 
     def __init__(self, node: Node, *, design: NetworkDesign, peers: Iterable[int], buffered: Iterable[int],
-                 namespace: str, depth: int, keep_history: bool,
+                 depth: int, keep_history: bool,
                  on_receive: Callable[[int], None] | None = None) -> None:
         self._node = node
         self._names = [a.name for a in design.agents]
@@ -138,7 +106,7 @@ class NeighbourLink:
         self._throttle = LogThrottle(5.0)
         profile = qos.state_qos(depth)
         self._subs = [
-            node.create_subscription(AgentState, qos.state_topic(namespace, self._names[j]),
+            node.create_subscription(AgentState, wire.state_topic(self._names[j]),
                                      lambda msg, j=j: self._receive(j, msg), profile)
             for j in self.peers
         ]
@@ -174,7 +142,7 @@ class NeighbourLink:
     # ------------------------------------------------------------------ reception
     def _receive(self, j: int, msg: AgentState) -> None:
         name = self._names[j]
-        problem = check_state(msg, j, name, self._r)
+        problem = wire.check_state(msg, j, name, self._r)
         if problem is None and msg.sample <= self._newest[j]:
             problem = ("stale", f"sample {msg.sample} not newer than {self._newest[j]} (duplicate or out of order)")
         if problem is not None:
@@ -195,18 +163,6 @@ class NeighbourLink:
             self._on_receive(j)
 
 
-class SegmentInfo(NamedTuple):
-    """One received ``Topology`` segment."""
-
-    index: int
-    mode: int
-    graph_name: str
-    adjacency: np.ndarray          # (N, N); a_ij > 0 iff i receives from j
-    valid_from: float
-    valid_until: float
-    stamp_ns: int                  # header.stamp (wall); for segment 0 the run's start time
-
-
 class TopologyBook:
     """The topology segments an agent (or monitor) has received, and which one holds at t.
 
@@ -218,20 +174,20 @@ class TopologyBook:
     def __init__(self, design: NetworkDesign) -> None:
         self._N = design.N
         self._num_graphs = len(design.adjacencies)
-        self._segs: dict[int, SegmentInfo] = {}
+        self._segs: dict[int, wire.TopologySegment] = {}
         self._cursor = 0
 
     def __len__(self) -> int:
         return len(self._segs)
 
-    def get(self, index: int) -> SegmentInfo | None:
+    def get(self, index: int) -> wire.TopologySegment | None:
         return self._segs.get(index)
 
-    def newest(self) -> SegmentInfo | None:
+    def newest(self) -> wire.TopologySegment | None:
         return self._segs[max(self._segs)] if self._segs else None
 
-    def add(self, msg, *, check: Callable[[SegmentInfo], str | None] | None = None
-            ) -> tuple[SegmentInfo | None, str | None]:
+    def add(self, msg, *, check: Callable[[wire.TopologySegment], str | None] | None = None
+            ) -> tuple[wire.TopologySegment | None, str | None]:
         """Validate and store a Topology message.
 
         ``check`` is an extra test of the parsed segment (e.g. the agent's own row) run before
@@ -252,25 +208,11 @@ class TopologyBook:
         self._segs[seg.index] = seg
         return seg, None
 
-    def parse(self, msg) -> tuple[SegmentInfo | None, str | None]:
-        """A Topology message as a SegmentInfo, or (None, what is wrong with it)."""
-        n = self._N
-        if msg.num_agents != n:
-            return None, f"num_agents {msg.num_agents}, expected N = {n}"
-        if len(msg.adjacency) != n * n:
-            return None, f"adjacency of length {len(msg.adjacency)}, expected N*N = {n * n}"
-        a = np.array(msg.adjacency, dtype=np.float64).reshape(n, n)
-        if not np.all(np.isfinite(a)) or np.any(a < 0) or np.any(np.diag(a) != 0):
-            return None, "adjacency not finite, negative or with self-loops"
-        if msg.mode >= self._num_graphs:
-            return None, f"mode {msg.mode}, expected < {self._num_graphs} (the number of graphs)"
-        if not (np.isfinite(msg.valid_from) and msg.valid_from >= 0 and msg.valid_until > msg.valid_from):
-            return None, f"validity [{msg.valid_from}, {msg.valid_until}) is not an interval in [0, inf]"
-        return SegmentInfo(int(msg.segment), int(msg.mode), str(msg.graph_name), a, float(msg.valid_from),
-                           float(msg.valid_until),
-                           int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)), None
+    def parse(self, msg) -> tuple[wire.TopologySegment | None, str | None]:
+        """A Topology message as a segment, or (None, what is wrong with it) (:func:`consensus_core.wire.decode_topology`)."""
+        return wire.decode_topology(msg, num_agents=self._N, num_graphs=self._num_graphs)
 
-    def covering(self, t: float) -> SegmentInfo | None:
+    def covering(self, t: float) -> wire.TopologySegment | None:
         """The segment with valid_from <= t < valid_until, if received."""
         seg = self._segs.get(self._cursor)
         while seg is not None and t >= seg.valid_until:
@@ -280,13 +222,13 @@ class TopologyBook:
             return seg
         return self._search(t)      # a backwards query, or the next segment has not arrived (yet)
 
-    def _search(self, t: float) -> SegmentInfo | None:
+    def _search(self, t: float) -> wire.TopologySegment | None:
         for seg in self._segs.values():
             if seg.valid_from <= t < seg.valid_until:
                 return seg
         return None
 
-    def latest_before(self, t: float) -> SegmentInfo | None:
+    def latest_before(self, t: float) -> wire.TopologySegment | None:
         """The highest-index segment starting at or before t (real time: the newest graph known)."""
         best = None
         for seg in self._segs.values():

@@ -25,12 +25,13 @@ import numpy as np
 from rclpy.node import Node
 
 from consensus_interfaces.msg import AgentState, Topology
-from consensus_core.design.network_design import NetworkDesign
+from consensus_core import wire
+from consensus_core.design import NetworkDesign
 from consensus_core.errors import ConsensusError
 from consensus_core.simulation.trajectory import Trajectory
 
 from . import qos
-from .links import LogThrottle, TopologyBook, check_state
+from .links import LogThrottle, TopologyBook
 from .readiness import ReadinessAnnouncer, announce_ready_when_matched
 
 __all__ = ["RunMonitor", "IncompleteRun", "age_statistics"]
@@ -59,23 +60,22 @@ class RunMonitor:
         The node to create the subscriptions on.
     design
         The experiment's design (agent names and sizes; K from its config).
-    namespace, qos_depth
-        Default: the config's runtime section.
+    qos_depth
+        Default: the config's ``runtime.qos_depth``. The topics (``<agent>/state``, ``topology``) are
+        relative to ``node``'s namespace: create the node in the experiment's namespace.
     collect
         Keep every sample for :meth:`trajectory` (False: progress only).
     on_done
         Called once when every agent has published sample K.
     """
 
-    def __init__(self, node: Node, design: NetworkDesign, *, namespace: str | None = None,
-                 qos_depth: int | None = None, collect: bool = True,
+    def __init__(self, node: Node, design: NetworkDesign, *, qos_depth: int | None = None, collect: bool = True,
                  on_done: Callable[[], None] | None = None) -> None:
         cfg = design.config
         self.node = node
         self.design = design
         self.num_samples = cfg.simulation.num_samples
         self.h = cfg.simulation.h
-        ns = cfg.runtime.namespace if namespace is None else namespace
         depth = cfg.runtime.qos_depth if qos_depth is None else qos_depth
         self.collect = collect
         self._on_done = on_done
@@ -85,7 +85,6 @@ class RunMonitor:
         self.dropped: Counter = Counter()
         self._throttle = LogThrottle(5.0)
         self.topology = TopologyBook(design)
-        self.namespace = ns
         self.readiness: ReadinessAnnouncer | None = None
         self.first_wall: float | None = None      # time.monotonic() of the first sample 0
         self.done_wall: float | None = None       # ... and of the last sample K
@@ -106,11 +105,11 @@ class RunMonitor:
             self._used_neighbours = np.zeros((K1, N), dtype=np.int64)
         profile = qos.state_qos(depth)
         self._subs = [
-            node.create_subscription(AgentState, qos.state_topic(ns, name), lambda m, i=i: self._on_state(i, m),
+            node.create_subscription(AgentState, wire.state_topic(name), lambda m, i=i: self._on_state(i, m),
                                      profile)
             for i, name in enumerate(self.names)
         ]
-        self._topo_sub = node.create_subscription(Topology, qos.topology_topic(ns), self._on_topology,
+        self._topo_sub = node.create_subscription(Topology, wire.TOPOLOGY_TOPIC, self._on_topology,
                                                   qos.topology_qos())
 
     # ------------------------------------------------------------------ readiness
@@ -125,7 +124,7 @@ class RunMonitor:
         (``get_publisher_count``). Needs the node to be spun; idempotent. ``kwargs`` go to
         :class:`~consensus_agent.readiness.ReadinessAnnouncer` (``poll``, ``on_ready``, ...)."""
         if self.readiness is None:
-            self.readiness = announce_ready_when_matched(self.node, self.subscriptions, namespace=self.namespace,
+            self.readiness = announce_ready_when_matched(self.node, self.subscriptions,
                                                          label="monitor: ", **kwargs)
         return self.readiness
 
@@ -168,7 +167,7 @@ class RunMonitor:
 
     def _on_state(self, i: int, msg: AgentState) -> None:
         name = self.names[i]
-        problem = check_state(msg, i, name, self.design.r, full=self.collect, sizes=self._sizes[i])
+        problem = wire.check_state(msg, i, name, self.design.r, full=self.collect, sizes=self._sizes[i])
         if problem is None and not 0 <= msg.sample <= self.num_samples:
             problem = ("range", f"sample {msg.sample} outside 0..{self.num_samples}")
         if problem is not None:

@@ -24,7 +24,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from consensus_core.config import ExperimentConfig, load_experiment, merge_overrides, parse_experiment
+from consensus_core.config import DEFAULTS, ExperimentConfig, load_experiment, merge_overrides, parse_experiment
 from consensus_core.design.network_design import AgentDesign, NetworkDesign, design_network
 from consensus_core.errors import ConfigError
 
@@ -40,6 +40,8 @@ __all__ = [
     "override_value",
     "describe_error",
     "config_arg",
+    "config_namespace",
+    "namespace_of_config",
 ]
 
 
@@ -57,7 +59,6 @@ class ParamSpec:
 COMMON_PARAMETERS: dict[str, ParamSpec] = {
     "config": ParamSpec(str, None, "experiment YAML file (absolute path)"),
     "mode": ParamSpec(str, None, "lockstep | realtime (default: runtime.mode)"),
-    "namespace": ParamSpec(str, None, "topic namespace (default: runtime.namespace)"),
     "time_scale": ParamSpec(float, None, "real-time mode: simulated s per wall s (default: runtime.time_scale)"),
     "qos_depth": ParamSpec(int, None, "agent state QoS depth (default: runtime.qos_depth)"),
     "lockstep_window": ParamSpec(int, None, "lockstep flow-control window W (default: runtime.lockstep_window)"),
@@ -76,7 +77,7 @@ MANAGER_PARAMETERS: dict[str, ParamSpec] = {
     "discovery_timeout": ParamSpec(float, 30.0, "s to wait for every endpoint to be discovered before giving up"),
     "start_delay": ParamSpec(float, 0.5, "real-time mode: wall s between segment 0 and the common start time"),
 }
-_RUNTIME_KEYS = ("mode", "namespace", "time_scale", "qos_depth", "lockstep_window")
+_RUNTIME_KEYS = ("mode", "time_scale", "qos_depth", "lockstep_window")
 
 
 @dataclass(frozen=True)
@@ -90,10 +91,6 @@ class RunSettings:
     @property
     def mode(self) -> str:
         return self.config.runtime.mode
-
-    @property
-    def namespace(self) -> str:
-        return self.config.runtime.namespace
 
     @property
     def time_scale(self) -> float:
@@ -280,3 +277,34 @@ def config_arg(argv: list[str]) -> str | None:
         if a in ("-p", "--param") and b.startswith("config:="):
             return b.split(":=", 1)[1]
     return None
+
+
+def config_namespace(argv: list[str]) -> str | None:
+    """The default namespace of a node started with ``argv``: :func:`namespace_of_config` of the file
+    given as ``-p config:=X`` (with ``-p overrides:=...``). A ``-r __ns:=...`` remap wins over it anyway:
+    ROS applies it when the node is created."""
+    overrides = None
+    for a, b in zip(argv, argv[1:]):
+        if a in ("-p", "--param") and b.startswith("overrides:="):
+            overrides = b.split(":=", 1)[1]
+    return namespace_of_config(config_arg(argv), overrides)
+
+
+def namespace_of_config(path: str | None, overrides: str | None = None) -> str | None:
+    """``runtime.namespace`` of the experiment file ``path`` (``overrides``: the YAML text of the
+    ``overrides`` parameter, merged over it); the default namespace when ``path`` is None; None when
+    the file cannot be read (the node then starts in ``/`` and reports the bad config itself)."""
+    default = DEFAULTS["runtime"]["namespace"]
+    if path is None:
+        return default
+    try:
+        data = yaml.safe_load(Path(path).expanduser().read_text())
+        if overrides is not None:
+            over = yaml.safe_load(overrides)
+            over = yaml.safe_load(over) if isinstance(over, str) else over
+            if isinstance(over, dict):
+                data = merge_overrides(data, over)
+        ns = (data.get("runtime") or {}).get("namespace", default)
+    except (OSError, yaml.YAMLError, AttributeError, TypeError):
+        return None
+    return ns if isinstance(ns, str) and ns.startswith("/") else None

@@ -11,7 +11,7 @@ itself, with :meth:`rclpy.subscription.Subscription.get_publisher_count` (the pu
 THIS reader), and says so on a latched topic; the topology manager (parameter ``expect_ready``)
 releases segment 0 only once every expected observer is ready.
 
-Wire format: ``std_msgs/msg/String`` on ``<ns>/ready`` (:func:`consensus_agent.qos.ready_topic`,
+Wire format: ``std_msgs/msg/String`` on ``ready`` (relative to the node namespace; :mod:`consensus_core.wire`,
 reliable, transient local, keep last 50). ``data`` is one of
 
 ``"<node name>"``
@@ -26,7 +26,7 @@ that matches it late still receives its newest line.
 
 Usage::
 
-    announcer = announce_ready_when_matched(node, [sub_a, sub_b], namespace="/consensus")
+    announcer = announce_ready_when_matched(node, [sub_a, sub_b])
     ...spin...                     # a timer on ``node`` checks every ``poll`` s until ready
     announcer.ready                # True once announced
 """
@@ -38,6 +38,8 @@ from collections.abc import Callable, Iterable
 
 from rclpy.node import Node
 from std_msgs.msg import String
+
+from consensus_core import wire
 
 from . import qos
 
@@ -104,20 +106,18 @@ class ReadinessAnnouncer:
         The observer's node; its name is the name announced.
     unmatched
         Returns the topics whose subscription has no matched publisher yet (empty: ready).
-    namespace
-        Topic namespace of ``<ns>/ready``.
     label
         Prefix of this object's log lines (e.g. ``"recorder: "``).
     on_ready
         Called once, right after the announcement.
     """
 
-    def __init__(self, node: Node, unmatched: Callable[[], list[str]], *, namespace: str,
+    def __init__(self, node: Node, unmatched: Callable[[], list[str]], *,
                  poll: float = DEFAULT_POLL, status_interval: float = DEFAULT_STATUS_INTERVAL,
                  label: str = "", on_ready: Callable[[], None] | None = None) -> None:
         self.node = node
         self.name = node.get_name()
-        self.topic = qos.ready_topic(namespace)
+        self.topic = node.resolve_topic_name(wire.READY_TOPIC)
         self._unmatched = unmatched
         self._label = label
         self._on_ready = on_ready
@@ -130,7 +130,7 @@ class ReadinessAnnouncer:
         self._sent_status: list[str] | None = None
         self._status_time = -float("inf")
         self._log_time = self.started_at
-        self._pub = node.create_publisher(String, self.topic, qos.ready_qos())
+        self._pub = node.create_publisher(String, wire.READY_TOPIC, qos.ready_qos())
         self._timer = node.create_timer(float(poll), self.check)
 
     def check(self) -> bool:
@@ -180,9 +180,8 @@ class ReadinessAnnouncer:
             self._pub = None
 
 
-def announce_ready_when_matched(node: Node, subscriptions: Iterable, *, namespace: str,
-                                **kwargs) -> ReadinessAnnouncer:
+def announce_ready_when_matched(node: Node, subscriptions: Iterable, **kwargs) -> ReadinessAnnouncer:
     """Announce ``node``'s readiness on ``<ns>/ready`` once every one of ``subscriptions`` has a
     matched publisher (reader side). ``kwargs`` go to :class:`ReadinessAnnouncer`."""
     subs = list(subscriptions)
-    return ReadinessAnnouncer(node, lambda: unmatched_subscriptions(subs), namespace=namespace, **kwargs)
+    return ReadinessAnnouncer(node, lambda: unmatched_subscriptions(subs), **kwargs)

@@ -4,7 +4,7 @@ Usage (the CLI contract ``scripts/launch.py --record`` and ``scripts/record.py``
 
     python -m consensus_agent.recorder_node --ros-args -p output:=/abs/bag [-p storage:=mcap|sqlite3]
         [-p config:=/abs/experiment.yaml] [-p "topics:=['/consensus/agent1/state', ...]"]
-        [-p namespace:=/consensus] [-p flush_every:=1000] [-p flush_interval:=1.0]
+        [-r __ns:=/consensus] [-p flush_every:=1000] [-p flush_interval:=1.0]
         [-p discovery_timeout:=30.0] [-p drain_timeout:=2.0]
 
 What is recorded
@@ -88,12 +88,13 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
-from consensus_core.bag import AGENT_STATE, EXPERIMENT, STORAGES, TOPOLOGY, BagRecorder, experiment_message
+from consensus_core import wire
+from consensus_core.bag import STORAGES, BagRecorder, message_types
 from consensus_core.config import ExperimentConfig, load_experiment
 from consensus_core.design.network_design import design_network
 from consensus_core.errors import BagError, ConfigError, ConsensusError
 
-from . import qos
+from . import params, qos
 from .readiness import ReadinessAnnouncer
 
 __all__ = [
@@ -164,7 +165,6 @@ PARAMETERS: dict[str, tuple[type, Any, str]] = {
     "storage": (str, "mcap", "bag storage: mcap (default) or sqlite3"),
     "config": (str, None, "experiment YAML: record its agents' state, topology and experiment topics"),
     "topics": (list, None, "topics to record (type and QoS discovered from the ROS graph)"),
-    "namespace": (str, None, "topic namespace (default: the config's runtime.namespace, else /consensus)"),
     "flush_every": (int, 1000, "flush the bag every N messages (0: never by count)"),
     "flush_interval": (float, 1.0, "flush the bag every S seconds when new messages came (0: never by time)"),
     "discovery_timeout": (float, 30.0, "s to wait for the type of each topic of 'topics' to appear"),
@@ -203,14 +203,8 @@ def _read_parameters(node: Node) -> dict[str, Any]:
     return out
 
 
-def _absolute(namespace: str, topic: str) -> str:
-    if topic.startswith("/"):
-        return "/" + topic.strip("/")
-    ns = namespace.rstrip("/")
-    return f"{ns}/{topic.strip('/')}" if ns else "/" + topic.strip("/")
-
-
-def resolve_settings(values: dict[str, Any], *, where: str = "ROS parameters") -> RecorderSettings:
+def resolve_settings(values: dict[str, Any], *, namespace: str = DEFAULT_NAMESPACE,
+                     where: str = "ROS parameters") -> RecorderSettings:
     """Check the parameter values, load the config and compute its design.
 
     Raises
@@ -243,25 +237,21 @@ def resolve_settings(values: dict[str, Any], *, where: str = "ROS parameters") -
 
     config = design_yaml = config_path = None
     planned: list[TopicPlan] = []
-    namespace = values.get("namespace")
     if values.get("config") is not None:
         config_path = Path(values["config"]).expanduser()
         config_path = config_path if config_path.is_absolute() else Path.cwd() / config_path
         config = load_experiment(config_path)
         design_yaml = design_network(config).to_yaml()
-        if namespace is None:
-            namespace = config.runtime.namespace
         state = qos.state_qos(config.runtime.qos_depth)
-        planned = [TopicPlan(qos.state_topic(namespace, a.name), AGENT_STATE, state, a.name) for a in config.agents]
-        planned.append(TopicPlan(qos.topology_topic(namespace), TOPOLOGY, qos.topology_qos()))
-        planned.append(TopicPlan(qos.experiment_topic(namespace), EXPERIMENT, qos.experiment_qos()))
-    namespace = namespace if namespace is not None else DEFAULT_NAMESPACE
-    if not namespace.startswith("/"):
-        raise _bad(where, "namespace", f"expected an absolute namespace like '/consensus', found {namespace!r}")
+        planned = [TopicPlan(wire.resolve(namespace, wire.state_topic(a.name)), wire.AGENT_STATE, state, a.name)
+                   for a in config.agents]
+        planned.append(TopicPlan(wire.resolve(namespace, wire.TOPOLOGY_TOPIC), wire.TOPOLOGY, qos.topology_qos()))
+        planned.append(TopicPlan(wire.resolve(namespace, wire.EXPERIMENT_TOPIC), wire.EXPERIMENT,
+                                 qos.experiment_qos()))
     known = {p.topic for p in planned}
     requested = []
     for t in values.get("topics") or ():
-        name = _absolute(namespace, t)
+        name = wire.resolve(namespace, t)
         if name not in known and name not in requested:
             requested.append(name)
     return RecorderSettings(
@@ -388,12 +378,17 @@ class RecorderNode(Node):
         Bad parameters or config (the node is destroyed before raising).
     """
 
-    def __init__(self, *, node_name: str = NODE_NAME, context=None,
-                 parameter_overrides: list[Parameter] | None = None) -> None:
-        super().__init__(node_name, context=context, parameter_overrides=parameter_overrides)
+    def __init__(self, *, node_name: str = NODE_NAME, namespace: str | None = None, context=None,
+                 parameter_overrides: list[Parameter] | None = None, cli_args: list[str] | None = None) -> None:
+        if namespace is None:    # the config's runtime.namespace (a -r __ns:= remap wins over it)
+            namespace = params.namespace_of_config(params.override_value(parameter_overrides, "config"),
+                                                   params.override_value(parameter_overrides, "overrides")) or "/"
+        super().__init__(node_name, namespace=namespace, context=context, parameter_overrides=parameter_overrides,
+                         cli_args=cli_args)
         try:
             values = _read_parameters(self)
-            self.settings = resolve_settings(values, where=f"ROS parameters of node {self.get_name()!r}")
+            self.settings = resolve_settings(values, namespace=self.get_namespace(),
+                                             where=f"ROS parameters of node {self.get_name()!r}")
         except BaseException:
             self.destroy_node()
             raise
@@ -429,11 +424,11 @@ class RecorderNode(Node):
         for plan in st.planned:
             bag.add_topic(plan.topic, plan.msgtype, offered_qos=[to_bag_qos(plan.qos)])
         if st.config is not None:
-            exp = qos.experiment_topic(st.namespace)
+            exp = wire.resolve(st.namespace, wire.EXPERIMENT_TOPIC)
             now = time.time_ns()
-            bag.write_message(exp, now, experiment_message(
-                bag.typestore, name=st.config.name, config_yaml=st.config.to_yaml(),
-                design_yaml=st.design_yaml or "", stamp_ns=now))
+            bag.write_message(exp, now, wire.encode_experiment(message_types(bag.typestore), wire.ExperimentInfo(
+                name=st.config.name, config_yaml=st.config.to_yaml(), design_yaml=st.design_yaml or "",
+                stamp_ns=now)))
             bag.write_sidecar(st.config.to_yaml(), st.design_yaml or "", name=st.config.name)
         for plan in st.planned:
             self._subscribe(plan.topic, plan.msgtype, plan.qos)
@@ -447,7 +442,7 @@ class RecorderNode(Node):
             self._discover()
         if st.flush_interval is not None:
             self._timers.append(self.create_timer(st.flush_interval, self._on_flush_timer))
-        self.readiness = ReadinessAnnouncer(self, self.unready_topics, namespace=st.namespace, label="recorder: ")
+        self.readiness = ReadinessAnnouncer(self, self.unready_topics, label="recorder: ")
 
     @property
     def ready(self) -> bool:
@@ -687,7 +682,7 @@ def main(args: list[str] | None = None) -> int:
     executor = None
     try:
         try:
-            node = RecorderNode()
+            node = RecorderNode(namespace=params.config_namespace(argv))
         except ConsensusError as exc:
             print(_one_line(exc), file=sys.stderr)
             return 2

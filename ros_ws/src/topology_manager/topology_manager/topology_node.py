@@ -25,12 +25,12 @@ Clock:
 
 lockstep
     (Only with more than one segment; a fixed topology needs no clock.) Segment s is released once every agent has published the sample at which it is needed, i.e.
-    when t_start(s) <= tau = min_i t_{k_i}, k_i the newest sample of agent i (the earliest time any
+    when valid_from(s) <= tau = min_i t_{k_i}, k_i the newest sample of agent i (the earliest time any
     agent still needs a graph for). An agent therefore always knows which graph holds at t_k before
     it computes sample k, and no agent learns a switch before the slowest one reaches it.
 realtime
     Segment 0 is stamped with the common wall start time t0 = now + start_delay; segment s is
-    published at wall time t0 + t_start(s) / time_scale.
+    published at wall time t0 + valid_from(s) / time_scale.
 
 Usage::
 
@@ -55,7 +55,8 @@ from consensus_agent.links import LogThrottle
 from consensus_agent.readiness import parse_ready
 from consensus_agent.spinning import run_node_main
 from consensus_interfaces.msg import AgentState, Experiment, Topology
-from consensus_core.design.network_design import NetworkDesign
+from consensus_core import wire
+from consensus_core.design import NetworkDesign
 from consensus_core.errors import ConfigError, ConsensusError
 from consensus_core.network.markov import Segment, sample_path_from_seed
 
@@ -85,9 +86,13 @@ class TopologyManagerNode(Node):
         Bad parameters, config or design (the node is destroyed before raising).
     """
 
-    def __init__(self, *, node_name: str = NODE_NAME, context=None,
-                 parameter_overrides: list[Parameter] | None = None, design: NetworkDesign | None = None) -> None:
-        super().__init__(node_name, context=context, parameter_overrides=parameter_overrides)
+    def __init__(self, *, node_name: str = NODE_NAME, namespace: str | None = None, context=None,
+                 parameter_overrides: list[Parameter] | None = None, design: NetworkDesign | None = None,
+                 cli_args: list[str] | None = None) -> None:
+        if namespace is None:
+            namespace = design.config.runtime.namespace if design is not None else "/"
+        super().__init__(node_name, namespace=namespace, context=context, parameter_overrides=parameter_overrides,
+                         cli_args=cli_args)
         try:
             values = params.declare_and_read(self, params.MANAGER_PARAMETERS)
             where = f"ROS parameters of node {self.get_name()!r}"
@@ -129,21 +134,21 @@ class TopologyManagerNode(Node):
         self._created_ns = self.get_clock().now().nanoseconds
         self._graph_logged = False
 
-        self._topo_pub = self.create_publisher(Topology, qos.topology_topic(st.namespace), qos.topology_qos())
-        self._exp_pub = self.create_publisher(Experiment, qos.experiment_topic(st.namespace), qos.experiment_qos())
+        self._topo_pub = self.create_publisher(Topology, wire.TOPOLOGY_TOPIC, qos.topology_qos())
+        self._exp_pub = self.create_publisher(Experiment, wire.EXPERIMENT_TOPIC, qos.experiment_qos())
         self._state_subs = []
         # The lockstep clock needs the agents' progress only when there is a switch to release.
         self.tracks_progress = self.mode == "lockstep" and len(self.segments) > 1
         if self.tracks_progress:
             profile = qos.state_qos(st.qos_depth)
             self._state_subs = [
-                self.create_subscription(AgentState, qos.state_topic(st.namespace, name),
+                self.create_subscription(AgentState, wire.state_topic(name),
                                          lambda msg, i=i: self._on_state(i, msg), profile)
                 for i, name in enumerate(self._names)
             ]
         self._ready_sub = None
         if self.observers:
-            self._ready_sub = self.create_subscription(String, qos.ready_topic(st.namespace), self._on_ready,
+            self._ready_sub = self.create_subscription(String, wire.READY_TOPIC, self._on_ready,
                                                        qos.ready_qos())
         self._discovery_timer = self.create_timer(DISCOVERY_POLL, self._check_discovery)
         self._release_timer = self.create_timer(1.0, self._on_release_timer, autostart=False)
@@ -157,14 +162,14 @@ class TopologyManagerNode(Node):
     def expected_subscribers(self) -> dict[str, tuple[int, list[str]]]:
         """topic -> (minimum subscriber count, names of the expected agent/manager subscriber nodes);
         the count includes one subscription per expected observer (:attr:`observers`)."""
-        st, d = self.settings, self.design
+        d = self.design
         rec = len(self.observers)
         out: dict[str, tuple[int, list[str]]] = {}
         for a in d.agents:
             subs = set(a.out_neighbours) | (set(a.in_neighbours) if self.mode == "lockstep" else set())
             names = [self._names[j] for j in sorted(subs)] + ([self.get_name()] if self.tracks_progress else [])
-            out[qos.state_topic(st.namespace, a.name)] = (len(names) + rec, names)
-        out[qos.topology_topic(st.namespace)] = (d.N + rec, list(self._names))
+            out[self.resolve_topic_name(wire.state_topic(a.name))] = (len(names) + rec, names)
+        out[self.resolve_topic_name(wire.TOPOLOGY_TOPIC)] = (d.N + rec, list(self._names))
         return out
 
     def missing_endpoints(self) -> list[str]:
@@ -173,7 +178,6 @@ class TopologyManagerNode(Node):
 
     def missing_in_graph(self) -> list[str]:
         """Publishers and subscriptions not in the ROS graph yet, one line per topic (readiness aside)."""
-        st = self.settings
         problems = []
         for topic, (count, names) in self.expected_subscribers().items():
             have = self.count_subscribers(topic)
@@ -182,7 +186,7 @@ class TopologyManagerNode(Node):
                 missing = [n for n in [*names, *self.observers] if n not in present]
                 problems.append(f"{topic}: {have}/{count} subscribers, missing {missing or '(unnamed)'}")
         for a in self.design.agents:
-            topic = qos.state_topic(st.namespace, a.name)
+            topic = self.resolve_topic_name(wire.state_topic(a.name))
             if self.count_publishers(topic) < 1:
                 problems.append(f"{topic}: no publisher (agent {a.name!r})")
         return problems
@@ -192,7 +196,7 @@ class TopologyManagerNode(Node):
         pending = [n for n in self.observers if n not in self.ready_observers]
         if not pending:
             return []
-        topic = qos.ready_topic(self.settings.namespace)
+        topic = self.resolve_topic_name(wire.READY_TOPIC)
         in_graph = set(self.get_node_names())
         lines = []
         for name in pending:
@@ -263,21 +267,13 @@ class TopologyManagerNode(Node):
     def _release(self, index: int, stamp_ns: int) -> None:
         seg = self.segments[index]
         d = self.design
-        m = Topology()
-        m.header.stamp.sec, m.header.stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
-        m.header.frame_id = ""
-        m.segment = seg.index
-        m.mode = seg.mode
-        m.graph_name = d.graph_names[seg.mode]
-        m.num_agents = d.N
-        m.adjacency = d.adjacencies[seg.mode].ravel()
-        m.valid_from = seg.t_start
-        m.valid_until = seg.t_end
-        self._topo_pub.publish(m)
+        self._topo_pub.publish(wire.encode_topology(qos.message_types(), wire.TopologySegment(
+            index=seg.index, mode=seg.mode, graph_name=d.graph_names[seg.mode], adjacency=d.adjacencies[seg.mode],
+            valid_from=seg.valid_from, valid_until=seg.valid_until, stamp_ns=int(stamp_ns))))
         self.released = index + 1
         if index > 0 or len(self.segments) > 1:
-            self.get_logger().info(f"segment {seg.index}: graph {m.graph_name!r} on [{seg.t_start:.4f}, "
-                                   f"{seg.t_end:.4f}) s")
+            self.get_logger().info(f"segment {seg.index}: graph {d.graph_names[seg.mode]!r} on "
+                                   f"[{seg.valid_from:.4f}, {seg.valid_until:.4f}) s")
 
     def _on_state(self, i: int, msg: AgentState) -> None:
         if msg.agent_id != i or msg.header.frame_id != self._names[i]:
@@ -296,14 +292,14 @@ class TopologyManagerNode(Node):
         if k_min < 0:
             return
         tau = k_min * self.settings.h           # the earliest time some agent still needs a graph for
-        while self.released < len(self.segments) and self.segments[self.released].t_start <= tau:
+        while self.released < len(self.segments) and self.segments[self.released].valid_from <= tau:
             self._release(self.released, self.get_clock().now().nanoseconds)
         if k_min >= self.settings.num_samples and not self._all_done_logged:
             self._all_done_logged = True
             self.get_logger().info(f"all {self.design.N} agents published sample {k_min}: run complete")
 
     def _due_ns(self, index: int) -> int:
-        return self.t0_ns + int(round(self.segments[index].t_start / self.settings.time_scale * 1e9))
+        return self.t0_ns + int(round(self.segments[index].valid_from / self.settings.time_scale * 1e9))
 
     def _schedule_next(self, now_ns: int) -> None:
         if self.released >= len(self.segments):
@@ -319,18 +315,16 @@ class TopologyManagerNode(Node):
         self._schedule_next(now)
 
     def _publish_experiment(self) -> None:
-        m = Experiment()
-        m.header.stamp = self.get_clock().now().to_msg()
-        m.name = self.settings.config.name
-        m.config_yaml = self.settings.config.to_yaml()
-        m.design_yaml = self.design.to_yaml()
-        self._exp_pub.publish(m)
+        self._exp_pub.publish(wire.encode_experiment(qos.message_types(), wire.ExperimentInfo(
+            name=self.settings.config.name, config_yaml=self.settings.config.to_yaml(),
+            design_yaml=self.design.to_yaml(), stamp_ns=self.get_clock().now().nanoseconds)))
 
 
 def main(args: list[str] | None = None) -> int:
     """Entry point (Jazzy pattern). Returns the process exit code."""
     argv = list(sys.argv if args is None else args)
-    return run_node_main("topology_manager", TopologyManagerNode, argv, failures=(DiscoveryTimeout,))
+    return run_node_main("topology_manager", lambda: TopologyManagerNode(namespace=params.config_namespace(argv)),
+                         argv, failures=(DiscoveryTimeout,))
 
 
 if __name__ == "__main__":

@@ -71,7 +71,7 @@ def analyse_bag(
     out_dir: str | Path,
     *,
     eps: float = 1e-3,
-    namespace: str = "/consensus",
+    namespace: str | None = None,
     predicted_speed: float | None = None,
     progress: bool = False,
     figures: bool = True,
@@ -87,7 +87,7 @@ def analyse_bag(
     eps
         Agreement band half-width for the time-to-band metric.
     namespace
-        Topic namespace of the run.
+        Namespace of the run's topics; default the one the bag holds (:func:`consensus_core.bag.read_run`).
     predicted_speed
         Override of the design's Thm 2 consensus speed [1/s].
     progress

@@ -11,13 +11,12 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import wire
 from ..errors import BagError
 from ..simulation.trajectory import Trajectory
-from .messages import agent_state_message, experiment_message, topology_message
-from .reader import agent_topic, experiment_topic, topology_topic
 from .records import TopologySegmentRecord
 from .sidecar import Sidecar
-from .typestore import AGENT_STATE, EXPERIMENT, TOPOLOGY
+from .typestore import message_types
 from .writer import BagRecorder, Storage
 
 __all__ = ["write_trajectory_bag", "DEFAULT_START_NS"]
@@ -76,34 +75,33 @@ def write_trajectory_bag(
         raise BagError(f"{path}: traj.meta['sample'] has shape {samples.shape}, expected ({traj.num_samples},)")
     skip = {(int(a), int(k)) for a, k in omit}
     with BagRecorder(path, storage=storage) as rec:
-        store = rec.typestore
-        topics = [agent_topic(namespace, name) for name in traj.agent_names]
+        types = message_types(rec.typestore)
+        topics = [wire.resolve(namespace, wire.state_topic(name)) for name in traj.agent_names]
+        topology_topic = wire.resolve(namespace, wire.TOPOLOGY_TOPIC)
+        experiment_topic = wire.resolve(namespace, wire.EXPERIMENT_TOPIC)
+
+        def write_segment(seg: TopologySegmentRecord) -> None:
+            ts = start_ns + max(0, round(seg.valid_from * 1e9))
+            rec.write_message(topology_topic, ts, wire.encode_topology(types, wire.TopologySegment(
+                index=seg.segment, mode=seg.mode, graph_name=seg.graph_name, adjacency=seg.adjacency,
+                valid_from=seg.valid_from, valid_until=seg.valid_until, stamp_ns=ts)))
+
         if experiment is not None:
-            rec.add_topic(experiment_topic(namespace), EXPERIMENT)
-            rec.write_message(
-                experiment_topic(namespace),
-                start_ns,
-                experiment_message(
-                    store, name=experiment.name or "", config_yaml=experiment.config_yaml,
-                    design_yaml=experiment.design_yaml, stamp_ns=start_ns,
-                ),
-            )
+            rec.add_topic(experiment_topic, wire.EXPERIMENT)
+            rec.write_message(experiment_topic, start_ns, wire.encode_experiment(types, wire.ExperimentInfo(
+                name=experiment.name or "", config_yaml=experiment.config_yaml, design_yaml=experiment.design_yaml,
+                stamp_ns=start_ns)))
             if sidecar:
                 rec.write_sidecar(experiment.config_yaml, experiment.design_yaml, name=experiment.name)
         if segments:
-            rec.add_topic(topology_topic(namespace), TOPOLOGY)
+            rec.add_topic(topology_topic, wire.TOPOLOGY)
         for topic in topics:
-            rec.add_topic(topic, AGENT_STATE)
+            rec.add_topic(topic, wire.AGENT_STATE)
         pending = sorted(segments, key=lambda s: s.segment)
         for r in range(traj.num_samples):
             t_k = float(traj.t[r])
             while pending and pending[0].valid_from <= t_k:
-                seg = pending.pop(0)
-                ts = start_ns + max(0, round(seg.valid_from * 1e9))
-                rec.write_message(topology_topic(namespace), ts, topology_message(
-                    store, segment=seg.segment, mode=seg.mode, graph_name=seg.graph_name,
-                    adjacency=seg.adjacency, valid_from=seg.valid_from, valid_until=seg.valid_until, stamp_ns=ts,
-                ))
+                write_segment(pending.pop(0))
             t_prev = float(traj.t[r - 1]) if r > 0 else t_k
             seg = _segment_at(segments, t_prev)
             for i in range(n):
@@ -111,17 +109,12 @@ def write_trajectory_bag(
                 if (i, k) in skip:
                     continue
                 nbrs = np.flatnonzero(seg.adjacency[i] > 0) if seg is not None else np.zeros(0, dtype=int)
-                msg = agent_state_message(
-                    store, agent_id=i, name=traj.agent_names[i], sample=k, t=t_k,
-                    xi_hat=traj.xi_hat[r, i], y=traj.y[r, i], v=traj.v[r, i], u=traj.u[i][r],
-                    x=traj.x[i][r], phi=traj.phi[i][r], topology_segment=seg.segment if seg is not None else 0,
-                    neighbor_ids=nbrs,
-                )
+                msg = wire.encode_state(types, wire.StateSample(
+                    agent_id=i, name=traj.agent_names[i], sample=k, t=t_k, xi_hat=traj.xi_hat[r, i],
+                    y=traj.y[r, i], v=traj.v[r, i], u=traj.u[i][r], x=traj.x[i][r], phi=traj.phi[i][r],
+                    topology_segment=seg.segment if seg is not None else 0, neighbor_ids=nbrs,
+                    neighbor_age=np.zeros(len(nbrs))))
                 rec.write_message(topics[i], start_ns + round(t_k * 1e9) + i, msg)
         for seg in pending:  # segments starting after the last sample
-            ts = start_ns + max(0, round(seg.valid_from * 1e9))
-            rec.write_message(topology_topic(namespace), ts, topology_message(
-                store, segment=seg.segment, mode=seg.mode, graph_name=seg.graph_name,
-                adjacency=seg.adjacency, valid_from=seg.valid_from, valid_until=seg.valid_until, stamp_ns=ts,
-            ))
+            write_segment(seg)
     return path

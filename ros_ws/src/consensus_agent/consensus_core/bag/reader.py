@@ -8,7 +8,6 @@ carry them). If a bag carries none, the .msg files of ``consensus_interfaces`` a
 from __future__ import annotations
 
 import math
-import re
 import sys
 import time
 from collections import defaultdict
@@ -19,14 +18,16 @@ import numpy as np
 import yaml
 from rosbags.highlevel import AnyReader
 
+from .. import wire
 from ..errors import BagError
 from ..simulation.trajectory import Trajectory
 from .records import CommStats, RecordedRun, Stats, TopologySegmentRecord, modes_at
 from .recover import needs_recovery
 from .sidecar import read_sidecar
-from .typestore import AGENT_STATE, EXPERIMENT, TOPOLOGY, consensus_typestore
+from .typestore import consensus_typestore
+from ..wire import AGENT_STATE, EXPERIMENT, TOPOLOGY
 
-__all__ = ["read_run", "agent_topic", "topology_topic", "experiment_topic"]
+__all__ = ["read_run", "bag_namespaces"]
 
 
 def _ns(namespace: str) -> str:
@@ -34,19 +35,18 @@ def _ns(namespace: str) -> str:
     return "" if ns == "/" else ns
 
 
-def agent_topic(namespace: str, agent_name: str) -> str:
-    """``<ns>/<agent_name>/state``."""
-    return f"{_ns(namespace)}/{agent_name}/state"
-
-
-def topology_topic(namespace: str) -> str:
-    """``<ns>/topology``."""
-    return f"{_ns(namespace)}/topology"
-
-
-def experiment_topic(namespace: str) -> str:
-    """``<ns>/experiment``."""
-    return f"{_ns(namespace)}/experiment"
+def bag_namespaces(topics: dict[str, str]) -> list[str]:
+    """The experiment namespaces present in a bag, from its ``{topic: msgtype}``: the parents of its
+    ``experiment`` and ``topology`` topics and the grandparents of its ``<agent>/state`` topics of our
+    types, sorted (``/`` for the root namespace)."""
+    found = set()
+    for topic, msgtype in topics.items():
+        parts = topic.rsplit("/", 2)
+        if msgtype in (EXPERIMENT, TOPOLOGY) and topic.endswith(("/" + wire.EXPERIMENT_TOPIC, "/" + wire.TOPOLOGY_TOPIC)):
+            found.add(topic.rsplit("/", 1)[0] or "/")
+        elif msgtype == AGENT_STATE and len(parts) == 3 and parts[2] == "state":
+            found.add(parts[0] or "/")
+    return sorted(found)
 
 
 class _Progress:
@@ -156,7 +156,7 @@ def _open_reader(path: Path) -> AnyReader:
     return reader
 
 
-def read_run(bag_path: str | Path, *, namespace: str = "/consensus", progress: bool = False) -> RecordedRun:
+def read_run(bag_path: str | Path, *, namespace: str | None = None, progress: bool = False) -> RecordedRun:
     """Read one recorded experiment.
 
     Parameters
@@ -164,7 +164,9 @@ def read_run(bag_path: str | Path, *, namespace: str = "/consensus", progress: b
     bag_path
         Bag directory (or a single ``.mcap`` / ``.db3`` file).
     namespace
-        Topic namespace of the run (``<ns>/<agent>/state``, ``<ns>/topology``, ``<ns>/experiment``).
+        Namespace of the run's topics (``<ns>/<agent>/state``, ``<ns>/topology``, ``<ns>/experiment``);
+        default: the one namespace the bag holds an experiment in (:func:`bag_namespaces`; a bag with
+        several experiments needs it said).
     progress
         Print a text progress bar to stderr while decoding.
 
@@ -182,13 +184,19 @@ def read_run(bag_path: str | Path, *, namespace: str = "/consensus", progress: b
     path = Path(bag_path)
     reader = _open_reader(path)
     try:
+        if namespace is None:
+            found = bag_namespaces({c.topic: c.msgtype for c in reader.connections})
+            if len(found) > 1:
+                raise BagError(f"{path}: the bag holds the topics of several experiments, in namespaces {found}; "
+                               "say which one (namespace=...)")
+            namespace = found[0] if found else "/consensus"
         return _read(reader, path, _ns(namespace), progress)
     finally:
         reader.close()
 
 
 def _read(reader: AnyReader, path: Path, ns: str, progress: bool) -> RecordedRun:
-    state_re = re.compile(rf"^{re.escape(ns)}/([^/]+)/state$")
+    root = ns or "/"
     topics: dict[str, list] = defaultdict(list)
     for c in reader.connections:
         topics[c.topic].append(c)
@@ -203,18 +211,18 @@ def _read(reader: AnyReader, path: Path, ns: str, progress: bool) -> RecordedRun
 
     state_conns = {}
     for topic, conns in topics.items():
-        if state_re.match(topic):
+        if wire.state_topic_agent(root, topic) is not None:
             state_conns[topic] = typed(topic, AGENT_STATE)
-    topo_conns = typed(f"{ns}/topology", TOPOLOGY)
-    exp_conns = typed(f"{ns}/experiment", EXPERIMENT)
+    topo_conns = typed(wire.resolve(ns or "/", wire.TOPOLOGY_TOPIC), TOPOLOGY)
+    exp_conns = typed(wire.resolve(ns or "/", wire.EXPERIMENT_TOPIC), EXPERIMENT)
 
     # Experiment first (small): it says which agent topics must be there.
     decode = _Decoder(reader, path)
     experiment = None
     # (AnyReader.messages(connections=[]) would yield every message of the bag.)
     for conn, _, raw in reader.messages(connections=exp_conns) if exp_conns else ():
-        msg: Any = decode(raw, conn.msgtype, conn.topic)
-        experiment = _experiment_dict(msg.name, msg.config_yaml, msg.design_yaml, "topic")
+        info = wire.decode_experiment(decode(raw, conn.msgtype, conn.topic))
+        experiment = _experiment_dict(info.name, info.config_yaml, info.design_yaml, "topic")
     if experiment is None and path.is_dir():
         side = read_sidecar(path)
         if side is not None:
@@ -223,7 +231,7 @@ def _read(reader: AnyReader, path: Path, ns: str, progress: bool) -> RecordedRun
     present = {t for t in state_conns if topic_counts.get(t, 0) > 0}
     expected_names = _expected_agent_names(experiment)
     if expected_names is not None:
-        missing = [agent_topic(ns, n) for n in expected_names if agent_topic(ns, n) not in present]
+        missing = [t for t in (wire.resolve(ns or "/", wire.state_topic(n)) for n in expected_names) if t not in present]
     else:
         missing = [] if present else [f"{ns}/<agent>/state"]
     if missing:
@@ -286,15 +294,12 @@ def _segments(path: Path, topo_msgs: dict[int, tuple[int, Any]]) -> list[Topolog
     out: list[TopologySegmentRecord] = []
     for seg in sorted(topo_msgs):
         ts, m = topo_msgs[seg]
-        n = int(m.num_agents)
-        adj = np.asarray(m.adjacency, dtype=float)
-        if adj.size != n * n:
-            raise BagError(
-                f"{path}: topology segment {seg}: expected {n}*{n} = {n * n} adjacency entries, found {adj.size}"
-            )
+        rec, problem = wire.decode_topology(m)
+        if problem is not None:
+            raise BagError(f"{path}: topology segment {seg}: {problem}")
         out.append(TopologySegmentRecord(
-            segment=seg, mode=int(m.mode), graph_name=str(m.graph_name), valid_from=float(m.valid_from),
-            valid_until=float(m.valid_until), adjacency=adj.reshape(n, n), recv_time_ns=int(ts),
+            segment=rec.index, mode=rec.mode, graph_name=rec.graph_name, valid_from=rec.valid_from,
+            valid_until=rec.valid_until, adjacency=rec.adjacency, recv_time_ns=int(ts),
         ))
     for i in range(len(out) - 1):  # an open-ended segment ends where the next one starts
         cur, nxt = out[i], out[i + 1]

@@ -9,10 +9,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
+from .. import wire
 from ..errors import BagError
+from ..wire import AGENT_STATE, EXPERIMENT, PACKAGE, TOPOLOGY
 
 __all__ = [
     "PACKAGE",
@@ -24,15 +27,12 @@ __all__ = [
     "message_definitions",
     "consensus_typestore",
     "embedded_definition",
+    "message_types",
 ]
 
 _SEPARATOR = "=" * 80 + "\n"
 
-PACKAGE = "consensus_interfaces"
 MESSAGE_NAMES = ("AgentState", "Topology", "Experiment")
-AGENT_STATE = f"{PACKAGE}/msg/AgentState"
-TOPOLOGY = f"{PACKAGE}/msg/Topology"
-EXPERIMENT = f"{PACKAGE}/msg/Experiment"
 
 # ros_ws/src/consensus_agent/consensus_core/bag/typestore.py -> ros_ws/src/consensus_interfaces/msg
 _SOURCE_MSG_DIR = Path(__file__).resolve().parents[3] / PACKAGE / "msg"
@@ -134,3 +134,11 @@ def embedded_definition(
     deps = generated.split(_SEPARATOR, 1)
     own = original if original.endswith("\n") else original + "\n"
     return (own + _SEPARATOR + deps[1]) if len(deps) == 2 else own, rihs01
+
+
+def message_types(store: Typestore) -> wire.MessageTypes:
+    """The rosbags message classes of ``store`` for :func:`consensus_core.wire.encode_state` and friends."""
+    return wire.MessageTypes(AgentState=store.types[AGENT_STATE], Topology=store.types[TOPOLOGY],
+                             Experiment=store.types[EXPERIMENT], Header=store.types["std_msgs/msg/Header"],
+                             Time=store.types["builtin_interfaces/msg/Time"],
+                             uint32_array=lambda values: np.asarray(values, dtype=np.uint32).ravel())

@@ -140,17 +140,18 @@ class Segment:
         0, 1, 2, ... (the ``segment`` field of ``consensus_interfaces/msg/Topology``).
     mode : int
         The mode sigma on the segment.
-    t_start : float
+    valid_from : float
         Start time [s], inclusive.
-    t_end : float
+    valid_until : float
         End time [s], exclusive, except for the last segment, which ends at the horizon (inclusive)
-        or at ``math.inf`` when requested open-ended.
+        or at ``math.inf`` when requested open-ended. (``[valid_from, valid_until)`` is the one name of a
+        segment's time span, here, in ``consensus_interfaces/msg/Topology`` and in the bag records.)
     """
 
     index: int
     mode: int
-    t_start: float
-    t_end: float
+    valid_from: float
+    valid_until: float
 
 
 def _check_times(t: np.ndarray, horizon: float) -> None:
@@ -251,7 +252,7 @@ class MarkovPath:
         ends = [float(x) for x in self.switch_times[1:]]
         ends.append(math.inf if open_ended else self.horizon)
         return [
-            Segment(index=k, mode=int(m), t_start=float(t0), t_end=t1)
+            Segment(index=k, mode=int(m), valid_from=float(t0), valid_until=t1)
             for k, (m, t0, t1) in enumerate(zip(self.modes, self.switch_times, ends))
         ]
 

@@ -8,14 +8,58 @@ is held (zero-order hold); the plant, the linearizing feedback u_i = (u_hat_i - 
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Iterable, Mapping
+from typing import NamedTuple
 
 import numpy as np
 
 from ..design import AgentDesign
 from ..errors import SimulationError
 
-__all__ = ["AgentStepper", "cooperative_input"]
+__all__ = ["AgentStepper", "NeighbourData", "cooperative_input", "gather_neighbours"]
+
+
+class NeighbourData(NamedTuple):
+    """What :func:`gather_neighbours` found for one sample.
+
+    ``xi_hat``: j -> xi_hat_j of the active in-neighbours that are available (ascending j);
+    ``active``: every j with a_ij > 0 among the candidates; ``missing``: the active j not available.
+    """
+
+    xi_hat: dict[int, np.ndarray]
+    active: tuple[int, ...]
+    missing: tuple[int, ...]
+
+    @property
+    def complete(self) -> bool:
+        """Every active in-neighbour is available."""
+        return not self.missing
+
+
+def gather_neighbours(a_row: np.ndarray, candidates: Iterable[int],
+                      lookup: Callable[[int], np.ndarray | None]) -> NeighbourData:
+    """The in-neighbours' xi_hat that enter v_i at one sample: the one call the reference and the agent
+    node (both time modes) make.
+
+    Parameters
+    ----------
+    a_row : row i of the adjacency in force at t_k (a_ij, length N).
+    candidates : the j that can ever be in-neighbours of i (the union of the graph set).
+    lookup : j -> xi_hat_j(t_k) or None when it is not available. The reference passes its array of
+        xi_hat; lockstep passes the sample-k buffer (and waits while ``missing`` is not empty); real
+        time passes the newest sample received (a missing neighbour is left out of the sum).
+    """
+    found: dict[int, np.ndarray] = {}
+    active, missing = [], []
+    for j in sorted(candidates):
+        if a_row[j] > 0:
+            active.append(j)
+            xi = lookup(j)
+            if xi is None:
+                missing.append(j)
+            else:
+                found[j] = xi
+    return NeighbourData(found, tuple(active), tuple(missing))
 
 
 def cooperative_input(K: np.ndarray, mu: float, a_row: np.ndarray, xi_hat_i: np.ndarray,

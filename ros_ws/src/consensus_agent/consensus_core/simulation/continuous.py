@@ -22,7 +22,7 @@ from numpy.typing import ArrayLike
 from scipy.integrate import solve_ivp
 
 from ..network import markov
-from .agent_step import AgentStepper, cooperative_input
+from .agent_step import AgentStepper, cooperative_input, gather_neighbours
 from ..design import NetworkDesign
 from ..errors import ConfigError, SimulationError
 from ..network.markov import MarkovPath
@@ -53,7 +53,8 @@ class _Network:
         states = self.split(S)
         xi_hat = [st.xi_hat(s) for st, s in zip(self.steppers, states)]
         adjacency = d.adjacencies[mode]
-        v = [cooperative_input(d.K, d.mu, adjacency[i], xi_hat[i], {j: xi_hat[j] for j in sorted(a.in_neighbours)})
+        v = [cooperative_input(d.K, d.mu, adjacency[i], xi_hat[i],
+                               gather_neighbours(adjacency[i], a.in_neighbours, xi_hat.__getitem__).xi_hat)
              for i, a in enumerate(d.agents)]
         return states, xi_hat, v
 
@@ -128,7 +129,7 @@ def simulate_continuous(design: NetworkDesign, *, T: float | None = None, t_eval
     nfev = 0
     segments = path.segments()
     for seg in segments:
-        t0, t1 = seg.t_start, min(seg.t_end, T)
+        t0, t1 = seg.valid_from, min(seg.valid_until, T)
         if t1 <= t0:
             continue
         last = seg is segments[-1] or t1 >= T

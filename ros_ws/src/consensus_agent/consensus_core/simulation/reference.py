@@ -5,8 +5,9 @@ what the distributed agent nodes do, with the same library calls in the same ord
 
 1. every agent computes xi_hat_i(t_k) = [xi_i(x_i(t_k)); phi_i(t_k)] (:meth:`AgentStepper.xi_hat`);
 2. the mode sigma(t_k) of the Markov path selects the adjacency (one graph: mode 0);
-3. v_i = :func:`~consensus_core.agent_step.cooperative_input` (K, mu, a[sigma(t_k)][i], xi_hat_i,
-   {j: xi_hat_j for j in in_neighbours_i}) (eqs. 12, 35), the dict in ascending j;
+3. the active in-neighbours' xi_hat_j (:func:`~consensus_core.simulation.agent_step.gather_neighbours`) and
+   v_i = :func:`~consensus_core.simulation.agent_step.cooperative_input` (K, mu, a[sigma(t_k)][i], xi_hat_i,
+   those xi_hat_j) (eqs. 12, 35), in ascending j;
 4. s_i <- :meth:`AgentStepper.advance` (s_i, v_i, t=t_k): v_i held over [t_k, t_{k+1}) (zero-order hold),
    plant + linearizing feedback + compensator integrated with ``substeps`` RK4 steps.
 
@@ -26,7 +27,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from ..network import markov
-from .agent_step import AgentStepper, cooperative_input
+from .agent_step import AgentStepper, cooperative_input, gather_neighbours
 from ..config import SimulationSpec
 from ..design import NetworkDesign
 from ..errors import ConfigError, MarkovError
@@ -132,8 +133,8 @@ def reference_step(design: NetworkDesign, steppers: Sequence[AgentStepper], stat
     xi_hat = [st.xi_hat(s) for st, s in zip(steppers, states)]
     v = []
     for i, agent in enumerate(design.agents):
-        neighbours = {j: xi_hat[j] for j in sorted(agent.in_neighbours)}
-        v.append(cooperative_input(K, mu, adjacency[i], xi_hat[i], neighbours))
+        nb = gather_neighbours(adjacency[i], agent.in_neighbours, xi_hat.__getitem__)
+        v.append(cooperative_input(K, mu, adjacency[i], xi_hat[i], nb.xi_hat))
     new_states = [st.advance(s, vi, t=t) for st, s, vi in zip(steppers, states, v)]
     return xi_hat, v, new_states
 

@@ -1,0 +1,340 @@
+"""The wire contract of the distributed runtime, defined once: topic names, QoS, message types, and how
+each message is filled from library records and read back.
+
+Every part that talks over the wire or reads what went over it uses this module: the agent node, the
+topology manager, the monitor and the recorder (with rclpy message classes, through
+:mod:`consensus_agent.qos`), and the bag exporter and reader (with rosbags message classes). It never
+imports rclpy: the message classes are passed in as a :class:`MessageTypes`, and decoding only reads
+attributes, which rclpy and rosbags messages both have.
+
+Topics are RELATIVE to the node namespace (``runtime.namespace`` by default, ``-r __ns:=/exp2`` or the
+launcher's ``--namespace`` to move a whole experiment):
+
+===========================  ===================================  ==========================================
+topic                        type                                 QoS (:class:`QosSpec`)
+===========================  ===================================  ==========================================
+``<agent_name>/state``       ``consensus_interfaces/msg/AgentState``  reliable, transient local, keep last
+                                                                  ``runtime.qos_depth`` (:func:`state_qos`)
+``topology``                 ``consensus_interfaces/msg/Topology``    reliable, transient local, keep last 100
+``experiment``               ``consensus_interfaces/msg/Experiment``  reliable, transient local, keep last 1
+``ready``                    ``std_msgs/msg/String``              reliable, transient local, keep last 50
+===========================  ===================================  ==========================================
+
+The reasons for each choice are in ``docs/topics.md``.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from .errors import GraphError
+from .network.graphs import validate_adjacency
+
+__all__ = [
+    "PACKAGE",
+    "AGENT_STATE",
+    "TOPOLOGY",
+    "EXPERIMENT",
+    "READY",
+    "TOPOLOGY_TOPIC",
+    "EXPERIMENT_TOPIC",
+    "READY_TOPIC",
+    "state_topic",
+    "resolve",
+    "state_topic_agent",
+    "QosSpec",
+    "state_qos",
+    "TOPOLOGY_QOS",
+    "EXPERIMENT_QOS",
+    "READY_QOS",
+    "MessageTypes",
+    "StateSample",
+    "TopologySegment",
+    "ExperimentInfo",
+    "encode_state",
+    "decode_state",
+    "check_state",
+    "encode_topology",
+    "decode_topology",
+    "encode_experiment",
+    "decode_experiment",
+    "stamp_ns",
+]
+
+# ------------------------------------------------------------------------------------------------
+# message types
+# ------------------------------------------------------------------------------------------------
+PACKAGE = "consensus_interfaces"
+AGENT_STATE = f"{PACKAGE}/msg/AgentState"
+TOPOLOGY = f"{PACKAGE}/msg/Topology"
+EXPERIMENT = f"{PACKAGE}/msg/Experiment"
+READY = "std_msgs/msg/String"
+
+# ------------------------------------------------------------------------------------------------
+# topics (relative to the node namespace)
+# ------------------------------------------------------------------------------------------------
+TOPOLOGY_TOPIC = "topology"
+EXPERIMENT_TOPIC = "experiment"
+READY_TOPIC = "ready"
+_STATE_SUFFIX = "/state"
+
+
+def state_topic(agent_name: str) -> str:
+    """``<agent_name>/state`` (relative): agent ``agent_name``'s AgentState topic."""
+    return f"{agent_name}{_STATE_SUFFIX}"
+
+
+def resolve(namespace: str, topic: str) -> str:
+    """The fully qualified name of ``topic`` under ``namespace`` (an absolute ``topic`` is kept).
+
+    ``resolve("/consensus", "agent1/state") == "/consensus/agent1/state"``; ``resolve("/", "topology")
+    == "/topology"``. This is what ROS does with a relative name on a node in that namespace.
+    """
+    if topic.startswith("/"):
+        return "/" + topic.strip("/")
+    ns = "/" + namespace.strip("/")
+    return f"{ns.rstrip('/')}/{topic.strip('/')}"
+
+
+def state_topic_agent(namespace: str, topic: str) -> str | None:
+    """The agent name of a fully qualified state topic ``<namespace>/<agent>/state``, else None."""
+    m = re.fullmatch(re.escape(resolve(namespace, "x")[:-1]) + r"([^/]+)" + re.escape(_STATE_SUFFIX), topic)
+    return m.group(1) if m else None
+
+
+# ------------------------------------------------------------------------------------------------
+# QoS
+# ------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class QosSpec:
+    """A topic's QoS as plain data (reliability, durability, keep-last depth)."""
+
+    reliable: bool
+    transient_local: bool
+    depth: int
+
+
+def state_qos(depth: int) -> QosSpec:
+    """``<agent>/state``: reliable, transient local, keep last ``depth`` (``runtime.qos_depth``)."""
+    if isinstance(depth, bool) or not isinstance(depth, (int, np.integer)) or depth < 1:
+        raise ValueError(f"expected a QoS depth >= 1, found {depth!r}")
+    return QosSpec(True, True, int(depth))
+
+
+TOPOLOGY_QOS = QosSpec(True, True, 100)
+EXPERIMENT_QOS = QosSpec(True, True, 1)
+READY_QOS = QosSpec(True, True, 50)
+
+# ------------------------------------------------------------------------------------------------
+# records
+# ------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class MessageTypes:
+    """The message classes a side of the wire builds messages with.
+
+    rclpy: the generated ``consensus_interfaces.msg`` classes, ``std_msgs.msg.Header`` and
+    ``builtin_interfaces.msg.Time`` (:func:`consensus_agent.qos.message_types`); rosbags:
+    ``store.types[...]`` (:func:`consensus_core.bag.typestore.message_types`). ``uint32_array``
+    converts the ``neighbor_ids`` sequence to what the class accepts (a list of int for rclpy, a
+    numpy uint32 array for rosbags).
+    """
+
+    AgentState: type
+    Topology: type
+    Experiment: type
+    Header: type
+    Time: type
+    uint32_array: Callable[[Any], Any] = lambda values: [int(v) for v in values]
+
+
+class StateSample(NamedTuple):
+    """One ``AgentState``: agent ``agent_id`` (``name``) at sample k (``consensus_interfaces/msg/AgentState``).
+
+    Row k holds the state at t_k = k h (``xi_hat``, ``y``, ``x``, ``phi``) and the inputs applied over
+    ``[t_{k-1}, t_k)`` (``v``, ``u``; zeros at k = 0). ``topology_segment`` is the segment that was in
+    force over that interval, ``neighbor_ids`` the in-neighbours whose xi_hat entered v and
+    ``neighbor_age`` the wall age of that data [s] (real time; zeros in lockstep).
+    """
+
+    agent_id: int
+    name: str
+    sample: int
+    t: float
+    xi_hat: np.ndarray
+    y: np.ndarray
+    v: np.ndarray
+    u: np.ndarray
+    x: np.ndarray
+    phi: np.ndarray
+    topology_segment: int = 0
+    neighbor_ids: Sequence[int] = ()
+    neighbor_age: Sequence[float] = ()
+
+
+class TopologySegment(NamedTuple):
+    """One constant-topology segment (``consensus_interfaces/msg/Topology``): graph ``graph_name``
+    (mode ``mode``) holds on ``[valid_from, valid_until)`` [s, simulation time]; ``valid_until`` is
+    ``inf`` while the end is not known. ``adjacency[i, j] = a_ij`` (agent i receives from j).
+    ``stamp_ns``: header stamp (wall time; for segment 0 in real time, the run's common start)."""
+
+    index: int
+    mode: int
+    graph_name: str
+    adjacency: np.ndarray
+    valid_from: float
+    valid_until: float
+    stamp_ns: int = 0
+
+
+class ExperimentInfo(NamedTuple):
+    """``consensus_interfaces/msg/Experiment``: the experiment's name, configuration and design (YAML)."""
+
+    name: str
+    config_yaml: str
+    design_yaml: str
+    stamp_ns: int = 0
+
+
+def _time(types: MessageTypes, ns: int) -> Any:
+    ns = int(ns)
+    if ns < 0:
+        raise ValueError(f"time stamp: expected >= 0 ns, found {ns}")
+    sec, nanosec = divmod(ns, 1_000_000_000)
+    return types.Time(sec=sec, nanosec=nanosec)
+
+
+def stamp_ns(stamp: Any) -> int:
+    """A ``builtin_interfaces/Time`` as integer nanoseconds."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def _f64(values: Any) -> np.ndarray:
+    return np.ascontiguousarray(np.asarray(values, dtype=np.float64).ravel())
+
+
+# ------------------------------------------------------------------------------------------------
+# AgentState
+# ------------------------------------------------------------------------------------------------
+def encode_state(types: MessageTypes, s: StateSample) -> Any:
+    """The ``AgentState`` message of ``s``; ``header.stamp`` = t_k (simulation time, rounded to ns),
+    ``header.frame_id`` = the agent's name."""
+    ids = s.neighbor_ids
+    ages = _f64(s.neighbor_age)
+    if ages.size != len(ids):
+        raise ValueError(f"agent {s.name!r} sample {s.sample}: neighbor_age has {ages.size} entries, "
+                         f"neighbor_ids {len(ids)}")
+    return types.AgentState(
+        header=types.Header(stamp=_time(types, round(float(s.t) * 1e9)), frame_id=s.name),
+        agent_id=int(s.agent_id), sample=int(s.sample), t=float(s.t),
+        xi_hat=_f64(s.xi_hat), y=_f64(s.y), v=_f64(s.v), u=_f64(s.u), x=_f64(s.x), phi=_f64(s.phi),
+        topology_segment=int(s.topology_segment), neighbor_ids=types.uint32_array(ids), neighbor_age=ages,
+    )
+
+
+def decode_state(msg: Any) -> StateSample:
+    """An ``AgentState`` message (rclpy or rosbags) as a :class:`StateSample` (no checks: see
+    :func:`check_state`)."""
+    return StateSample(
+        agent_id=int(msg.agent_id), name=str(msg.header.frame_id), sample=int(msg.sample), t=float(msg.t),
+        xi_hat=np.asarray(msg.xi_hat, dtype=np.float64), y=np.asarray(msg.y, dtype=np.float64),
+        v=np.asarray(msg.v, dtype=np.float64), u=np.asarray(msg.u, dtype=np.float64),
+        x=np.asarray(msg.x, dtype=np.float64), phi=np.asarray(msg.phi, dtype=np.float64),
+        topology_segment=int(msg.topology_segment), neighbor_ids=tuple(int(j) for j in msg.neighbor_ids),
+        neighbor_age=tuple(float(a) for a in msg.neighbor_age),
+    )
+
+
+def check_state(msg: Any, j: int, name: str, r: int, *, full: bool = False,
+                sizes: tuple[int, int, int] | None = None, outputs: int = 1) -> tuple[str, str] | None:
+    """Why ``msg`` (received on agent ``j``'s state topic) is malformed, or None if it is acceptable.
+
+    Returns ``(reason, detail)``: reason is one of ``sender`` (agent_id / frame_id do not match the
+    topic), ``length``, ``non_finite``; detail says what was expected and found. Checks the sender
+    identity, the length of xi_hat (r) and that xi_hat and t are finite; with ``full``, also y, v, u,
+    x, phi: finite, y and v of length ``outputs``, u/x/phi of lengths ``sizes = (m, n, q)`` when given.
+    """
+    if msg.agent_id != j:
+        return "sender", f"agent_id {msg.agent_id} on the topic of agent {j} ({name!r})"
+    if msg.header.frame_id != name:
+        return "sender", f"frame_id {msg.header.frame_id!r} on the topic of agent {name!r}"
+    if len(msg.xi_hat) != r:
+        return "length", f"xi_hat of length {len(msg.xi_hat)}, expected r = {r}"
+    if not math.isfinite(msg.t) or not np.all(np.isfinite(msg.xi_hat)):
+        return "non_finite", "non-finite t or xi_hat"
+    if full:
+        for field in ("y", "v", "u", "x", "phi"):
+            if not np.all(np.isfinite(getattr(msg, field))):
+                return "non_finite", f"non-finite {field}"
+        if len(msg.y) != outputs or len(msg.v) != outputs:
+            return "length", f"y/v of length {len(msg.y)}/{len(msg.v)}, expected {outputs}"
+        if sizes is not None:
+            m, n, q = sizes
+            if (len(msg.u), len(msg.x), len(msg.phi)) != (m, n, q):
+                return "length", (f"u/x/phi of lengths {len(msg.u)}/{len(msg.x)}/{len(msg.phi)}, "
+                                  f"expected {m}/{n}/{q}")
+    return None
+
+
+# ------------------------------------------------------------------------------------------------
+# Topology
+# ------------------------------------------------------------------------------------------------
+def encode_topology(types: MessageTypes, seg: TopologySegment) -> Any:
+    """The ``Topology`` message of ``seg`` (adjacency sent row-major, ``num_agents`` = N)."""
+    adj = np.asarray(seg.adjacency, dtype=np.float64)
+    if adj.ndim != 2 or adj.shape[0] != adj.shape[1]:
+        raise ValueError(f"topology segment {seg.index}: expected a square adjacency matrix, found shape {adj.shape}")
+    return types.Topology(
+        header=types.Header(stamp=_time(types, seg.stamp_ns), frame_id=""),
+        segment=int(seg.index), mode=int(seg.mode), graph_name=str(seg.graph_name), num_agents=int(adj.shape[0]),
+        adjacency=np.ascontiguousarray(adj.ravel()), valid_from=float(seg.valid_from),
+        valid_until=float(seg.valid_until),
+    )
+
+
+def decode_topology(msg: Any, *, num_agents: int | None = None,
+                    num_graphs: int | None = None) -> tuple[TopologySegment | None, str | None]:
+    """A ``Topology`` message as a :class:`TopologySegment`, or ``(None, what is wrong with it)``.
+
+    Checks that the adjacency has ``num_agents``^2 entries (``num_agents`` = N of the experiment when
+    given, else the message's own), is a valid adjacency (:func:`consensus_core.network.graphs.validate_adjacency`:
+    finite, non-negative, no self-loops), that ``mode < num_graphs`` when given, and that the validity
+    is an interval ``[valid_from, valid_until)`` with ``valid_from >= 0``.
+    """
+    n = int(msg.num_agents)
+    if num_agents is not None and n != num_agents:
+        return None, f"num_agents {n}, expected N = {num_agents}"
+    if len(msg.adjacency) != n * n:
+        return None, f"adjacency of length {len(msg.adjacency)}, expected N*N = {n * n}"
+    try:
+        a = validate_adjacency(np.asarray(msg.adjacency, dtype=np.float64).reshape(n, n),
+                               name=f"topology segment {msg.segment}")
+    except (GraphError, ValueError) as exc:
+        return None, str(exc)
+    if num_graphs is not None and msg.mode >= num_graphs:
+        return None, f"mode {msg.mode}, expected < {num_graphs} (the number of graphs)"
+    if not (math.isfinite(msg.valid_from) and msg.valid_from >= 0 and msg.valid_until > msg.valid_from):
+        return None, f"validity [{msg.valid_from}, {msg.valid_until}) is not an interval in [0, inf]"
+    return TopologySegment(int(msg.segment), int(msg.mode), str(msg.graph_name), a, float(msg.valid_from),
+                           float(msg.valid_until), stamp_ns(msg.header.stamp)), None
+
+
+# ------------------------------------------------------------------------------------------------
+# Experiment
+# ------------------------------------------------------------------------------------------------
+def encode_experiment(types: MessageTypes, info: ExperimentInfo) -> Any:
+    """The ``Experiment`` message of ``info``."""
+    return types.Experiment(header=types.Header(stamp=_time(types, info.stamp_ns), frame_id=""), name=str(info.name),
+                            config_yaml=str(info.config_yaml), design_yaml=str(info.design_yaml))
+
+
+def decode_experiment(msg: Any) -> ExperimentInfo:
+    """An ``Experiment`` message as an :class:`ExperimentInfo`."""
+    return ExperimentInfo(str(msg.name), str(msg.config_yaml), str(msg.design_yaml), stamp_ns(msg.header.stamp))
