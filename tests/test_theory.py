@@ -16,7 +16,7 @@ from consensus_core.theory.predictions import (
     consensus_speed_formula,
     consensus_speed_numeric,
     disagreement_eigenvalues,
-    ms_rate_bound_thm4,
+    ms_rate_stated_thm4,
     network_eigenvalues,
     network_matrix,
     sampled_disagreement_rate,
@@ -170,10 +170,10 @@ def test_thm4_rate_for_the_paper_switching_config():
     # Laplacian with eigenvalues 2 - 2 cos(2 pi k / 5), so lambda_min = 2 - 2 cos(2 pi / 5)
     cfg = parse_experiment(paper_switching_config())
     adjs = [g.adjacency for g in cfg.topology.graphs]
-    rate = ms_rate_bound_thm4(PAPER_T, 1.0, 1.0, 1.0, adjs, np.array([0.5, 0.5]))
+    rate = ms_rate_stated_thm4(PAPER_T, 1.0, 1.0, 1.0, adjs, np.array([0.5, 0.5]))
     assert rate == pytest.approx(0.5 * (2.0 - 2.0 * np.cos(2.0 * np.pi / 5.0)), rel=1e-12)
     # linear in mu sqrt(q1 r_hat) and in pi*
-    assert ms_rate_bound_thm4(PAPER_T, 0.2, 4.0, 1.0, adjs, np.array([0.25, 0.75])) == pytest.approx(
+    assert ms_rate_stated_thm4(PAPER_T, 0.2, 4.0, 1.0, adjs, np.array([0.25, 0.75])) == pytest.approx(
         0.25 * 0.2 * 2.0 * (2.0 - 2.0 * np.cos(2.0 * np.pi / 5.0)), rel=1e-12)
 
 

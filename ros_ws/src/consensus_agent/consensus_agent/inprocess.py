@@ -70,7 +70,7 @@ def _make_executor(kind: str, context: Context):
 class InProcessRun:
     """The nodes of an in-process run; use as a context manager, or call :meth:`close`.
 
-    ``run()`` spins until every agent published sample K and returns the monitor's Trajectory.
+    ``run()`` spins until every agent published its last sample and returns the monitor's Trajectory.
     Tests that need to look inside (node counters, links) build this directly. ``expect_recorder``:
     the manager also waits for a node named ``recorder`` (e.g. a RecorderNode in the same domain).
     """
@@ -130,7 +130,7 @@ class InProcessRun:
         return True
 
     def run(self, *, timeout: float) -> Trajectory:
-        """Spin until every agent published sample K; return the Trajectory.
+        """Spin until every agent published its last sample; return the Trajectory.
 
         Raises
         ------
@@ -145,7 +145,7 @@ class InProcessRun:
             seen = self.monitor.progress()
             raise RunTimeout(
                 f"run {self.design.config.name!r} ({self.design.config.runtime.mode}) not complete after "
-                f"{timeout:g} s: K = {self.monitor.num_samples}; newest sample published per agent {prog}; "
+                f"{timeout:g} s: last sample {self.monitor.num_samples}; newest sample published per agent {prog}; "
                 f"received by the monitor {seen}; topology segments released "
                 f"{self.manager.released}/{len(self.manager.segments)}; manager started: {self.manager.started}"
                 f"; observers ready: {sorted(self.manager.ready_observers)} of {self.manager.observers}")

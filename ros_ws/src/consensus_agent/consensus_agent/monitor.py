@@ -2,7 +2,7 @@
 
 A plain class that borrows a :class:`rclpy.node.Node`: it subscribes to every agent's state topic
 and to the topology topic, tracks the newest sample per agent and the sample rate, tells when every
-agent has published sample K, and (``collect=True``) gathers the messages into a
+agent has published its last sample, and (``collect=True``) gathers the messages into a
 :class:`consensus_core.simulation.trajectory.Trajectory`. It holds no control math. The in-process runner and
 the multi-process launch script both use it.
 
@@ -59,14 +59,14 @@ class RunMonitor:
     node
         The node to create the subscriptions on.
     design
-        The experiment's design (agent names and sizes; K from its config).
+        The experiment's design (agent names and sizes; num_samples from its config).
     qos_depth
         Default: the config's ``runtime.qos_depth``. The topics (``<agent>/state``, ``topology``) are
         relative to ``node``'s namespace: create the node in the experiment's namespace.
     collect
         Keep every sample for :meth:`trajectory` (False: progress only).
     on_done
-        Called once when every agent has published sample K.
+        Called once when every agent has published its last sample.
     """
 
     def __init__(self, node: Node, design: NetworkDesign, *, qos_depth: int | None = None, collect: bool = True,
@@ -87,7 +87,7 @@ class RunMonitor:
         self.topology = TopologyBook(design)
         self.readiness: ReadinessAnnouncer | None = None
         self.first_wall: float | None = None      # time.monotonic() of the first sample 0
-        self.done_wall: float | None = None       # ... and of the last sample K
+        self.done_wall: float | None = None       # ... and of the last sample
         self._done = False
         self._sizes = [(1, a.lin.n, a.comp.order) for a in design.agents]
         K1, N, r = self.num_samples + 1, design.N, design.r
@@ -134,10 +134,10 @@ class RunMonitor:
         return self.readiness is not None and self.readiness.ready
 
     # ------------------------------------------------------------------ progress
-    def all_done(self, K: int | None = None) -> bool:
-        """Every agent has published sample K (default: the config's K)."""
-        K = self.num_samples if K is None else K
-        return min(self.newest) >= K
+    def all_done(self, last: int | None = None) -> bool:
+        """Every agent has published sample ``last`` (default: the config's last sample, num_samples)."""
+        last = self.num_samples if last is None else last
+        return min(self.newest) >= last
 
     def progress(self) -> dict[str, int]:
         """Agent name -> newest sample received (-1: nothing yet)."""

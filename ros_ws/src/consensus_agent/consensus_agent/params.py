@@ -110,7 +110,7 @@ class RunSettings:
 
     @property
     def num_samples(self) -> int:
-        """K: the last sample is t_K = K h <= T."""
+        """The index of the last sample: t_last = num_samples * h <= T."""
         return self.config.simulation.num_samples
 
 

@@ -401,8 +401,8 @@ class RecorderNode(Node):
         self._received: dict[str, int] = {}    # messages received per topic (the bag may hold more: our Experiment)
         self._pending = list(st.requested)     # topics of unknown type
         self._agent_of_topic = {p.topic: p.agent for p in st.planned if p.agent is not None}
-        K = st.num_samples
-        self._seen = {a: np.zeros(K + 1, dtype=bool) for a in self._agent_of_topic.values()} if K is not None else {}
+        last = st.num_samples
+        self._seen = {a: np.zeros(last + 1, dtype=bool) for a in self._agent_of_topic.values()} if last is not None else {}
         self._seen_count = dict.fromkeys(self._seen, 0)
         self._newest = dict.fromkeys(self._seen, -1)
         self._flushed = 0                      # message count at the last logged flush
@@ -539,9 +539,9 @@ class RecorderNode(Node):
                     c == seen.size for c in self._seen_count.values()):
                 self.complete = True
                 self._flush()
-                K = seen.size - 1
+                last = seen.size - 1
                 self.get_logger().info(
-                    f"{COMPLETE_MARKER}: samples 0..{K} of all {len(self._seen)} agents recorded "
+                    f"{COMPLETE_MARKER}: samples 0..{last} of all {len(self._seen)} agents recorded "
                     f"({self.message_count} messages, {time.monotonic() - self._started_at:.1f} s)")
 
     def _discover(self) -> None:

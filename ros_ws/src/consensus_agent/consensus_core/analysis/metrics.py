@@ -6,9 +6,9 @@ The quantities compared with the paper's predictions:
   like ``exp(-s t)`` with ``s`` the consensus speed of Thm 2, eq. (consensus-speed-aff)
   (the smallest non-zero ``|Re|`` of the closed-loop eigenvalues).
 * :func:`squared_disagreement_mean` is the pairwise mean of ``||y_i - y_j||^2``; averaged over Monte
-  Carlo runs it estimates ``E[||y_i - y_j||^2]`` of Definition (consensus-ms), whose decay Thm 4
-  bounds from below by ``pi* mu sqrt(q1 r_hat) B^T nu lambda_min(L_cup + L_cup^T)``
-  (eq. switching-speed; note this is a rate of a *squared* quantity).
+  Carlo runs it estimates ``E[||y_i - y_j||^2]`` of Definition (consensus-ms), whose decay rate Thm 4
+  states as ``pi* mu sqrt(q1 r_hat) B^T nu lambda_min(L_cup + L_cup^T)`` (eq. switching-speed; a rate
+  of a *squared* quantity; not a bound at slow switching: :mod:`consensus_core.theory.moments`).
 * :func:`fit_decay_rate` turns either series into a measured exponential rate.
 
 Array conventions follow :class:`~consensus_core.trajectory.Trajectory`: samples first, then
@@ -49,7 +49,7 @@ def _as_samples_agents_channels(y: np.ndarray, name: str = "y") -> np.ndarray:
     if arr.ndim == 3:
         return arr
     raise MetricError(
-        f"{name}: expected shape (K+1, N) or (K+1, N, p), found shape {arr.shape}"
+        f"{name}: expected shape (num_samples+1, N) or (num_samples+1, N, p), found shape {arr.shape}"
     )
 
 
@@ -61,18 +61,18 @@ def disagreement(y: np.ndarray) -> np.ndarray:
 
     Parameters
     ----------
-    y : array_like, shape (K+1, N) or (K+1, N, p)
+    y : array_like, shape (num_samples+1, N) or (num_samples+1, N, p)
         Outputs per sample and agent (and channel).
 
     Returns
     -------
-    ndarray, shape (K+1,)
+    ndarray, shape (num_samples+1,)
         Disagreement, same units as y. NaN entries propagate (a sample with a missing agent is NaN).
     """
     arr = _as_samples_agents_channels(y)
     if arr.shape[1] == 0:
         raise MetricError(f"y: expected at least one agent, found shape {arr.shape}")
-    spread = arr.max(axis=1) - arr.min(axis=1)  # (K+1, p)
+    spread = arr.max(axis=1) - arr.min(axis=1)  # (num_samples+1, p)
     return spread.max(axis=1)
 
 
@@ -164,9 +164,9 @@ def fit_decay_rate(
 
     Parameters
     ----------
-    t : array_like, shape (K+1,)
+    t : array_like, shape (num_samples+1,)
         Sample times [s], increasing.
-    e : array_like, shape (K+1,)
+    e : array_like, shape (num_samples+1,)
         Signal, e.g. :func:`disagreement` of the outputs.
     t_start, t_end : float, optional
         Explicit window [s]; either may be given alone (the other is then chosen automatically).
@@ -186,7 +186,7 @@ def fit_decay_rate(
     e = np.asarray(e, dtype=float)
     if t.ndim != 1 or e.shape != t.shape:
         raise MetricError(
-            f"fit_decay_rate: expected t and e of equal shape (K+1,), found {t.shape} and {e.shape}"
+            f"fit_decay_rate: expected t and e of equal shape (num_samples+1,), found {t.shape} and {e.shape}"
         )
     if not floor >= 0.0:
         raise MetricError(f"fit_decay_rate: expected floor >= 0, found {floor!r}")
@@ -244,7 +244,7 @@ def time_to_band(t: np.ndarray, e: np.ndarray, eps: float) -> float:
     e = np.asarray(e, dtype=float)
     if t.ndim != 1 or e.shape != t.shape:
         raise MetricError(
-            f"time_to_band: expected t and e of equal shape (K+1,), found {t.shape} and {e.shape}"
+            f"time_to_band: expected t and e of equal shape (num_samples+1,), found {t.shape} and {e.shape}"
         )
     if not eps > 0.0:
         raise MetricError(f"time_to_band: expected eps > 0, found {eps!r}")
@@ -261,7 +261,7 @@ def final_value(y: np.ndarray, *, window: int = 1) -> np.ndarray:
 
     Parameters
     ----------
-    y : array_like, shape (K+1, N) or (K+1, N, p)
+    y : array_like, shape (num_samples+1, N) or (num_samples+1, N, p)
     window : int
         Number of trailing samples averaged (>= 1).
 
@@ -289,14 +289,14 @@ def squared_disagreement_mean(y: np.ndarray, *, runs: bool = False) -> np.ndarra
     Parameters
     ----------
     y : array_like
-        ``(K+1, N)``, ``(K+1, N, p)`` for one run; ``(M, K+1, N, p)`` for M runs. A 3-D input is read
-        as ``(K+1, N, p)`` unless ``runs=True``, in which case it is ``(M, K+1, N)``.
+        ``(num_samples+1, N)``, ``(num_samples+1, N, p)`` for one run; ``(M, num_samples+1, N, p)`` for M runs. A 3-D input is read
+        as ``(num_samples+1, N, p)`` unless ``runs=True``, in which case it is ``(M, num_samples+1, N)``.
     runs : bool
         The leading axis indexes runs (needed only to disambiguate a 3-D input).
 
     Returns
     -------
-    ndarray, shape (K+1,) or (M, K+1)
+    ndarray, shape (num_samples+1,) or (M, num_samples+1)
         In units of y squared. Zero for a single agent.
     """
     arr = np.asarray(y, dtype=float)
@@ -306,8 +306,8 @@ def squared_disagreement_mean(y: np.ndarray, *, runs: bool = False) -> np.ndarra
         batch = _as_samples_agents_channels(arr)[None]
     else:
         raise MetricError(
-            "squared_disagreement_mean: expected shape (K+1, N), (K+1, N, p), (M, K+1, N, p) "
-            f"or (M, K+1, N) with runs=True, found {arr.shape} (runs={runs})"
+            "squared_disagreement_mean: expected shape (num_samples+1, N), (num_samples+1, N, p), (M, num_samples+1, N, p) "
+            f"or (M, num_samples+1, N) with runs=True, found {arr.shape} (runs={runs})"
         )
     n = batch.shape[2]
     if n < 2:

@@ -76,7 +76,7 @@ class RunReport:
     ----------
     path, experiment_name, agent_names
         Which run.
-    t, disagreement : ndarray (K+1,)
+    t, disagreement : ndarray (num_samples+1,)
         Sample times [s] and output disagreement ``max_ij ||y_i - y_j||_inf``.
     final_outputs : ndarray (N, p)
         Each agent's last received output.

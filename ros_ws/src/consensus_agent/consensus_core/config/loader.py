@@ -17,7 +17,8 @@ import numpy as np
 import sympy as sp
 import yaml
 
-from ..errors import ConfigError
+from ..errors import ConfigError, GraphError
+from ..network.graphs import validate_adjacency
 from .expressions import make_symbols, parse_expression
 from .overrides import merge_overrides
 from .specs import (
@@ -217,12 +218,10 @@ def _parse_graph(ctx: _Ctx, raw: Any, k: int, agent_names: list[str]) -> tuple[G
             if adj[idx[0], idx[1]] != 0:
                 raise ctx.err(f"edge {edge[0]} <- {edge[1]} appears twice", ek)
             adj[idx[0], idx[1]] = weight
-    if np.any(adj < 0):
-        i, j = map(int, np.argwhere(adj < 0)[0])
-        raise ctx.err(f"expected weights a_ij >= 0, found a[{i}][{j}] = {adj[i, j]}", key)
-    if np.any(np.diag(adj) != 0):
-        i = int(np.flatnonzero(np.diag(adj))[0])
-        raise ctx.err(f"expected no self-loops, found a[{i}][{i}] = {adj[i, i]} (agent {agent_names[i]!r})", key)
+    try:
+        adj = validate_adjacency(adj, name=f"graph {name!r}", labels=agent_names)   # the one place they are checked
+    except GraphError as exc:
+        raise ctx.err(str(exc), key) from None
     return GraphSpec(name=name, adjacency=adj), {"name": name, "adjacency": adj.tolist()}
 
 

@@ -121,7 +121,7 @@ class SimulationSpec:
 
     @property
     def num_samples(self) -> int:
-        """K such that t_K = K h is the last sample (t_K <= T)."""
+        """The index of the last sample: t_last = num_samples * h <= T (samples 0..num_samples)."""
         return int(math.floor(self.T / self.h + 1e-9))
 
 

@@ -167,28 +167,14 @@ def design_network(config: ExperimentConfig) -> NetworkDesign:
             out_neighbours=tuple(int(j) for j in np.flatnonzero(a_union[:, i] > 0)),
         ))
 
-    K, mu = gain.K, d.mu
-    predictions: dict = {}
     if len(adjs) == 1:
-        a = adjs[0]
-        ev = theory.disagreement_eigenvalues(target.A, target.B, K, mu, a)
+        ev = theory.disagreement_eigenvalues(target.A, target.B, gain.K, d.mu, adjs[0])
         if np.max(ev.real) >= 0:
             raise AssumptionError("Thm1", f"A - mu lambda_k B K is not Hurwitz for every non-zero Laplacian eigenvalue "
                                           f"(max Re = {np.max(ev.real):.3g}); the full LQR gain does not tolerate every complex "
                                           f"mu*lambda_k on a directed graph: change mu, Q1 or r_hat, or use gain: rank1")
-        predictions["predicted_speed"] = theory.consensus_speed_numeric(target.A, target.B, K, mu, a)
-        if gain.kind == "rank1":
-            predictions["predicted_speed_formula"] = theory.consensus_speed_formula(target, mu, d.q1, d.r_hat, a)
-        predictions["predicted_speed_sampled"] = theory.sampled_disagreement_rate(
-            target.A, target.B, K, mu, a, config.simulation.h)
-        predictions["lambda_min_L"] = [graphs.lambda_min_nonzero(a).real, graphs.lambda_min_nonzero(a).imag]
-        predictions["lambda_min_neg_A"] = target.lambda_min_neg_A
-        xi0 = np.array([ag.xi_hat0 for ag in agents])
-        predictions["predicted_agreement"] = theory.agreement_value(target.nu, a, xi0)
-    else:
-        if gain.kind == "rank1":
-            predictions["predicted_ms_rate_thm4"] = theory.ms_rate_bound_thm4(target, mu, d.q1, d.r_hat, adjs, pi)
-        predictions["lambda_min_neg_A"] = target.lambda_min_neg_A
+    predictions = theory.predict(target, gain, mu=d.mu, q1=d.q1, r_hat=d.r_hat, adjacencies=adjs, stationary=pi,
+                                 xi_hat0=np.array([ag.xi_hat0 for ag in agents]), h=config.simulation.h)
 
-    return NetworkDesign(config=config, agents=tuple(agents), target=target, gain=gain, mu=mu, adjacencies=adjs,
+    return NetworkDesign(config=config, agents=tuple(agents), target=target, gain=gain, mu=d.mu, adjacencies=adjs,
                          graph_names=names, generator=generator, stationary=pi, predictions=predictions)

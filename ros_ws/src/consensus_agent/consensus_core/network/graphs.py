@@ -36,7 +36,8 @@ __all__ = [
 ]
 
 
-def validate_adjacency(adjacency: ArrayLike, *, name: str = "adjacency") -> np.ndarray:
+def validate_adjacency(adjacency: ArrayLike, *, name: str = "adjacency",
+                       labels: Sequence[str] | None = None) -> np.ndarray:
     """Check a weighted adjacency matrix and return it as a float64 copy.
 
     Parameters
@@ -45,6 +46,8 @@ def validate_adjacency(adjacency: ArrayLike, *, name: str = "adjacency") -> np.n
         ``a_ij >= 0``; ``a_ij > 0`` iff agent ``i`` receives from agent ``j``.
     name : str
         How the matrix is called in error messages (e.g. the graph's name in the config).
+    labels : sequence of str, optional
+        Names of the nodes (e.g. agent names), added to the messages next to their indices.
 
     Returns
     -------
@@ -76,18 +79,23 @@ def validate_adjacency(adjacency: ArrayLike, *, name: str = "adjacency") -> np.n
             f"{name}: expected finite weights, found {a[i, j]} at [{i}, {j}]"
             f" ({len(bad)} non-finite entries)"
         )
+    def who(*idx: int) -> str:
+        if labels is None or len(labels) != a.shape[0]:
+            return ""
+        return " (" + ", ".join(repr(str(labels[k])) for k in idx) + ")"
+
     bad = np.argwhere(a < 0)
     if bad.size:
         i, j = bad[0]
         raise GraphError(
-            f"{name}: expected non-negative weights a_ij >= 0, found a[{i}, {j}] = {a[i, j]}"
+            f"{name}: expected non-negative weights a_ij >= 0, found a[{i}, {j}] = {a[i, j]}{who(i, j)}"
             f" ({len(bad)} negative entries)"
         )
     loops = np.flatnonzero(np.diag(a))
     if loops.size:
         raise GraphError(
             f"{name}: expected a zero diagonal (no self-loops), found a[i, i] != 0 at nodes "
-            f"{loops.tolist()}"
+            f"{loops.tolist()}{who(*loops.tolist())}"
         )
     return a
 

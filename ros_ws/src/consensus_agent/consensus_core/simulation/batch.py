@@ -36,13 +36,13 @@ class BatchTrajectory:
 
     Attributes
     ----------
-    t : ndarray, shape (K+1,)
+    t : ndarray, shape (num_samples+1,)
         Sample times [s].
-    y : ndarray, shape (M, K+1, N, p)
+    y : ndarray, shape (M, num_samples+1, N, p)
         Outputs y_i(t_k) per run.
-    xi_hat : ndarray, shape (M, K+1, N, r)
+    xi_hat : ndarray, shape (M, num_samples+1, N, r)
         xi_hat_i(t_k) per run.
-    mode : ndarray of int, shape (M, K+1)
+    mode : ndarray of int, shape (M, num_samples+1)
         sigma(t_k) per run.
     seeds : ndarray of int, shape (M,)
         Markov seed of each run (-1 where the run's path was given explicitly).
@@ -64,7 +64,7 @@ class BatchTrajectory:
         return int(self.y.shape[0])
 
     def output(self, channel: int = 0) -> np.ndarray:
-        """Outputs of one channel, shape (M, K+1, N)."""
+        """Outputs of one channel, shape (M, num_samples+1, N)."""
         return self.y[..., channel]
 
 
@@ -161,7 +161,7 @@ def simulate_batch(design: NetworkDesign, *, runs: int, seeds: Sequence[int] | N
     M = int(runs)
     sim = resolve_simulation(design, T=T, h=h, substeps=substeps)
     t = sample_times(sim)
-    Kn = sim.num_samples
+    last = sim.num_samples
 
     if paths is not None:
         paths = list(paths)
@@ -174,7 +174,7 @@ def simulate_batch(design: NetworkDesign, *, runs: int, seeds: Sequence[int] | N
         if seeds_arr.shape != (M,):
             raise ConfigError(f"expected {M} seeds (one per run), found shape {seeds_arr.shape}", key="seeds")
         paths = [resolve_path(design, horizon=sim.T, seed=int(s)) for s in seeds_arr]
-    modes = np.stack([markov.modes_on_grid(p, t) for p in paths]).astype(np.int64)  # (M, K+1)
+    modes = np.stack([markov.modes_on_grid(p, t) for p in paths]).astype(np.int64)  # (M, num_samples+1)
 
     agents = [_BatchAgent(a, sim.h, sim.substeps) for a in design.agents]
     N, r = design.N, design.r
@@ -183,15 +183,15 @@ def simulate_batch(design: NetworkDesign, *, runs: int, seeds: Sequence[int] | N
     mu = design.mu
     nbrs = [tuple(sorted(a.in_neighbours)) for a in design.agents]
 
-    y = np.zeros((M, Kn + 1, N, 1))
-    xi_hat = np.zeros((M, Kn + 1, N, r))
+    y = np.zeros((M, last + 1, N, 1))
+    xi_hat = np.zeros((M, last + 1, N, r))
     states = _initial_states(design, M, x0_batch)
-    for k in range(Kn + 1):
+    for k in range(last + 1):
         xis = [ag.xi_hat(S) for ag, S in zip(agents, states)]  # each (r, M)
         for i, (ag, S) in enumerate(zip(agents, states)):
             y[:, k, i, 0] = ag.output(S)
             xi_hat[:, k, i, :] = xis[i].T
-        if k == Kn:
+        if k == last:
             break
         a_k = stack[modes[:, k]]  # (M, N, N)
         new_states = []
@@ -215,7 +215,7 @@ def simulate_batch(design: NetworkDesign, *, runs: int, seeds: Sequence[int] | N
         "T": sim.T,
         "h": sim.h,
         "substeps": sim.substeps,
-        "num_samples": Kn,
+        "num_samples": last,
         "switch_times": [p.switch_times.tolist() for p in paths],
         "graph_names": list(design.graph_names),
     }

@@ -72,7 +72,7 @@ def resolve_simulation(design: NetworkDesign, *, T: float | None = None, h: floa
 
 
 def sample_times(sim: SimulationSpec) -> np.ndarray:
-    """t_k = k h for k = 0..K (each computed as k*h, never by accumulation), shape (K+1,)."""
+    """t_k = k h for k = 0..K (each computed as k*h, never by accumulation), shape (num_samples+1,)."""
     return np.arange(sim.num_samples + 1, dtype=float) * sim.h
 
 
@@ -172,27 +172,27 @@ def simulate_reference(design: NetworkDesign, *, T: float | None = None, h: floa
     """
     sim = resolve_simulation(design, T=T, h=h, substeps=substeps, seed=seed)
     t = sample_times(sim)
-    Kn = sim.num_samples
+    last = sim.num_samples
     given_path = path
     path = resolve_path(design, horizon=sim.T, seed=sim.seed, path=path)
     modes = markov.modes_on_grid(path, t).astype(np.int64)
 
     steppers = make_steppers(design, sim)
     N, r = design.N, design.r
-    y = np.zeros((Kn + 1, N, 1))
-    xi_hat = np.zeros((Kn + 1, N, r))
-    v = np.zeros((Kn + 1, N, 1))
-    u = [np.zeros((Kn + 1, 1)) for _ in range(N)]
-    x = [np.zeros((Kn + 1, st.n)) for st in steppers]
-    phi = [np.zeros((Kn + 1, st.q)) for st in steppers]
+    y = np.zeros((last + 1, N, 1))
+    xi_hat = np.zeros((last + 1, N, r))
+    v = np.zeros((last + 1, N, 1))
+    u = [np.zeros((last + 1, 1)) for _ in range(N)]
+    x = [np.zeros((last + 1, st.n)) for st in steppers]
+    phi = [np.zeros((last + 1, st.q)) for st in steppers]
 
     states = [st.initial_state() for st in steppers]
-    for k in range(Kn + 1):
+    for k in range(last + 1):
         for i, (st, s) in enumerate(zip(steppers, states)):
             y[k, i] = st.output(s)
             x[i][k] = s[: st.n]
             phi[i][k] = s[st.n:]
-        if k == Kn:
+        if k == last:
             xi_hat[k] = [st.xi_hat(s) for st, s in zip(steppers, states)]
             break
         xi_k, v_k, states = reference_step(design, steppers, states, int(modes[k]), float(t[k]))
@@ -201,7 +201,7 @@ def simulate_reference(design: NetworkDesign, *, T: float | None = None, h: floa
             v[k + 1, i] = vi
             u[i][k + 1] = st.plant_input(s, vi)
         if progress is not None:
-            progress(k + 1, Kn)
+            progress(k + 1, last)
 
     meta = {
         "engine": "reference",
@@ -210,7 +210,7 @@ def simulate_reference(design: NetworkDesign, *, T: float | None = None, h: floa
         "T": sim.T,
         "h": sim.h,
         "substeps": sim.substeps,
-        "num_samples": Kn,
+        "num_samples": last,
         "switch_times": path.switch_times.tolist(),
         "path_modes": path.modes.tolist(),
         "graph_names": list(design.graph_names),

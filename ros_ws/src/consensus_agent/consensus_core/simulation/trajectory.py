@@ -18,23 +18,23 @@ class Trajectory:
 
     Attributes
     ----------
-    t : ndarray, shape (K+1,)
+    t : ndarray, shape (num_samples+1,)
         Sample times [s].
     agent_names : tuple of str
         Agent names, in index order.
-    y : ndarray, shape (K+1, N, p)
+    y : ndarray, shape (num_samples+1, N, p)
         Outputs y_i(t_k).
-    xi_hat : ndarray, shape (K+1, N, r*p)
+    xi_hat : ndarray, shape (num_samples+1, N, r*p)
         xi_hat_i(t_k) = [xi_i; phi_i].
-    v : ndarray, shape (K+1, N, p)
+    v : ndarray, shape (num_samples+1, N, p)
         Cooperative input held over [t_{k-1}, t_k); zeros at k = 0.
-    u : list of ndarray, each (K+1, m_i)
+    u : list of ndarray, each (num_samples+1, m_i)
         Plant input at t_k^-; zeros at k = 0.
-    x : list of ndarray, each (K+1, n_i)
+    x : list of ndarray, each (num_samples+1, n_i)
         Plant states.
-    phi : list of ndarray, each (K+1, len(phi_i))
+    phi : list of ndarray, each (num_samples+1, len(phi_i))
         Local compensator states.
-    mode : ndarray of int, shape (K+1,)
+    mode : ndarray of int, shape (num_samples+1,)
         Markov mode sigma(t_k) (the graph in force on [t_k, t_{k+1})).
     meta : dict
         Free-form provenance (engine name, seed, config name, ...).
@@ -60,7 +60,7 @@ class Trajectory:
         return int(self.t.shape[0])
 
     def output(self, channel: int = 0) -> np.ndarray:
-        """Outputs of one channel, shape (K+1, N)."""
+        """Outputs of one channel, shape (num_samples+1, N)."""
         return self.y[:, :, channel]
 
 

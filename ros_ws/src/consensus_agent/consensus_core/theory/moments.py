@@ -16,7 +16,7 @@ Markov jump linear system; its mean-square disagreement is a deterministic quant
   real part of the eigenvalues of that generator.
 
 Thm 4 (eq. switching-speed) states ``pi* mu sqrt(q1 r_hat) B^T nu lambda_min(L_u + L_u^T)``
-(:func:`consensus_core.theory.ms_rate_bound_thm4`) for ``E[delta^T (I (x) P_1) delta]``. The exact rate
+(:func:`consensus_core.theory.predictions.ms_rate_stated_thm4`) for ``E[delta^T (I (x) P_1) delta]``. The exact rate
 here is what a Monte Carlo average of ``|y_i - y_j|^2`` converges to; compare them, do not assume the
 theorem's number is a bound (for ``configs/paper_switching.yaml`` it is not: 0.519/s < 0.691/s).
 """
@@ -52,9 +52,9 @@ class SecondMomentCurve:
 
     Attributes
     ----------
-    t : ndarray, shape (K+1,)
+    t : ndarray, shape (num_samples+1,)
         Sample times ``k h`` [s].
-    mean_square : ndarray, shape (K+1,)
+    mean_square : ndarray, shape (num_samples+1,)
         ``E[ mean over pairs i < j of |y_i - y_j|^2 ]`` at t_k (the expectation of
         :func:`consensus_core.metrics.squared_disagreement_mean`), units of y squared.
     rate : float
@@ -201,7 +201,7 @@ def second_moment_curve(design: NetworkDesign, *, h: float, num_samples: int,
     h : float
         Sample period [s] (the zero-order hold of v).
     num_samples : int
-        K; the curve has K+1 points.
+        The index of the last sample; the curve has num_samples+1 points.
     xi_hat0 : ndarray (N, r), optional
         Initial xi_hat_i(0); default the design's (from x_i(0), phi_i(0)).
 

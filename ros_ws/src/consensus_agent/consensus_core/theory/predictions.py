@@ -4,7 +4,8 @@
   {-mu gamma sqrt(q1 r_hat) B^T nu : gamma in lambda(L), gamma != 0} together with lambda(A) (each
   of lambda(A) \\ {0} once per agent).  Consensus speed (eq. 13):
   min{ mu sqrt(q1 r_hat) B^T nu Re(lambda_min(L)), lambda_min(-A) }.
-* Thm 4 (eq. 36): mean-square rate bound pi* mu sqrt(q1 r_hat) B^T nu lambda_min(L_u + L_u^T).
+* Thm 4 (eq. 36): the stated mean-square rate pi* mu sqrt(q1 r_hat) B^T nu lambda_min(L_u + L_u^T) (not a
+  bound at the paper's switching rates: see :mod:`consensus_core.theory.moments`).
 * Agreement value on a fixed graph: z_i = nu^T xi_hat_i obeys z_i' = v_i (because nu^T A = 0 and
   B^T nu = 1), and with w^T L = 0, sum_i w_i v_i = 0, so sum_i w_i nu^T xi_hat_i is conserved, both in
   continuous time and under the sampled-data (zero-order-hold) scheme, for any gain K. At consensus
@@ -25,9 +26,10 @@ __all__ = [
     "consensus_speed_formula",
     "consensus_speed_numeric",
     "sampled_disagreement_rate",
-    "ms_rate_bound_thm4",
+    "ms_rate_stated_thm4",
     "agreement_value",
     "thm2_eigenvalues",
+    "predict",
 ]
 
 
@@ -109,7 +111,7 @@ def sampled_disagreement_rate(A, B, K, mu, adjacency, h: float) -> float:
     return float(-np.log(max(mags)) / h)
 
 
-def ms_rate_bound_thm4(target, mu: float, q1: float, r_hat: float, adjacencies, pi) -> float:
+def ms_rate_stated_thm4(target, mu: float, q1: float, r_hat: float, adjacencies, pi) -> float:
     """Eq. (36): pi* mu sqrt(q1 r_hat) B^T nu lambda_min(L_u + L_u^T) (1/s), the rate stated for V(t)."""
     a_u = graphs.union(adjacencies)
     L_u = graphs.laplacian(a_u)
@@ -127,3 +129,32 @@ def agreement_value(nu: np.ndarray, adjacency: np.ndarray, xi_hat0: np.ndarray) 
     nu = np.asarray(nu, dtype=float)
     z0 = np.asarray(xi_hat0, dtype=float) @ nu
     return float(w @ z0 / nu[0])
+
+
+def predict(target, gain, *, mu: float, q1: float, r_hat: float, adjacencies, stationary, xi_hat0: np.ndarray,
+            h: float) -> dict:
+    """The predictions a design carries (``NetworkDesign.predictions``), assembled in one place.
+
+    Fixed graph (one adjacency): ``predicted_speed`` (smallest |Re| of the disagreement eigenvalues),
+    ``predicted_speed_formula`` (eq. 13, rank-1 gain only), ``predicted_speed_sampled`` (the exact
+    zero-order-hold rate for period ``h``), ``lambda_min_L`` ([Re, Im]), ``predicted_agreement`` (from
+    the conserved sum w^T nu^T xi_hat(0)). Switching: ``predicted_ms_rate_thm4`` (Thm 4's stated rate,
+    rank-1 gain only). Both: ``lambda_min_neg_A``.
+    """
+    K = gain.K
+    out: dict = {}
+    if len(adjacencies) == 1:
+        a = adjacencies[0]
+        out["predicted_speed"] = consensus_speed_numeric(target.A, target.B, K, mu, a)
+        if gain.kind == "rank1":
+            out["predicted_speed_formula"] = consensus_speed_formula(target, mu, q1, r_hat, a)
+        out["predicted_speed_sampled"] = sampled_disagreement_rate(target.A, target.B, K, mu, a, h)
+        lam = graphs.lambda_min_nonzero(a)
+        out["lambda_min_L"] = [lam.real, lam.imag]
+        out["lambda_min_neg_A"] = target.lambda_min_neg_A
+        out["predicted_agreement"] = agreement_value(target.nu, a, xi_hat0)
+    else:
+        if gain.kind == "rank1":
+            out["predicted_ms_rate_thm4"] = ms_rate_stated_thm4(target, mu, q1, r_hat, adjacencies, stationary)
+        out["lambda_min_neg_A"] = target.lambda_min_neg_A
+    return out
