@@ -97,8 +97,7 @@ class AgentNode(Node):
                  parameter_overrides: list[Parameter] | None = None, design: NetworkDesign | None = None,
                  link_factory=NeighbourLink, cli_args: list[str] | None = None) -> None:
         name = node_name or params.override_value(parameter_overrides, "agent") or DEFAULT_NODE_NAME
-        if namespace is None:
-            namespace = design.config.runtime.namespace if design is not None else "/"
+        namespace = params.node_namespace(namespace, design)
         super().__init__(name, namespace=namespace, context=context, parameter_overrides=parameter_overrides,
                          cli_args=cli_args)
         try:

@@ -42,6 +42,7 @@ __all__ = [
     "config_arg",
     "config_namespace",
     "namespace_of_config",
+    "node_namespace",
 ]
 
 
@@ -308,3 +309,11 @@ def namespace_of_config(path: str | None, overrides: str | None = None) -> str |
     except (OSError, yaml.YAMLError, AttributeError, TypeError):
         return None
     return ns if isinstance(ns, str) and ns.startswith("/") else None
+
+
+def node_namespace(namespace: str | None, design: NetworkDesign | None) -> str:
+    """The namespace a node is created in: ``namespace`` if given, else the design's
+    ``runtime.namespace`` (in-process runs), else ``/`` (a ``-r __ns:=`` remap wins over all three)."""
+    if namespace is not None:
+        return namespace
+    return design.config.runtime.namespace if design is not None else "/"

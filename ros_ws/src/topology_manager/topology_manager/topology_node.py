@@ -89,8 +89,7 @@ class TopologyManagerNode(Node):
     def __init__(self, *, node_name: str = NODE_NAME, namespace: str | None = None, context=None,
                  parameter_overrides: list[Parameter] | None = None, design: NetworkDesign | None = None,
                  cli_args: list[str] | None = None) -> None:
-        if namespace is None:
-            namespace = design.config.runtime.namespace if design is not None else "/"
+        namespace = params.node_namespace(namespace, design)
         super().__init__(node_name, namespace=namespace, context=context, parameter_overrides=parameter_overrides,
                          cli_args=cli_args)
         try:
