@@ -120,7 +120,6 @@ class AgentNode(Node):
         self._K, self._mu = d.K, d.mu
         self._in = self.agent.in_neighbours
         self._out = self.agent.out_neighbours
-        self._n = self.agent.lin.n
         self._names = [a.name for a in d.agents]
         # run state: sample k published, state s at t_k
         self.k = -1
@@ -323,7 +322,8 @@ class AgentNode(Node):
         s = self._s
         self._pub.publish(wire.encode_state(self._types, wire.StateSample(
             agent_id=self.index, name=self.agent.name, sample=k, t=k * self.h, xi_hat=self._xi,
-            y=self.stepper.output(s), v=v, u=u, x=s[: self._n], phi=s[self._n:], topology_segment=int(segment),
+            y=self.stepper.output(s), v=v, u=u, x=self.stepper.plant_state(s), phi=self.stepper.compensator_state(s),
+            topology_segment=int(segment),
             neighbor_ids=ids, neighbor_age=ages)))
 
 

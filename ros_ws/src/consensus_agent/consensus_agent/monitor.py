@@ -89,7 +89,7 @@ class RunMonitor:
         self.first_wall: float | None = None      # time.monotonic() of the first sample 0
         self.done_wall: float | None = None       # ... and of the last sample
         self._done = False
-        self._sizes = [(1, a.lin.n, a.comp.order) for a in design.agents]
+        self._sizes = [(1, a.n_x, a.comp.order) for a in design.agents]
         K1, N, r = self.num_samples + 1, design.N, design.r
         if collect:
             self._t = np.full(K1, np.nan)

@@ -106,9 +106,14 @@ def _parse_agent(ctx: _Ctx, raw: Any, index: int) -> tuple[AgentSpec, dict]:
     if not isinstance(agent_name, str) or not agent_name.isidentifier():
         raise ctx.err(f"expected an identifier-like name (it becomes a ROS topic name), found {agent_name!r}",
                       f"{key}.name", None)
-    for required in ("states", "f", "g", "h", "x0"):
+    for required in ("states", "f", "h", "x0"):
         if required not in raw:
             raise ctx.err(f"missing required key {required!r}", key, agent_name)
+    affine = "g" in raw     # general agents (Thm 3) give f(x, u) and no g
+    for only_general in ("input", "u0"):
+        if affine and only_general in raw:
+            raise ctx.err(f"{only_general!r} is for agents in the general form x' = f(x, u) (no 'g'); this agent "
+                          "gives 'g' (affine, u enters as g(x) u)", f"{key}.{only_general}", agent_name)
     states = raw["states"]
     if not isinstance(states, (list, tuple)) or len(states) == 0:
         raise ctx.err(f"expected a non-empty list of state names, found {states!r}", f"{key}.states", agent_name)
@@ -127,10 +132,17 @@ def _parse_agent(ctx: _Ctx, raw: Any, index: int) -> tuple[AgentSpec, dict]:
     names = {s.name: s for s in symbols}
     param_symbols = {p: sp.Symbol(p, real=True) for p in params}
     allowed = {**names, **param_symbols}
+    input_name = raw.get("input", DEFAULTS["agent"]["input"])
+    if not affine:
+        (input_symbol,) = make_symbols([input_name], source=ctx.source, key=f"{key}.input", agent=agent_name)
+        if input_name in allowed:
+            raise ctx.err(f"input name {input_name!r} clashes with a state or parameter name", f"{key}.input",
+                          agent_name)
+    allowed_f = allowed if affine else {**allowed, input_name: input_symbol}
     subs = {param_symbols[p]: sp.Float(v) if not float(v).is_integer() else sp.Integer(int(v))
             for p, v in params.items()}
 
-    def exprs(field_name: str) -> tuple[sp.Expr, ...]:
+    def exprs(field_name: str, allowed: dict = allowed) -> tuple[sp.Expr, ...]:
         value = raw[field_name]
         if not isinstance(value, (list, tuple)):
             raise ctx.err(f"expected a list of {n} expressions (one per state), found {_typename(value)}",
@@ -143,8 +155,8 @@ def _parse_agent(ctx: _Ctx, raw: Any, index: int) -> tuple[AgentSpec, dict]:
             for k, v in enumerate(value)
         )
 
-    f = exprs("f")
-    g = exprs("g")
+    f = exprs("f", allowed_f)
+    g = exprs("g") if affine else None
     h_raw = raw["h"]
     if isinstance(h_raw, (list, tuple)):
         if len(h_raw) != 1:
@@ -152,15 +164,20 @@ def _parse_agent(ctx: _Ctx, raw: Any, index: int) -> tuple[AgentSpec, dict]:
         h_raw = h_raw[0]
     h = parse_expression(h_raw, allowed, source=ctx.source, key=f"{key}.h", agent=agent_name).subs(subs)
     x0 = ctx.vector(raw["x0"], f"{key}.x0", agent_name, length=n)
+    u0 = ctx.number(raw.get("u0", DEFAULTS["agent"]["u0"]), f"{key}.u0", agent_name)
     phi0_raw = raw.get("phi0", None)
     phi0 = None if phi0_raw is None else ctx.vector(phi0_raw, f"{key}.phi0", agent_name)
-    normalized = {
-        "name": agent_name, "states": list(states), "params": params,
-        "f": [str(v) for v in raw["f"]], "g": [str(v) for v in raw["g"]], "h": str(h_raw),
-        "x0": [float(v) for v in x0], "phi0": None if phi0 is None else [float(v) for v in phi0],
-    }
+    normalized = {"name": agent_name, "states": list(states), "params": params, "f": [str(v) for v in raw["f"]]}
+    if affine:
+        normalized["g"] = [str(v) for v in raw["g"]]
+    else:
+        normalized["input"] = input_name
+    normalized.update({"h": str(h_raw), "x0": [float(v) for v in x0],
+                       "phi0": None if phi0 is None else [float(v) for v in phi0]})
+    if not affine:
+        normalized["u0"] = u0
     spec = AgentSpec(name=agent_name, index=index, states=tuple(states), symbols=symbols, params=params,
-                     f=f, g=g, h=h, x0=x0, phi0=phi0, text=normalized)
+                     f=f, g=g, h=h, x0=x0, phi0=phi0, text=normalized, input_name=input_name, u0=u0)
     return spec, normalized
 
 

@@ -32,7 +32,7 @@ __all__ = [
 #: Defaults of every optional key, in one place (docs/config_reference.md lists the same).
 DEFAULTS: dict[str, Any] = {
     "description": "",
-    "agent": {"params": {}, "phi0": None},
+    "agent": {"params": {}, "phi0": None, "input": "u", "u0": 0.0},
     "design": {"mu": 1.0, "q1": 1.0, "r_hat": 1.0, "gain": "rank1", "Q1": None},
     "topology": {"generator": None, "initial_mode": 0},
     "simulation": {"T": 20.0, "h": 0.01, "substeps": 4, "seed": 0},
@@ -41,7 +41,7 @@ DEFAULTS: dict[str, Any] = {
 }
 
 _TOP_KEYS = {"name", "description", "agents", "design", "topology", "simulation", "runtime"}
-_AGENT_KEYS = {"name", "states", "params", "f", "g", "h", "x0", "phi0"}
+_AGENT_KEYS = {"name", "states", "params", "f", "g", "h", "x0", "phi0", "input", "u0"}
 _DESIGN_KEYS = {"b", "poles", "mu", "q1", "r_hat", "gain", "Q1"}
 _TOPOLOGY_KEYS = {"graphs", "generator", "initial_mode"}
 _GRAPH_KEYS = {"name", "adjacency", "edges"}
@@ -53,10 +53,13 @@ RUNTIME_MODES = ("lockstep", "realtime")
 
 @dataclass(frozen=True)
 class AgentSpec:
-    """One agent, x_dot = f(x) + g(x) u, y = h(x) (SISO affine, Section III.A).
+    """One SISO agent: affine x_dot = f(x) + g(x) u (Section III.A), or general x_dot = f(x, u)
+    (Section III.B, Thm 3: ``g`` is None and ``f`` may use the input symbol ``input_name``); y = h(x).
 
-    ``f``, ``g`` are tuples of sympy expressions over ``states`` (parameters already substituted),
-    ``h`` a sympy expression; ``f_text`` etc. keep the user's strings for provenance.
+    ``f``, ``g`` are tuples of sympy expressions over ``states`` (and, general form, the input;
+    parameters already substituted), ``h`` a sympy expression; ``text`` keeps the user's strings.
+    ``u0`` is the initial input u_i(0) of a general agent (its input becomes a state of the augmented
+    agent, :mod:`consensus_core.models.augmentation`).
     """
 
     name: str
@@ -65,15 +68,27 @@ class AgentSpec:
     symbols: tuple[sp.Symbol, ...]
     params: dict[str, float]
     f: tuple[sp.Expr, ...]
-    g: tuple[sp.Expr, ...]
+    g: tuple[sp.Expr, ...] | None
     h: sp.Expr
     x0: np.ndarray
     phi0: np.ndarray | None
     text: dict[str, Any]
+    input_name: str = "u"
+    u0: float = 0.0
 
     @property
     def n(self) -> int:
         return len(self.states)
+
+    @property
+    def affine(self) -> bool:
+        """x_dot = f(x) + g(x) u (g given); False: general x_dot = f(x, u) (Thm 3)."""
+        return self.g is not None
+
+    @property
+    def input_symbol(self) -> sp.Symbol:
+        """The symbol of u in a general agent's f."""
+        return sp.Symbol(self.input_name, real=True)
 
 
 @dataclass(frozen=True)

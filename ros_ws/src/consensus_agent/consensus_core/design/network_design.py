@@ -18,6 +18,7 @@ from .compensator import Compensator, make_compensator
 from ..config import AgentSpec, ExperimentConfig
 from ..errors import AssumptionError, ConfigError
 from .gains import GainDesign, lqr_gain, rank1_gain
+from ..models.augmentation import augment
 from ..models.linearization import LinearizedAgent, linearize_agent
 
 __all__ = ["AgentDesign", "NetworkDesign", "design_network", "design_agent"]
@@ -30,16 +31,27 @@ class AgentDesign:
     index: int
     name: str
     spec: AgentSpec                     # as configured (expressions, x0)
-    lin: LinearizedAgent
+    lin: LinearizedAgent                # of the augmented agent [x; u] when spec is general (Thm 3)
     comp: Compensator
-    x0: np.ndarray
+    x0: np.ndarray                      # initial integrated plant state: x(0), or [x(0); u(0)] (augmented)
     phi0: np.ndarray
     in_neighbours: tuple[int, ...]      # j with a_ij > 0 in ANY graph of the set (subscriptions)
     out_neighbours: tuple[int, ...]     # j with a_ji > 0 in ANY graph of the set
 
     @property
     def r_i(self) -> int:
+        """Relative degree of the linearised agent (r_i + 1 of Definition 2 for an augmented one)."""
         return self.lin.r
+
+    @property
+    def augmented(self) -> bool:
+        """The agent is in the general form x' = f(x, u); its input u is a state (Thm 3)."""
+        return not self.spec.affine
+
+    @property
+    def n_x(self) -> int:
+        """Plant order n_i (the published x; the augmented input is not part of it)."""
+        return self.spec.n
 
     @property
     def s0(self) -> np.ndarray:
@@ -90,6 +102,7 @@ class NetworkDesign:
             "experiment": self.config.name,
             "r": t.r,
             "relative_degrees": [a.r_i for a in self.agents],
+            "augmented": [a.name for a in self.agents if a.augmented],
             "b": list(t.b),
             "poles": list(t.poles),
             "nu": t.nu.tolist(),
@@ -111,7 +124,7 @@ class NetworkDesign:
 def design_agent(spec: AgentSpec, target: ClosedLoopTarget, *, source: str | None = None,
                  lin: LinearizedAgent | None = None) -> tuple[LinearizedAgent, Compensator, np.ndarray]:
     """Linearization, compensator and phi0 of one agent for a given target closed loop."""
-    lin = lin if lin is not None else linearize_agent(spec)
+    lin = lin if lin is not None else linearize_agent(spec if spec.affine else augment(spec))
     comp = make_compensator(lin.r, target)
     if spec.phi0 is None:
         phi0 = np.zeros(comp.order)
@@ -132,7 +145,7 @@ def design_network(config: ExperimentConfig) -> NetworkDesign:
     LinearizationError, ConfigError, AssumptionError, RiccatiError, GraphError, MarkovError
         With the agent, key or assumption that failed.
     """
-    lins = [linearize_agent(a) for a in config.agents]
+    lins = [linearize_agent(a if a.affine else augment(a)) for a in config.agents]
     r = max(l.r for l in lins)
     d = config.design
     target = companion_target(r, b=d.b, poles=d.poles, source=config.source)
@@ -162,7 +175,8 @@ def design_network(config: ExperimentConfig) -> NetworkDesign:
         lin, comp, phi0 = design_agent(spec, target, source=config.source, lin=lin)
         i = spec.index
         agents.append(AgentDesign(
-            index=i, name=spec.name, spec=spec, lin=lin, comp=comp, x0=spec.x0.copy(), phi0=phi0,
+            index=i, name=spec.name, spec=spec, lin=lin, comp=comp,
+            x0=spec.x0.copy() if spec.affine else np.append(spec.x0, spec.u0), phi0=phi0,
             in_neighbours=tuple(int(j) for j in np.flatnonzero(a_union[i] > 0)),
             out_neighbours=tuple(int(j) for j in np.flatnonzero(a_union[:, i] > 0)),
         ))

@@ -3,8 +3,11 @@
 * :mod:`.linearization`: SISO affine agents x' = f(x) + g(x) u, y = h(x) (Section III.A): Lie
   derivatives, relative degree, alpha_i, beta_i, the xi map and internal coordinates eta; the one
   sympy-to-numpy (lambdify) boundary.
+* :mod:`.augmentation`: general agents x' = f(x, u) (Section III.B, Thm 3): Definition 2's relative
+  degree and the affine augmented agent [x; u] with input w = u'.
 """
 
+from .augmentation import augment, relative_degree_general
 from .linearization import LinearizedAgent, lie_derivative, linearize_agent
 
-__all__ = ["LinearizedAgent", "lie_derivative", "linearize_agent"]
+__all__ = ["LinearizedAgent", "augment", "lie_derivative", "linearize_agent", "relative_degree_general"]

@@ -114,6 +114,9 @@ def linearize_agent(spec: AgentSpec) -> LinearizedAgent:
         beta_i(x0) = 0 (relative degree not defined at the initial state), or when no choice of eta
         makes the coordinate change non-singular at x0.
     """
+    if not spec.affine:
+        raise LinearizationError(spec.name, "the agent is in the general form x' = f(x, u): linearise its augmented "
+                                            "agent (consensus_core.models.augmentation.augment)")
     X = spec.symbols
     n = spec.n
     f = sp.Matrix(spec.f)

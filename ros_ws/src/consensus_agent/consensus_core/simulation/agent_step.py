@@ -101,7 +101,9 @@ class AgentStepper:
         self.name = agent.name
         self.h = float(h)
         self.substeps = int(substeps)
-        self.n = agent.lin.n
+        self.n = agent.lin.n          # integrated plant states (an augmented agent's input included)
+        self.n_x = agent.n_x          # the plant's own states x_i
+        self.augmented = agent.augmented
         self.q = agent.comp.order
         self._parts = agent.lin.parts
         c = agent.comp
@@ -117,12 +119,23 @@ class AgentStepper:
         """xi_hat_i = [xi_i(x_i); phi_i], length r."""
         return np.concatenate([self.agent.lin.xi(s[: self.n]), s[self.n:]])
 
+    def plant_state(self, s: np.ndarray) -> np.ndarray:
+        """x_i (the plant's states, without an augmented agent's input state)."""
+        return s[: self.n_x]
+
+    def compensator_state(self, s: np.ndarray) -> np.ndarray:
+        """phi_i."""
+        return s[self.n:]
+
     def output(self, s: np.ndarray) -> np.ndarray:
         """y_i = h_i(x_i), shape (1,)."""
         return np.array([self.agent.lin.h(s[: self.n])])
 
     def plant_input(self, s: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """u_i at state s with cooperative input v, shape (1,)."""
+        """u_i at state s with cooperative input v, shape (1,): the linearising feedback (affine agent)
+        or the input state (augmented agent, whose feedback sets u' = w instead)."""
+        if self.augmented:
+            return s[self.n_x: self.n_x + 1].copy()
         _, _, alpha, beta, xi = self._parts(s[: self.n])
         return np.array([(float(self._u_hat(xi, s[self.n:], float(v[0]))) - alpha) / beta])
 

@@ -108,11 +108,13 @@ def _initial_states(design: NetworkDesign, M: int, x0_batch) -> list[np.ndarray]
     out = []
     for a, x0 in zip(design.agents, per_agent):
         x0 = np.asarray(x0, dtype=float)
-        if x0.shape != (M, a.lin.n):
-            raise ConfigError(f"expected initial states of shape (M, n_i) = ({M}, {a.lin.n}), found {x0.shape}",
+        if x0.shape != (M, a.n_x):
+            raise ConfigError(f"expected initial states of shape (M, n_i) = ({M}, {a.n_x}), found {x0.shape}",
                               key="x0_batch", agent=a.name)
         if not np.all(np.isfinite(x0)):
             raise ConfigError("expected finite initial states, found non-finite values", key="x0_batch", agent=a.name)
+        if a.augmented:            # the input state u(0) of a general agent stays the configured one
+            x0 = np.concatenate([x0, np.full((M, 1), a.spec.u0)], axis=1)
         beta = a.lin.beta(x0.T)
         if np.any(np.abs(beta) < 1e-12):
             m = int(np.flatnonzero(np.abs(beta) < 1e-12)[0])

@@ -156,7 +156,7 @@ def simulate_continuous(design: NetworkDesign, *, T: float | None = None, t_eval
     xi_hat = np.zeros((te.size, N, r))
     v = np.zeros((te.size, N, 1))
     u = [np.zeros((te.size, 1)) for _ in range(N)]
-    x = [np.zeros((te.size, st.n)) for st in steppers]
+    x = [np.zeros((te.size, st.n_x)) for st in steppers]
     phi = [np.zeros((te.size, st.q)) for st in steppers]
     for k in range(te.size):
         states, xi_k, v_k = net.inputs(out[k], int(modes_eval[k]))
@@ -165,8 +165,8 @@ def simulate_continuous(design: NetworkDesign, *, T: float | None = None, t_eval
             y[k, i] = st.output(s)
             v[k, i] = vi
             u[i][k] = st.plant_input(s, vi)
-            x[i][k] = s[: st.n]
-            phi[i][k] = s[st.n:]
+            x[i][k] = st.plant_state(s)
+            phi[i][k] = st.compensator_state(s)
     meta = {
         "engine": "continuous",
         "experiment": design.config.name,

@@ -183,15 +183,15 @@ def simulate_reference(design: NetworkDesign, *, T: float | None = None, h: floa
     xi_hat = np.zeros((last + 1, N, r))
     v = np.zeros((last + 1, N, 1))
     u = [np.zeros((last + 1, 1)) for _ in range(N)]
-    x = [np.zeros((last + 1, st.n)) for st in steppers]
+    x = [np.zeros((last + 1, st.n_x)) for st in steppers]
     phi = [np.zeros((last + 1, st.q)) for st in steppers]
 
     states = [st.initial_state() for st in steppers]
     for k in range(last + 1):
         for i, (st, s) in enumerate(zip(steppers, states)):
             y[k, i] = st.output(s)
-            x[i][k] = s[: st.n]
-            phi[i][k] = s[st.n:]
+            x[i][k] = st.plant_state(s)
+            phi[i][k] = st.compensator_state(s)
         if k == last:
             xi_hat[k] = [st.xi_hat(s) for st, s in zip(steppers, states)]
             break
