@@ -47,7 +47,9 @@ from consensus_core.design.network_design import NetworkDesign
 from consensus_core.errors import SimulationError
 
 from . import params, qos
-from .links import LogThrottle, NeighbourLink, SegmentInfo, TopologyBook
+from .links import NeighbourLink
+from .throttle import LogThrottle
+from .topology_book import SegmentInfo, TopologyBook
 from .spinning import run_node_main
 
 __all__ = ["AgentNode", "main", "MAX_SAMPLES_PER_CALLBACK", "MAX_TICKS_PER_CALLBACK", "DEFAULT_NODE_NAME"]

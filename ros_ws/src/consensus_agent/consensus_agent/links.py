@@ -12,15 +12,14 @@ The control loop of :mod:`consensus_agent.agent_node` sees only this interface:
 (delay, loss, quantisation) is another class with the same constructor and methods, passed to the
 node as ``link_factory``; the control loop does not change.
 
-Also here: :class:`TopologyBook` (received Topology segments; which one holds at t), the message
-checks shared with the monitor (:func:`check_state`), and :class:`LogThrottle`.
+Also here: the message checks shared with the monitor (:func:`check_state`). The received topology
+segments live in :mod:`consensus_agent.topology_book`, log throttling in :mod:`consensus_agent.throttle`.
 """
 
 from __future__ import annotations
 
-import time
 from collections import Counter
-from collections.abc import Callable, Hashable, Iterable
+from collections.abc import Callable, Iterable
 from typing import NamedTuple
 
 import numpy as np
@@ -30,28 +29,9 @@ from consensus_interfaces.msg import AgentState
 from consensus_core.design.network_design import NetworkDesign
 
 from . import qos
+from .throttle import LogThrottle
 
-__all__ = ["Sample", "NeighbourLink", "check_state", "SegmentInfo", "TopologyBook", "LogThrottle"]
-
-
-class LogThrottle:
-    """At most one log line per key and period, decided before the logger is called.
-
-    rclpy's own ``throttle_duration_sec`` inspects the caller's frame on every call (milliseconds
-    each), which is too slow for per-sample code paths; this check costs a dict lookup.
-    """
-
-    def __init__(self, period: float = 5.0) -> None:
-        self.period = float(period)
-        self._last: dict[Hashable, float] = {}
-
-    def __call__(self, key: Hashable) -> bool:
-        now = time.monotonic()
-        last = self._last.get(key)
-        if last is not None and now - last < self.period:
-            return False
-        self._last[key] = now
-        return True
+__all__ = ["Sample", "NeighbourLink", "check_state"]
 
 
 class Sample(NamedTuple):
@@ -193,104 +173,3 @@ class NeighbourLink:
             self._buffers[j][k] = xi
         if self._on_receive is not None:
             self._on_receive(j)
-
-
-class SegmentInfo(NamedTuple):
-    """One received ``Topology`` segment."""
-
-    index: int
-    mode: int
-    graph_name: str
-    adjacency: np.ndarray          # (N, N); a_ij > 0 iff i receives from j
-    valid_from: float
-    valid_until: float
-    stamp_ns: int                  # header.stamp (wall); for segment 0 the run's start time
-
-
-class TopologyBook:
-    """The topology segments an agent (or monitor) has received, and which one holds at t.
-
-    ``covering(t)`` returns the segment with ``valid_from <= t < valid_until`` (the convention of
-    ``docs/ARCHITECTURE.md`` and :func:`consensus_core.network.markov.modes_on_grid`); queries with
-    non-decreasing t are O(1) amortised.
-    """
-
-    def __init__(self, design: NetworkDesign) -> None:
-        self._N = design.N
-        self._num_graphs = len(design.adjacencies)
-        self._segs: dict[int, SegmentInfo] = {}
-        self._cursor = 0
-
-    def __len__(self) -> int:
-        return len(self._segs)
-
-    def get(self, index: int) -> SegmentInfo | None:
-        return self._segs.get(index)
-
-    def newest(self) -> SegmentInfo | None:
-        return self._segs[max(self._segs)] if self._segs else None
-
-    def add(self, msg, *, check: Callable[[SegmentInfo], str | None] | None = None
-            ) -> tuple[SegmentInfo | None, str | None]:
-        """Validate and store a Topology message.
-
-        ``check`` is an extra test of the parsed segment (e.g. the agent's own row) run before
-        storing. Returns ``(segment, None)`` when new, ``(None, None)`` for a repeat of a known
-        segment, and ``(None, problem)`` when malformed (nothing stored).
-        """
-        seg, problem = self.parse(msg)
-        if problem is None and check is not None:
-            problem = check(seg)
-        if problem is not None:
-            return None, problem
-        old = self._segs.get(seg.index)
-        if old is not None:
-            if (old.valid_from, old.valid_until, old.mode) == (seg.valid_from, seg.valid_until, seg.mode) \
-                    and np.array_equal(old.adjacency, seg.adjacency):
-                return None, None
-            return None, f"segment {seg.index} received again with different contents"
-        self._segs[seg.index] = seg
-        return seg, None
-
-    def parse(self, msg) -> tuple[SegmentInfo | None, str | None]:
-        """A Topology message as a SegmentInfo, or (None, what is wrong with it)."""
-        n = self._N
-        if msg.num_agents != n:
-            return None, f"num_agents {msg.num_agents}, expected N = {n}"
-        if len(msg.adjacency) != n * n:
-            return None, f"adjacency of length {len(msg.adjacency)}, expected N*N = {n * n}"
-        a = np.array(msg.adjacency, dtype=np.float64).reshape(n, n)
-        if not np.all(np.isfinite(a)) or np.any(a < 0) or np.any(np.diag(a) != 0):
-            return None, "adjacency not finite, negative or with self-loops"
-        if msg.mode >= self._num_graphs:
-            return None, f"mode {msg.mode}, expected < {self._num_graphs} (the number of graphs)"
-        if not (np.isfinite(msg.valid_from) and msg.valid_from >= 0 and msg.valid_until > msg.valid_from):
-            return None, f"validity [{msg.valid_from}, {msg.valid_until}) is not an interval in [0, inf]"
-        return SegmentInfo(int(msg.segment), int(msg.mode), str(msg.graph_name), a, float(msg.valid_from),
-                           float(msg.valid_until),
-                           int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)), None
-
-    def covering(self, t: float) -> SegmentInfo | None:
-        """The segment with valid_from <= t < valid_until, if received."""
-        seg = self._segs.get(self._cursor)
-        while seg is not None and t >= seg.valid_until:
-            self._cursor += 1
-            seg = self._segs.get(self._cursor)
-        if seg is not None and seg.valid_from <= t:
-            return seg
-        return self._search(t)      # a backwards query, or the next segment has not arrived (yet)
-
-    def _search(self, t: float) -> SegmentInfo | None:
-        for seg in self._segs.values():
-            if seg.valid_from <= t < seg.valid_until:
-                return seg
-        return None
-
-    def latest_before(self, t: float) -> SegmentInfo | None:
-        """The highest-index segment starting at or before t (real time: the newest graph known)."""
-        best = None
-        for seg in self._segs.values():
-            if seg.valid_from <= t and (best is None or seg.index > best.index):
-                best = seg
-        return best
-

@@ -30,7 +30,9 @@ from consensus_core.errors import ConsensusError
 from consensus_core.simulation.trajectory import Trajectory
 
 from . import qos
-from .links import LogThrottle, TopologyBook, check_state
+from .links import check_state
+from .throttle import LogThrottle
+from .topology_book import TopologyBook
 from .readiness import ReadinessAnnouncer, announce_ready_when_matched
 
 __all__ = ["RunMonitor", "IncompleteRun", "age_statistics"]

@@ -51,7 +51,7 @@ from rclpy.parameter import Parameter
 from std_msgs.msg import String
 
 from consensus_agent import params, qos
-from consensus_agent.links import LogThrottle
+from consensus_agent.throttle import LogThrottle
 from consensus_agent.readiness import parse_ready
 from consensus_agent.spinning import run_node_main
 from consensus_interfaces.msg import AgentState, Experiment, Topology
