@@ -99,7 +99,7 @@ class AgentNode(Node):
         super().__init__(name, context=context, parameter_overrides=parameter_overrides)
         try:
             values = params.declare_and_read(self, params.AGENT_PARAMETERS)
-            where = f"ROS parameters of node {self.get_name()!r}"
+            where = params.parameters_of(self)
             self.settings = params.resolve_settings(values, design=design, where=where)
             self.agent = params.select_agent(self.settings, values["agent"], where=where)
         except BaseException:

@@ -1,4 +1,11 @@
-"""ROS parameters of the runtime nodes: declaration, type checks, and resolution into a run's settings.
+"""ROS parameters of every node (agent, topology manager, recorder): declaration, type checks, and
+resolution into a run's settings. Part of the node kit (with :mod:`consensus_agent.spinning`).
+
+Each node's parameters are one :class:`ParamSpec` table (:data:`AGENT_PARAMETERS`,
+:data:`MANAGER_PARAMETERS`, :data:`RECORDER_PARAMETERS`), declared and type-checked by
+:func:`declare_and_read`; a wrong type is a one-line :class:`~consensus_core.errors.ConfigError`
+whose source is ``ROS parameters of node '<name>'`` (:func:`parameters_of`) and whose key is the
+parameter.
 
 Parameters override the experiment config's ``runtime`` section (the config is the default), and
 ``overrides`` (a YAML mapping, passed as a string) is merged over the whole file before validation.
@@ -33,6 +40,8 @@ __all__ = [
     "COMMON_PARAMETERS",
     "AGENT_PARAMETERS",
     "MANAGER_PARAMETERS",
+    "RECORDER_PARAMETERS",
+    "parameters_of",
     "RunSettings",
     "declare_and_read",
     "resolve_settings",
@@ -46,11 +55,12 @@ __all__ = [
 @dataclass(frozen=True)
 class ParamSpec:
     """One parameter: its Python type (str, float, int, bool, list: a string array), default (None: not
-    set) and meaning."""
+    set), meaning, and (string arrays) an example value for error messages."""
 
     kind: type
     default: Any
     description: str
+    example: str | None = None
 
 
 #: Parameters of every runtime node (None: take the value from the config's runtime section).
@@ -72,9 +82,23 @@ MANAGER_PARAMETERS: dict[str, ParamSpec] = {
     "expect_recorder": ParamSpec(bool, False, "also wait for the node 'recorder': its subscription on every topic "
                                               "and its readiness (same as 'recorder' in expect_ready)"),
     "expect_ready": ParamSpec(list, None, "observer node names (e.g. ['recorder', 'launch_monitor']) whose "
-                                          "subscription on every topic and readiness on <ns>/ready to wait for"),
+                                          "subscription on every topic and readiness on <ns>/ready to wait for",
+                              example="['recorder', 'launch_monitor']"),
     "discovery_timeout": ParamSpec(float, 30.0, "s to wait for every endpoint to be discovered before giving up"),
     "start_delay": ParamSpec(float, 0.5, "real-time mode: wall s between segment 0 and the common start time"),
+}
+#: The recorder's parameters (None: not set); checked further by recorder_node.resolve_settings.
+RECORDER_PARAMETERS: dict[str, ParamSpec] = {
+    "output": ParamSpec(str, None, "bag directory to create (must not exist)"),
+    "storage": ParamSpec(str, "mcap", "bag storage: mcap (default) or sqlite3"),
+    "config": ParamSpec(str, None, "experiment YAML: record its agents' state, topology and experiment topics"),
+    "topics": ParamSpec(list, None, "topics to record (type and QoS discovered from the ROS graph)",
+                        example="['/ns/agent1/state']"),
+    "namespace": ParamSpec(str, None, "topic namespace (default: the config's runtime.namespace, else /consensus)"),
+    "flush_every": ParamSpec(int, 1000, "flush the bag every N messages (0: never by count)"),
+    "flush_interval": ParamSpec(float, 1.0, "flush the bag every S seconds when new messages came (0: never by time)"),
+    "discovery_timeout": ParamSpec(float, 30.0, "s to wait for the type of each topic of 'topics' to appear"),
+    "drain_timeout": ParamSpec(float, 2.0, "at shutdown, s to keep taking already queued messages"),
 }
 _RUNTIME_KEYS = ("mode", "namespace", "time_scale", "qos_depth", "lockstep_window")
 
@@ -128,9 +152,10 @@ def _check(name: str, spec: ParamSpec, value: Any, where: str) -> Any:
         if isinstance(value, str):
             value = [v.strip() for v in value.split(",")]
         if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
-            raise ConfigError(f"expected a string array like \"['recorder', 'launch_monitor']\" ({spec.description}), "
+            like = f" like \"{spec.example}\"" if spec.example else ""
+            raise ConfigError(f"expected a string array{like} ({spec.description}), "
                               f"found {_type_name(value)} {value!r}", source=where, key=name)
-        return [v for v in value if v]
+        return [v for v in value if v] or None        # an empty array means "not set"
     ok = {
         str: isinstance(value, str),
         bool: isinstance(value, bool),
@@ -138,8 +163,9 @@ def _check(name: str, spec: ParamSpec, value: Any, where: str) -> Any:
         float: isinstance(value, (int, float)) and not isinstance(value, bool),
     }[spec.kind]
     if not ok:
-        raise ConfigError(f"expected a {spec.kind.__name__} ({spec.description}), found {_type_name(value)} {value!r}",
-                          source=where, key=name)
+        article = "an" if spec.kind is int else "a"
+        raise ConfigError(f"expected {article} {spec.kind.__name__} ({spec.description}), found "
+                          f"{_type_name(value)} {value!r}", source=where, key=name)
     if spec.kind is float:
         value = float(value)
         if not math.isfinite(value):
@@ -147,15 +173,21 @@ def _check(name: str, spec: ParamSpec, value: Any, where: str) -> Any:
     return value
 
 
+def parameters_of(node: Node) -> str:
+    """The ``source`` of every error about ``node``'s parameters: ``ROS parameters of node 'name'``."""
+    return f"ROS parameters of node {node.get_name()!r}"
+
+
 def declare_and_read(node: Node, specs: dict[str, ParamSpec]) -> dict[str, Any]:
-    """Declare ``specs`` on ``node`` (dynamic typing) and return their checked values (None: not set).
+    """Declare ``specs`` on ``node`` (dynamic typing) and return their checked values (None: not set;
+    an empty string or string array counts as not set).
 
     Raises
     ------
     ConfigError
-        A parameter of the wrong type; ``source`` names the node's parameters.
+        A parameter of the wrong type; ``source`` is :func:`parameters_of` ``node``, ``key`` the parameter.
     """
-    where = f"ROS parameters of node {node.get_name()!r}"
+    where = parameters_of(node)
     values = {}
     for name, spec in specs.items():
         descriptor = ParameterDescriptor(description=spec.description, dynamic_typing=True)
@@ -267,9 +299,13 @@ def override_value(parameter_overrides: list[Parameter] | None, name: str) -> An
 
 
 def describe_error(prog: str, exc: BaseException, source: str | None = None) -> str:
-    """One line for a bad-input error: ``prog: [source: ]message`` (no traceback, no newlines)."""
+    """One line for a bad-input error: ``prog: [source: ]message`` (no traceback, no newlines).
+
+    ``source`` (e.g. the config file) is prepended only to an error that names no origin of its own
+    (a ConfigError about a parameter already says ``ROS parameters of node '...'``).
+    """
     text = " ".join(str(exc).split())
-    if source and source not in text:
+    if source and source not in text and getattr(exc, "source", None) is None:
         text = f"{source}: {text}"
     return f"{prog}: {text}"
 

@@ -33,10 +33,11 @@ Durability (facts in :mod:`consensus_core.bag.writer`)
     The bag is flushed every ``flush_every`` messages and every ``flush_interval`` s (0 disables a
     trigger), and the node logs ``recorder: N messages flushed to disk`` after each flush: a
     SIGKILL then loses at most what came after the last such line; ``recover_bag`` salvages the rest.
-    SIGINT, SIGTERM (Python handlers installed here, rclpy's are off), KeyboardInterrupt and
-    ExternalShutdownException stop the spin; the messages already queued are drained (at most
-    ``drain_timeout`` s; a second signal skips this) and the bag is closed inside its ``with`` block
-    (index, ``metadata.yaml``), so nothing received is lost. Then the per-topic counts are logged.
+    SIGINT and SIGTERM stop the spin through the node kit's latch
+    (:func:`consensus_agent.spinning.run_node_main`; rclpy's handlers are off, so no signal tears a
+    write); the messages already queued are drained (at most ``drain_timeout`` s; a second signal
+    skips this) and the bag is closed inside its ``with`` block (:func:`recording`: index,
+    ``metadata.yaml``), so nothing received is lost. Then the per-topic counts are logged.
 
 Readiness (late matches)
     DDS discovery is not symmetric: a publisher may see the recorder's subscription (which is what the
@@ -69,23 +70,19 @@ from __future__ import annotations
 import contextlib
 import importlib
 import math
-import signal
 import struct
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import rclpy
-from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
 from consensus_core.bag import AGENT_STATE, EXPERIMENT, STORAGES, TOPOLOGY, BagRecorder, experiment_message
@@ -93,8 +90,10 @@ from consensus_core.config import ExperimentConfig, load_experiment
 from consensus_core.design.network_design import design_network
 from consensus_core.errors import BagError, ConfigError, ConsensusError
 
-from . import qos
+from . import params, qos
 from .readiness import ReadinessAnnouncer
+from .spinning import run_node_main
+from .stopping import StopLatch
 
 __all__ = [
     "NODE_NAME",
@@ -107,6 +106,7 @@ __all__ = [
     "open_bag",
     "state_sample",
     "to_bag_qos",
+    "recording",
     "main",
 ]
 
@@ -115,6 +115,8 @@ NODE_NAME = "recorder"
 COMPLETE_MARKER = "recorder: complete"
 #: ``recorder: <N> messages flushed to disk``: everything up to N survives a SIGKILL (recover_bag)
 FLUSH_MARKER = "messages flushed to disk"
+#: every one-line error of the recorder's main starts with this (``recorder: error: ...``)
+ERROR_PREFIX = "recorder: error"
 DISCOVERY_POLL = 0.1   # s between graph look-ups for topics of unknown type
 DEFAULT_NAMESPACE = "/consensus"
 
@@ -158,49 +160,8 @@ class RecorderSettings:
         return self.config.simulation.num_samples if self.config is not None else None
 
 
-#: name -> (kind, default, description); None: not set
-PARAMETERS: dict[str, tuple[type, Any, str]] = {
-    "output": (str, None, "bag directory to create (must not exist)"),
-    "storage": (str, "mcap", "bag storage: mcap (default) or sqlite3"),
-    "config": (str, None, "experiment YAML: record its agents' state, topology and experiment topics"),
-    "topics": (list, None, "topics to record (type and QoS discovered from the ROS graph)"),
-    "namespace": (str, None, "topic namespace (default: the config's runtime.namespace, else /consensus)"),
-    "flush_every": (int, 1000, "flush the bag every N messages (0: never by count)"),
-    "flush_interval": (float, 1.0, "flush the bag every S seconds when new messages came (0: never by time)"),
-    "discovery_timeout": (float, 30.0, "s to wait for the type of each topic of 'topics' to appear"),
-    "drain_timeout": (float, 2.0, "at shutdown, s to keep taking already queued messages"),
-}
-
-
 def _bad(where: str, key: str, message: str) -> ConfigError:
     return ConfigError(message, source=where, key=key)
-
-
-def _read_parameters(node: Node) -> dict[str, Any]:
-    """Declare PARAMETERS (dynamic typing) and return their values, type-checked (None: not set)."""
-    where = f"ROS parameters of node {node.get_name()!r}"
-    out: dict[str, Any] = {}
-    for name, (kind, default, description) in PARAMETERS.items():
-        param = node.declare_parameter(name, default, ParameterDescriptor(description=description,
-                                                                          dynamic_typing=True))
-        value = None if param.type_ == Parameter.Type.NOT_SET else param.value
-        if value is None or (kind is str and value == ""):
-            out[name] = None
-            continue
-        if kind is list:
-            if isinstance(value, str):  # -p topics:=/a  or  -p topics:=/a,/b
-                value = [v for v in (s.strip() for s in value.split(",")) if v]
-            if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
-                raise _bad(where, name, f"expected a string array like \"['/ns/agent1/state']\", found {value!r}")
-            out[name] = [v for v in value if v] or None
-            continue
-        ok = {str: isinstance(value, str), int: isinstance(value, int) and not isinstance(value, bool),
-              float: isinstance(value, (int, float)) and not isinstance(value, bool)}[kind]
-        if not ok:
-            raise _bad(where, name, f"expected {'an' if kind is int else 'a'} {kind.__name__} ({description}), found "
-                                    f"{type(value).__name__} {value!r}")
-        out[name] = float(value) if kind is float else value
-    return out
 
 
 def _absolute(namespace: str, topic: str) -> str:
@@ -392,8 +353,8 @@ class RecorderNode(Node):
                  parameter_overrides: list[Parameter] | None = None) -> None:
         super().__init__(node_name, context=context, parameter_overrides=parameter_overrides)
         try:
-            values = _read_parameters(self)
-            self.settings = resolve_settings(values, where=f"ROS parameters of node {self.get_name()!r}")
+            values = params.declare_and_read(self, params.RECORDER_PARAMETERS)
+            self.settings = resolve_settings(values, where=params.parameters_of(self))
         except BaseException:
             self.destroy_node()
             raise
@@ -640,89 +601,38 @@ class RecorderNode(Node):
 # ================================================================================================
 # main
 # ================================================================================================
-class _StopRequest:
-    """SIGINT/SIGTERM set a flag instead of raising (no exception can tear a write)."""
+@contextlib.contextmanager
+def recording(node: RecorderNode, executor: Executor, stop: StopLatch) -> Iterator[BagRecorder]:
+    """The recorder's session in :func:`~consensus_agent.spinning.run_node_main`: the bag's ``with``
+    block around the spin loop.
 
-    def __init__(self) -> None:
-        self.signals: list[int] = []
-        self._old: dict[int, Any] = {}
-
-    def install(self) -> None:
-        for s in (signal.SIGINT, signal.SIGTERM):
-            self._old[s] = signal.signal(s, self._handle)
-
-    def restore(self) -> None:
-        for s, h in self._old.items():
-            signal.signal(s, h)
-        self._old = {}
-
-    def _handle(self, signum: int, frame: Any) -> None:
-        self.signals.append(signum)
-
-    @property
-    def requested(self) -> bool:
-        return bool(self.signals)
-
-    @property
-    def repeated(self) -> bool:
-        return len(self.signals) > 1
-
-
-def _one_line(exc: BaseException) -> str:
-    return "recorder: error: " + " ".join(str(exc).split())
+    Opening the bag is part of building the node (an existing or unwritable output: exit 2). A write
+    or subscription that fails while recording becomes ``node.failure`` (exit 1). After the spin the
+    messages already queued are drained (at most ``drain_timeout`` s; skipped, or cut short, by a
+    second signal), the bag is closed inside its block whatever happened, and the summary is logged.
+    """
+    bag = open_bag(node.settings)
+    bag.open()
+    with contextlib.closing(bag):       # closes (index, metadata.yaml) whatever happens inside
+        try:
+            try:
+                node.start(bag)
+            except (ConsensusError, OSError) as exc:   # an add_topic or the first write failed
+                node._fail(" ".join(str(exc).split()))
+            yield bag
+            if node.failure is None and executor.context.ok() and not stop.repeated:
+                node.drain(executor, interrupted=lambda: stop.repeated)
+        except (ConsensusError, OSError) as exc:       # a write failed while spinning or draining
+            node._fail(" ".join(str(exc).split()))
+        finally:
+            node.stop()
+    node.log_summary()
 
 
 def main(args: list[str] | None = None) -> int:
     """Entry point: record until SIGINT/SIGTERM; returns the exit code (0, 1 or 2)."""
     argv = list(sys.argv if args is None else args)
-    stop = _StopRequest()
-    stop.install()
-    try:
-        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:  # noqa: BLE001 - rcl rejects malformed --ros-args with a bare RCLError
-        print(_one_line(exc), file=sys.stderr)
-        stop.restore()
-        return 2
-    node: RecorderNode | None = None
-    executor = None
-    try:
-        try:
-            node = RecorderNode()
-        except ConsensusError as exc:
-            print(_one_line(exc), file=sys.stderr)
-            return 2
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        try:
-            bag = open_bag(node.settings)
-            bag.open()
-        except (BagError, OSError) as exc:
-            print(_one_line(exc), file=sys.stderr)
-            return 2
-        with contextlib.closing(bag):  # closes (index, metadata.yaml) whatever happens inside
-            try:
-                node.start(bag)
-                while not stop.requested and node.failure is None and rclpy.ok():
-                    executor.spin_once(timeout_sec=0.1)
-                if node.failure is None and rclpy.ok():
-                    node.drain(executor, interrupted=lambda: stop.repeated)
-            except (KeyboardInterrupt, ExternalShutdownException):
-                pass
-            except (ConsensusError, OSError) as exc:  # a write or an add_topic failed
-                node._fail(" ".join(str(exc).split()))
-            finally:
-                node.stop()
-        node.log_summary()
-        return 1 if node.failure is not None else 0
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return 0
-    finally:
-        if executor is not None:
-            executor.shutdown(timeout_sec=1.0)
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-        stop.restore()
+    return run_node_main(ERROR_PREFIX, RecorderNode, argv, session=recording, failure=lambda node: node.failure)
 
 
 if __name__ == "__main__":

@@ -1,75 +1,128 @@
-"""Spinning a node until it is stopped, the Jazzy way, for every node main() of this project.
+"""The one ``main()`` of every node of this project (agent, topology manager, recorder): the node kit's
+stop path.
 
-``rclpy.spin`` ends by KeyboardInterrupt (Ctrl-C) or ExternalShutdownException (SIGTERM): both are a
-clean stop. A third way was seen on a loaded machine: the signal handler shuts the context down while
-the executor is taking a message, and rclpy raises RuntimeError from ``take`` on the invalidated
-handle. Once the context is no longer ok that, too, is the stop the user asked for, not a failure.
+:func:`run_node_main` does, in this order:
+
+1. install a :class:`~consensus_agent.stopping.StopLatch` (SIGINT/SIGTERM only set a flag);
+2. ``rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)``: rclpy's own handlers
+   stay off, so no signal ever shuts the context down under a running executor (with them on, a
+   SIGINT once made ``sub.handle.take_message`` raise ``RuntimeError: Unable to convert call argument
+   '0' to Python object`` from inside ``executor.spin()``, and the agent exited 1 instead of 0);
+3. build the node (``make_node()``), then enter its optional ``session`` (the recorder opens its bag
+   there and closes it inside that ``with`` block);
+4. :func:`spin_until_stopped`: ``executor.spin_once(timeout_sec=0.1)`` until the latch is set, the
+   node reports a ``failure``, or the context is not ok -- a signal is seen between two
+   ``spin_once`` calls, never inside one;
+5. leave the session (the recorder: drain what is queued unless the signal was repeated, close the
+   bag, log its summary), destroy the node, ``rclpy.try_shutdown()``.
+
+Exit codes: 0 clean stop (signal, or the context shut down); 1 run-time failure (one of
+``failures`` raised, ``failure(node)`` reported something, or a ConsensusError after the node was
+built, or an OSError while spinning); 2 bad input (rcl rejecting the command line, or a ConsensusError /
+OSError while building the node or entering its session). Errors are printed as one line, never a traceback.
 """
 
 from __future__ import annotations
 
+import contextlib
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from contextlib import AbstractContextManager
+from typing import Any, TypeVar
 
 import rclpy
+from rclpy.context import Context
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
-__all__ = ["spin_until_stopped", "run_node_main"]
+from .stopping import StopLatch
+
+__all__ = ["SPIN_PERIOD", "spin_until_stopped", "run_node_main"]
+
+#: s: the longest spin_once wait, i.e. the worst-case delay between a signal and the start of the stop
+SPIN_PERIOD = 0.1
+
+N = TypeVar("N", bound=Node)
 
 
-def spin_until_stopped(node: Node, executor: Executor | None = None) -> None:
-    """Spin ``node`` (on ``executor``, default a SingleThreadedExecutor of the node's context) until
-    Ctrl-C / SIGTERM / context shutdown; re-raise anything else."""
-    own = executor is None
-    executor = SingleThreadedExecutor(context=node.context) if own else executor
-    executor.add_node(node)
+def spin_until_stopped(executor: Executor, stop: StopLatch, *, until: Callable[[], Any] = lambda: None,
+                       context: Context | None = None, period: float = SPIN_PERIOD) -> None:
+    """``executor.spin_once(timeout_sec=period)`` until ``stop.requested``, ``until()`` is truthy, or
+    ``context`` (default: the executor's) is not ok. Exceptions of callbacks propagate (``spin_once``
+    re-raises them); ExternalShutdownException (the context was shut down from elsewhere) is a stop."""
+    context = executor.context if context is None else context
     try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
+        while not stop.requested and not until() and context.ok():
+            executor.spin_once(timeout_sec=period)
+    except ExternalShutdownException:
         return
-    except Exception:
-        if not rclpy.ok(context=node.context):  # shutting down: a take raced the signal handler
-            return
-        raise
-    finally:
-        executor.remove_node(node)
-        if own:
-            executor.shutdown(timeout_sec=0)
 
 
-def run_node_main(prog: str, make_node: Callable[[], Node], argv: list[str], *,
-                  failures: tuple[type[BaseException], ...] = ()) -> int:
-    """The Jazzy ``main()`` of every node here; returns the process exit code.
+def run_node_main(prog: str, make_node: Callable[[], N], argv: Sequence[str], *,
+                  failures: tuple[type[BaseException], ...] = (),
+                  session: Callable[[N, Executor, StopLatch], AbstractContextManager[Any]] | None = None,
+                  failure: Callable[[N], str | None] | None = None) -> int:
+    """Run one node until it is stopped (see the module docstring); returns the process exit code.
 
-    0: stopped by Ctrl-C / SIGTERM. 1: one of ``failures`` (run-time failures such as a diverged
-    simulation or a discovery timeout), or a ConsensusError after the node was built. 2: bad input
-    (rcl rejecting the command line, or a ConsensusError while building the node: config, parameters,
-    design). Errors are printed as one line naming ``prog`` and the config file, never a traceback.
+    Parameters
+    ----------
+    prog
+        The prefix of every error line (``prog: message``).
+    make_node
+        Builds the node (after ``rclpy.init``); a ConsensusError here is bad input (exit 2).
+    argv
+        The command line (``sys.argv``), passed to ``rclpy.init``.
+    failures
+        Exception types that are run-time failures (exit 1) wherever they are raised, e.g. a diverged
+        simulation or a discovery timeout.
+    session
+        ``session(node, executor, stop)``: a context manager around the spin loop, for a node that owns
+        a resource (the recorder's bag). Errors while entering it count as building the node (exit 2);
+        its exit runs before the node is destroyed, also after a failure.
+    failure
+        ``failure(node)``: a reason the node wants to stop with exit 1 (None: keep spinning), polled
+        between ``spin_once`` calls and once more after the session ended.
     """
-    from . import params  # noqa: PLC0415  (params imports rclpy parameter types)
     from consensus_core.errors import ConsensusError  # noqa: PLC0415
 
-    try:
-        rclpy.init(args=argv)
-    except Exception as exc:  # noqa: BLE001 - rcl rejects malformed --ros-args with a bare RCLError
-        print(params.describe_error(prog, exc), file=sys.stderr)
-        return 2
-    node = None
-    rc = 0
-    try:
-        node = make_node()
-        spin_until_stopped(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except failures as exc:
-        print(params.describe_error(prog, exc), file=sys.stderr)
-        rc = 1
-    except ConsensusError as exc:
-        print(params.describe_error(prog, exc, None if node else params.config_arg(argv)), file=sys.stderr)
-        rc = 2 if node is None else 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return rc
+    from . import params  # noqa: PLC0415
+
+    argv = list(argv)
+    with StopLatch() as stop:
+        try:
+            rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+        except Exception as exc:  # noqa: BLE001 - rcl rejects malformed --ros-args with a bare RCLError
+            print(params.describe_error(prog, exc), file=sys.stderr)
+            return 2
+        node: N | None = None
+        built = False
+        executor: Executor | None = None
+        rc = 0
+        try:
+            with contextlib.ExitStack() as stack:
+                node = make_node()
+                stack.callback(node.destroy_node)
+                executor = SingleThreadedExecutor(context=node.context)
+                stack.callback(executor.shutdown, timeout_sec=1.0)
+                executor.add_node(node)
+                if session is not None:
+                    stack.enter_context(session(node, executor, stop))
+                built = True
+                spin_until_stopped(executor, stop, until=(lambda: failure(node)) if failure else (lambda: None))
+            reason = failure(node) if failure is not None and node is not None else None
+            if reason:
+                print(params.describe_error(prog, RuntimeError(reason)), file=sys.stderr)
+                rc = 1
+        except (KeyboardInterrupt, ExternalShutdownException):
+            rc = 0          # only if a signal came before the latch was installed, or from elsewhere
+        except failures as exc:
+            print(params.describe_error(prog, exc), file=sys.stderr)
+            rc = 1
+        except (ConsensusError, OSError) as exc:
+            # before the spin: bad input (config, parameters, design, an output path); after: a failure
+            print(params.describe_error(prog, exc, None if node else params.config_arg(argv)), file=sys.stderr)
+            rc = 1 if built else 2
+        finally:
+            rclpy.try_shutdown()
+        return rc

@@ -90,7 +90,7 @@ class TopologyManagerNode(Node):
         super().__init__(node_name, context=context, parameter_overrides=parameter_overrides)
         try:
             values = params.declare_and_read(self, params.MANAGER_PARAMETERS)
-            where = f"ROS parameters of node {self.get_name()!r}"
+            where = params.parameters_of(self)
             self.settings = params.resolve_settings(values, design=design, where=where)
             for key in ("discovery_timeout", "start_delay"):
                 if values[key] < 0:
