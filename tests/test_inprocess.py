@@ -7,13 +7,19 @@ monitor) in one process, on the paper's example.
   executors;
 * real-time mode reaches consensus (decreasing disagreement), publishes the age of the neighbour data
   it used, and a longer horizon at a faster time scale gets much closer to agreement;
-* a run that cannot complete raises a named error that lists every agent's progress.
+* a run that cannot complete raises a named error that lists every agent's progress;
+* a SIGINT while the runner waits (main thread) ends the wait cleanly: RunInterrupted (a
+  KeyboardInterrupt naming the progress), raised at a safe point, then every node closes; a SIGTERM
+  goes to the caller's own Python handler at that point (what scripts/launch.py relies on).
 
 Every wait is a condition with a deadline (the runner's ``timeout``); nothing sleeps.
 """
 
 from __future__ import annotations
 
+import subprocess
+import sys
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -153,3 +159,59 @@ def test_timeout_lists_each_agents_progress(context):
     for name in ("agent1", "agent2", "agent3", "agent4", "agent5"):
         assert f"'{name}':" in msg
 
+
+
+# ------------------------------------------------------------------------------------------------
+# signals while the runner waits
+# ------------------------------------------------------------------------------------------------
+_INTERRUPTED = textwrap.dedent("""
+    import os, signal, sys
+    from consensus_agent.inprocess import InProcessRun, RunInterrupted
+    from consensus_core.config import load_experiment
+    from consensus_core.design.network_design import design_network
+
+    class Terminated(Exception):
+        pass
+
+    def on_term(signum, frame):      # a caller's own SIGTERM handler (like scripts/launch.py's)
+        raise Terminated
+
+    sig = getattr(signal, sys.argv[2])
+    signal.signal(signal.SIGTERM, on_term)
+    design = design_network(load_experiment(sys.argv[1], overrides={"simulation": {"T": 100.0}}))
+    with InProcessRun(design) as run:
+        sent = []
+
+        def kick():                  # once the run is under way: a signal from outside, mid-spin
+            if run.manager.started and not sent:
+                sent.append(1)
+                os.kill(os.getpid(), sig)
+        run.monitor_node.create_timer(0.01, kick)
+        try:
+            run.run(timeout=600.0)
+            print("completed")
+        except RunInterrupted as exc:
+            print(f"interrupted: {exc} (exit code {exc.exit_code})", flush=True)
+        except Terminated:
+            print("terminated by the caller's handler", flush=True)
+        nodes = len(run.nodes)
+    print(f"closed: {len(run.nodes)} nodes left of {nodes}", flush=True)
+""")
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("sig, expected", [
+    ("SIGINT", "interrupted: run 'paper_fixed' interrupted by SIGINT; newest sample published per agent"),
+    ("SIGTERM", "terminated by the caller's handler"),
+])
+def test_signal_while_waiting_stops_the_run_cleanly(domain, sig, expected):
+    import os
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    r = subprocess.run([sys.executable, "-c", _INTERRUPTED, str(FIXED), sig], capture_output=True, text=True,
+                       timeout=RUN_TIMEOUT * 2, env=env)
+    out = r.stdout + r.stderr
+    assert r.returncode == 0, out
+    assert "Traceback" not in out and "completed" not in r.stdout, out   # T = 100 s: 10000 samples, not done
+    lines = r.stdout.strip().splitlines()
+    assert lines[-2].startswith(expected), out
+    assert lines[-1] == "closed: 0 nodes left of 7", out                 # 5 agents, manager, monitor

@@ -7,16 +7,24 @@
   <maintainer email="dev@example.com">Consensus Framework Developers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- Every package a module of consensus_agent/ or consensus_core/ imports (tests/test_package_deps.py
+       checks this against the imports). consensus_agent never imports topology_manager: the
+       in-process runner finds its node class through the entry-point group consensus_agent.nodes
+       (consensus_agent/registry.py), so the dependency points one way only. -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>consensus_interfaces</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-sympy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- rosbags (pure-Python bag reader/writer used by the recorder and analysis) has no
-       rosdep key: install it with pip (requirements.txt; see docker/Dockerfile). -->
+  <!-- No rosdep keys: rosbags (pure-Python bag reader/writer used by the recorder and analysis) and
+       backports.zstd (MCAP chunk decompression in bag recovery, Python < 3.14): install them with pip
+       (requirements.txt; see docker/Dockerfile). -->
 
   <test_depend>python3-pytest</test_depend>
 

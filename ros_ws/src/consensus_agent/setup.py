@@ -29,5 +29,11 @@ setup(
             'agent_node = consensus_agent.agent_node:main',
             'recorder_node = consensus_agent.recorder_node:main',
         ],
+        # Node classes by kind (consensus_agent.registry): the in-process runner finds every node here,
+        # including those of packages that depend on this one (topology_manager registers its own).
+        'consensus_agent.nodes': [
+            'agent = consensus_agent.agent_node:AgentNode',
+            'recorder = consensus_agent.recorder_node:RecorderNode',
+        ],
     },
 )

@@ -7,15 +7,13 @@
   <maintainer email="dev@example.com">Consensus Framework Developers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- Every package topology_manager/ imports (tests/test_package_deps.py checks this). The node kit
+       (parameters, spinning, QoS, readiness) and consensus_core come with consensus_agent, whose own
+       package.xml declares numpy, scipy, sympy, yaml and matplotlib. -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>consensus_interfaces</exec_depend>
   <exec_depend>consensus_agent</exec_depend>
-  <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-scipy</exec_depend>
-  <exec_depend>python3-sympy</exec_depend>
-  <exec_depend>python3-yaml</exec_depend>
-  <exec_depend>python3-matplotlib</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -22,5 +22,9 @@ setup(
         'console_scripts': [
             'topology_manager = topology_manager.topology_node:main',
         ],
+        # Found by consensus_agent.registry (consensus_agent never imports this package).
+        'consensus_agent.nodes': [
+            'topology_manager = topology_manager.topology_node:TopologyManagerNode',
+        ],
     },
 )

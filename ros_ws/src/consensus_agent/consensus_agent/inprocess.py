@@ -2,11 +2,20 @@
 in one Context, on one executor. For tests and for large N (no per-process cost).
 
 The nodes are the very classes the per-process launch runs (:class:`~consensus_agent.agent_node.AgentNode`,
-:class:`~topology_manager.topology_node.TopologyManagerNode`), constructed with an explicit Context
-and a shared precomputed design; messages still go through the middleware (rclpy has no
+and the topology manager's ``TopologyManagerNode``, found by kind through :mod:`consensus_agent.registry`:
+this package never imports ``topology_manager``, which depends on it), constructed with an explicit
+Context and a shared precomputed design; messages still go through the middleware (rclpy has no
 intra-process shortcut), so the data flow is the distributed one. The monitor announces its
 readiness on ``<ns>/ready`` like any observer (:meth:`RunMonitor.announce_ready_when_matched`) and
 the topology manager waits for it (``expect_ready=['run_monitor']``) before segment 0.
+
+Stopping: the runner spins in the caller's thread. While it waits (:meth:`InProcessRun.spin_until`,
+hence :meth:`~InProcessRun.run` and :func:`run_inprocess`) in the main thread, SIGINT/SIGTERM only set
+a :class:`~consensus_agent.stopping.StopLatch`; the wait ends between two ``spin_once`` calls (never
+inside rclpy), and the signal is then delivered at that safe point: to the SIGTERM handler the caller
+had installed, if it is a Python function, else as :class:`RunInterrupted` (a KeyboardInterrupt saying
+how far the run got). The ``with`` block / :func:`run_inprocess` then closes the nodes in order. In
+another thread the latch is inert and signals keep their usual meaning in the main thread.
 
 Example::
 
@@ -16,6 +25,7 @@ Example::
 from __future__ import annotations
 
 import os
+import signal
 import time
 from pathlib import Path
 from typing import Any
@@ -33,8 +43,11 @@ from consensus_core.simulation.trajectory import Trajectory
 
 from .agent_node import AgentNode
 from .monitor import RunMonitor
+from .registry import node_class
+from .spinning import spin_until_stopped
+from .stopping import StopLatch
 
-__all__ = ["run_inprocess", "InProcessRun", "RunTimeout", "EXECUTORS"]
+__all__ = ["run_inprocess", "InProcessRun", "RunTimeout", "RunInterrupted", "EXECUTORS"]
 
 EXECUTORS = ("single", "events")
 MONITOR_NODE = "run_monitor"
@@ -42,6 +55,16 @@ MONITOR_NODE = "run_monitor"
 
 class RunTimeout(ConsensusError, TimeoutError):
     """The run did not complete within its deadline; the message lists each agent's progress."""
+
+
+class RunInterrupted(KeyboardInterrupt):
+    """SIGINT/SIGTERM ended a wait of the runner (raised between two ``spin_once`` calls, after the
+    latch handlers were restored); ``signum`` is the signal, ``exit_code`` 130 or 143."""
+
+    def __init__(self, message: str, *, signum: int | None, exit_code: int) -> None:
+        super().__init__(message)
+        self.signum = signum
+        self.exit_code = exit_code
 
 
 def _load(config: str | Path | ExperimentConfig | NetworkDesign, overrides: dict | None,
@@ -90,8 +113,8 @@ class InProcessRun:
         self._done = False
         try:
             self.executor = _make_executor(executor, context)
-            # Imported here: topology_manager is a separate ROS package that depends on this one.
-            from topology_manager.topology_node import TopologyManagerNode
+            # topology_manager depends on this package, not the other way: its class comes from the registry
+            TopologyManagerNode = node_class("topology_manager")
             self.monitor_node = Node(MONITOR_NODE, context=context)
             self.nodes.append(self.monitor_node)
             self.monitor = RunMonitor(self.monitor_node, design, on_done=self._set_done)
@@ -118,14 +141,31 @@ class InProcessRun:
         self._done = True
 
     def spin_until(self, predicate, timeout: float) -> bool:
-        """Spin until ``predicate()`` or ``timeout`` s (wall); True if the predicate holds."""
+        """Spin until ``predicate()`` or ``timeout`` s (wall); True if the predicate holds.
+
+        Raises
+        ------
+        RunInterrupted
+            SIGINT/SIGTERM came while waiting (main thread), unless the caller's own Python SIGTERM
+            handler, called here, raised something else (see the module docstring).
+        """
         deadline = time.monotonic() + timeout
-        while not predicate():
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                return False
-            self.executor.spin_once(timeout_sec=min(0.1, remaining))
-        return True
+        with StopLatch() as stop:
+            spin_until_stopped(self.executor, stop, context=self.context,
+                               until=lambda: predicate() or time.monotonic() >= deadline)
+        if stop.requested:
+            self._interrupted(stop)
+        return bool(predicate())
+
+    def _interrupted(self, stop: StopLatch) -> None:
+        sig = stop.signum
+        handler = signal.getsignal(sig) if sig is not None else None   # the caller's, restored by the latch
+        if sig == signal.SIGTERM and callable(handler):
+            handler(sig, None)        # e.g. a launcher's own SIGTERM handler, now at a safe point
+        name = signal.Signals(sig).name if sig is not None else "a stop request"
+        prog = {a.agent.name: a.k for a in self.agents}
+        raise RunInterrupted(f"run {self.design.config.name!r} interrupted by {name}; newest sample published "
+                             f"per agent {prog}", signum=sig, exit_code=stop.exit_code)
 
     def run(self, *, timeout: float) -> Trajectory:
         """Spin until every agent published sample K; return the Trajectory.
