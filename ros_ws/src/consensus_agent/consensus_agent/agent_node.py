@@ -52,7 +52,9 @@ from consensus_core.errors import SimulationError
 from consensus_core.simulation.agent_step import AgentStepper, cooperative_input, gather_neighbours
 
 from . import params, qos
-from .links import LogThrottle, NeighbourLink, TopologyBook
+from .links import NeighbourLink
+from .throttle import LogThrottle
+from .topology_book import TopologyBook
 from .spinning import run_node_main
 
 __all__ = ["AgentNode", "main", "MAX_SAMPLES_PER_CALLBACK", "MAX_TICKS_PER_CALLBACK", "DEFAULT_NODE_NAME"]
@@ -102,7 +104,7 @@ class AgentNode(Node):
                          cli_args=cli_args)
         try:
             values = params.declare_and_read(self, params.AGENT_PARAMETERS)
-            where = f"ROS parameters of node {self.get_name()!r}"
+            where = params.parameters_of(self)
             self.settings = params.resolve_settings(values, design=design, where=where)
             self.agent = params.select_agent(self.settings, values["agent"], where=where)
         except BaseException:

@@ -12,15 +12,14 @@ The control loop of :mod:`consensus_agent.agent_node` sees only this interface:
 (delay, loss, quantisation) is another class with the same constructor and methods, passed to the
 node as ``link_factory``; the control loop does not change.
 
-Also here: :class:`TopologyBook` (received Topology segments; which one holds at t) and
-:class:`LogThrottle`. Messages are checked and decoded by :mod:`consensus_core.wire`.
+Messages are checked and decoded by :mod:`consensus_core.wire`; the received topology segments live in
+:mod:`consensus_agent.topology_book`, log throttling in :mod:`consensus_agent.throttle`.
 """
 
 from __future__ import annotations
 
-import time
 from collections import Counter
-from collections.abc import Callable, Hashable, Iterable
+from collections.abc import Callable, Iterable
 from typing import NamedTuple
 
 import numpy as np
@@ -31,28 +30,9 @@ from consensus_core import wire
 from consensus_core.design import NetworkDesign
 
 from . import qos
+from .throttle import LogThrottle
 
-__all__ = ["Sample", "NeighbourLink", "TopologyBook", "LogThrottle"]
-
-
-class LogThrottle:
-    """At most one log line per key and period, decided before the logger is called.
-
-    rclpy's own ``throttle_duration_sec`` inspects the caller's frame on every call (milliseconds
-    each), which is too slow for per-sample code paths; this check costs a dict lookup.
-    """
-
-    def __init__(self, period: float = 5.0) -> None:
-        self.period = float(period)
-        self._last: dict[Hashable, float] = {}
-
-    def __call__(self, key: Hashable) -> bool:
-        now = time.monotonic()
-        last = self._last.get(key)
-        if last is not None and now - last < self.period:
-            return False
-        self._last[key] = now
-        return True
+__all__ = ["Sample", "NeighbourLink"]
 
 
 class Sample(NamedTuple):
@@ -161,78 +141,3 @@ class NeighbourLink:
             self._buffers[j][k] = xi
         if self._on_receive is not None:
             self._on_receive(j)
-
-
-class TopologyBook:
-    """The topology segments an agent (or monitor) has received, and which one holds at t.
-
-    ``covering(t)`` returns the segment with ``valid_from <= t < valid_until`` (the convention of
-    ``docs/ARCHITECTURE.md`` and :func:`consensus_core.network.markov.modes_on_grid`); queries with
-    non-decreasing t are O(1) amortised.
-    """
-
-    def __init__(self, design: NetworkDesign) -> None:
-        self._N = design.N
-        self._num_graphs = len(design.adjacencies)
-        self._segs: dict[int, wire.TopologySegment] = {}
-        self._cursor = 0
-
-    def __len__(self) -> int:
-        return len(self._segs)
-
-    def get(self, index: int) -> wire.TopologySegment | None:
-        return self._segs.get(index)
-
-    def newest(self) -> wire.TopologySegment | None:
-        return self._segs[max(self._segs)] if self._segs else None
-
-    def add(self, msg, *, check: Callable[[wire.TopologySegment], str | None] | None = None
-            ) -> tuple[wire.TopologySegment | None, str | None]:
-        """Validate and store a Topology message.
-
-        ``check`` is an extra test of the parsed segment (e.g. the agent's own row) run before
-        storing. Returns ``(segment, None)`` when new, ``(None, None)`` for a repeat of a known
-        segment, and ``(None, problem)`` when malformed (nothing stored).
-        """
-        seg, problem = self.parse(msg)
-        if problem is None and check is not None:
-            problem = check(seg)
-        if problem is not None:
-            return None, problem
-        old = self._segs.get(seg.index)
-        if old is not None:
-            if (old.valid_from, old.valid_until, old.mode) == (seg.valid_from, seg.valid_until, seg.mode) \
-                    and np.array_equal(old.adjacency, seg.adjacency):
-                return None, None
-            return None, f"segment {seg.index} received again with different contents"
-        self._segs[seg.index] = seg
-        return seg, None
-
-    def parse(self, msg) -> tuple[wire.TopologySegment | None, str | None]:
-        """A Topology message as a segment, or (None, what is wrong with it) (:func:`consensus_core.wire.decode_topology`)."""
-        return wire.decode_topology(msg, num_agents=self._N, num_graphs=self._num_graphs)
-
-    def covering(self, t: float) -> wire.TopologySegment | None:
-        """The segment with valid_from <= t < valid_until, if received."""
-        seg = self._segs.get(self._cursor)
-        while seg is not None and t >= seg.valid_until:
-            self._cursor += 1
-            seg = self._segs.get(self._cursor)
-        if seg is not None and seg.valid_from <= t:
-            return seg
-        return self._search(t)      # a backwards query, or the next segment has not arrived (yet)
-
-    def _search(self, t: float) -> wire.TopologySegment | None:
-        for seg in self._segs.values():
-            if seg.valid_from <= t < seg.valid_until:
-                return seg
-        return None
-
-    def latest_before(self, t: float) -> wire.TopologySegment | None:
-        """The highest-index segment starting at or before t (real time: the newest graph known)."""
-        best = None
-        for seg in self._segs.values():
-            if seg.valid_from <= t and (best is None or seg.index > best.index):
-                best = seg
-        return best
-

@@ -31,7 +31,8 @@ from consensus_core.errors import ConsensusError
 from consensus_core.simulation.trajectory import Trajectory
 
 from . import qos
-from .links import LogThrottle, TopologyBook
+from .throttle import LogThrottle
+from .topology_book import TopologyBook
 from .readiness import ReadinessAnnouncer, announce_ready_when_matched
 
 __all__ = ["RunMonitor", "IncompleteRun", "age_statistics"]

@@ -51,7 +51,7 @@ from rclpy.parameter import Parameter
 from std_msgs.msg import String
 
 from consensus_agent import params, qos
-from consensus_agent.links import LogThrottle
+from consensus_agent.throttle import LogThrottle
 from consensus_agent.readiness import parse_ready
 from consensus_agent.spinning import run_node_main
 from consensus_interfaces.msg import AgentState, Experiment, Topology
@@ -94,7 +94,7 @@ class TopologyManagerNode(Node):
                          cli_args=cli_args)
         try:
             values = params.declare_and_read(self, params.MANAGER_PARAMETERS)
-            where = f"ROS parameters of node {self.get_name()!r}"
+            where = params.parameters_of(self)
             self.settings = params.resolve_settings(values, design=design, where=where)
             for key in ("discovery_timeout", "start_delay"):
                 if values[key] < 0:
