@@ -26,6 +26,7 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 
 from consensus_agent import qos
+from consensus_core import wire
 from consensus_agent.spinning import spin_until_stopped
 from consensus_agent.stopping import StopLatch
 from consensus_core.bag import read_run
@@ -130,15 +131,15 @@ def test_agent_main_stops_cleanly_on_signal_while_spinning(context, domain, tmp_
     log = tmp_path / "agent.log"
     ns = "/spin_agent"
     proc = _start("consensus_agent.agent_node", ["-p", f"config:={FIXED}", "-p", "agent:=agent2",
-                                                 "-p", f"namespace:={ns}", "-r", "__node:=agent2"], domain, log)
+                                                 "-r", f"__ns:={ns}", "-r", "__node:=agent2"], domain, log)
     driver = rclpy.create_node("driver", context=context)
     ex = SingleThreadedExecutor(context=context)
     ex.add_node(driver)
     try:
         out: list[AgentState] = []
-        driver.create_subscription(AgentState, qos.state_topic(ns, "agent2"), out.append, qos.state_qos(100))
-        topo = driver.create_publisher(Topology, qos.topology_topic(ns), qos.topology_qos())
-        peer = driver.create_publisher(AgentState, qos.state_topic(ns, "agent1"), qos.state_qos(100))
+        driver.create_subscription(AgentState, wire.resolve(ns, wire.state_topic("agent2")), out.append, qos.state_qos(100))
+        topo = driver.create_publisher(Topology, wire.resolve(ns, wire.TOPOLOGY_TOPIC), qos.topology_qos())
+        peer = driver.create_publisher(AgentState, wire.resolve(ns, wire.state_topic("agent1")), qos.state_qos(100))
         m = Topology(segment=0, mode=0, graph_name="G", num_agents=5, valid_from=0.0, valid_until=float("inf"))
         from consensus_core.config import load_experiment
         from consensus_core.design.network_design import design_network
