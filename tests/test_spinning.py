@@ -5,6 +5,7 @@
 * node mains in subprocesses: the agent and the recorder, signalled (SIGINT, SIGTERM) once they are
   provably spinning (they answered on the ROS graph), exit 0 with no traceback; the recorder's bag
   is complete (metadata.yaml) and holds what was published;
+* a node that reports a failure (the recorder) exits 1 with one line, its bag closed;
 * a bad parameter of each of the three nodes, and a command line rcl rejects, exit 2 with one line
   naming the node's parameters and the key.
 
@@ -29,6 +30,8 @@ from consensus_agent import qos
 from consensus_agent.spinning import spin_until_stopped
 from consensus_agent.stopping import StopLatch
 from consensus_core.bag import read_run
+from consensus_core.config import load_experiment
+from consensus_core.design.network_design import design_network
 from consensus_interfaces.msg import AgentState, Topology
 
 from rosfixtures import context, domain  # noqa: E402,F401  (pytest fixtures)
@@ -100,6 +103,12 @@ def _start(module: str, ros_args: list[str], domain: int, log: Path) -> subproce
                                 stdout=fh, stderr=subprocess.STDOUT, env=env)
 
 
+def _run(module: str, ros_args: list[str], domain: int) -> subprocess.CompletedProcess:
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    return subprocess.run([sys.executable, "-m", module, "--ros-args", *ros_args], capture_output=True, text=True,
+                          timeout=DEADLINE, env=env)
+
+
 def _stop(proc: subprocess.Popen, sig: int, log: Path) -> str:
     proc.send_signal(sig)
     try:
@@ -139,16 +148,13 @@ def test_agent_main_stops_cleanly_on_signal_while_spinning(context, domain, tmp_
         driver.create_subscription(AgentState, qos.state_topic(ns, "agent2"), out.append, qos.state_qos(100))
         topo = driver.create_publisher(Topology, qos.topology_topic(ns), qos.topology_qos())
         peer = driver.create_publisher(AgentState, qos.state_topic(ns, "agent1"), qos.state_qos(100))
-        m = Topology(segment=0, mode=0, graph_name="G", num_agents=5, valid_from=0.0, valid_until=float("inf"))
-        from consensus_core.config import load_experiment
-        from consensus_core.design.network_design import design_network
         d = design_network(load_experiment(FIXED))
-        m.graph_name = d.graph_names[0]
-        m.adjacency = d.adjacencies[0].ravel()
-        topo.publish(m)                 # transient local: reaches the agent whenever it matches
+        # transient local: the segment reaches the agent whenever it matches
+        topo.publish(Topology(segment=0, mode=0, graph_name=d.graph_names[0], num_agents=d.N,
+                              adjacency=d.adjacencies[0].ravel(), valid_from=0.0, valid_until=float("inf")))
         _spin_until(ex, lambda: any(s.sample == 0 for s in out), "the agent's sample 0", proc, log)
         a1 = d.agents[0]
-        for k in range(200):           # agent1's states: the agent is taking messages when signalled
+        for k in range(200):           # agent1 (its in-neighbour): the agent is taking messages when signalled
             peer.publish(AgentState(agent_id=0, sample=k, t=k * 0.01, xi_hat=np.asarray(a1.xi_hat0, float),
                                     y=[0.0], v=[0.0], u=[0.0], x=a1.x0, phi=a1.phi0,
                                     header=_header("agent1")))
@@ -195,15 +201,25 @@ def test_recorder_main_stops_cleanly_on_signal_while_spinning(context, domain, t
     np.testing.assert_array_equal(run.trajectory.meta["sample"], np.arange(n))
 
 
+@pytest.mark.timeout(300)
+def test_recorder_main_failure_exits_1_with_a_closed_bag(domain, tmp_path):
+    """A node that reports a failure (the recorder: a topic never appeared) stops the loop: its
+    session still closes the bag and logs the summary, and the last line names the failure; exit 1."""
+    bag = tmp_path / "bag"
+    r = _run("consensus_agent.recorder_node", ["-p", f"output:={bag}", "-p", "topics:=[/spin_never/there]",
+                                               "-p", "discovery_timeout:=0.5"], domain)
+    assert r.returncode == 1, r.stderr
+    assert "Traceback" not in r.stdout + r.stderr
+    last = r.stderr.strip().splitlines()[-1]
+    assert last.startswith("recorder: error: topics not found with a publisher within discovery_timeout 0.5 s: "
+                           "['/spin_never/there']"), r.stderr
+    assert "recorder: bag closed" in r.stderr
+    assert (bag / "metadata.yaml").is_file()
+
+
 # ------------------------------------------------------------------------------------------------
 # bad input: exit 2, one line
 # ------------------------------------------------------------------------------------------------
-def _run(module: str, ros_args: list[str], domain: int) -> subprocess.CompletedProcess:
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
-    return subprocess.run([sys.executable, "-m", module, "--ros-args", *ros_args], capture_output=True, text=True,
-                          timeout=DEADLINE, env=env)
-
-
 @pytest.mark.timeout(300)
 @pytest.mark.parametrize("module, ros_args, expected", [
     ("consensus_agent.agent_node", ["-p", f"config:={FIXED}", "-p", "agent:=agent1", "-p", "qos_depth:=deep"],
