@@ -64,22 +64,15 @@ class Trajectory:
         return self.y[:, :, channel]
 
 
-def _json_default(v):
-    if isinstance(v, np.generic):
-        return v.item()
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    return str(v)
-
-
 def save_npz(traj: Trajectory, path) -> None:
     """Write a Trajectory as ``.npz``: t, y, xi_hat, v, mode, agent_names, x_<i>, u_<i>, phi_<i>,
     ``meta`` (JSON text of the non-array entries) and ``meta.<key>`` for every array in ``meta``.
 
     Written to a temporary file first and renamed, so a reader never sees a half-written file.
     """
-    import json
     from pathlib import Path
+
+    from ..jsonio import dumps
 
     path = Path(path)
     arrays: dict = {"t": traj.t, "y": traj.y, "xi_hat": traj.xi_hat, "v": traj.v, "mode": traj.mode,
@@ -94,7 +87,7 @@ def save_npz(traj: Trajectory, path) -> None:
             arrays[f"meta.{k}"] = v
         else:
             meta[k] = v
-    arrays["meta"] = np.array(json.dumps(meta, default=_json_default))
+    arrays["meta"] = np.array(dumps(meta, indent=None))
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp.npz")
     np.savez(tmp, **arrays)
