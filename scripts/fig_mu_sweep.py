@@ -34,6 +34,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import figures_common as fc  # noqa: E402
+from consensus_core.theory.linear_network import disagreement_series  # noqa: E402
 from consensus_core.analysis import metrics  # noqa: E402
 from consensus_core.simulation.reference import simulate_reference  # noqa: E402
 
@@ -62,7 +63,7 @@ def late_window_rate(design, speed: float, h: float, fit) -> dict:
     difference to the prediction is the finite-window bias.
     """
     t_late = 60.0 / speed
-    t, e = fc.linear_disagreement(design, h=h, num_samples=int(round(t_late / h)))
+    t, e = disagreement_series(design, h=h, num_samples=int(round(t_late / h)))
     same = metrics.fit_decay_rate(t, e, t_start=fit.t_start, t_end=fit.t_end) if fit is not None else None
     late = metrics.fit_decay_rate(t, e, t_start=0.5 * t_late, t_end=t_late, floor=0.0)
     return {"linear_rate_on_bag_window": None if same is None else same.rate,

@@ -30,6 +30,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import figures_common as fc  # noqa: E402
+from consensus_core.theory.linear_network import disagreement_series  # noqa: E402
 from consensus_core.analysis import metrics  # noqa: E402
 
 NAME = "q1_sweep"
@@ -79,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
                 speed = pred["predicted_speed"]
                 t_late = 60.0 / speed  # late window [30, 60] / speed: competing modes have died out
                 h = run.design.config.simulation.h
-                tl, el = fc.linear_disagreement(run.design, h=h, num_samples=int(round(t_late / h)))
+                tl, el = disagreement_series(run.design, h=h, num_samples=int(round(t_late / h)))
                 late = metrics.fit_decay_rate(tl, el, t_start=0.5 * t_late, t_end=t_late, floor=0.0)
                 same = metrics.fit_decay_rate(tl, el, t_start=rep.fit.t_start, t_end=rep.fit.t_end) \
                     if rep.fit is not None else None
