@@ -10,7 +10,7 @@ parsing, and overrides.
   overrides (:func:`apply_overrides`).
 """
 
-from .loader import load_experiment, parse_experiment
+from .loader import is_absolute_namespace, load_experiment, parse_experiment
 from .overrides import apply_overrides, merge_overrides, parse_override
 from .specs import (
     DEFAULTS,
@@ -27,6 +27,6 @@ from .specs import (
 
 __all__ = [
     "DEFAULTS", "GAIN_KINDS", "RUNTIME_MODES", "AgentSpec", "DesignSpec", "ExperimentConfig", "GraphSpec",
-    "RuntimeSpec", "SimulationSpec", "TopologySpec", "apply_overrides", "load_experiment", "merge_overrides",
+    "RuntimeSpec", "SimulationSpec", "TopologySpec", "apply_overrides", "is_absolute_namespace", "load_experiment", "merge_overrides",
     "parse_experiment", "parse_override",
 ]

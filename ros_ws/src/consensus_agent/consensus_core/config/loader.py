@@ -26,7 +26,7 @@ from .specs import (
     TopologySpec,
 )
 
-__all__ = ["load_experiment", "parse_experiment"]
+__all__ = ["is_absolute_namespace", "load_experiment", "parse_experiment"]
 
 
 # --------------------------------------------------------------------------------------------------
@@ -267,13 +267,19 @@ def _parse_simulation(ctx: _Ctx, raw: Any) -> tuple[SimulationSpec, dict]:
     return spec, {"T": T, "h": h, "substeps": substeps, "seed": seed}
 
 
+def is_absolute_namespace(ns: Any) -> bool:
+    """True for an absolute ROS namespace: ``/`` or ``/name[/name...]`` of identifiers (a trailing ``/`` allowed)."""
+    return isinstance(ns, str) and ns.startswith("/") and all(p.isidentifier() for p in ns.strip("/").split("/") if p) \
+        and "//" not in ns
+
+
 def _parse_runtime(ctx: _Ctx, raw: Any) -> tuple[RuntimeSpec, dict]:
     ctx.mapping(raw, "runtime", _RUNTIME_KEYS)
     d = {**DEFAULTS["runtime"], **raw}
     if d["mode"] not in RUNTIME_MODES:
         raise ctx.err(f"expected one of {list(RUNTIME_MODES)}, found {d['mode']!r}", "runtime.mode")
     ns = d["namespace"]
-    if not isinstance(ns, str) or not ns.startswith("/") or any(not p.isidentifier() for p in ns.strip("/").split("/") if p):
+    if not is_absolute_namespace(ns):
         raise ctx.err(f"expected an absolute ROS namespace like '/consensus', found {ns!r}", "runtime.namespace")
     time_scale = ctx.number(d["time_scale"], "runtime.time_scale", positive=True)
     depth = ctx.integer(d["qos_depth"], "runtime.qos_depth", minimum=1)
