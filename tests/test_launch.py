@@ -1,4 +1,4 @@
-"""Tests of consensus_agent.launch (ROS-free process management) and scripts/launch.py.
+"""Tests of consensus_agent.launch (process management and the run path) and scripts/launch.py.
 
 1. The process manager against dummy children (plain ``python -c`` style scripts) that stop on
    SIGINT, ignore SIGINT, ignore SIGINT and SIGTERM, exit early with status 3, leave a stubborn
@@ -6,7 +6,9 @@
    Every wait is a condition with a deadline; elapsed times appear only as lower bounds that the
    escalation deadlines imply.
 2. scripts/launch.py with stand-in node modules (no ROS nodes needed): the failing node is named with
-   its log tail, SIGINT/SIGTERM of the launcher give 130/143 and stop every node.
+   its log tail, SIGINT/SIGTERM of the launcher give 130/143 and stop every node, --namespace reaches
+   every node; consensus_agent.launch.run_experiment called in process returns the same facts as
+   summary.json.
 3. One end-to-end run of the real nodes (5 agents + topology manager, 6 processes, lockstep) on the
    paper example, compared with the centralised reference.
 """
@@ -441,6 +443,65 @@ def test_effective_config_reaches_the_nodes(launcher):
     assert "-p mode:=realtime" in (out / "logs" / "agent1.log").read_text()
 
 
+def test_namespace_reaches_every_node(launcher):
+    proc, out = launcher("--namespace", "/exp2", "--timeout", "2", "--quiet")
+    proc.communicate(timeout=180)
+    assert proc.returncode == 124  # stand-ins never publish: the deadline ends the run
+    logs = {p.stem: p.read_text() for p in (out / "logs").glob("*.log")}
+    assert set(logs) == {"topology_manager", "agent1", "agent2", "agent3", "agent4", "agent5"}
+    for name, text in logs.items():
+        assert "-r __ns:=/exp2" in text.splitlines()[0], name  # the command line, first line of the log
+    assert "-r __node:=agent3 -r __ns:=/exp2" in logs["agent3"]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["namespace"] == "/exp2"
+
+
+def test_no_namespace_no_remap(launcher):
+    proc, out = launcher("--timeout", "2", "--quiet")
+    proc.communicate(timeout=180)
+    assert all("__ns:=" not in p.read_text() for p in (out / "logs").glob("*.log"))
+    assert "namespace" not in json.loads((out / "summary.json").read_text())
+
+
+@pytest.mark.parametrize("ns", ["exp2", "/exp 2", "/2exp", "//exp"])
+def test_launcher_bad_namespace(tmp_path, ns):
+    r = _run_cli("--config", str(PAPER), "--namespace", ns, "--out", str(tmp_path / "a"))
+    assert r.returncode == 2 and r.stderr.startswith("launch: error: --namespace: expected an absolute ROS namespace")
+    assert "Traceback" not in r.stderr
+
+
+def test_run_experiment_in_process_of_the_caller(tmp_path, monkeypatch):
+    # the library entry point, called from this process with stand-in nodes: agent2 fails; the
+    # returned RunResult says what summary.json says, and no node is left running
+    from consensus_agent.launch import Console, RunPlan, run_experiment
+
+    (tmp_path / "fake_node.py").write_text(FAKE_NODE)
+    monkeypatch.setenv("PYTHONPATH", str(tmp_path) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    monkeypatch.setenv("FAKE_agent2", "fail")
+    plan = RunPlan(config=PAPER, overrides=("simulation.T=0.5",), out=tmp_path / "run", agent_module="fake_node",
+                   topology_module="fake_node", namespace="/exp3", timeout=120)
+    result = run_experiment(plan, console=Console(quiet=True))
+    assert result.exit_status == 1 and result.cause == "agent2"
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["exit_status"] == 1 and summary["cause"] == "agent2" and summary["namespace"] == "/exp3"
+    assert [n["name"] for n in summary["nodes"]] == [n.name for n in result.nodes]
+    assert result.config_path == (tmp_path / "run" / "config.yaml").resolve() and result.trajectory_path is None
+    assert all(not pid_alive(n.pid) for n in result.nodes)
+    assert os.environ.get("ROS_LOG_DIR") != str(tmp_path / "run" / "logs" / "ros")  # environment restored
+
+
+def test_run_plan_validation_names_the_option(tmp_path):
+    from consensus_agent.launch import PlanError, RunPlan, run_experiment
+
+    for plan, option in [(RunPlan(config=PAPER, domain_id=300), "--domain-id"),
+                         (RunPlan(config=PAPER, timeout=-1.0), "--timeout"),
+                         (RunPlan(config=PAPER, namespace="relative"), "--namespace"),
+                         (RunPlan(config=PAPER, record=True, inprocess=True), "--record"),
+                         (RunPlan(config=tmp_path / "missing.yaml"), "--config")]:
+        with pytest.raises(PlanError, match=f"^{option}"):
+            run_experiment(plan)
+
+
 # ------------------------------------------------------------------------------------------------
 # 3. end to end: 6 processes, lockstep, paper example
 # ------------------------------------------------------------------------------------------------
@@ -457,12 +518,9 @@ def test_end_to_end_paper_fixed_lockstep(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert len(summary["nodes"]) == 6 and all(n["ok"] for n in summary["nodes"])
     assert all(n["samples_reached"] == 200 for n in summary["nodes"] if n["name"].startswith("agent"))
-    sys.path.insert(0, str(LAUNCH.parent))
-    try:
-        import launch as launch_script  # scripts/launch.py
-    finally:
-        sys.path.remove(str(LAUNCH.parent))
-    traj = launch_script.load_trajectory_npz(out / "trajectory.npz")
+    from consensus_core.simulation.trajectory import load_npz
+
+    traj = load_npz(out / "trajectory.npz")
     assert traj.t.shape == (201,) and traj.y.shape == (201, 5, 1)
     np.testing.assert_allclose(traj.t, 0.01 * np.arange(201), rtol=0, atol=1e-12)
     from consensus_core.analysis.metrics import disagreement
@@ -497,12 +555,9 @@ def test_inprocess_mode(tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["inprocess"] and summary["num_samples"] == 50
-    sys.path.insert(0, str(LAUNCH.parent))
-    try:
-        import launch as launch_script  # scripts/launch.py
-    finally:
-        sys.path.remove(str(LAUNCH.parent))
-    traj = launch_script.load_trajectory_npz(out / "trajectory.npz")
+    from consensus_core.simulation.trajectory import load_npz
+
+    traj = load_npz(out / "trajectory.npz")
     assert traj.y.shape == (51, 5, 1) and np.isfinite(traj.y).all()
     from consensus_core.config import load_experiment
     from consensus_core.design.network_design import design_network

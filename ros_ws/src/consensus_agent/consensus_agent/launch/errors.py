@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
-__all__ = ["LaunchError", "ProcessStartError"]
+__all__ = ["LaunchError", "PlanError", "ProcessStartError"]
 
 
 class LaunchError(RuntimeError):
     """Base class of every error :mod:`consensus_agent.launch` raises on purpose."""
+
+
+class PlanError(LaunchError, ValueError):
+    """Bad input to a run (option, configuration file, override): exit status 2 with this one line."""
 
 
 class ProcessStartError(LaunchError):

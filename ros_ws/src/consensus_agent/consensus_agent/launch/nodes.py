@@ -1,0 +1,133 @@
+"""Which node processes an experiment needs, with which arguments and environment. ROS-free.
+
+:func:`node_specs` turns a :class:`~consensus_agent.launch.plan.RunPlan` and its effective
+configuration into :class:`~consensus_agent.launch.ProcessSpec` records (recorder, topology manager,
+agents, in start order); :func:`ros_args` writes ``--ros-args -p ... -r ...``;
+:func:`child_environment` and :func:`reserved_domain` give the ROS domain and the variables every
+node (and the launcher's monitor) runs with.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from .plan import MONITOR_NAME, RECORDER_NAME, TOPOLOGY_NAME, RunPlan
+from .spec import ProcessSpec
+
+__all__ = ["child_environment", "node_specs", "recorder_ros_args", "reserved_domain", "ros_args", "scoped_environ"]
+
+
+def ros_args(params: Mapping[str, Any], remaps: Mapping[str, str] | None = None) -> list[str]:
+    """``--ros-args -p k:=v ... -r a:=b``; floats keep a decimal point (parameters are typed)."""
+    out = ["--ros-args"]
+    for k, v in params.items():
+        if isinstance(v, bool):
+            text = "true" if v else "false"
+        elif isinstance(v, (list, tuple)):
+            text = "[" + ", ".join(str(x) for x in v) + "]"   # a string array (rcl parses YAML)
+        elif isinstance(v, float):
+            text = repr(float(v))
+        else:
+            text = str(v)
+        out += ["-p", f"{k}:={text}"]
+    for k, v in (remaps or {}).items():
+        out += ["-r", f"{k}:={v}"]
+    return out
+
+
+def recorder_ros_args(*, output: str | Path, storage: str = "mcap", config: str | Path | None = None,
+                      topics: Sequence[str] = (), namespace: str | None = None, flush_every: int | None = None,
+                      flush_interval: float | None = None, discovery_timeout: float | None = None,
+                      remaps: Mapping[str, str] | None = None) -> list[str]:
+    """``--ros-args`` of :mod:`consensus_agent.recorder_node` (parameters left out keep its defaults)."""
+    params: dict[str, Any] = {"config": str(config)} if config is not None else {}
+    params.update(output=str(output), storage=storage)
+    if topics:
+        params["topics"] = "[" + ", ".join(f"'{t}'" for t in topics) + "]"   # quoted: a YAML string array
+    if namespace:
+        params["namespace"] = namespace
+    if flush_every is not None:
+        params["flush_every"] = int(flush_every)
+    if flush_interval is not None:
+        params["flush_interval"] = float(flush_interval)
+    if discovery_timeout is not None:
+        params["discovery_timeout"] = float(discovery_timeout)
+    return ros_args(params, remaps)
+
+
+def node_specs(plan: RunPlan, cfg, mode: str, config_path: Path, bag: Path | None, *,
+               observers: Sequence[str] = (MONITOR_NAME,)) -> list[ProcessSpec]:
+    """Recorder (if any, stopped last), topology manager, agents: in start order.
+
+    ``observers``: node names the topology manager waits for before sample 0 (their subscription on
+    every topic and their readiness on ``<ns>/ready``: ``expect_ready``); with a bag, also the
+    recorder (``expect_recorder``). With ``plan.namespace`` every node gets ``-r __ns:=<namespace>``.
+    """
+    py = plan.python
+    ns = cfg.runtime.namespace
+    node_ns = {"__ns": plan.node_namespace} if plan.node_namespace is not None else {}
+    specs = []
+    if bag is not None:
+        specs.append(ProcessSpec(RECORDER_NAME, (py, "-m", plan.recorder_module, *recorder_ros_args(
+            config=config_path, output=bag, storage=plan.storage, remaps=node_ns)), stop_stage=1))
+    specs.append(ProcessSpec(TOPOLOGY_NAME, (py, "-m", plan.topology_module, *ros_args(
+        {"config": str(config_path), "mode": mode, "namespace": ns, "expect_recorder": bag is not None,
+         **({"expect_ready": list(observers)} if observers else {}),
+         "discovery_timeout": float(plan.discovery_timeout), "start_delay": float(plan.start_delay)},
+        node_ns))))
+    for a in cfg.agents:
+        specs.append(ProcessSpec(a.name, (py, "-m", plan.agent_module, *ros_args(
+            {"config": str(config_path), "agent": a.name, "mode": mode, "namespace": ns},
+            {"__node": a.name, **node_ns}))))
+    return specs
+
+
+def child_environment(domain_id: int, run_dir: Path) -> dict[str, str]:
+    """What every node (and the launcher's monitor) gets on top of the launcher's environment."""
+    env = {"ROS_DOMAIN_ID": str(domain_id), "PYTHONUNBUFFERED": "1"}
+    # no Fast DDS shared-memory segments left behind by a SIGKILL (see README); keep a user's choice
+    env["FASTDDS_BUILTIN_TRANSPORTS"] = os.environ.get("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
+    env["ROS_LOG_DIR"] = os.environ.get("ROS_LOG_DIR", str((run_dir / "logs" / "ros").resolve()))
+    env["RCUTILS_COLORIZED_OUTPUT"] = os.environ.get("RCUTILS_COLORIZED_OUTPUT", "0")
+    return env
+
+
+@contextlib.contextmanager
+def scoped_environ(env: Mapping[str, str]) -> Iterator[None]:
+    """``os.environ.update(env)`` for the block, then the previous values back.
+
+    The launcher's own participants (the monitor, in-process nodes) read these variables; a program
+    that runs several experiments in turn must not carry one run's ROS_LOG_DIR into the next.
+    """
+    old = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+@contextlib.contextmanager
+def reserved_domain(requested: int | None) -> Iterator[int]:
+    """The ROS domain for the run: ``requested``, or a free one held reserved until the run ends."""
+    if requested is not None:
+        yield requested
+        return
+    import domain_coordinator
+
+    # domain_coordinator.domain_id() keeps a port bound while its context is open. Enter and leave
+    # it by hand: an OSError thrown into its generator would make it retry and fail confusingly.
+    cm = domain_coordinator.domain_id()
+    did = cm.__enter__()
+    try:
+        yield did
+    finally:
+        cm.__exit__(None, None, None)

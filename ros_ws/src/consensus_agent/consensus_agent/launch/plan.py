@@ -1,0 +1,317 @@
+"""What to run (:class:`RunPlan`) and how it went (:class:`RunResult`): the records at the boundary of
+:func:`consensus_agent.launch.run_experiment`. ROS-free.
+
+Also the steps from a plan to the files every node reads: the effective configuration (config file,
+``overrides``, ``T``, ``mode``; :func:`effective_config`), written to ``<run_dir>/config.yaml``
+(:func:`write_effective_config`), and the default run directory (:func:`default_run_dir`).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import importlib.util
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .errors import LaunchError, PlanError
+
+__all__ = [
+    "AGENT_MODULE", "EXIT_FAILED", "EXIT_OK", "EXIT_SIGINT", "EXIT_SIGTERM", "EXIT_TIMEOUT", "EXIT_USAGE",
+    "MODES", "MONITOR_NAME", "RECORDER_COMPLETE", "RECORDER_MODULE", "RECORDER_NAME", "STORAGES",
+    "TOPOLOGY_MODULE", "TOPOLOGY_NAME", "NodeResult", "RunPlan", "RunResult", "default_run_dir",
+    "effective_config", "write_effective_config",
+]
+
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_USAGE = 2
+EXIT_TIMEOUT = 124
+EXIT_SIGINT = 130
+EXIT_SIGTERM = 143
+
+AGENT_MODULE = "consensus_agent.agent_node"
+TOPOLOGY_MODULE = "topology_manager.topology_node"
+RECORDER_MODULE = "consensus_agent.recorder_node"
+TOPOLOGY_NAME = "topology_manager"
+RECORDER_NAME = "recorder"
+#: node name of the launcher's monitor (an observer the topology manager waits for: expect_ready)
+MONITOR_NAME = "launch_monitor"
+#: the recorder prints this line once it holds sample K of every agent (see docs/launch.md)
+RECORDER_COMPLETE = "recorder: complete"
+MODES = ("lockstep", "realtime")
+STORAGES = ("mcap", "sqlite3")
+
+
+@dataclass(frozen=True)
+class RunPlan:
+    """One experiment run: what :func:`~consensus_agent.launch.run_experiment` starts and records.
+
+    Parameters
+    ----------
+    config
+        Experiment YAML file.
+    overrides
+        ``KEY=VALUE`` dotted overrides (``design.mu=0.1``), applied in order before ``T`` and ``mode``.
+    T
+        Horizon [s] (``simulation.T``); None: the config's.
+    mode
+        ``"lockstep"`` or ``"realtime"``; None: the config's ``runtime.mode``.
+    out
+        Run directory (config.yaml, logs/, processes.json, summary.json, trajectory.npz); None:
+        ``runs/<name>-<date>-<time>``.
+    record
+        Record every topic with the recorder node (started first, stopped last).
+    bag
+        Bag directory with ``record``; None: ``<out>/bag``.
+    storage
+        ``"mcap"`` or ``"sqlite3"``.
+    record_drain
+        With ``record``: after the last sample, how long [s] the agents stay up until the recorder
+        prints ``recorder: complete``.
+    domain_id
+        ROS_DOMAIN_ID of every node; None: a free one from domain_coordinator, held for the run.
+    timeout
+        Overall deadline [s]; None: none (in process: the runner's default).
+    namespace
+        Absolute ROS namespace of every node (``-r __ns:=<ns>``) and of the launcher's monitor;
+        None: the nodes' default (topics stay under the config's ``runtime.namespace``).
+    inprocess
+        Every node in this one process (:mod:`consensus_agent.inprocess`); no recording.
+    executor
+        ``inprocess``: ``"single"`` or ``"events"``.
+    discovery_timeout, start_delay
+        Passed to the topology manager [s].
+    sigint_timeout, sigterm_timeout
+        Shutdown deadlines [s]: SIGINT -> SIGTERM -> SIGKILL.
+    quiet
+        No banner and no progress lines (summary and errors are still printed).
+    python, agent_module, topology_module, recorder_module
+        Interpreter and modules of the node processes (tests substitute stand-ins).
+    """
+
+    config: str | Path
+    overrides: tuple[str, ...] = ()
+    T: float | None = None
+    mode: str | None = None
+    out: str | Path | None = None
+    record: bool = False
+    bag: str | Path | None = None
+    storage: str = "mcap"
+    record_drain: float = 10.0
+    domain_id: int | None = None
+    timeout: float | None = None
+    namespace: str | None = None
+    inprocess: bool = False
+    executor: str = "single"
+    discovery_timeout: float = 60.0
+    start_delay: float = 0.5
+    sigint_timeout: float = 10.0
+    sigterm_timeout: float = 5.0
+    quiet: bool = False
+    python: str = sys.executable
+    agent_module: str = AGENT_MODULE
+    topology_module: str = TOPOLOGY_MODULE
+    recorder_module: str = RECORDER_MODULE
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "overrides", tuple(self.overrides))
+
+    def validate(self) -> None:
+        """Check the choices a config file cannot check.
+
+        Raises
+        ------
+        PlanError
+            One line naming the option (``--domain-id: expected 0..232, found 500``).
+        """
+        if self.domain_id is not None and not 0 <= self.domain_id <= 232:
+            raise PlanError(f"--domain-id: expected 0..232, found {self.domain_id}")
+        for name in ("T", "timeout", "discovery_timeout", "start_delay", "sigint_timeout", "sigterm_timeout",
+                     "record_drain"):
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(v) and v >= 0 and (v > 0 or name == "start_delay")):
+                raise PlanError(f"--{name.replace('_', '-')}: expected a positive number, found {v}")
+        if self.mode is not None and self.mode not in MODES:
+            raise PlanError(f"--mode: expected one of {list(MODES)}, found {self.mode!r}")
+        if self.storage not in STORAGES:
+            raise PlanError(f"--storage: expected one of {list(STORAGES)}, found {self.storage!r}")
+        if self.executor not in ("single", "events"):
+            raise PlanError(f"--executor: expected 'single' or 'events', found {self.executor!r}")
+        if self.namespace is not None:
+            from consensus_core.config import is_absolute_namespace
+
+            if not is_absolute_namespace(self.namespace):
+                raise PlanError(f"--namespace: expected an absolute ROS namespace like '/exp2', "
+                                f"found {self.namespace!r}")
+        if self.record and not self.inprocess and _find_module(self.recorder_module) is None:
+            raise PlanError(f"--record needs the recorder node {self.recorder_module}, which is not installed "
+                            f"(module not found); run without --record")
+        if self.record and self.inprocess:
+            raise PlanError("--record is not available with --inprocess")
+
+    @property
+    def node_namespace(self) -> str | None:
+        """The namespace given to the nodes (``__ns`` remap), without a trailing ``/``; None: default."""
+        if self.namespace is None:
+            return None
+        return self.namespace.rstrip("/") or "/"
+
+
+def _find_module(name: str):
+    try:
+        return importlib.util.find_spec(name)
+    except ImportError:  # the parent package is missing
+        return None
+
+
+@dataclass(frozen=True)
+class NodeResult:
+    """How one node process ended (a :class:`~consensus_agent.launch.ProcessResult`) and how far it got."""
+
+    name: str
+    pid: int
+    returncode: int | None
+    ending: str
+    ok: bool
+    reason: str
+    early: bool
+    log: Path
+    wall_time: float
+    samples_reached: int | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "pid": self.pid, "returncode": self.returncode, "ending": self.ending,
+                "ok": self.ok, "reason": self.reason, "early": self.early, "log": str(self.log),
+                "wall_time": self.wall_time, "samples_reached": self.samples_reached}
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """What :func:`~consensus_agent.launch.run_experiment` did; ``summary.json`` is :meth:`to_summary`.
+
+    Attributes
+    ----------
+    exit_status
+        0 ok, 1 a node failed, 124 timeout, 130 SIGINT, 143 SIGTERM (bad input raises PlanError).
+    run_dir, config_path, bag, trajectory_path
+        The run directory, the effective ``config.yaml``, the bag (``record``), ``trajectory.npz``
+        (None when the run did not complete).
+    experiment, mode, num_samples, domain_id, namespace, inprocess
+        What ran.
+    nodes
+        One per node process (empty in process).
+    wall_time
+        Launcher wall time [s]; ``run_time``: sample 0 to sample K [s]; ``discovery_time``: start to
+        sample 0 [s]; ``samples_per_second``: K / run_time.
+    cause
+        The node whose failure ended the run, or None.
+    note
+        E.g. why no trajectory was saved.
+    """
+
+    exit_status: int
+    run_dir: Path
+    experiment: str
+    mode: str
+    num_samples: int
+    domain_id: int | None
+    config_path: Path | None = None
+    bag: Path | None = None
+    trajectory_path: Path | None = None
+    namespace: str | None = None
+    inprocess: bool = False
+    nodes: tuple[NodeResult, ...] = ()
+    wall_time: float = 0.0
+    run_time: float | None = None
+    discovery_time: float | None = None
+    samples_per_second: float | None = None
+    cause: str | None = None
+    note: str = ""
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return self.exit_status == EXIT_OK
+
+    @property
+    def samples_reached(self) -> dict[str, int | None]:
+        return {n.name: n.samples_reached for n in self.nodes}
+
+    def to_summary(self) -> dict[str, Any]:
+        """The content of ``summary.json`` (docs/launch.md)."""
+        ns = {"namespace": self.namespace} if self.namespace is not None else {}
+        if self.inprocess:
+            return {"experiment": self.experiment, "mode": self.mode, "inprocess": True,
+                    "domain_id": self.domain_id, "exit_status": self.exit_status, "wall_time": self.wall_time,
+                    "num_samples": self.num_samples, "samples_per_second": self.samples_per_second,
+                    "trajectory": str(self.trajectory_path) if self.trajectory_path else None, **ns}
+        return {"experiment": self.experiment, "mode": self.mode, "domain_id": self.domain_id, **ns,
+                "exit_status": self.exit_status, "cause": self.cause, "num_samples": self.num_samples,
+                "wall_time": self.wall_time, "run_time": self.run_time,
+                "samples_per_second": self.samples_per_second, "discovery_time": self.discovery_time,
+                "trajectory": str(self.trajectory_path) if self.trajectory_path else None,
+                "nodes": [n.to_dict() for n in self.nodes]}
+
+
+# ================================================================================================
+# the effective configuration
+# ================================================================================================
+def effective_config(plan: RunPlan):
+    """Load the config file, apply ``overrides``, ``T``, ``mode``, validate; returns (config, mode).
+
+    Raises
+    ------
+    PlanError
+        Unreadable or invalid file, bad override (the message names file and key).
+    """
+    import yaml
+
+    from consensus_core.config import apply_overrides, parse_experiment
+    from consensus_core.errors import ConsensusError
+
+    path = Path(plan.config)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise PlanError(f"--config {path}: cannot read: {exc.strerror or exc}") from None
+    except yaml.YAMLError as exc:
+        raise PlanError(f"--config {path}: not valid YAML: {exc}") from None
+    overrides = list(plan.overrides)
+    if plan.T is not None:
+        overrides.append(f"simulation.T={plan.T!r}")
+    if plan.mode is not None:
+        overrides.append(f"runtime.mode={plan.mode}")
+    try:
+        data = apply_overrides(data, overrides)
+        source = str(path) + (" (with overrides)" if overrides else "")
+        cfg = parse_experiment(data, source=source)
+    except ConsensusError as exc:  # OverrideError is a ConfigError
+        raise PlanError(str(exc)) from None
+    return cfg, cfg.runtime.mode
+
+
+def write_effective_config(cfg, run_dir: Path) -> Path:
+    """Write the validated config to ``<run_dir>/config.yaml`` and check it loads back the same."""
+    from consensus_core.config import load_experiment
+
+    out = run_dir / "config.yaml"
+    out.write_text(f"# effective configuration written by consensus_agent.launch from {cfg.source}\n"
+                   + cfg.to_yaml())
+    back = load_experiment(out)
+    if back.raw != cfg.raw:  # pragma: no cover - would be a to_yaml bug
+        raise LaunchError(f"{out}: the written configuration does not load back to the same values")
+    return out.resolve()
+
+
+def default_run_dir(cfg) -> Path:
+    """``runs/<name>-<date>-<time>`` (``-2``, ``-3``, ... when taken)."""
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    base = Path("runs") / f"{cfg.name}-{stamp}"
+    d, n = base, 1
+    while d.exists():
+        n += 1
+        d = base.with_name(f"{base.name}-{n}")
+    return d

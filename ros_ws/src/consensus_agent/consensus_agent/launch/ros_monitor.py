@@ -1,0 +1,116 @@
+"""The launcher's thin rclpy part: :class:`RosMonitor`, a :class:`consensus_agent.monitor.RunMonitor`
+on one node in a private Context of the launching process.
+
+Imported lazily by :mod:`consensus_agent.launch.run` (``import consensus_agent.launch`` stays
+rclpy-free). No rclpy signal handlers: the launcher owns SIGINT and SIGTERM
+(:class:`consensus_agent.stopping.StopLatch`). The node subscribes to every state topic (transient
+local, so it also gets what was published before it matched), announces its readiness on
+``<ns>/ready`` once those subscriptions (and the topology one) have matched (the topology manager
+waits for it: ``expect_ready``), and listens there to show who is ready.
+
+Topic names come from :mod:`consensus_agent.qos` (absolute, under the config's
+``runtime.namespace``); ``namespace`` only places the monitor node itself.
+"""
+
+from __future__ import annotations
+
+import contextlib
+
+from .errors import PlanError
+from .plan import MONITOR_NAME
+
+__all__ = ["RosMonitor"]
+
+
+class RosMonitor:
+    """Progress, readiness and the collected trajectory of a multi-process run.
+
+    Parameters
+    ----------
+    design
+        The run's NetworkDesign.
+    namespace
+        Namespace of the monitor node (None: the root namespace).
+    """
+
+    def __init__(self, design, *, namespace: str | None = None) -> None:
+        try:
+            import rclpy
+            from rclpy.context import Context
+            from rclpy.executors import SingleThreadedExecutor
+            from rclpy.signals import SignalHandlerOptions
+
+            from std_msgs.msg import String
+
+            from consensus_agent import qos
+            from consensus_agent.monitor import RunMonitor
+            from consensus_agent.readiness import parse_ready
+        except ImportError as exc:
+            raise PlanError(f"the progress monitor needs rclpy and consensus_agent.monitor ({exc}); "
+                            f"run with the project venv (source scripts/env.sh)") from None
+
+        self._rclpy = rclpy
+        cfg = design.config
+        self.context = Context()
+        rclpy.init(args=[], context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        try:
+            kw = {"namespace": namespace} if namespace is not None else {}
+            self.node = rclpy.create_node(MONITOR_NAME, context=self.context, **kw)
+            self.executor = SingleThreadedExecutor(context=self.context)
+            self.executor.add_node(self.node)
+            self.monitor = RunMonitor(self.node, design)
+            self.monitor.announce_ready_when_matched()
+            self.ready: set[str] = set()
+
+            def on_ready(msg) -> None:
+                name, waiting = parse_ready(msg.data)
+                if waiting is None:
+                    self.ready.add(name)
+
+            self._ready_sub = self.node.create_subscription(String, qos.ready_topic(cfg.runtime.namespace),
+                                                            on_ready, qos.ready_qos())
+        except BaseException:
+            rclpy.try_shutdown(context=self.context)
+            raise
+        ns = cfg.runtime.namespace
+        self.state_topics = [qos.state_topic(ns, a.name) for a in cfg.agents]
+        self.topology_topic = qos.topology_topic(ns)
+
+    def spin(self, timeout: float) -> None:
+        """Handle what arrives within ``timeout`` s, then whatever is already queued."""
+        self.executor.spin_once(timeout_sec=timeout)
+        for _ in range(1000):
+            before = sum(self.monitor.received)
+            self.executor.spin_once(timeout_sec=0)
+            if sum(self.monitor.received) == before:
+                break
+
+    def newest(self) -> dict[str, int]:
+        return self.monitor.progress()
+
+    def agents_discovered(self) -> int:
+        """Agents whose state publisher this node has discovered."""
+        return sum(1 for t in self.state_topics if self.node.count_publishers(t) > 0)
+
+    def samples_per_second(self) -> float:
+        return self.monitor.samples_per_second()
+
+    def all_done(self, K: int) -> bool:
+        return self.monitor.all_done(K)
+
+    def trajectory(self, meta: dict):
+        """(Trajectory, "") or (None, why not)."""
+        from consensus_agent.monitor import IncompleteRun
+
+        try:
+            return self.monitor.trajectory(meta=meta), ""
+        except IncompleteRun as exc:
+            return None, f"no trajectory saved: {exc}"
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self.executor.shutdown(timeout_sec=1.0)
+        with contextlib.suppress(Exception):
+            self.node.destroy_node()
+        with contextlib.suppress(Exception):
+            self._rclpy.try_shutdown(context=self.context)

@@ -1,0 +1,382 @@
+"""The one run-and-record path: :func:`run_experiment` (a :class:`RunPlan` in, a :class:`RunResult` out).
+
+Multi-process (default): every agent, the topology manager and (``record``) the recorder as its own OS
+process (:class:`~consensus_agent.launch.ProcessManager`); the launcher's monitor
+(:mod:`.ros_monitor`, the only rclpy part, imported when a run starts) shows discovery and progress,
+the run stops once every agent has published its last sample K, and the collected trajectory is saved.
+In process (``inprocess``): every node in this process (:class:`consensus_agent.inprocess.InProcessRun`).
+
+Both write into the run directory: ``config.yaml`` (the effective configuration every node loads),
+``logs/``, ``processes.json`` (multi-process), ``summary.json`` and ``trajectory.npz``; see
+docs/launch.md. SIGINT/SIGTERM are latched (:class:`consensus_agent.stopping.StopLatch`): the first
+stops the run in order (exit status 130/143), a second one hurries the shutdown.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import signal
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from consensus_agent.stopping import StopLatch
+
+from .console import Console, failure_report
+from .errors import PlanError
+from .manager import ProcessManager
+from .nodes import child_environment, node_specs, reserved_domain, scoped_environ
+from .plan import (
+    EXIT_FAILED,
+    EXIT_OK,
+    EXIT_TIMEOUT,
+    MONITOR_NAME,
+    RECORDER_COMPLETE,
+    RECORDER_NAME,
+    NodeResult,
+    RunPlan,
+    RunResult,
+    default_run_dir,
+    effective_config,
+    write_effective_config,
+)
+from .spec import ProcessResult
+
+__all__ = ["run_experiment", "RunStats"]
+
+
+def run_experiment(plan: RunPlan, *, console: Console | None = None) -> RunResult:
+    """Run one experiment as ``plan`` says, write the run directory, print the summary.
+
+    Parameters
+    ----------
+    plan
+        What to run (validated here).
+    console
+        Where the lines go (default: ``Console(plan.quiet)`` on stdout/stderr).
+
+    Returns
+    -------
+    RunResult
+        ``exit_status`` 0 ok, 1 a node failed (named, with its log tail), 124 ``timeout``, 130 SIGINT,
+        143 SIGTERM.
+
+    Raises
+    ------
+    PlanError
+        Bad input (option, configuration, existing bag, run directory not creatable): exit status 2.
+    LaunchError
+        The launch itself failed (e.g. a node could not be started): exit status 1.
+    """
+    out = console if console is not None else Console(plan.quiet)
+    plan.validate()
+    cfg, mode = effective_config(plan)
+    run_dir = Path(plan.out) if plan.out is not None else default_run_dir(cfg)
+    try:
+        (run_dir / "logs").mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise PlanError(f"--out {run_dir}: cannot create: {exc.strerror or exc}") from None
+    run_dir = run_dir.resolve()
+    if plan.inprocess:
+        return _run_inprocess(plan, cfg, mode, run_dir, out)
+    return _run_processes(plan, cfg, mode, run_dir, out)
+
+
+# ================================================================================================
+# multi-process run
+# ================================================================================================
+@dataclass
+class RunStats:
+    """What the monitor loop learns while a multi-process run goes on."""
+
+    wall_start: float = field(default_factory=time.monotonic)
+    first_sample: float | None = None   # monotonic time sample 0 was first seen
+    done: float | None = None           # monotonic time every agent reached K
+    newest: dict[str, int] = field(default_factory=dict)
+    trajectory_path: Path | None = None
+    note: str = ""
+    cause: str | None = None            # the node whose failure ended the run
+
+
+def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -> RunResult:
+    from consensus_core.design.network_design import design_network
+    from consensus_core.errors import ConsensusError
+    from consensus_core.jsonio import write_json
+    from consensus_core.simulation.trajectory import save_npz
+
+    K = cfg.simulation.num_samples
+    h = cfg.simulation.h
+    bag = None
+    if plan.record:
+        bag = Path(plan.bag).resolve() if plan.bag else (run_dir / "bag").resolve()
+        if bag.exists():
+            raise PlanError(f"--record {bag}: already exists")
+    try:
+        design = design_network(cfg)  # fail here, once, rather than in every node
+    except ConsensusError as exc:
+        raise PlanError(str(exc)) from None
+    config_path = write_effective_config(cfg, run_dir)
+    stats = RunStats()
+    pm = ProcessManager(run_dir / "logs", sigint_timeout=plan.sigint_timeout, sigterm_timeout=plan.sigterm_timeout)
+    with StopLatch(on_repeat=pm.hurry) as stop, reserved_domain(plan.domain_id) as domain_id, \
+            scoped_environ(child_environment(domain_id, run_dir)):
+        # the monitor below is a participant of the same domain (hence the scoped environment)
+        out.info(f"launch: {cfg.name}: {cfg.num_agents} agents, mode {mode}, T = {cfg.simulation.T:g} s "
+                 f"(K = {K} samples of h = {h:g} s), ROS_DOMAIN_ID={domain_id}"
+                 + (f", namespace {plan.node_namespace}" if plan.node_namespace else ""))
+        out.info(f"launch: run directory {run_dir}  (logs in {run_dir / 'logs'})")
+        # the monitor comes first; the topology manager waits for its subscriptions and its readiness
+        # (expect_ready), and for the recorder's (expect_recorder) with --record
+        from .ros_monitor import RosMonitor
+
+        monitor = RosMonitor(design, namespace=plan.node_namespace)
+        specs = node_specs(plan, cfg, mode, config_path, bag, observers=[MONITOR_NAME])
+        deadline = stats.wall_start + plan.timeout if plan.timeout else math.inf
+        code: int | None = None
+        timed_out = False
+        results: list[ProcessResult] = []
+
+        def stop_reason() -> str | None:
+            """Why the run must end now (signal, failed node, deadline), or None."""
+            nonlocal code, timed_out
+            if stop.requested:
+                name = signal.Signals(stop.signum).name if stop.signum is not None else "stop request"
+                out.always(f"launch: {name} received; stopping the nodes (again to hurry)")
+                code = stop.exit_code or code
+                return "signal"
+            failed = [r for r in pm.poll() if not r.ok]
+            if failed:
+                stats.cause = failed[0].name
+                return "failure"
+            if time.monotonic() >= deadline:
+                timed_out = True
+                out.always(f"launch: --timeout {plan.timeout:g} s expired; stopping the nodes")
+                return "timeout"
+            return None
+
+        def record_pids() -> None:
+            write_json(run_dir / "processes.json", {
+                "domain_id": domain_id, "launcher_pid": os.getpid(),
+                **({"namespace": plan.node_namespace} if plan.node_namespace else {}),
+                "processes": [{"name": n, "pid": pm.pid(n), "log": str(pm.log_path(n)),
+                               "argv": list(next(s.argv for s in specs if s.name == n))} for n in pm.names]})
+
+        try:
+            try:
+                # Recorder first, but without waiting for it: the topology manager holds sample 0 back
+                # until the recorder's subscriptions are in the graph AND the recorder has announced
+                # that its own readers have matched every publisher (expect_recorder/expect_ready).
+                for spec in specs:
+                    pm.start(spec)
+            finally:
+                record_pids()
+            while stop_reason() is None:
+                monitor.spin(0.05)
+                now = time.monotonic()
+                newest = monitor.newest()
+                if stats.first_sample is None and any(k >= 0 for k in newest.values()):
+                    stats.first_sample = now
+                    out.progress(f"launch: graph connected after {now - stats.wall_start:.1f} s; running",
+                                 force=True)
+                if stats.first_sample is None:
+                    ready = f", ready: {', '.join(sorted(monitor.ready))}" if monitor.ready else ""
+                    out.progress(f"launch: waiting for discovery ({monitor.agents_discovered()}/{cfg.num_agents} "
+                                 f"agents seen{ready}, {now - stats.wall_start:.1f} s)")
+                    continue
+                k_min = max(min(newest.values()), 0)
+                out.progress(f"launch: t = {k_min * h:.2f} / {cfg.simulation.T:g} s  sample {k_min}/{K}  "
+                             f"{monitor.samples_per_second():.0f} samples/s  wall {now - stats.wall_start:.1f} s")
+                if monitor.all_done(K):
+                    stats.done = now
+                    out.progress(f"launch: sample {K} (t = {K * h:.2f} s) reached by every agent, "
+                                 f"{now - stats.first_sample:.2f} s after sample 0", force=True)
+                    break
+            if bag is not None and stats.done is not None:
+                # Agents stay alive until the recorder has everything: a recorder that matched an agent
+                # late still gets its history (transient local) only while that agent lives.
+                drain_deadline = time.monotonic() + plan.record_drain
+                log = pm.log_path(RECORDER_NAME)
+                while not _log_has(log, RECORDER_COMPLETE):
+                    if stop_reason() is not None:
+                        break
+                    if time.monotonic() >= drain_deadline:
+                        stats.note = (f"the recorder did not print {RECORDER_COMPLETE!r} within --record-drain "
+                                      f"{plan.record_drain:g} s; the bag may lack the last samples")
+                        out.error(f"launch: warning: {stats.note}")
+                        break
+                    out.progress("launch: waiting for the recorder to confirm it has every sample")
+                    monitor.spin(0.05)
+        finally:
+            stats.newest = dict(monitor.newest())
+            out.progress(f"launch: stopping {len(pm.running())} nodes (SIGINT)", force=True)
+            # From here on every signal is a repeat: it hurries the shutdown (StopLatch.on_repeat)
+            signalled = stop.signum is not None
+            stop.request()
+            results = pm.shutdown()
+            if stats.done is not None:
+                run_time = stats.done - (stats.first_sample or stats.done)
+                traj, stats.note = monitor.trajectory(meta={
+                    "engine": "ros2-multiprocess", "mode": mode, "config": cfg.name,
+                    "seed": cfg.simulation.seed, "domain_id": domain_id, "wall_time_s": run_time,
+                    "steps_per_s": K / run_time if run_time > 0 else None})
+                if traj is not None:
+                    stats.trajectory_path = run_dir / "trajectory.npz"
+                    save_npz(traj, stats.trajectory_path)
+            monitor.close()
+        failures = sorted((r for r in results if not r.ok), key=lambda r: r.name != stats.cause)
+        for r in failures:
+            if stats.cause is not None and r.name != stats.cause:
+                out.error(failure_report(r, lines=8, prefix="while stopping the others, "))
+            else:
+                out.error(failure_report(r))
+        if code is None and signalled:  # a signal that came while the loop was not looking
+            code = stop.exit_code
+        if code is None:
+            if failures or stats.cause is not None:
+                code = EXIT_FAILED
+            elif timed_out:
+                code = EXIT_TIMEOUT
+            else:
+                code = EXIT_OK
+        result = _result(plan, cfg, mode, results, stats, code, run_dir, domain_id, config_path, bag)
+        print_summary(out, result)
+        write_json(run_dir / "summary.json", result.to_summary())
+        return result
+
+
+def _log_has(path: Path, marker: str) -> bool:
+    try:
+        return marker in path.read_text(errors="replace")
+    except OSError:
+        return False
+
+
+def _result(plan: RunPlan, cfg, mode: str, results: list[ProcessResult], stats: RunStats, code: int,
+            run_dir: Path, domain_id: int, config_path: Path, bag: Path | None) -> RunResult:
+    K = cfg.simulation.num_samples
+    wall = time.monotonic() - stats.wall_start
+    run_time = (stats.done - stats.first_sample) if stats.done and stats.first_sample else None
+    nodes = tuple(NodeResult(name=r.name, pid=r.pid, returncode=r.returncode, ending=r.ending, ok=r.ok,
+                             reason=r.reason, early=r.early, log=r.log_path, wall_time=r.wall_time,
+                             samples_reached=stats.newest.get(r.name)) for r in results)
+    return RunResult(
+        exit_status=code, run_dir=run_dir, experiment=cfg.name, mode=mode, num_samples=K, domain_id=domain_id,
+        config_path=config_path, bag=bag, trajectory_path=stats.trajectory_path, namespace=plan.node_namespace,
+        nodes=nodes, wall_time=wall, run_time=run_time,
+        discovery_time=(stats.first_sample - stats.wall_start) if stats.first_sample else None,
+        samples_per_second=K / run_time if run_time else None, cause=stats.cause, note=stats.note)
+
+
+def print_summary(out: Console, result: RunResult) -> None:
+    """The per-node summary block printed at the end of a multi-process run."""
+    K = result.num_samples
+    lines = [f"launch: summary ({result.experiment}, {result.mode}, ROS_DOMAIN_ID={result.domain_id}):"]
+    width = max([len(n.name) for n in result.nodes] + [4])
+    for n in result.nodes:
+        k = n.samples_reached
+        reached = "" if k is None else f"  sample {k if k >= 0 else '-'}/{K}"
+        rc = "-" if n.returncode is None else str(n.returncode)
+        lines.append(f"  {n.name:<{width}}  exit {rc:>4}  {'ok  ' if n.ok else 'FAIL'}  {n.reason}{reached}")
+    rate = result.samples_per_second
+    lines.append(f"  wall time {result.wall_time:.2f} s" + (
+        f"; samples 0..{K} in {result.run_time:.2f} s after discovery ({rate:.0f} samples/s)" if rate else
+        "; the run did not reach the last sample"))
+    if result.trajectory_path is not None:
+        lines.append(f"  trajectory: {result.trajectory_path}")
+    if result.note:
+        lines.append(f"  note: {result.note}")
+    lines.append(f"  exit status {result.exit_status}")
+    out.always("\n".join(lines))
+
+
+# ================================================================================================
+# in-process run
+# ================================================================================================
+def _inprocess_timeout(cfg, start_delay: float) -> float:
+    """The in-process runner's default deadline (consensus_agent.inprocess.run_inprocess)."""
+    return 60.0 + (cfg.simulation.T / cfg.runtime.time_scale + start_delay if cfg.runtime.mode == "realtime" else 0.0)
+
+
+@contextlib.contextmanager
+def _namespaced_context(namespace: str | None, domain_id: int):
+    """None (InProcessRun makes its own context), or a private context whose nodes are all in
+    ``namespace`` (a global ``-r __ns:=`` remap), shut down at the end."""
+    if namespace is None:
+        yield None
+        return
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.signals import SignalHandlerOptions
+
+    context = Context()
+    rclpy.init(args=["--ros-args", "-r", f"__ns:={namespace}"], context=context, domain_id=domain_id,
+               signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        yield context
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+def _run_inprocess(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -> RunResult:
+    """Every node in this process (consensus_agent.inprocess.InProcessRun); same summary and files."""
+    try:
+        from consensus_agent.inprocess import InProcessRun, RunTimeout
+    except ImportError as exc:
+        raise PlanError(f"--inprocess needs consensus_agent.inprocess: {exc}") from None
+    from consensus_core.design.network_design import design_network
+    from consensus_core.errors import ConsensusError
+    from consensus_core.jsonio import write_json
+    from consensus_core.simulation.trajectory import save_npz
+
+    config_path = write_effective_config(cfg, run_dir)
+    K = cfg.simulation.num_samples
+    t0 = time.monotonic()
+    code = EXIT_OK
+    traj = None
+    domain_id = plan.domain_id
+    timeout = plan.timeout if plan.timeout is not None else _inprocess_timeout(cfg, plan.start_delay)
+    with StopLatch() as stop:
+        try:
+            with reserved_domain(plan.domain_id) as domain_id, scoped_environ(child_environment(domain_id, run_dir)):
+                out.info(f"launch: {cfg.name}: {cfg.num_agents} agents in one process ({plan.executor} executor), "
+                         f"mode {mode}, T = {cfg.simulation.T:g} s (K = {K}), ROS_DOMAIN_ID={domain_id}")
+                out.info(f"launch: run directory {run_dir}")
+                design = design_network(cfg)
+                with _namespaced_context(plan.node_namespace, domain_id) as context, \
+                        InProcessRun(design, context=context, domain_id=domain_id, executor=plan.executor,
+                                     discovery_timeout=plan.discovery_timeout, start_delay=plan.start_delay) as run:
+                    t_run = time.monotonic()
+                    # spin in short slices until done, stopped or out of time; then run() returns at once
+                    run.spin_until(lambda: stop.requested or run.monitor.all_done(K), timeout)
+                    if stop.requested:
+                        code = stop.exit_code or EXIT_FAILED
+                    else:
+                        traj = run.run(timeout=max(0.0, timeout - (time.monotonic() - t_run)))
+                        traj.meta["wall_time_s"] = time.monotonic() - t_run
+        except RunTimeout as exc:
+            out.error(f"launch: {exc}")
+            code = EXIT_TIMEOUT
+        except ConsensusError as exc:
+            out.error(f"launch: in-process run failed: {type(exc).__name__}: {exc}")
+            code = EXIT_FAILED
+    wall = time.monotonic() - t0
+    lines = [f"launch: summary ({cfg.name}, in-process, {mode}, ROS_DOMAIN_ID={domain_id}):"]
+    path = None
+    rate = None
+    if traj is not None:
+        path = run_dir / "trajectory.npz"
+        save_npz(traj, path)
+        rate = traj.meta.get("steps_per_s")
+        lines.append(f"  samples 0..{K}" + (f" at {rate:.0f} samples/s" if rate else ""))
+        lines.append(f"  trajectory: {path}")
+    lines.append(f"  wall time {wall:.2f} s")
+    lines.append(f"  exit status {code}")
+    out.always("\n".join(lines))
+    result = RunResult(exit_status=code, run_dir=run_dir, experiment=cfg.name, mode=mode, num_samples=K,
+                       domain_id=domain_id, config_path=config_path, trajectory_path=path,
+                       namespace=plan.node_namespace, inprocess=True, wall_time=wall,
+                       samples_per_second=float(rate) if rate else None)
+    write_json(run_dir / "summary.json", result.to_summary())
+    return result
