@@ -14,7 +14,14 @@ import numpy as np
 import pytest
 import yaml
 
-from consensus_core.analysis.run_report import RunReport, analyse_run, mode_occupancy, switch_count
+from consensus_core.analysis.run_report import (
+    RunReport,
+    analyse_run,
+    analyse_trajectory,
+    mode_occupancy,
+    path_segments,
+    switch_count,
+)
 from consensus_core.bag import Sidecar, TopologySegmentRecord, read_run, write_trajectory_bag
 from consensus_core.simulation.trajectory import Trajectory
 
@@ -170,3 +177,42 @@ def test_report_json_is_strict_json(run):
     assert doc["mode_occupancy"] == pytest.approx({"0": 0.35, "1": 0.65}, abs=1e-12)
     assert len(doc["disagreement"]) == K + 1 and doc["disagreement"][100] is None
     assert doc["comm"][1]["missing_samples"] == [100, 101, 102, 103, 104]
+
+
+def test_trajectory_report_closed_forms():
+    # no bag: analyse_trajectory on the closed-form outputs; e(T)/e(0) = exp(-lambda T) exactly, the
+    # worst agent is off by max|d_i| exp(-lambda T), the relative band is reached at ln(1000)/lambda
+    traj = _traj()
+    T = K * H
+    rep = analyse_trajectory(traj, experiment={"name": "closed", "design": {"predicted_agreement": C}},
+                             band_relative=1e-3)
+    assert rep.disagreement_ratio == pytest.approx(math.exp(-LAM * T), rel=1e-9)
+    assert rep.agreement_error_max == pytest.approx(np.max(np.abs(D)) * math.exp(-LAM * T), rel=1e-6)
+    assert rep.eps == pytest.approx(1e-3 * (D.max() - D.min()), rel=1e-12)
+    t_band = math.log(1e3) / LAM
+    assert t_band <= rep.time_to_band < t_band + H
+    head = rep.headline()
+    assert head["predicted_agreement"] == C and head["experiment"] == "closed"
+    assert head["disagreement_ratio"] == rep.disagreement_ratio
+    json.dumps(head, allow_nan=False)  # JSON-ready as it is
+
+
+def test_switching_design_adds_exact_rates_and_path_occupancy():
+    # paper_switching: the exact mean-square rate of the jump-linear network is 0.519/s (h = 0.01,
+    # README results table), and the reference's own path gives the occupancy (fractions sum to 1)
+    from pathlib import Path
+
+    from consensus_core.config import load_experiment
+    from consensus_core.design.network_design import design_network
+    from consensus_core.simulation.reference import simulate_reference
+
+    d = design_network(load_experiment(Path(__file__).resolve().parents[1] / "configs" / "paper_switching.yaml"))
+    traj = simulate_reference(d, T=3.0)
+    rep = analyse_trajectory(traj, design=d)
+    assert rep.exact_ms_rate_sampled == pytest.approx(0.5186, abs=5e-4)
+    assert rep.exact_ms_rate_continuous == pytest.approx(0.5189, abs=5e-4)
+    assert rep.conserved_quantity_drift is None  # no conserved quantity when the graph switches
+    assert sum(rep.mode_occupancy.values()) == pytest.approx(1.0, abs=1e-12)
+    segs = path_segments(traj.meta["switch_times"], traj.meta["path_modes"], 3.0, d)
+    assert rep.switch_count == len(segs) - 1 == len(traj.meta["switch_times"]) - 1
+    assert rep.stationary_distribution == pytest.approx([0.5, 0.5])  # Q = [[-1, 1], [1, -1]]

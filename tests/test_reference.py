@@ -302,27 +302,29 @@ def test_finite_escape_raises_simulation_error():
 # ---------------------------------------------------------------- the example script and the facade
 
 
-def test_run_example_writes_the_reference_results(tmp_path):
-    # scripts/run_example.py on a short horizon: the files exist and metrics.json holds the same numbers
-    # as a direct reference run (the script adds no numerics of its own).
-    import importlib.util
-    import json
+def test_run_report_of_the_reference_run():
+    # consensus_core.analysis on the reference trajectory (what scripts/run_example.py --engine reference
+    # prints): numbers recomputed here from the trajectory itself and from the paper's closed forms
+    from consensus_core.analysis.run_report import analyse_trajectory
 
-    spec = importlib.util.spec_from_file_location("run_example", Path(__file__).resolve().parents[1] / "scripts" / "run_example.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    assert mod.main(["--engine", "reference", "--config", str(CONFIGS / "paper_fixed.yaml"), "--T", "3",
-                     "--out", str(tmp_path)]) == 0
-    out = tmp_path / "paper_fixed"
-    for name in ("trajectory.npz", "metrics.json", "design.yaml", "outputs.png", "outputs.svg",
-                 "disagreement.png", "disagreement.svg"):
-        assert (out / name).is_file(), name
-    report = json.loads((out / "metrics.json").read_text())
-    traj = simulate_reference(_design("paper_fixed"), T=3.0)
-    e = metrics.disagreement(traj.y)
-    assert report["disagreement_final"] == e[-1] and report["predicted_speed"] == pytest.approx(1.0)
-    with np.load(out / "trajectory.npz") as z:
-        assert np.array_equal(z["xi_hat"], traj.xi_hat) and np.array_equal(z["t"], traj.t)
+    d = _design("paper_fixed")
+    traj = simulate_reference(d, T=3.0)
+    rep = analyse_trajectory(traj, design=d, band_relative=1e-3)
+    y = traj.y[:, :, 0]
+    spread = y.max(axis=1) - y.min(axis=1)   # output disagreement, by hand
+    head = rep.headline()
+    assert head["disagreement_initial"] == pytest.approx(2.8, rel=1e-12)   # x0 of the config
+    assert head["disagreement_final"] == pytest.approx(spread[-1], rel=1e-12)
+    assert rep.disagreement_ratio == pytest.approx(spread[-1] / spread[0], rel=1e-12)
+    assert rep.eps == pytest.approx(2.8e-3, rel=1e-12)
+    assert head["predicted_agreement"] == pytest.approx(0.625, rel=1e-12)  # sum_i w_i nu^T xi_hat_i(0) / nu_1
+    assert rep.agreement_error_max == pytest.approx(np.max(np.abs(y[-1] - 0.625)), rel=1e-12)
+    # sum_i w_i nu^T xi_hat_i is invariant under the closed loop (w: left null vector of L)
+    w = graphs.left_null_vector(d.adjacencies[0])
+    c = (traj.xi_hat @ d.target.nu) @ w
+    assert rep.conserved_quantity_drift == pytest.approx(np.max(np.abs(c - c[0])), abs=1e-15)
+    assert rep.conserved_quantity_drift < 1e-12
+    assert rep.exact_ms_rate_sampled is None  # fixed graph: no mean-square comparison
 
 
 def test_facade_functions():

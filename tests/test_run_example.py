@@ -34,6 +34,28 @@ def test_reference_engine_reports_prediction_and_measurement(tmp_path):
     assert m["agreement_error"] < 1e-4        # e(12 s) ~ 3e-6 x e(0): the outputs are that close
     for f in ("outputs.png", "disagreement.png", "trajectory.npz", "design.yaml"):
         assert (tmp_path / "paper_fixed" / f).is_file()
+    # the script adds no numerics of its own: metrics.json and trajectory.npz hold a direct reference run's
+    import numpy as np
+
+    from consensus_core.config import load_experiment
+    from consensus_core.design.network_design import design_network
+    from consensus_core.simulation.reference import simulate_reference
+
+    ref = simulate_reference(design_network(load_experiment(ROOT / "configs" / "paper_fixed.yaml",
+                                                            overrides={"simulation": {"T": 12.0}})))
+    y = ref.y[:, :, 0]
+    assert m["disagreement_final"] == pytest.approx(float(y[-1].max() - y[-1].min()), rel=1e-12)
+    assert m["conserved_quantity_drift"] < 1e-12   # sum_i w_i nu^T xi_hat_i is invariant
+    assert m["time_to_band"] is not None and m["band"] == pytest.approx(2.8e-3)  # 1e-3 e(0), reached
+    with np.load(tmp_path / "paper_fixed" / "trajectory.npz") as z:
+        assert np.array_equal(z["xi_hat"], ref.xi_hat) and np.array_equal(z["t"], ref.t)
+
+
+def test_bad_input_is_one_line_exit_2(tmp_path):
+    r = subprocess.run([sys.executable, str(SCRIPT), "--out", str(tmp_path), "--config", str(tmp_path / "nope.yaml")],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert r.stderr.startswith("run_example: error:") and "Traceback" not in r.stderr
 
 
 @pytest.mark.slow

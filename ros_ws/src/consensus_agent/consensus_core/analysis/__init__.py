@@ -6,6 +6,6 @@
 * :mod:`.plotting`: matplotlib Figures (no pyplot state) and :func:`save_figure`.
 """
 
-from .run_report import RunReport, analyse_run, mode_occupancy, switch_count
+from .run_report import RunReport, analyse_run, analyse_trajectory, mode_occupancy, path_segments, switch_count
 
-__all__ = ["RunReport", "analyse_run", "mode_occupancy", "switch_count"]
+__all__ = ["RunReport", "analyse_run", "analyse_trajectory", "mode_occupancy", "path_segments", "switch_count"]

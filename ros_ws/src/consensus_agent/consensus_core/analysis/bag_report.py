@@ -17,16 +17,22 @@ Files written into ``out_dir`` (created):
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
-from typing import Any, NamedTuple
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from .run_report import RunReport, analyse_run
 from ..bag import RecordedRun, read_run
+from ..bag.records import TopologySegmentRecord
 from ..errors import BagError
+from ..jsonio import write_json
 
-__all__ = ["REPORT_NAME", "BagAnalysis", "analyse_bag", "write_report", "summary_lines"]
+if TYPE_CHECKING:  # pragma: no cover
+    from ..design.network_design import NetworkDesign
+    from ..simulation.trajectory import Trajectory
+
+__all__ = ["REPORT_NAME", "BagAnalysis", "analyse_bag", "write_figures", "write_report", "summary_lines"]
 
 REPORT_NAME = "report.json"
 
@@ -59,11 +65,7 @@ def write_report(report: RunReport, path: str | Path, *, extra: dict[str, Any] |
     data = report.to_dict()
     if extra:
         data.update(extra)
-    text = json.dumps(data, indent=2, allow_nan=False)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text + "\n", encoding="utf-8")
-    tmp.replace(path)
-    return path
+    return write_json(path, data)
 
 
 def analyse_bag(
@@ -75,6 +77,8 @@ def analyse_bag(
     predicted_speed: float | None = None,
     progress: bool = False,
     figures: bool = True,
+    design: NetworkDesign | None = None,
+    band_relative: float | None = None,
 ) -> BagAnalysis:
     """Read ``bag``, analyse it against the design's predictions, write the report and figures.
 
@@ -94,16 +98,17 @@ def analyse_bag(
         Text progress bar on stderr while reading.
     figures
         Write the figures (False: only ``report.json``).
+    design, band_relative
+        Passed to :func:`analyse_run` (the design adds the conserved-quantity drift or the exact
+        mean-square rates; ``band_relative`` makes the band relative to e(t_0)).
 
     Raises
     ------
     BagError
         From :func:`read_run` (missing, interrupted, malformed bags), or ``out_dir`` not creatable.
     """
-    from .plotting import plot_disagreement, plot_outputs, plot_topology_timeline, save_figure  # noqa: PLC0415
-
     run = read_run(bag, namespace=namespace, progress=progress)
-    report = analyse_run(run, eps=eps, predicted_speed=predicted_speed)
+    report = analyse_run(run, eps=eps, predicted_speed=predicted_speed, design=design, band_relative=band_relative)
     out = Path(out_dir)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -112,17 +117,28 @@ def analyse_bag(
     report_path = write_report(report, out / REPORT_NAME, extra={"bag": _bag_info(run)})
     written: dict[str, tuple[Path, Path]] = {}
     if figures:
-        traj = run.trajectory
-        name = report.experiment_name or Path(run.path).name
-        written["outputs"] = save_figure(plot_outputs(traj, title=f"{name}: outputs"), out / "outputs")
-        written["disagreement"] = save_figure(
-            plot_disagreement(traj, fit=report.fit, predicted_speed=report.predicted_speed,
-                              title=f"{name}: output disagreement"), out / "disagreement")
-        if run.topology:
-            t_end = float(traj.t[-1]) if traj.t.size else None
-            written["topology"] = save_figure(
-                plot_topology_timeline(run.topology, t_end=t_end, title=f"{name}: topology"), out / "topology")
+        written = write_figures(run.trajectory, report, out, topology=run.topology,
+                                name=report.experiment_name or Path(run.path).name)
     return BagAnalysis(run, report, report_path, written)
+
+
+def write_figures(traj: Trajectory, report: RunReport, out_dir: str | Path, *,
+                  topology: Sequence[TopologySegmentRecord] = (), name: str = "") -> dict[str, tuple[Path, Path]]:
+    """``outputs``, ``disagreement`` (with the report's fit and predicted slope) and, with a topology
+    timeline, ``topology`` figures as PNG + SVG in ``out_dir``; returns name -> (png, svg)."""
+    from .plotting import plot_disagreement, plot_outputs, plot_topology_timeline, save_figure  # noqa: PLC0415
+
+    out = Path(out_dir)
+    name = name or report.experiment_name or "run"
+    written = {"outputs": save_figure(plot_outputs(traj, title=f"{name}: outputs"), out / "outputs"),
+               "disagreement": save_figure(
+                   plot_disagreement(traj, fit=report.fit, predicted_speed=report.predicted_speed,
+                                     title=f"{name}: output disagreement"), out / "disagreement")}
+    if topology:
+        t_end = float(traj.t[-1]) if traj.t.size else None
+        written["topology"] = save_figure(
+            plot_topology_timeline(list(topology), t_end=t_end, title=f"{name}: topology"), out / "topology")
+    return written
 
 
 def _fmt(v: float | None, spec: str = ".4g") -> str:

@@ -19,19 +19,23 @@ Compared quantities (predictions come from the experiment's ``design_yaml``, wri
 
 from __future__ import annotations
 
-import json
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..bag.records import CommStats, RecordedRun, TopologySegmentRecord
 from ..errors import MetricError
+from ..jsonio import dumps, to_jsonable
 from .metrics import DecayFit, disagreement, final_value, fit_decay_rate, squared_disagreement_mean, time_to_band
 
-__all__ = ["RunReport", "analyse_run", "mode_occupancy", "switch_count"]
+if TYPE_CHECKING:  # pragma: no cover
+    from ..design.network_design import NetworkDesign
+    from ..simulation.trajectory import Trajectory
+
+__all__ = ["RunReport", "analyse_run", "analyse_trajectory", "mode_occupancy", "switch_count", "path_segments"]
 
 _SPEED_KEYS = ("predicted_speed", "predicted_speed_formula", "predicted_speed_sampled")
 
@@ -104,6 +108,18 @@ class RunReport:
         Per-agent communication statistics.
     notes
         What was skipped and why.
+    disagreement_ratio
+        ``e(t_K) / e(t_0)`` (None when e(t_0) = 0).
+    agreement_error_max
+        ``max_i |y_i(t_K) - predicted|`` over agents and channels (the worst agent, where
+        ``agreement_error`` compares their mean).
+    conserved_quantity_drift
+        Fixed graph, design given: ``max_k |c_k - c_0|`` of ``c_k = sum_i w_i nu^T xi_hat_i(t_k)``
+        (w: left null vector of the Laplacian; conserved by the closed loop, so ~0).
+    exact_ms_rate_sampled, exact_ms_rate_continuous
+        Switching graph, design given: the exact mean-square disagreement rates of the jump-linear
+        network (:func:`consensus_core.theory.moments.ms_rate_sampled` for step h, and
+        :func:`~consensus_core.theory.moments.ms_rate_continuous`) [1/s].
     """
 
     path: str
@@ -132,6 +148,45 @@ class RunReport:
     switch_count: int
     comm: tuple[CommStats, ...]
     notes: list[str] = field(default_factory=list)
+    disagreement_ratio: float | None = None
+    agreement_error_max: float | None = None
+    conserved_quantity_drift: float | None = None
+    exact_ms_rate_sampled: float | None = None
+    exact_ms_rate_continuous: float | None = None
+
+    def headline(self) -> dict[str, Any]:
+        """The flat numbers a reader compares first (JSON-ready; what ``metrics.json`` carries)."""
+        e = self.disagreement
+        pa = self.predicted_agreement
+        return to_jsonable({
+            "experiment": self.experiment_name,
+            "num_samples": int(self.t.size - 1),
+            "T": float(self.t[-1]) if self.t.size else None,
+            "disagreement_initial": float(e[0]) if e.size else None,
+            "disagreement_final": float(e[-1]) if e.size else None,
+            "disagreement_ratio": self.disagreement_ratio,
+            "band": self.eps,
+            "time_to_band": self.time_to_band,
+            "final_value": self.final_agreement,
+            "measured_speed": None if self.fit is None else self.fit.rate,
+            "fit_window": None if self.fit is None else [self.fit.t_start, self.fit.t_end],
+            "fit_r_squared": None if self.fit is None else self.fit.r_squared,
+            "fit_intercept": None if self.fit is None else self.fit.intercept,
+            "fit_error": self.fit_error,
+            **{k: v for k, v in self.speed_predictions.items()},
+            "speed_relative_error": self.speed_rel_error,
+            "predicted_agreement": None if pa is None else (float(pa[0]) if pa.size == 1 else pa),
+            "agreement_error": self.agreement_error_max,
+            "mean_output_agreement_error": self.agreement_error,
+            "conserved_quantity_drift": self.conserved_quantity_drift,
+            "predicted_ms_rate_thm4": self.ms_rate_bound,
+            "path_sq_disagreement_rate": None if self.fit_mean_square is None else self.fit_mean_square.rate,
+            "exact_ms_rate_sampled": self.exact_ms_rate_sampled,
+            "exact_ms_rate_continuous": self.exact_ms_rate_continuous,
+            "mode_occupancy": [self.mode_occupancy[m] for m in sorted(self.mode_occupancy)],
+            "stationary_distribution": self.stationary_distribution,
+            "switches": self.switch_count,
+        })
 
     def to_dict(self) -> dict[str, Any]:
         """Plain data; arrays become lists, non-finite floats become None (JSON has no inf/NaN)."""
@@ -162,34 +217,25 @@ class RunReport:
             "switch_count": self.switch_count,
             "comm": [c.to_dict() for c in self.comm],
             "notes": list(self.notes),
+            "disagreement_ratio": self.disagreement_ratio,
+            "agreement_error_max": self.agreement_error_max,
+            "conserved_quantity_drift": self.conserved_quantity_drift,
+            "exact_ms_rate_sampled": self.exact_ms_rate_sampled,
+            "exact_ms_rate_continuous": self.exact_ms_rate_continuous,
         }
-        return _plain(d)
+        return to_jsonable(d)
 
     def to_json(self, *, indent: int | None = 2) -> str:
-        return json.dumps(self.to_dict(), indent=indent, allow_nan=False)
+        return dumps(self.to_dict(), indent=indent)
 
 
-def _plain(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _plain(obj.tolist())
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        return float(obj) if math.isfinite(obj) else None
-    return obj
-
-
-def _design(run: RecordedRun) -> dict[str, Any]:
-    d = run.experiment.get("design") if run.experiment else None
+def _design(experiment: Mapping[str, Any] | None) -> dict[str, Any]:
+    d = experiment.get("design") if experiment else None
     return d if isinstance(d, dict) else {}
 
 
-def _config(run: RecordedRun) -> dict[str, Any]:
-    c = run.experiment.get("config") if run.experiment else None
+def _config(experiment: Mapping[str, Any] | None) -> dict[str, Any]:
+    c = experiment.get("config") if experiment else None
     return c if isinstance(c, dict) else {}
 
 
@@ -201,11 +247,11 @@ def _number(value: Any) -> float | None:
     return f if math.isfinite(f) else None
 
 
-def _stationary(run: RecordedRun, notes: list[str]) -> list[float] | None:
-    pi = _design(run).get("stationary_distribution")
+def _stationary(experiment: Mapping[str, Any] | None, notes: list[str]) -> list[float] | None:
+    pi = _design(experiment).get("stationary_distribution")
     if isinstance(pi, (list, tuple)) and pi:
         return [float(x) for x in pi]
-    topo = _config(run).get("topology")
+    topo = _config(experiment).get("topology")
     gen = topo.get("generator") if isinstance(topo, dict) else None
     if gen is None:
         return None
@@ -227,12 +273,24 @@ def _last_finite(y: np.ndarray) -> np.ndarray:
     return out
 
 
+def path_segments(switch_times: Sequence[float], modes: Sequence[int], t_end: float,
+                  design: NetworkDesign) -> list[TopologySegmentRecord]:
+    """Topology segments of a Markov path given as switch times and modes (as the reference records it
+    in ``traj.meta["switch_times"]`` / ``["path_modes"]``), the last one ending at ``t_end``."""
+    st = [float(x) for x in switch_times] + [float(t_end)]
+    return [TopologySegmentRecord(segment=k, mode=int(m), graph_name=design.graph_names[int(m)], valid_from=st[k],
+                                  valid_until=st[k + 1], adjacency=design.adjacencies[int(m)], recv_time_ns=0)
+            for k, m in enumerate(modes)]
+
+
 def analyse_run(
     run: RecordedRun,
     *,
+    design: NetworkDesign | None = None,
     predicted_speed: float | None = None,
     predicted_agreement: float | Sequence[float] | None = None,
     eps: float = 1e-3,
+    band_relative: float | None = None,
 ) -> RunReport:
     """Measure one recorded run and compare it with the predictions.
 
@@ -240,6 +298,9 @@ def analyse_run(
     ----------
     run
         From :func:`consensus_core.bag.read_run`.
+    design
+        The run's design: adds the conserved-quantity drift (fixed graph) and the exact mean-square
+        rates (switching); its predictions replace the bag's ``design_yaml``.
     predicted_speed
         Thm 2 consensus speed [1/s]; default the design's ``predicted_speed`` (skipped if absent).
     predicted_agreement
@@ -247,16 +308,51 @@ def analyse_run(
         ``predicted_agreement`` (skipped if absent).
     eps
         Half-width of the agreement band for :func:`~consensus_core.metrics.time_to_band`.
+    band_relative
+        If given, the band is ``band_relative * e(t_0)`` instead of ``eps``.
 
     Returns
     -------
     RunReport
     """
-    traj = run.trajectory
+    return analyse_trajectory(run.trajectory, design=design, experiment=run.experiment, topology=run.topology,
+                              comm=run.comm, path=str(run.path), predicted_speed=predicted_speed,
+                              predicted_agreement=predicted_agreement, eps=eps, band_relative=band_relative)
+
+
+def analyse_trajectory(
+    traj: Trajectory,
+    *,
+    design: NetworkDesign | None = None,
+    experiment: Mapping[str, Any] | None = None,
+    topology: Sequence[TopologySegmentRecord] | None = None,
+    comm: Sequence[CommStats] = (),
+    path: str = "",
+    predicted_speed: float | None = None,
+    predicted_agreement: float | Sequence[float] | None = None,
+    eps: float = 1e-3,
+    band_relative: float | None = None,
+) -> RunReport:
+    """:func:`analyse_run` for a trajectory from any engine (e.g. the centralised reference).
+
+    ``experiment`` is a bag's experiment record (``design``/``config`` dicts, ``name``); ``topology``
+    the segments (default with a design: from ``traj.meta["switch_times"]``/``["path_modes"]`` when
+    present, see :func:`path_segments`).
+    """
     notes: list[str] = []
-    design = _design(run)
+    if design is not None:
+        experiment = {"name": design.config.name, "config": design.config.raw,
+                      "design": {**design.predictions, "stationary_distribution": design.stationary.tolist()},
+                      **({k: v for k, v in experiment.items() if k not in ("name", "config", "design")}
+                         if experiment else {})}
+        if topology is None and "switch_times" in traj.meta and "path_modes" in traj.meta and traj.t.size:
+            topology = path_segments(traj.meta["switch_times"], traj.meta["path_modes"], float(traj.t[-1]), design)
+    topology = list(topology or ())
+    pred = _design(experiment)
     t = np.asarray(traj.t, dtype=float)
     e = disagreement(traj.y)
+    if band_relative is not None:
+        eps = float(band_relative) * float(e[0])
 
     fit: DecayFit | None = None
     fit_error = None
@@ -270,57 +366,73 @@ def analyse_run(
     if predicted_speed is not None:
         speeds["predicted_speed"] = float(predicted_speed)
     for key in _SPEED_KEYS:
-        if key not in speeds and (v := _number(design.get(key))) is not None:
+        if key not in speeds and (v := _number(pred.get(key))) is not None:
             speeds[key] = v
     rel = {k: (fit.rate - v) / v for k, v in speeds.items() if fit is not None and v != 0}
     if "predicted_speed" not in speeds:
         notes.append("no predicted_speed (argument or design): speed comparison skipped")
 
     fit_ms = None
-    ms_bound = _number(design.get("predicted_ms_rate_thm4"))
+    ms_bound = _number(pred.get("predicted_ms_rate_thm4"))
     try:
         fit_ms = fit_decay_rate(t, squared_disagreement_mean(traj.y), floor=1e-22)
     except MetricError as exc:
         notes.append(f"no decay fit of the squared disagreement: {exc}")
     ms_ratio = fit_ms.rate / ms_bound if (fit_ms is not None and ms_bound) else None
 
-    pa = predicted_agreement if predicted_agreement is not None else design.get("predicted_agreement")
+    pa = predicted_agreement if predicted_agreement is not None else pred.get("predicted_agreement")
     pa_arr = None
-    agreement_error = None
+    agreement_error = agreement_error_max = None
     final = final_value(traj.y)
+    final_outputs = _last_finite(np.asarray(traj.y, dtype=float))
     if pa is not None:
         try:
             pa_arr = np.atleast_1d(np.asarray(pa, dtype=float))
             agreement_error = float(np.max(np.abs(final - pa_arr)))
+            agreement_error_max = float(np.nanmax(np.abs(final_outputs - pa_arr)))
         except (TypeError, ValueError) as exc:
             notes.append(f"predicted_agreement {pa!r} unusable: {exc}")
             pa_arr = None
     else:
         notes.append("no predicted_agreement (argument or design): agreement comparison skipped")
 
-    pi = _stationary(run, notes)
-    graphs = _config(run).get("topology", {}).get("graphs") if isinstance(_config(run).get("topology"), dict) else None
+    pi = _stationary(experiment, notes)
+    topo_cfg = _config(experiment).get("topology")
+    graphs = topo_cfg.get("graphs") if isinstance(topo_cfg, dict) else None
     num_modes = len(graphs) if isinstance(graphs, list) else (len(pi) if pi else None)
     occupancy: dict[int, float] = {}
     switches = 0
     occ_err = None
     t0, t1 = (float(t[0]), float(t[-1])) if t.size else (0.0, 0.0)
-    if run.topology and t1 > t0:
-        occupancy = mode_occupancy(run.topology, t0, t1, num_modes=num_modes)
-        switches = switch_count(run.topology, t0, t1)
+    if topology and t1 > t0:
+        occupancy = mode_occupancy(topology, t0, t1, num_modes=num_modes)
+        switches = switch_count(topology, t0, t1)
         if pi is not None:
             occ_err = float(max(abs(occupancy.get(m, 0.0) - p) for m, p in enumerate(pi)))
-    elif not run.topology:
+    elif not topology:
         notes.append("no topology recorded: mode occupancy skipped")
 
-    name = run.experiment.get("name") if run.experiment else None
+    drift = exact_sampled = exact_cont = None
+    if design is not None and not design.switching:
+        from ..network.graphs import left_null_vector  # noqa: PLC0415
+
+        w = left_null_vector(design.adjacencies[0])
+        c = (np.asarray(traj.xi_hat, dtype=float) @ design.target.nu) @ w
+        drift = float(np.nanmax(np.abs(c - c[0])))
+    elif design is not None:
+        from ..theory import moments  # noqa: PLC0415
+
+        exact_cont = float(moments.ms_rate_continuous(design))
+        exact_sampled = float(moments.ms_rate_sampled(design, design.config.simulation.h))
+
+    name = experiment.get("name") if experiment else None
     return RunReport(
-        path=str(run.path),
+        path=path,
         experiment_name=name,
         agent_names=tuple(traj.agent_names),
         t=t,
         disagreement=e,
-        final_outputs=_last_finite(np.asarray(traj.y, dtype=float)),
+        final_outputs=final_outputs,
         final_agreement=final,
         predicted_agreement=pa_arr,
         agreement_error=agreement_error,
@@ -339,6 +451,11 @@ def analyse_run(
         stationary_distribution=pi,
         occupancy_error=occ_err,
         switch_count=switches,
-        comm=tuple(run.comm),
+        comm=tuple(comm),
         notes=notes,
+        disagreement_ratio=float(e[-1] / e[0]) if e.size and e[0] > 0 else None,
+        agreement_error_max=agreement_error_max,
+        conserved_quantity_drift=drift,
+        exact_ms_rate_sampled=exact_sampled,
+        exact_ms_rate_continuous=exact_cont,
     )
