@@ -2,28 +2,26 @@
 
 A figure script
 
-1. runs each experiment DISTRIBUTED: ``scripts/launch.py`` as a subprocess (one OS process per agent,
-   the topology manager, the recorder), lockstep, with ``--record`` into a bag
+1. runs each experiment DISTRIBUTED with :func:`consensus_agent.launch.run_experiment` (one OS
+   process per agent, the topology manager, the recorder), lockstep, recorded into a bag
    (:func:`run_distributed`);
 2. reads the bag back (:func:`consensus_core.bag.read_run`) and measures it
    (:func:`consensus_core.analysis.run_report.analyse_run`); the figures are drawn from the bag's trajectory;
 3. cross-checks against the centralised reference engine on the same effective configuration
-   (:func:`reference_check`) and the exact linearized network (:func:`linear_disagreement`);
+   (:func:`reference_check`) and the exact linearized network
+   (:func:`consensus_core.theory.linear_network.disagreement_series`);
 4. writes ``<out>/<name>.json`` (numbers) and ``<out>/<name>.png`` (+ ``.svg``); with ``--publish`` the
    PNGs are copied to ``docs/figures/``.
 
-Nothing here imports rclpy; ROS runs only inside the launched processes.
+Nothing here imports rclpy (the launcher's monitor does, inside ``run_experiment``); the numbers come
+from ``consensus_core``, JSON goes through :mod:`consensus_core.jsonio`.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import os
 import shutil
-import subprocess
-import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -35,11 +33,11 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from consensus_core.theory import moments
+from consensus_core import jsonio
 from consensus_core.analysis import metrics
 from consensus_core.analysis.run_report import RunReport, analyse_run
 from consensus_core.bag import RecordedRun, read_run
-from consensus_core.config import load_experiment
+from consensus_core.config import format_overrides, load_experiment
 from consensus_core.design.network_design import NetworkDesign, design_network
 from consensus_core.analysis.metrics import DecayFit
 from consensus_core.analysis.plotting import save_figure
@@ -47,14 +45,13 @@ from consensus_core.simulation.reference import simulate_reference
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
-LAUNCH = ROOT / "scripts" / "launch.py"
 DOCS_FIGURES = ROOT / "docs" / "figures"
 #: committed PNGs stay below this size (docs/figures/)
 MAX_PNG_BYTES = 300_000
 
 __all__ = [
     "ROOT", "CONFIGS", "DOCS_FIGURES", "FigureError", "DistributedRun", "run_distributed", "reference_check",
-    "linear_disagreement", "common_parser", "new_figure", "draw_outputs", "draw_log_decay", "save_png",
+    "common_parser", "new_figure", "draw_outputs", "draw_log_decay", "save_png",
     "write_json", "jsonable", "print_table", "rel_error", "Timer",
 ]
 
@@ -92,7 +89,7 @@ class DistributedRun:
     exit_status : int
         Launcher exit status of the accepted attempt (0, or 1 when only the shutdown failed).
     wall_time_s : float
-        Wall time of the launcher subprocess [s] (discovery, run, drain, shutdown).
+        Wall time of the run [s] (discovery, run, drain, shutdown).
     run_time_s : float or None
         Sample 0 to sample K [s], from the launcher's summary.
     attempts : int
@@ -150,13 +147,6 @@ class DistributedRun:
         }
 
 
-def _set_args(overrides: Mapping[str, Any]) -> list[str]:
-    out = []
-    for key, value in overrides.items():
-        out += ["--set", f"{key}={json.dumps(value)}"]  # JSON is YAML: lists, numbers, strings
-    return out
-
-
 def _complete(recorded: RecordedRun, num_samples: int) -> str | None:
     """None when every agent has every sample 0..K in the bag, else what is missing."""
     problems = [f"{c.agent_name}: {len(c.missing_samples)} missing" for c in recorded.comm if c.missing_samples]
@@ -172,45 +162,40 @@ def _complete(recorded: RecordedRun, num_samples: int) -> str | None:
 def run_distributed(config: str | Path, run_dir: str | Path, *, label: str,
                     overrides: Mapping[str, Any] | None = None, timeout: float | None = None,
                     inprocess: bool = False, retries: int = 1, log: Log = _log) -> DistributedRun:
-    """Run ``scripts/launch.py --config CONFIG --record`` (lockstep) and read back its bag.
+    """Run CONFIG distributed and recorded (lockstep; :func:`consensus_agent.launch.run_experiment`)
+    and read back its bag.
 
-    ``overrides`` are dotted config keys (``{"design.mu": 0.1, "simulation.T": 120}``), passed as
-    ``--set key=value``. A run is accepted when every agent's samples 0..K are in the bag; a launcher
-    exit status 1 that only reflects the shutdown (every agent reached K, e.g. a node ignored SIGINT
-    after its last sample and was killed) is accepted with a warning. Otherwise the run is repeated
-    (``retries`` more times) in a fresh directory.
+    ``overrides`` are dotted config keys (``{"design.mu": 0.1, "simulation.T": 120}``). A run is
+    accepted when every agent's samples 0..K are in the bag; an exit status 1 that only reflects the
+    shutdown (every agent reached K, e.g. a node ignored SIGINT after its last sample and was killed)
+    is accepted with a warning. Otherwise the run is repeated (``retries`` more times) in a fresh
+    directory; a run stopped by SIGINT/SIGTERM is not repeated.
 
     Raises
     ------
     FigureError
-        No attempt produced a complete bag.
+        No attempt produced a complete bag, bad input, or the run was interrupted.
     """
+    from consensus_agent.launch import EXIT_SIGINT, EXIT_SIGTERM, Console, LaunchError, RunPlan, run_experiment
+
     run_dir = Path(run_dir)
     overrides = dict(overrides or {})
-    cmd = [sys.executable, str(LAUNCH), "--config", str(config), "--mode", "lockstep", "--out", str(run_dir),
-           "--record", str(run_dir / "bag"), *_set_args(overrides)]
-    if inprocess:
-        cmd.append("--inprocess")
-    if timeout is not None:
-        cmd += ["--timeout", str(timeout)]
+    plan = RunPlan(config=config, overrides=tuple(format_overrides(overrides)), mode="lockstep", out=run_dir,
+                   record=True, bag=run_dir / "bag", inprocess=inprocess, timeout=timeout)
     failures = []
     for attempt in range(1, retries + 2):
         if run_dir.exists():
             shutil.rmtree(run_dir)  # our own output directory of a previous attempt / invocation
-        log(f"[{label}] launch (attempt {attempt}): {' '.join(cmd[1:])}")
+        log(f"[{label}] run (attempt {attempt}): {config} {' '.join(plan.overrides)} -> {run_dir}")
         t0 = time.monotonic()
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
-        with subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                              env=env) as proc:
-            assert proc.stdout is not None
-            for line in proc.stdout:
-                line = line.rstrip()
-                if line:
-                    log(f"[{label}]   {line}")
-            rc = proc.wait()
+        try:
+            result = run_experiment(plan, console=Console(prefix=f"[{label}]   "))
+        except LaunchError as exc:  # bad input (PlanError) or a node that could not start
+            raise FigureError(f"[{label}] {exc}") from None
+        rc = result.exit_status
         wall = time.monotonic() - t0
-        summary_path = run_dir / "summary.json"
-        summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
+        if rc in (EXIT_SIGINT, EXIT_SIGTERM):
+            raise FigureError(f"[{label}] interrupted (exit status {rc})")
         bag = run_dir / "bag"
         if not bag.exists():
             failures.append(f"attempt {attempt}: exit {rc}, no bag")
@@ -225,14 +210,13 @@ def run_distributed(config: str | Path, run_dir: str | Path, *, label: str,
         missing = _complete(recorded, K)
         warnings = []
         if rc != 0:
-            nodes = summary.get("nodes", [])
-            agents_done = all(n.get("samples_reached") == K for n in nodes if n.get("samples_reached") is not None)
-            bad = [f"{n['name']}: {n.get('reason')}" for n in nodes if not n.get("ok", True)]
+            agents_done = all(n.samples_reached == K for n in result.nodes if n.samples_reached is not None)
+            bad = [f"{n.name}: {n.reason}" for n in result.nodes if not n.ok]
             if missing is None and agents_done and rc == 1:
                 warnings.append(f"launcher exit status 1 after every agent published sample {K} and the bag was "
-                                f"complete (shutdown only): {'; '.join(bad) or summary.get('cause')}")
+                                f"complete (shutdown only): {'; '.join(bad) or result.cause}")
             else:
-                failures.append(f"attempt {attempt}: exit {rc} ({'; '.join(bad) or summary.get('cause')}); "
+                failures.append(f"attempt {attempt}: exit {rc} ({'; '.join(bad) or result.cause}); "
                                 f"bag: {missing or 'complete'}")
                 continue
         elif missing is not None:
@@ -243,7 +227,7 @@ def run_distributed(config: str | Path, run_dir: str | Path, *, label: str,
         report = analyse_run(recorded)
         return DistributedRun(label=label, run_dir=run_dir, bag=bag, design=design, recorded=recorded,
                               report=report, exit_status=rc, wall_time_s=wall,
-                              run_time_s=summary.get("run_time"), attempts=attempt, warnings=warnings)
+                              run_time_s=result.run_time, attempts=attempt, warnings=warnings)
     raise FigureError(f"[{label}] distributed run failed: " + " | ".join(failures))
 
 
@@ -265,25 +249,6 @@ def reference_check(run: DistributedRun) -> dict[str, Any]:
             "max_abs_output_difference_vs_bag": diff, "trajectory": ref, "fit": fit}
 
 
-def linear_disagreement(design: NetworkDesign, *, h: float, num_samples: int) -> tuple[np.ndarray, np.ndarray]:
-    """Output disagreement ``max_i y_i - min_i y_i`` of the exact ZOH-discretised linearized network.
-
-    Propagated in disagreement coordinates (``moments.mode_matrices``), so there is no round-off floor:
-    it can be followed for thousands of seconds to see the asymptotic rate. Fixed graph (mode 0).
-    """
-    Phi = moments.mode_matrices(design, h=h)[0]
-    N, r = design.N, design.r
-    T2 = moments.disagreement_basis(N, r)
-    U2 = moments.disagreement_basis(N, 1).T  # (N, N-1)
-    d = T2 @ np.concatenate([a.xi_hat0 for a in design.agents])
-    e = np.zeros(num_samples + 1)
-    for k in range(num_samples + 1):
-        dev = U2 @ d.reshape(N - 1, r)[:, 0]  # y_i - ybar
-        e[k] = float(dev.max() - dev.min())
-        d = Phi @ d
-    return np.arange(num_samples + 1, dtype=float) * h, e
-
-
 # ================================================================================================
 # command line, tables, JSON
 # ================================================================================================
@@ -295,34 +260,19 @@ def common_parser(name: str, description: str) -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="short horizons (smoke test)")
     p.add_argument("--publish", action="store_true", help=f"copy the PNGs to {DOCS_FIGURES.relative_to(ROOT)}/")
     p.add_argument("--inprocess", action="store_true",
-                   help="all nodes in one process (launch.py --inprocess) instead of one process per node")
+                   help="all nodes in one process (RunPlan.inprocess) instead of one process per node")
     p.add_argument("--timeout", type=float, default=900.0, help="deadline per distributed run [s]")
     return p
 
 
 def jsonable(obj: Any) -> Any:
-    """Plain JSON data: arrays to lists, numpy scalars to Python, non-finite floats to None."""
-    if isinstance(obj, Mapping):
-        return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return jsonable(obj.tolist())
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        return float(obj) if math.isfinite(obj) else None
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj
+    """Plain JSON data (:func:`consensus_core.jsonio.to_jsonable`: non-finite floats to None)."""
+    return jsonio.to_jsonable(obj)
 
 
 def write_json(path: Path, data: Mapping[str, Any]) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(jsonable(data), indent=2, allow_nan=False) + "\n")
-    return path
+    """Strict JSON, written atomically (:func:`consensus_core.jsonio.write_json`)."""
+    return jsonio.write_json(path, data)
 
 
 def rel_error(measured: float | None, predicted: float | None) -> float | None:

@@ -35,3 +35,18 @@ def test_merge_overrides_merges_nested_mappings_and_replaces_the_rest():
     assert out == {"design": {"mu": 0.1, "q1": 2.0}, "agents": [{"name": "b"}], "simulation": {"T": 20.0},
                    "runtime": {"mode": "realtime"}}
     assert base["design"]["mu"] == 1.0  # deep copy: the input is untouched
+
+
+def test_format_overrides_round_trips_through_parse_override():
+    # what the figure scripts hand to RunPlan.overrides must read back as the same keys and values
+    import numpy as np
+
+    from consensus_core.config import format_overrides
+
+    over = {"design.b": [6.0, 5.0], "design.mu": 0.1, "simulation.seed": np.int64(3), "design.gain": "lqr",
+            "agents.agent3.x0": np.array([0.0, 1.0, 0.0])}
+    texts = format_overrides(over)
+    assert texts[:2] == ["design.b=[6.0, 5.0]", "design.mu=0.1"]
+    back = {".".join(k): v for k, v in (parse_override(t) for t in texts)}
+    assert back == {"design.b": [6.0, 5.0], "design.mu": 0.1, "simulation.seed": 3, "design.gain": "lqr",
+                    "agents.agent3.x0": [0.0, 1.0, 0.0]}

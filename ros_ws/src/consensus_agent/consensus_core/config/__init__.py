@@ -11,7 +11,7 @@ parsing, and overrides.
 """
 
 from .loader import is_absolute_namespace, load_experiment, parse_experiment
-from .overrides import apply_overrides, merge_overrides, parse_override
+from .overrides import apply_overrides, format_overrides, merge_overrides, parse_override
 from .specs import (
     DEFAULTS,
     GAIN_KINDS,
@@ -27,6 +27,6 @@ from .specs import (
 
 __all__ = [
     "DEFAULTS", "GAIN_KINDS", "RUNTIME_MODES", "AgentSpec", "DesignSpec", "ExperimentConfig", "GraphSpec",
-    "RuntimeSpec", "SimulationSpec", "TopologySpec", "apply_overrides", "is_absolute_namespace", "load_experiment", "merge_overrides",
+    "RuntimeSpec", "SimulationSpec", "TopologySpec", "apply_overrides", "format_overrides", "is_absolute_namespace", "load_experiment", "merge_overrides",
     "parse_experiment", "parse_override",
 ]

@@ -13,13 +13,14 @@ are created (the configuration's own validation rejects unknown ones); list elem
 from __future__ import annotations
 
 import copy
+from collections.abc import Mapping
 from typing import Any, Iterable
 
 import yaml
 
 from ..errors import OverrideError
 
-__all__ = ["merge_overrides", "parse_override", "apply_overrides"]
+__all__ = ["merge_overrides", "parse_override", "apply_overrides", "format_overrides"]
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
@@ -38,6 +39,16 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     if value.strip() == "":
         raise OverrideError(f"--set {text!r}: expected a value after '='")
     return parts, parsed
+
+
+def format_overrides(overrides: Mapping[str, Any]) -> list[str]:
+    """``{"design.mu": 0.1, "design.b": [6, 5]}`` -> ``["design.mu=0.1", "design.b=[6, 5]"]``, the
+    ``KEY=VALUE`` texts :func:`parse_override` reads back (values written as JSON, which is YAML)."""
+    import json
+
+    from ..jsonio import to_jsonable
+
+    return [f"{key}={json.dumps(to_jsonable(value), allow_nan=False)}" for key, value in overrides.items()]
 
 
 def apply_overrides(data: Any, overrides: Iterable[str]) -> dict:
