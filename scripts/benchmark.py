@@ -6,7 +6,7 @@ Measured, each ``--repeat`` times (median, min, max reported):
 * ``reference``   centralised sampled-data reference, paper_fixed (steps/s; a step = every agent one sample)
 * ``batch``       vectorised engine, paper_switching, M Monte Carlo runs at once (run-steps/s)
 * ``inproc-*``    all nodes in one process, lockstep, single-threaded / events executor (steps/s)
-* ``procs``       one OS process per node via scripts/launch.py, lockstep (steps/s after discovery)
+* ``procs``       one OS process per node (consensus_agent.launch.run_experiment), lockstep (steps/s after discovery)
 * ``realtime``    one OS process per node, real-time mode at time_scale 1: neighbour data age p50/p99
 * ``scale-N``     N agents (the paper's five agent types repeated, ring + chords graph), in one process,
                   events executor (steps/s)
@@ -23,11 +23,9 @@ Speed is never asserted in tests; this script is where it is measured.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -93,38 +91,34 @@ def bench_inprocess(config, T: float, executor: str) -> dict:
             "agent_samples_per_s": float(traj.meta["agent_samples_per_s"])}
 
 
-def _launch(args: list[str]) -> dict:
+def _launch(mode: str, T: float) -> dict:
+    """One multi-process run (consensus_agent.launch.run_experiment, quiet) in a temporary directory."""
+    import io
+
+    from consensus_agent.launch import Console, RunPlan, run_experiment
+    from consensus_core.simulation.trajectory import load_npz
+
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
-        cmd = [sys.executable, str(ROOT / "scripts" / "launch.py"), "--out", str(out), "--quiet", *args]
-        r = subprocess.run(cmd, capture_output=True, text=True)
-        if r.returncode != 0:
-            raise RuntimeError(f"launch failed ({r.returncode}):\n{r.stdout[-2000:]}\n{r.stderr[-2000:]}")
-        summary = json.loads((out / "summary.json").read_text())
-        meta = {}
-        npz = out / "trajectory.npz"
-        if npz.is_file():
-            with np.load(npz, allow_pickle=True) as z:
-                meta = {k: z[k] for k in z.files}
-        return {"summary": summary, "npz": meta}
+        # the summary goes to a buffer (errors still to stderr), as when the launcher was a quiet subprocess
+        console = Console(quiet=True, stdout=io.StringIO())
+        result = run_experiment(RunPlan(config=FIXED, mode=mode, T=T, out=out, quiet=True), console=console)
+        if result.exit_status != 0:
+            raise RuntimeError(f"launch failed ({result.exit_status}): cause {result.cause}; {result.note}")
+        meta = load_npz(result.trajectory_path).meta if result.trajectory_path else {}
+        return {"result": result, "meta": meta}
 
 
 def bench_procs(T: float) -> dict:
-    res = _launch(["--config", str(FIXED), "--mode", "lockstep", "--T", str(T)])
-    s = res["summary"]
-    return {"steps_per_s": float(s["samples_per_second"]), "discovery_s": float(s["discovery_time"]),
-            "wall_s": float(s["wall_time"])}
+    r = _launch("lockstep", T)["result"]
+    return {"steps_per_s": float(r.samples_per_second), "discovery_s": float(r.discovery_time),
+            "wall_s": float(r.wall_time)}
 
 
 def bench_realtime(T: float) -> dict:
-    res = _launch(["--config", str(FIXED), "--mode", "realtime", "--T", str(T)])
-    s = res["summary"]
-    out = {"steps_per_s": float(s["samples_per_second"])}
-    z = res["npz"]
-    meta = z["meta"].item() if "meta" in z else {}
-    if isinstance(meta, str):
-        meta = json.loads(meta)
-    ages = meta.get("neighbor_age") if isinstance(meta, dict) else None
+    res = _launch("realtime", T)
+    out = {"steps_per_s": float(res["result"].samples_per_second)}
+    ages = res["meta"].get("neighbor_age")
     if isinstance(ages, dict):
         out.update({f"age_{k}_ms": 1e3 * float(v) for k, v in ages.items() if k in ("p50", "p95", "p99", "max")})
     return out
@@ -178,7 +172,9 @@ def main(argv=None) -> int:
                   + ", ".join(f"{k} {v:.4g}" for k, v in r.items()), flush=True)
     machine["load_avg_end"] = os.getloadavg()
     if args.json:
-        args.json.write_text(json.dumps({"machine": machine, "results": results}, indent=2))
+        from consensus_core.jsonio import write_json
+
+        write_json(args.json, {"machine": machine, "results": results})
     if args.markdown:
         print()
         print(f"Machine: {machine['cpus']} cores, {machine['processor']}, Python {machine['python']}, "

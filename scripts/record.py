@@ -7,7 +7,9 @@
 
 For runs started some other way than ``scripts/launch.py --record`` (e.g. ``ros2 run`` on a stock
 ROS install, or nodes on other machines). A thin wrapper: it runs
-``consensus_agent.recorder_node.main`` with the matching ``--ros-args -p ...``; see that module for
+``consensus_agent.recorder_node.main`` in this process with the ``--ros-args`` that
+``consensus_agent.launch.recorder_ros_args`` builds (the launcher's recorder gets its arguments from
+the same function); see that module for
 what is recorded, the QoS used and what survives Ctrl-C, SIGTERM and SIGKILL. Start it before the
 run (or at any time: agent state, topology and experiment are transient local, so a late recorder
 still receives their history) and stop it with Ctrl-C (SIGINT) or SIGTERM once the run is over;
@@ -50,20 +52,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def ros_arguments(args: argparse.Namespace) -> list[str]:
     """The ``--ros-args`` of the recorder node for these options (paths made absolute)."""
-    params: list[tuple[str, str]] = [("output", str(Path(args.output).expanduser().absolute())),
-                                     ("storage", args.storage)]
-    if args.config:
-        params.append(("config", str(Path(args.config).expanduser().absolute())))
-    if args.topics:
-        params.append(("topics", "[" + ", ".join(f"'{t}'" for t in args.topics) + "]"))
-    if args.namespace:
-        params.append(("namespace", args.namespace))
-    params += [("flush_every", str(int(args.flush_every))), ("flush_interval", repr(float(args.flush_interval))),
-               ("discovery_timeout", repr(float(args.discovery_timeout)))]
-    out = ["--ros-args"]
-    for k, v in params:
-        out += ["-p", f"{k}:={v}"]
-    return out
+    from consensus_agent.launch import recorder_ros_args
+
+    return recorder_ros_args(output=Path(args.output).expanduser().absolute(), storage=args.storage,
+                             config=Path(args.config).expanduser().absolute() if args.config else None,
+                             topics=args.topics, namespace=args.namespace, flush_every=args.flush_every,
+                             flush_interval=args.flush_interval, discovery_timeout=args.discovery_timeout)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -76,6 +70,13 @@ def main(argv: list[str] | None = None) -> int:
             print(f"record.py: error: --domain-id: expected 0..232, found {args.domain_id}", file=sys.stderr)
             return 2
         os.environ["ROS_DOMAIN_ID"] = str(args.domain_id)  # read by rclpy.init in this process
+    if args.namespace is not None:
+        from consensus_core.config import is_absolute_namespace
+
+        if not is_absolute_namespace(args.namespace):
+            print(f"record.py: error: --namespace: expected an absolute ROS namespace like '/consensus', "
+                  f"found {args.namespace!r}", file=sys.stderr)
+            return 2
     try:
         from consensus_agent.recorder_node import main as recorder_main
     except ImportError as exc:

@@ -44,11 +44,9 @@ def parse_override(text: str) -> tuple[list[str], Any]:
 def format_overrides(overrides: Mapping[str, Any]) -> list[str]:
     """``{"design.mu": 0.1, "design.b": [6, 5]}`` -> ``["design.mu=0.1", "design.b=[6, 5]"]``, the
     ``KEY=VALUE`` texts :func:`parse_override` reads back (values written as JSON, which is YAML)."""
-    import json
+    from ..jsonio import dumps
 
-    from ..jsonio import to_jsonable
-
-    return [f"{key}={json.dumps(to_jsonable(value), allow_nan=False)}" for key, value in overrides.items()]
+    return [f"{key}={dumps(value, indent=None)}" for key, value in overrides.items()]
 
 
 def apply_overrides(data: Any, overrides: Iterable[str]) -> dict:
