@@ -12,7 +12,7 @@ import datetime as _dt
 import importlib.util
 import math
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -230,7 +230,6 @@ class RunResult:
     samples_per_second: float | None = None
     cause: str | None = None
     note: str = ""
-    extra: dict[str, Any] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
