@@ -10,8 +10,8 @@ parsing, and overrides.
   overrides (:func:`apply_overrides`).
 """
 
-from .loader import load_experiment, parse_experiment
-from .overrides import apply_overrides, merge_overrides, parse_override
+from .loader import is_absolute_namespace, load_experiment, parse_experiment
+from .overrides import apply_overrides, format_overrides, merge_overrides, parse_override
 from .specs import (
     DEFAULTS,
     GAIN_KINDS,
@@ -27,6 +27,6 @@ from .specs import (
 
 __all__ = [
     "DEFAULTS", "GAIN_KINDS", "RUNTIME_MODES", "AgentSpec", "DesignSpec", "ExperimentConfig", "GraphSpec",
-    "RuntimeSpec", "SimulationSpec", "TopologySpec", "apply_overrides", "load_experiment", "merge_overrides",
+    "RuntimeSpec", "SimulationSpec", "TopologySpec", "apply_overrides", "format_overrides", "is_absolute_namespace", "load_experiment", "merge_overrides",
     "parse_experiment", "parse_override",
 ]
