@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 from rosbags.interfaces import Qos
-from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2 import StoragePlugin
 from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
 
 if sys.version_info >= (3, 14):  # pragma: no cover
@@ -35,6 +35,7 @@ else:
     from backports import zstd
 
 from ..errors import BagError
+from .jazzy import JazzyWriter
 from .sidecar import SIDECAR_NAME
 
 __all__ = ["RecoveryReport", "needs_recovery", "recover_bag"]
@@ -335,7 +336,7 @@ def recover_bag(bag: str | Path, *, output: str | Path | None = None) -> Recover
         raise BagError(f"{bag}: no topic was flushed to disk before the recorder died; nothing to recover")
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     counts: dict[str, int] = {c.topic: 0 for c in conns.values()}
-    with Writer(out, version=9, storage_plugin=plugin) as writer:
+    with JazzyWriter(out, version=9, storage_plugin=plugin) as writer:
         wconns = {
             cid: writer.add_connection(
                 c.topic,

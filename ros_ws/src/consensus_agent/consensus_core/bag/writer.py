@@ -41,6 +41,9 @@ install, not here); hence ``recover_bag``.
 
 The periodic flush uses two rosbags internals (``McapWriter.close_chunk``/``bio``, ``Sqlite3Writer.conn``),
 checked when the bag is opened; requirements pin rosbags to 0.11.x.
+
+Bags are written with :class:`consensus_core.bag.jazzy.JazzyWriter`: ``ros_distro: jazzy`` and the
+MCAP channel metadata ``topic_type_hash`` as ROS 2 Jazzy's rosbag2 writes them.
 """
 
 from __future__ import annotations
@@ -60,6 +63,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 from rosbags.typesys.store import Typestore
 
 from ..errors import BagError
+from .jazzy import JazzyWriter, check_rosbags_internals
 from .sidecar import write_sidecar
 from .typestore import consensus_typestore, embedded_definition, message_definitions
 
@@ -161,7 +165,8 @@ class BagRecorder:
         if self._writer is not None or self._closed:
             raise BagError(f"{self.path}: recorder already opened")
         try:
-            writer = Writer(self.path, version=self.version, storage_plugin=_PLUGINS[self.storage])
+            check_rosbags_internals()
+            writer = JazzyWriter(self.path, version=self.version, storage_plugin=_PLUGINS[self.storage])
             writer.open()
         except WriterError as exc:
             raise BagError(f"{self.path}: cannot create bag: {exc}") from exc
