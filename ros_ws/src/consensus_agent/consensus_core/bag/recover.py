@@ -4,38 +4,50 @@ Such a bag directory has no ``metadata.yaml`` and an unfinished storage file (se
 :mod:`consensus_core.bag.writer`):
 
 * MCAP: header, then complete chunk/message-index records, possibly a truncated last record, no
-  summary and no footer. :func:`recover_bag` parses the records itself (the MCAP record layout of
-  the MCAP specification), keeps every message of every complete chunk (and complete top-level
-  message records) and stops at the first truncated or malformed record.
+  summary and no footer. :func:`recover_bag` reads the records with the ``mcap`` library's
+  ``StreamReader``, keeps every message of every complete chunk (and complete top-level message
+  records) and stops at the first truncated or malformed record.
+
+  Why the library and not a parser of our own (which this module had until the measurement below):
+  on the same truncated files it recovers exactly as much. Measured with a 95-message AgentState bag
+  written by :class:`~consensus_core.bag.writer.BagRecorder` (flush every 10 messages: 10 chunks,
+  24384 bytes), cut at every byte offset 0..24384 (24385 files): both recovered the same messages at
+  every cut (1171640 in total, each one byte-identical to the original, none wrong), e.g.
+  0 / 0 cut inside the magic, the header or right after it; 20 / 20 cut anywhere inside the third
+  chunk (its length field, its fixed fields, mid-message, its last byte missing); 30 / 30 once the
+  third chunk is complete (with or without its message index); 95 / 95 with all chunks but no
+  summary, and with the complete file minus its last byte. The library needs no code of ours for
+  the record layout or decompression; its ``EndOfFile`` on a record cut short (the missing padding
+  read) is what makes a partial last chunk count as absent, as in our parser. (That parser is in
+  this file's history, commit 4e72c5e, for re-running the comparison.)
 * sqlite3: the database plus its ``-wal`` (or ``-journal``) file. The files are copied to a temporary
   directory and opened read-write there, which lets SQLite replay committed WAL frames or roll a hot
   journal back; every committed message is then read out. The source files are not modified.
 
-The salvaged messages, connections and embedded definitions are written with rosbags' ``Writer`` to
-a new bag (same storage), and ``experiment.yaml`` is copied along.
+The salvaged messages, connections and embedded definitions are written with rosbags' ``Writer``
+(:class:`~consensus_core.bag.jazzy.JazzyWriter`) to a new bag (same storage), and ``experiment.yaml`` is copied along.
 """
 
 from __future__ import annotations
 
+import io
 import shutil
 import sqlite3
 import struct
-import sys
 import tempfile
 from pathlib import Path
 from typing import NamedTuple
 
+import zstandard
+from mcap.exceptions import McapError
+from mcap.records import Channel, Message, Schema
+from mcap.stream_reader import StreamReader
 from rosbags.interfaces import Qos
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
 
-if sys.version_info >= (3, 14):  # pragma: no cover
-    from compression import zstd
-else:
-    from backports import zstd
-
 from ..errors import BagError
-from .jazzy import JazzyWriter
+from .jazzy import TOPIC_TYPE_HASH_KEY, JazzyWriter
 from .sidecar import SIDECAR_NAME
 
 __all__ = ["RecoveryReport", "needs_recovery", "recover_bag"]
@@ -108,151 +120,57 @@ def _hash(msgtype: str, msgdef: str, encoding: str) -> str:
 
 # ---------------------------------------------------------------------- MCAP
 
-
-class _Truncated(Exception):
-    pass
-
-
-def _take(buf: memoryview, pos: int, n: int) -> tuple[memoryview, int]:
-    if pos + n > len(buf):
-        raise _Truncated
-    return buf[pos : pos + n], pos + n
-
-
-def _u(buf: memoryview, pos: int, fmt: str) -> tuple[int, int]:
-    size = struct.calcsize(fmt)
-    raw, pos = _take(buf, pos, size)
-    return struct.unpack(fmt, raw)[0], pos
-
-
-def _s(buf: memoryview, pos: int) -> tuple[str, int]:
-    n, pos = _u(buf, pos, "<I")
-    raw, pos = _take(buf, pos, n)
-    return bytes(raw).decode(), pos
-
-
-def _mcap_records(buf: memoryview):
-    """Yield (op, content, start) of complete records, then ("end", None, offset of the first incomplete)."""
-    pos = 0
-    while pos < len(buf):
-        start = pos
-        try:
-            op, pos = _u(buf, pos, "<B")
-            n, pos = _u(buf, pos, "<Q")
-            content, pos = _take(buf, pos, n)
-        except _Truncated:
-            yield "end", None, start
-            return
-        yield op, content, start
-    yield "end", None, pos
+# What a truncated or garbled MCAP file can raise from the mcap StreamReader: its own errors
+# (EndOfFile, InvalidMagic, RecordLengthLimitExceeded, ...), struct/unicode errors on a record cut
+# inside a field, CRC errors (ValueError), zstd/lz4 decompression errors of a cut chunk.
+_STREAM_ERRORS: tuple[type[BaseException], ...] = (
+    McapError,
+    struct.error,
+    UnicodeDecodeError,
+    ValueError,
+    RuntimeError,  # lz4.frame
+    zstandard.ZstdError,
+)
 
 
 def _recover_mcap(path: Path) -> tuple[dict[int, _Conn], list[tuple[int, int, bytes]], int]:
-    data = memoryview(path.read_bytes())
-    if len(data) < len(_MCAP_MAGIC) or bytes(data[:8]) != _MCAP_MAGIC:
+    data = path.read_bytes()
+    if len(data) < len(_MCAP_MAGIC) or data[:8] != _MCAP_MAGIC:
         raise BagError(
             f"{path}: no MCAP header ({len(data)} bytes): nothing was flushed before the recorder died"
         )
-    body = data[8:]
-    schemas: dict[int, tuple[str, str, str]] = {}
-    channels: dict[int, tuple[int, str, str, bytes]] = {}
+    stream = io.BytesIO(data)
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
     messages: list[tuple[int, int, bytes]] = []
-    good_end = 0
-
-    def handle(op: int, c: memoryview) -> None:
-        if op == 0x03:
-            sid, p = _u(c, 0, "<H")
-            name, p = _s(c, p)
-            enc, p = _s(c, p)
-            sdata, p = _s(c, p)
-            schemas[sid] = (name, enc, sdata)
-        elif op == 0x04:
-            cid, p = _u(c, 0, "<H")
-            sid, p = _u(c, p, "<H")
-            topic, p = _s(c, p)
-            menc, p = _s(c, p)
-            mlen, p = _u(c, p, "<I")
-            meta, p = _take(c, p, mlen)
-            channels[cid] = (sid, topic, menc, bytes(meta))
-        elif op == 0x05:
-            cid, p = _u(c, 0, "<H")
-            _, p = _u(c, p, "<I")
-            log_time, p = _u(c, p, "<Q")
-            _, p = _u(c, p, "<Q")
-            messages.append((cid, log_time, bytes(c[p:])))
-
-    for op, content, start in _mcap_records(body):
-        if op == "end":
-            good_end = start
-            break
-        try:
-            if op == 0x06:
-                _, p = _u(content, 0, "<Q")
-                _, p = _u(content, p, "<Q")
-                usize, p = _u(content, p, "<Q")
-                _, p = _u(content, p, "<I")
-                comp, p = _s(content, p)
-                clen, p = _u(content, p, "<Q")
-                raw, p = _take(content, p, clen)
-                if comp == "":
-                    inner = memoryview(bytes(raw))
-                elif comp == "zstd":
-                    inner = memoryview(zstd.decompress(bytes(raw)))
-                else:
-                    raise BagError(f"{path}: unsupported MCAP chunk compression {comp!r}")
-                if len(inner) != usize:
-                    raise _Truncated
-                # Parse the whole chunk before keeping any of it.
-                saved = (dict(schemas), dict(channels), len(messages))
-                try:
-                    for iop, icontent, istart in _mcap_records(inner):
-                        if iop == "end":
-                            if istart != len(inner):
-                                raise _Truncated
-                            break
-                        handle(iop, icontent)
-                except _Truncated:
-                    schemas.clear()
-                    schemas.update(saved[0])
-                    channels.clear()
-                    channels.update(saved[1])
-                    del messages[saved[2] :]
-                    raise
-            elif op in (0x03, 0x04, 0x05):
-                handle(op, content)
-            elif op == 0x02:  # footer: the storage file was complete, only metadata.yaml is missing
-                good_end = len(body)
-                break
-        except (_Truncated, zstd.ZstdError, UnicodeDecodeError):
-            # Complete in length but malformed inside: stop here and keep what came before.
-            good_end = start
-            break
-    else:  # pragma: no cover (the generator always ends with "end")
-        good_end = len(body)
-    discarded = len(body) - good_end
+    good_end = len(_MCAP_MAGIC)
+    try:
+        # A chunk's records are yielded only after the whole chunk was read and split, and a record
+        # cut short ends the stream (EndOfFile on the missing padding), so every message kept comes
+        # from a complete record.
+        for record in StreamReader(stream).records:
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+            elif isinstance(record, Message):
+                messages.append((record.channel_id, record.log_time, bytes(record.data)))
+            good_end = stream.tell()
+    except _STREAM_ERRORS:
+        pass  # the first truncated or malformed record: keep everything before it
+    discarded = len(data) - good_end
     conns: dict[int, _Conn] = {}
-    for cid, (sid, topic, menc, meta) in channels.items():
-        name, enc, sdata = schemas.get(sid, ("", "", ""))
-        if not name:
-            raise BagError(f"{path}: channel {topic!r} refers to schema {sid}, which was not recorded")
-        qos_text = _mcap_metadata(meta).get("offered_qos_profiles", "")
-        conns[cid] = _Conn(topic, name, sdata, enc or "ros2msg", menc, _parse_qos(qos_text), _hash(name, sdata, enc))
+    for cid, ch in channels.items():
+        schema = schemas.get(ch.schema_id)
+        if schema is None:
+            raise BagError(f"{path}: channel {ch.topic!r} refers to schema {ch.schema_id}, which was not recorded")
+        text = bytes(schema.data).decode()
+        enc = schema.encoding or "ros2msg"
+        rihs01 = ch.metadata.get(TOPIC_TYPE_HASH_KEY) or _hash(schema.name, text, enc)
+        qos = _parse_qos(ch.metadata.get("offered_qos_profiles", ""))
+        conns[cid] = _Conn(ch.topic, schema.name, text, enc, ch.message_encoding, qos, rihs01)
     messages = [m for m in messages if m[0] in conns]
     return conns, messages, discarded
-
-
-def _mcap_metadata(meta: bytes) -> dict[str, str]:
-    buf = memoryview(meta)
-    out: dict[str, str] = {}
-    pos = 0
-    try:
-        while pos < len(buf):
-            k, pos = _s(buf, pos)
-            v, pos = _s(buf, pos)
-            out[k] = v
-    except _Truncated:
-        pass
-    return out
 
 
 # ---------------------------------------------------------------------- sqlite3
