@@ -8,7 +8,8 @@ two places that stock tools look at:
     stores inside the bag (the MCAP ``rosbag2`` metadata record, key ``serialized_metadata``; the
     sqlite3 ``metadata`` table). It has no option for it. :class:`JazzyWriter` rewrites the storage
     copy before rosbags stores it, and ``metadata.yaml`` after rosbags has written it: the whole file
-    is re-dumped to ``metadata.yaml.tmp`` with the same YAML settings rosbags uses and renamed over
+    is re-dumped (PyYAML, block style, sorted keys: the layout rosbags' own dump has) to
+    ``metadata.yaml.tmp`` and renamed over
     the original (``os.replace``: readers see the old or the new file, never a partial one).
 ``topic_type_hash``
     rosbag2's MCAP storage plugin (``rosbag2_storage_mcap/src/mcap_storage.cpp``, ``create_topic``)
@@ -30,14 +31,14 @@ moved.
 from __future__ import annotations
 
 import os
-from io import BytesIO, StringIO
+from io import BytesIO
 from pathlib import Path
 from typing import Any, cast
 
 from rosbags.interfaces import Connection, ConnectionExtRosbag2
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2 import storage_mcap, storage_sqlite3
-from ruamel.yaml import YAML
+import yaml
 
 from ..errors import BagError
 
@@ -55,23 +56,22 @@ TOPIC_TYPE_HASH_KEY = "topic_type_hash"
 _QOS_KEY = "offered_qos_profiles"
 
 
-def _yaml() -> YAML:
-    # The settings rosbags' Writer.close() dumps metadata.yaml with.
-    yaml = YAML(typ="safe")
-    yaml.default_flow_style = False
-    return yaml
+def _load(text: str) -> Any:
+    return yaml.safe_load(text)
+
+
+def _dump(data: Any) -> str:
+    # Block style and sorted keys, as rosbags' own dump (ruamel.yaml, safe) of the same data.
+    return yaml.safe_dump(data, default_flow_style=False, sort_keys=True)
 
 
 def _with_distro(text: str) -> str:
     """The serialized bag metadata (rosbags' storage copy) with ``ros_distro`` set to Jazzy."""
-    yaml = _yaml()
-    data = yaml.load(text)
+    data = _load(text)
     if not isinstance(data, dict) or "ros_distro" not in data:
         raise BagError(f"rosbags' serialized bag metadata has no ros_distro field: {text[:80]!r}")
     data["ros_distro"] = ROS_DISTRO
-    out = StringIO()
-    yaml.dump(data, out)
-    return out.getvalue().strip()
+    return _dump(data).strip()
 
 
 def check_rosbags_internals() -> None:
@@ -139,15 +139,12 @@ class JazzyWriter(Writer):
 def set_ros_distro(metapath: str | Path, distro: str = ROS_DISTRO) -> None:
     """Set ``ros_distro`` in a rosbag2 ``metadata.yaml``, atomically (temp file + ``os.replace``)."""
     metapath = Path(metapath)
-    yaml = _yaml()
     try:
-        data: Any = yaml.load(metapath.read_text(encoding="utf-8"))
+        data: Any = _load(metapath.read_text(encoding="utf-8"))
         info = data["rosbag2_bagfile_information"]
-    except (OSError, KeyError, TypeError) as exc:
+        info["ros_distro"] = distro
+    except (OSError, yaml.YAMLError, KeyError, TypeError) as exc:
         raise BagError(f"{metapath}: expected a rosbag2 metadata.yaml, cannot read it: {exc!r}") from exc
-    info["ros_distro"] = distro
     tmp = metapath.with_name(metapath.name + ".tmp")
-    out = StringIO()
-    yaml.dump(data, out)
-    tmp.write_text(out.getvalue(), encoding="utf-8")
+    tmp.write_text(_dump(data), encoding="utf-8")
     os.replace(tmp, metapath)

@@ -38,7 +38,6 @@ import tempfile
 from pathlib import Path
 from typing import NamedTuple
 
-import zstandard
 from mcap.exceptions import McapError
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
@@ -121,16 +120,10 @@ def _hash(msgtype: str, msgdef: str, encoding: str) -> str:
 # ---------------------------------------------------------------------- MCAP
 
 # What a truncated or garbled MCAP file can raise from the mcap StreamReader: its own errors
-# (EndOfFile, InvalidMagic, RecordLengthLimitExceeded, ...), struct/unicode errors on a record cut
-# inside a field, CRC errors (ValueError), zstd/lz4 decompression errors of a cut chunk.
-_STREAM_ERRORS: tuple[type[BaseException], ...] = (
-    McapError,
-    struct.error,
-    UnicodeDecodeError,
-    ValueError,
-    RuntimeError,  # lz4.frame
-    zstandard.ZstdError,
-)
+# (EndOfFile, InvalidMagic, RecordLengthLimitExceeded, ...), struct/unicode errors in a garbled
+# record, CRC errors (ValueError). A record cut short never reaches decompression: the reader's
+# read of the record's missing tail raises EndOfFile first.
+_STREAM_ERRORS: tuple[type[BaseException], ...] = (McapError, struct.error, UnicodeDecodeError, ValueError)
 
 
 def _recover_mcap(path: Path) -> tuple[dict[int, _Conn], list[tuple[int, int, bytes]], int]:
