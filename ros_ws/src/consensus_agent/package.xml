@@ -7,18 +7,33 @@
   <maintainer email="dev@example.com">Consensus Framework Developers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- setup.py -->
+  <buildtool_depend>python3-setuptools</buildtool_depend>
+
+  <!-- What the modules of consensus_agent/ and consensus_core/ import (checked by
+       tests/test_package_manifests.py). -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>consensus_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-sympy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- rosbags (pure-Python bag reader/writer used by the recorder and analysis) has no
-       rosdep key: install it with pip (requirements.txt; see docker/Dockerfile). -->
+  <!-- No rosdep key: rosbags (bag reader/writer of the recorder and the analysis) and mcap (salvage
+       of killed recordings, consensus_core.bag.recover) are not packaged for Ubuntu/ROS. Install them
+       with pip: requirements.txt, or see docker/Dockerfile. -->
+  <!-- Not declared: consensus_agent.inprocess imports topology_manager lazily (the in-process runner).
+       topology_manager exec_depends on this package, and ROS package dependencies must not form a
+       cycle; install both packages (the workspace builds them together). -->
 
+  <!-- The test suite (tests/ at the repository root). mcap-ros2-support (tests/test_bag_compat.py)
+       has no rosdep key either: pip. -->
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-pytest-timeout</test_depend>
+  <test_depend>domain_coordinator</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

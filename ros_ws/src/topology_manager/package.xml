@@ -7,15 +7,15 @@
   <maintainer email="dev@example.com">Consensus Framework Developers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- setup.py -->
+  <buildtool_depend>python3-setuptools</buildtool_depend>
+
+  <!-- What the modules of topology_manager/ import (checked by tests/test_package_manifests.py);
+       consensus_core comes with the consensus_agent package. -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>consensus_interfaces</exec_depend>
   <exec_depend>consensus_agent</exec_depend>
-  <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-scipy</exec_depend>
-  <exec_depend>python3-sympy</exec_depend>
-  <exec_depend>python3-yaml</exec_depend>
-  <exec_depend>python3-matplotlib</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 
