@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Prepare the development environment: a venv in <repo>/.venv holding ROS 2 Jazzy
-# (PyPI wheels), our generated consensus_interfaces messages (built with plain cmake into
-# the venv prefix) and our two ament_python packages in editable mode.
+# (PyPI wheels, requirements.txt at the exact versions of constraints.txt), our generated
+# consensus_interfaces messages (built with plain cmake into the venv prefix) and our two
+# ament_python packages in editable mode.
 #
 # Idempotent and fast when nothing changed (stamps keyed on hashes of the inputs).
 # Works from any cwd. Options / environment:
@@ -105,7 +106,7 @@ print("%d.%d" % sys.version_info[:2], sys.version.split()[0] + "@" + sys.base_pr
 # Inputs of each stage. The python-packages stage is keyed on metadata only: sources are
 # used in place (editable install), so edits to .py files never need a re-run.
 { read -r H_REQ; read -r H_IFACE; read -r H_PKGS; } < <(hash_groups \
-    requirements.txt scripts/setup.sh \
+    requirements.txt constraints.txt scripts/setup.sh \
     -- ros_ws/src/consensus_interfaces \
     -- ros_ws/src/consensus_agent/setup.py ros_ws/src/consensus_agent/setup.cfg \
        ros_ws/src/consensus_agent/package.xml ros_ws/src/consensus_agent/resource \
@@ -204,9 +205,12 @@ pip_quiet() {  # pip with its output in $LOG; tail of the log on failure
 if ! stamp_ok requirements "$H_REQ"; then
     rm -f "$VENV/.stamps/"*
     : >"$LOG"
-    say "installing requirements.txt into the venv (log: ${LOG#$ROOT/})"
-    pip_quiet install --upgrade pip setuptools wheel
-    pip_quiet install -r "$ROOT/requirements.txt"
+    say "installing requirements.txt into the venv, versions pinned by constraints.txt (log: ${LOG#$ROOT/})"
+    # constraints.txt pins every package, pip/setuptools/wheel included: the same versions on
+    # every machine. (A package dropped from requirements.txt stays in an existing venv until
+    # --clean; it is no longer pinned, nor used.)
+    pip_quiet install --upgrade pip setuptools wheel -c "$ROOT/constraints.txt"
+    pip_quiet install -r "$ROOT/requirements.txt" -c "$ROOT/constraints.txt"
     stamp_set requirements "$H_REQ"
 else
     say "requirements: up to date"
