@@ -10,6 +10,10 @@
 #   ROS_DOMAIN_ID=<random 1..100>            concurrent runs on one machine do not see each other
 #   ROS_LOG_DIR=<repo>/log/ros               rclpy log files stay out of ~/.ros
 # With CI set, the whole pytest run is also bounded (CONSENSUS_TEST_TIMEOUT, default 2400 s).
+#
+# Stock ROS build check: scripts/colcon_check.sh (colcon build + colcon test of ros_ws; about 20 s
+# with its kept build trees, 0.1 s when nothing changed) runs before pytest for the whole suite (no
+# arguments) and under CI; CONSENSUS_COLCON=1 forces it for a partial run, CONSENSUS_COLCON=0 skips it.
 set -euo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -24,6 +28,12 @@ export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$((1 + RANDOM % 100))}"
 export ROS_LOG_DIR="${ROS_LOG_DIR:-$ROOT/log/ros}"
 export MPLBACKEND="${MPLBACKEND:-Agg}"
 export PYTHONFAULTHANDLER=1
+
+if [[ "${CONSENSUS_COLCON:-}" == 1 || ( "${CONSENSUS_COLCON:-}" != 0 && ( $# -eq 0 || -n "${CI:-}" ) ) ]]; then
+    bash "$ROOT/scripts/colcon_check.sh"
+    # tests/test_installed_layout.py checks this install instead of building its own.
+    export CONSENSUS_COLCON_INSTALL="$VIRTUAL_ENV/colcon/install"
+fi
 
 echo "test: ROS_DOMAIN_ID=$ROS_DOMAIN_ID ROS_AUTOMATIC_DISCOVERY_RANGE=$ROS_AUTOMATIC_DISCOVERY_RANGE FASTDDS_BUILTIN_TRANSPORTS=$FASTDDS_BUILTIN_TRANSPORTS"
 
