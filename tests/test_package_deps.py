@@ -4,7 +4,9 @@
   import statement of its source (static: lazy imports inside functions count), and not as a
   side effect of importing its modules (dynamic, in a fresh interpreter);
 * each package.xml declares every package its modules import (third-party imports mapped to their
-  rosdep keys; the few pip-only packages without a key are listed here by name).
+  rosdep keys; the few pip-only packages without a key are listed here by name and must be named in a
+  comment of the manifest), and is a valid format-3 manifest for catkin_pkg (what colcon and rosdep
+  parse it with).
 """
 
 from __future__ import annotations
@@ -23,12 +25,12 @@ SRC = ROOT / "ros_ws" / "src"
 PYTHON_PACKAGES = {"consensus_agent": ["consensus_agent", "consensus_core"], "topology_manager": ["topology_manager"]}
 # top-level import name -> package.xml key (ROS packages are imported by their own name)
 ROSDEP_KEYS = {"numpy": "python3-numpy", "scipy": "python3-scipy", "sympy": "python3-sympy",
-               "yaml": "python3-yaml", "matplotlib": "python3-matplotlib",
+               "yaml": "python3-yaml", "matplotlib": "python3-matplotlib", "setuptools": "python3-setuptools",
                "consensus_core": "consensus_agent"}     # the ROS package consensus_agent installs consensus_core
 ROS_PACKAGES = {"rclpy", "rcl_interfaces", "std_msgs", "builtin_interfaces", "consensus_interfaces",
                 "ament_index_python", "consensus_agent", "topology_manager"}
 # pip only (no rosdep key): named in a comment of consensus_agent/package.xml, installed by requirements.txt
-PIP_ONLY = {"rosbags", "backports", "compression", "setuptools"}
+PIP_ONLY = {"rosbags", "mcap", "backports", "compression"}
 
 
 def imported_modules(package_dirs: list[Path]) -> dict[str, set[str]]:
@@ -51,7 +53,7 @@ def imported_modules(package_dirs: list[Path]) -> dict[str, set[str]]:
 
 def declared(package: str) -> set[str]:
     root = ET.parse(SRC / package / "package.xml").getroot()
-    return {e.text.strip() for tag in ("depend", "exec_depend") for e in root.iter(tag)}
+    return {e.text.strip() for tag in ("depend", "exec_depend", "buildtool_depend") for e in root.iter(tag)}
 
 
 def _dirs(package: str) -> list[Path]:
@@ -91,3 +93,30 @@ def test_package_xml_declares_every_imported_package(package):
 def test_topology_manager_depends_on_consensus_agent_not_the_reverse():
     assert "consensus_agent" in declared("topology_manager")
     assert "topology_manager" not in declared("consensus_agent")
+
+
+def test_import_scanner_sees_known_imports():
+    # the scanner must find imports at all, or the declaration test would pass on anything
+    found = imported_modules(_dirs("consensus_agent"))
+    assert {"numpy", "rclpy", "rosbags", "mcap", "yaml"} <= set(found)
+    assert "consensus_core" in found
+
+
+def test_pip_only_packages_are_named_in_the_manifest():
+    text = (SRC / "consensus_agent" / "package.xml").read_text()
+    for name in ("rosbags", "mcap"):
+        assert name in text, f"consensus_agent/package.xml must say how to install {name} (no rosdep key)"
+
+
+@pytest.mark.parametrize("name", ["consensus_agent", "topology_manager", "consensus_interfaces"])
+def test_manifest_is_valid_format3_with_test_depends(name):
+    from catkin_pkg.package import parse_package
+
+    pkg = parse_package(str(SRC / name / "package.xml"))
+    pkg.validate()
+    assert pkg.package_format == 3 and pkg.name == name
+    if name != "consensus_interfaces":
+        assert "python3-pytest" in {d.name for d in pkg.test_depends}
+        assert pkg.get_build_type() == "ament_python"
+    else:
+        assert pkg.get_build_type() == "ament_cmake"

@@ -7,6 +7,9 @@
   <maintainer email="dev@example.com">Consensus Framework Developers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- setup.py -->
+  <buildtool_depend>python3-setuptools</buildtool_depend>
+
   <!-- Every package a module of consensus_agent/ or consensus_core/ imports (tests/test_package_deps.py
        checks this against the imports). consensus_agent never imports topology_manager: the
        in-process runner finds its node class through the entry-point group consensus_agent.nodes
@@ -15,18 +18,22 @@
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
-  <exec_depend>consensus_interfaces</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>consensus_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-sympy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- No rosdep keys: rosbags (pure-Python bag reader/writer used by the recorder and analysis) and
-       backports.zstd (MCAP chunk decompression in bag recovery, Python < 3.14): install them with pip
-       (requirements.txt; see docker/Dockerfile). -->
+  <!-- No rosdep keys: rosbags (bag reader/writer of the recorder and the analysis), mcap (salvage of killed
+       recordings, consensus_core.bag.recover) and backports.zstd (MCAP chunk decompression, Python < 3.14)
+       are not packaged for Ubuntu/ROS. Install them with pip: requirements.txt, or see docker/Dockerfile. -->
 
+  <!-- The test suite (tests/ at the repository root). mcap-ros2-support (tests/test_bag_compat.py)
+       has no rosdep key either: pip. -->
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-pytest-timeout</test_depend>
+  <test_depend>domain_coordinator</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -7,6 +7,9 @@
   <maintainer email="dev@example.com">Consensus Framework Developers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- setup.py -->
+  <buildtool_depend>python3-setuptools</buildtool_depend>
+
   <!-- Every package topology_manager/ imports (tests/test_package_deps.py checks this). The node kit
        (parameters, spinning, QoS, readiness) and consensus_core come with consensus_agent, whose own
        package.xml declares numpy, scipy, sympy, yaml and matplotlib. -->
