@@ -68,6 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="record every topic with consensus_agent.recorder_node into BAG "
                         "(default: <out>/bag); started first, stopped last")
     p.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap", help="bag storage (--record)")
+    p.add_argument("--record-clock", action="store_true",
+                   help="--record: also write /clock (simulation time t_k) into the bag, for replays with use_sim_time")
     p.add_argument("--record-drain", type=float, default=10.0, metavar="SECONDS",
                    help=f"--record: after the last sample, how long the agents stay up until the recorder "
                         f"prints {RECORDER_COMPLETE!r} (default 10)")
@@ -117,7 +119,7 @@ def plan_from_args(args: argparse.Namespace) -> RunPlan:
     """The :class:`RunPlan` these options describe."""
     return RunPlan(
         config=args.config, overrides=tuple(args.overrides), T=args.T, mode=args.mode, out=args.out,
-        record=args.record is not None, bag=args.record or None, storage=args.storage,
+        record=args.record is not None, bag=args.record or None, storage=args.storage, record_clock=args.record_clock,
         record_drain=args.record_drain, domain_id=args.domain_id, timeout=args.timeout, namespace=args.namespace,
         inprocess=args.inprocess, executor=args.executor, discovery_timeout=args.discovery_timeout,
         start_delay=args.start_delay, sigint_timeout=args.sigint_timeout, sigterm_timeout=args.sigterm_timeout,

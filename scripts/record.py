@@ -40,6 +40,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap", help="bag storage (default mcap)")
     p.add_argument("--namespace", metavar="NS",
                    help="topic namespace (default: the config's runtime.namespace, else /consensus)")
+    p.add_argument("--clock", action="store_true",
+                   help="with --config: also write /clock (simulation time t_k = k h) into the bag, so a replay "
+                        "with use_sim_time lines up with the AgentState stamps")
     p.add_argument("--flush-every", type=int, default=1000, metavar="N",
                    help="flush the bag every N messages; 0: never by count (default 1000)")
     p.add_argument("--flush-interval", type=float, default=1.0, metavar="S",
@@ -57,7 +60,8 @@ def ros_arguments(args: argparse.Namespace) -> list[str]:
     return recorder_ros_args(output=Path(args.output).expanduser().absolute(), storage=args.storage,
                              config=Path(args.config).expanduser().absolute() if args.config else None,
                              topics=args.topics, namespace=args.namespace, flush_every=args.flush_every,
-                             flush_interval=args.flush_interval, discovery_timeout=args.discovery_timeout)
+                             flush_interval=args.flush_interval, discovery_timeout=args.discovery_timeout,
+                             clock=args.clock)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -61,6 +61,7 @@ from consensus_core.bag import (  # noqa: E402
     write_trajectory_bag,
 )
 from consensus_core.config import load_experiment  # noqa: E402
+from consensus_core.errors import ConfigError  # noqa: E402
 from consensus_core.wire import AGENT_STATE  # noqa: E402
 
 from messages import agent_state_message  # noqa: E402 (tests/)
@@ -283,6 +284,58 @@ def test_inprocess_config_mode_round_trip(tmp_path, ctx, storage):
         assert schemas == {"consensus_interfaces/msg/AgentState": "ros2msg",
                            "consensus_interfaces/msg/Topology": "ros2msg",
                            "consensus_interfaces/msg/Experiment": "ros2msg"}
+
+
+@pytest.mark.timeout(180)
+def test_clock_topic_is_simulation_time_at_each_new_sample(tmp_path, ctx):
+    # -p clock:=true: /clock (rosgraph_msgs/Clock) = t_k = k h, once per new sample, at the bag time of that
+    # sample's first state, so a replay with use_sim_time has clock == the AgentState header stamps
+    from consensus_interfaces.msg import AgentState
+
+    config = _small_config(tmp_path, T=0.05, namespace="/rec_clock")   # samples 0..5
+    cfg = load_experiment(config)
+    design = design_network(cfg)
+    ref = simulate_reference(design)
+    last = cfg.simulation.num_samples
+    ns = "/rec_clock"
+    pub_node = rclpy.create_node("fake_run", context=ctx)
+    pubs = [pub_node.create_publisher(AgentState, wire.resolve(ns, wire.state_topic(a.name)),
+                                      qos.state_qos(cfg.runtime.qos_depth)) for a in cfg.agents]
+    for r in range(last + 1):
+        for i, pub in enumerate(pubs):
+            pub.publish(_state_msg(AgentState, ref, r, i, design.adjacencies[0]))
+    bag_path = tmp_path / "bag"
+    node = RecorderNode(context=ctx, parameter_overrides=[
+        Parameter("output", value=str(bag_path)), Parameter("config", value=str(config)), Parameter("clock", value=True)])
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(pub_node)
+    executor.add_node(node)
+    try:
+        with open_bag(node.settings) as bag:
+            node.start(bag)
+            spin_until(executor, lambda: node.complete, DEADLINE, "the whole run")
+            node.stop()
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        pub_node.destroy_node()
+    from rosbags.highlevel import AnyReader
+    clock, first_state = [], {}
+    with AnyReader([bag_path]) as reader:
+        for conn, ts, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.topic == "/clock":
+                clock.append((ts, msg.clock.sec * 1_000_000_000 + msg.clock.nanosec))
+            else:
+                stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+                first_state.setdefault(stamp, ts)
+    assert [c for _, c in clock] == [round(k * cfg.simulation.h * 1e9) for k in range(last + 1)]
+    # each clock tick carries the bag time of the first state stamped with it
+    assert [ts for ts, _ in clock] == [first_state[c] for _, c in clock]
+    # without config there is no sample period: a one-line error names the parameter
+    with pytest.raises(ConfigError, match="clock"):
+        RecorderNode(context=ctx, parameter_overrides=[Parameter("output", value=str(tmp_path / "b2")),
+                                                       Parameter("topics", value=["/x"]), Parameter("clock", value=True)])
 
 
 # ------------------------------------------------------------------------------------------------

@@ -100,6 +100,8 @@ RECORDER_PARAMETERS: dict[str, ParamSpec] = {
     "flush_interval": ParamSpec(float, 1.0, "flush the bag every S seconds when new messages came (0: never by time)"),
     "discovery_timeout": ParamSpec(float, 30.0, "s to wait for the type of each topic of 'topics' to appear"),
     "drain_timeout": ParamSpec(float, 2.0, "at shutdown, s to keep taking already queued messages"),
+    "clock": ParamSpec(bool, False, "also write /clock (rosgraph_msgs/Clock, simulation time t_k = k h) into the "
+                                    "bag, so a replay with use_sim_time lines up with the AgentState stamps"),
 }
 _RUNTIME_KEYS = ("mode", "time_scale", "qos_depth", "lockstep_window")
 

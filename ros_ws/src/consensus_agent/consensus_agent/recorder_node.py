@@ -116,6 +116,9 @@ NODE_NAME = "recorder"
 COMPLETE_MARKER = "recorder: complete"
 #: ``recorder: <N> messages flushed to disk``: everything up to N survives a SIGKILL (recover_bag)
 FLUSH_MARKER = "messages flushed to disk"
+#: the optional simulation-time clock in the bag (parameter ``clock``)
+CLOCK_TOPIC = "/clock"
+CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
 #: every one-line error of the recorder's main starts with this (``recorder: error: ...``)
 ERROR_PREFIX = "recorder: error"
 DISCOVERY_POLL = 0.1   # s between graph look-ups for topics of unknown type
@@ -155,6 +158,7 @@ class RecorderSettings:
     design_yaml: str | None
     planned: tuple[TopicPlan, ...]    # known from the config
     requested: tuple[str, ...]        # from ``topics``, type and QoS from the graph
+    clock: bool = False               # write /clock (simulation time t_k) into the bag
 
     @property
     def num_samples(self) -> int | None:
@@ -196,6 +200,8 @@ def resolve_settings(values: dict[str, Any], *, namespace: str = DEFAULT_NAMESPA
     if values.get("config") is None and values.get("topics") is None:
         raise _bad(where, "config", "nothing to record: give 'config' (an experiment YAML) and/or "
                                     "'topics' (a string array)")
+    if values.get("clock") and values.get("config") is None:
+        raise _bad(where, "clock", "a /clock topic needs 'config' (the sample period h gives t_k = k h)")
 
     config = design_yaml = config_path = None
     planned: list[TopicPlan] = []
@@ -221,7 +227,7 @@ def resolve_settings(values: dict[str, Any], *, namespace: str = DEFAULT_NAMESPA
         flush_every=flush_every or None, flush_interval=values["flush_interval"] or None,
         discovery_timeout=values["discovery_timeout"], drain_timeout=values["drain_timeout"],
         config=config, config_path=config_path, design_yaml=design_yaml,
-        planned=tuple(planned), requested=tuple(requested))
+        planned=tuple(planned), requested=tuple(requested), clock=bool(values.get("clock")))
 
 
 def open_bag(settings: RecorderSettings) -> BagRecorder:
@@ -366,6 +372,7 @@ class RecorderNode(Node):
         self._seen = {a: np.zeros(last + 1, dtype=bool) for a in self._agent_of_topic.values()} if last is not None else {}
         self._seen_count = dict.fromkeys(self._seen, 0)
         self._newest = dict.fromkeys(self._seen, -1)
+        self._clock_sample = -1                # newest sample written to /clock
         self._flushed = 0                      # message count at the last logged flush
         self._flush_time = 0.0
         self._started_at = 0.0
@@ -384,6 +391,8 @@ class RecorderNode(Node):
         self._started_at = self._flush_time = time.monotonic()
         for plan in st.planned:
             bag.add_topic(plan.topic, plan.msgtype, offered_qos=[to_bag_qos(plan.qos)])
+        if st.clock:
+            bag.add_topic(CLOCK_TOPIC, CLOCK_TYPE)
         if st.config is not None:
             exp = wire.resolve(st.namespace, wire.EXPERIMENT_TOPIC)
             now = time.time_ns()
@@ -467,7 +476,7 @@ class RecorderNode(Node):
         if agent is not None:
             def callback(raw: bytes, info: dict, topic: str = topic, agent: str = agent) -> None:
                 self._write(topic, raw, info)
-                self._note_state(agent, raw)
+                self._note_state(agent, raw, info)
         else:
             def callback(raw: bytes, info: dict, topic: str = topic) -> None:
                 self._write(topic, raw, info)
@@ -483,7 +492,7 @@ class RecorderNode(Node):
         if st.flush_every is not None and bag.message_count - self._flushed >= st.flush_every:
             self._flush()
 
-    def _note_state(self, agent: str, raw: bytes) -> None:
+    def _note_state(self, agent: str, raw: bytes, info: dict | None = None) -> None:
         seen = self._seen.get(agent)
         if seen is None:
             return
@@ -492,6 +501,8 @@ class RecorderNode(Node):
             self.unparsed += 1
             return
         k = parsed[1]
+        if self.settings.clock and k > self._clock_sample and k < seen.size:
+            self._write_clock(k, info or {})
         if k < seen.size and not seen[k]:
             seen[k] = True
             self._seen_count[agent] += 1
@@ -504,6 +515,19 @@ class RecorderNode(Node):
                 self.get_logger().info(
                     f"{COMPLETE_MARKER}: samples 0..{last} of all {len(self._seen)} agents recorded "
                     f"({self.message_count} messages, {time.monotonic() - self._started_at:.1f} s)")
+
+    def _write_clock(self, k: int, info: dict) -> None:
+        """/clock = t_k = k h (simulation time, the AgentState header stamps' time base) at the bag time
+        of the first state of sample k, so a replay with use_sim_time lines up with the messages."""
+        bag = self.bag
+        assert bag is not None and self.settings.config is not None
+        self._clock_sample = k
+        ns = round(k * self.settings.config.simulation.h * 1e9)
+        store = bag.typestore
+        msg = store.types[CLOCK_TYPE](clock=store.types["builtin_interfaces/msg/Time"](
+            sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000))
+        stamp = int(info.get("received_timestamp") or 0) or time.time_ns()
+        bag.write_message(CLOCK_TOPIC, stamp, msg)
 
     def _discover(self) -> None:
         if not self._pending:

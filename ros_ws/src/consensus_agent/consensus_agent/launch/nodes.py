@@ -42,7 +42,7 @@ def ros_args(params: Mapping[str, Any], remaps: Mapping[str, str] | None = None)
 def recorder_ros_args(*, output: str | Path, storage: str = "mcap", config: str | Path | None = None,
                       topics: Sequence[str] = (), namespace: str | None = None, flush_every: int | None = None,
                       flush_interval: float | None = None, discovery_timeout: float | None = None,
-                      remaps: Mapping[str, str] | None = None) -> list[str]:
+                      clock: bool = False, remaps: Mapping[str, str] | None = None) -> list[str]:
     """``--ros-args`` of :mod:`consensus_agent.recorder_node` (parameters left out keep its defaults)."""
     params: dict[str, Any] = {"config": str(config)} if config is not None else {}
     params.update(output=str(output), storage=storage)
@@ -56,6 +56,8 @@ def recorder_ros_args(*, output: str | Path, storage: str = "mcap", config: str 
         params["flush_interval"] = float(flush_interval)
     if discovery_timeout is not None:
         params["discovery_timeout"] = float(discovery_timeout)
+    if clock:
+        params["clock"] = True
     return ros_args(params, remaps)
 
 
@@ -72,7 +74,8 @@ def node_specs(plan: RunPlan, cfg, mode: str, config_path: Path, bag: Path | Non
     specs = []
     if bag is not None:
         specs.append(ProcessSpec(RECORDER_NAME, (py, "-m", plan.recorder_module, *recorder_ros_args(
-            config=config_path, output=bag, storage=plan.storage, remaps=node_ns)), stop_stage=1))
+            config=config_path, output=bag, storage=plan.storage, clock=plan.record_clock, remaps=node_ns)),
+            stop_stage=1))
     specs.append(ProcessSpec(TOPOLOGY_NAME, (py, "-m", plan.topology_module, *ros_args(
         {"config": str(config_path), "mode": mode, "expect_recorder": bag is not None,
          **({"expect_ready": list(observers)} if observers else {}),

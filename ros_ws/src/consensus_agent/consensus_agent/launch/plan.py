@@ -69,6 +69,8 @@ class RunPlan:
         Bag directory with ``record``; None: ``<out>/bag``.
     storage
         ``"mcap"`` or ``"sqlite3"``.
+    record_clock
+        With ``record``: the bag also gets ``/clock`` (simulation time t_k), for replays with use_sim_time.
     record_drain
         With ``record``: after the last sample, how long [s] the agents stay up until the recorder
         prints ``recorder: complete``.
@@ -108,6 +110,7 @@ class RunPlan:
     record: bool = False
     bag: str | Path | None = None
     storage: str = "mcap"
+    record_clock: bool = False
     record_drain: float = 10.0
     domain_id: int | None = None
     timeout: float | None = None
