@@ -69,3 +69,14 @@ def test_distributed_engine_records_a_bag_equal_to_the_reference(tmp_path):
     # lockstep runs the same per-agent step with the same neighbour order: equal to 1e-9 (in fact 0)
     assert max(diff[k] for k in ("y", "xi_hat", "x", "phi", "v", "u")) <= 1e-9, diff
     assert m["bag_messages"] >= 5 * 201       # every agent's 201 samples are in the bag
+    # the main command's bag is one stock tools treat as their own: rosbag2 Jazzy's metadata rules, and
+    # decoding with mcap + mcap-ros2-support alone and with rosbags alone (tests/test_bag_compat.py)
+    import yaml
+
+    from test_bag_compat import _OURS, _READ_WITH_MCAP, _READ_WITH_ROSBAGS, _read_alone, check_rosbag2_metadata
+
+    check_rosbag2_metadata(yaml.safe_load((d / "bag" / "metadata.yaml").read_text()))
+    for script, blocked in ((_READ_WITH_MCAP, ["rosbags", *_OURS]), (_READ_WITH_ROSBAGS, ["mcap", "mcap_ros2", *_OURS])):
+        out = _read_alone(script, d / "bag", blocked)
+        states = {t: v for t, v in out.items() if t.endswith("/state")}
+        assert len(states) == 5 and all(len(v) == 201 for v in states.values()), {t: len(v) for t, v in out.items()}
