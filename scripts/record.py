@@ -39,7 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "relative names are under --namespace")
     p.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap", help="bag storage (default mcap)")
     p.add_argument("--namespace", metavar="NS",
-                   help="topic namespace (default: the config's runtime.namespace, else /consensus)")
+                   help="the recorder node's namespace, under which relative topics resolve (default: the config's runtime.namespace, else /consensus)")
     p.add_argument("--clock", action="store_true",
                    help="with --config: also write /clock (simulation time t_k = k h) into the bag, so a replay "
                         "with use_sim_time lines up with the AgentState stamps")
