@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
 
     with fc.Timer() as total:
         d = design_network(load_experiment(CONFIG, overrides={"simulation": {"T": T, "h": H, "substeps": SUBSTEPS}}))
-        K = d.config.simulation.num_samples
+        last = d.config.simulation.num_samples
 
         # ---- 1. Monte Carlo with the vectorised centralised reference
         print(f"[mc] simulate_batch: {M} realisations, T = {T:g} s, h = {H} s, substeps {SUBSTEPS}", flush=True)
@@ -81,13 +81,13 @@ def main(argv: list[str] | None = None) -> int:
             batch = simulate_batch(d, runs=M, seeds=list(range(1, M + 1)))
         print(f"[mc] done in {t_batch.seconds:.1f} s", flush=True)
         t = batch.t
-        s = metrics.squared_disagreement_mean(batch.y)  # (M, K+1)
+        s = metrics.squared_disagreement_mean(batch.y)  # (M, num_samples+1)
         mean = s.mean(axis=0)
         p10, med, p90 = np.percentile(s, [10, 50, 90], axis=0)
         s_min, s_max = s.min(axis=0), s.max(axis=0)
         # bootstrap over realisations: multinomial weights, one matrix product for all resamples
         W = rng.multinomial(M, np.full(M, 1.0 / M), size=args.bootstrap) / M  # (B, M)
-        boot_means = W @ s  # (B, K+1)
+        boot_means = W @ s  # (B, num_samples+1)
         ci_lo, ci_hi = np.percentile(boot_means, [2.5, 97.5], axis=0)
         rate_mc = fit_window(t, mean, window)
         boot_rates = np.array([fit_window(t, bm, window) for bm in boot_means])
@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
         per_path = np.array([fit_window(t, s[m], window) for m in range(M)])
 
         # ---- 2. exact second moments and the rates they are compared with
-        curve = moments.second_moment_curve(d, h=H, num_samples=K)
+        curve = moments.second_moment_curve(d, h=H, num_samples=last)
         rate_exact_window = fit_window(t, curve.mean_square, window)
         rate_exact_sampled = curve.rate
         rate_exact_cont = moments.ms_rate_continuous(d)

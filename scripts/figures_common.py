@@ -91,7 +91,7 @@ class DistributedRun:
     wall_time_s : float
         Wall time of the run [s] (discovery, run, drain, shutdown).
     run_time_s : float or None
-        Sample 0 to sample K [s], from the launcher's summary.
+        Sample 0 to the last sample [s], from the launcher's summary.
     attempts : int
     warnings : list of str
         E.g. a node that had to be killed after it had published its last sample.

@@ -12,7 +12,7 @@ manager holds sample 0 back until the ROS graph is connected and the observers (
 monitor, the recorder with ``--record``) have announced on ``<ns>/ready`` that their own
 subscriptions have matched (``expect_ready``); this script shows discovery and
 progress through a thin rclpy monitor in its own process, stops everything once every agent has
-published its last sample K (t_K <= T), and prints a per-node summary. The collected trajectory is
+published its last sample (t <= T), and prints a per-node summary. The collected trajectory is
 saved as ``<out>/trajectory.npz``.
 
 A thin command line: argparse, then one call of :func:`consensus_agent.launch.run_experiment` (the

@@ -155,7 +155,7 @@ def test_timeout_lists_each_agents_progress(context):
         with pytest.raises(RunTimeout) as info:
             run.run(timeout=0.5)
     msg = str(info.value)
-    assert "not complete after 0.5 s" in msg and "K = 2000" in msg
+    assert "not complete after 0.5 s" in msg and "last sample 2000" in msg
     for name in ("agent1", "agent2", "agent3", "agent4", "agent5"):
         assert f"'{name}':" in msg
 

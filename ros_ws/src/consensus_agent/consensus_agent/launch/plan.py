@@ -40,7 +40,7 @@ TOPOLOGY_NAME = "topology_manager"
 RECORDER_NAME = "recorder"
 #: node name of the launcher's monitor (an observer the topology manager waits for: expect_ready)
 MONITOR_NAME = "launch_monitor"
-#: the recorder prints this line once it holds sample K of every agent (see docs/launch.md)
+#: the recorder prints this line once it holds the last sample of every agent (see docs/launch.md)
 RECORDER_COMPLETE = "recorder: complete"
 MODES = ("lockstep", "realtime")
 STORAGES = ("mcap", "sqlite3")
@@ -227,8 +227,8 @@ class RunResult:
     nodes
         One per node process (empty in process).
     wall_time
-        Launcher wall time [s]; ``run_time``: sample 0 to sample K [s]; ``discovery_time``: start to
-        sample 0 [s]; ``samples_per_second``: K / run_time.
+        Launcher wall time [s]; ``run_time``: sample 0 to the last sample [s]; ``discovery_time``: start to
+        sample 0 [s]; ``samples_per_second``: num_samples / run_time.
     cause
         The node whose failure ended the run, or None.
     note

@@ -95,8 +95,8 @@ class RosMonitor:
     def samples_per_second(self) -> float:
         return self.monitor.samples_per_second()
 
-    def all_done(self, K: int) -> bool:
-        return self.monitor.all_done(K)
+    def all_done(self, last: int) -> bool:
+        return self.monitor.all_done(last)
 
     def trajectory(self, meta: dict):
         """(Trajectory, "") or (None, why not)."""

@@ -3,7 +3,7 @@
 Multi-process (default): every agent, the topology manager and (``record``) the recorder as its own OS
 process (:class:`~consensus_agent.launch.ProcessManager`); the launcher's monitor
 (:mod:`.ros_monitor`, the only rclpy part, imported when a run starts) shows discovery and progress,
-the run stops once every agent has published its last sample K, and the collected trajectory is saved.
+the run stops once every agent has published its last sample, and the collected trajectory is saved.
 In process (``inprocess``): every node in this process (:class:`consensus_agent.inprocess.InProcessRun`).
 
 Both write into the run directory: ``config.yaml`` (the effective configuration every node loads),
@@ -93,7 +93,7 @@ class RunStats:
 
     wall_start: float = field(default_factory=time.monotonic)
     first_sample: float | None = None   # monotonic time sample 0 was first seen
-    done: float | None = None           # monotonic time every agent reached K
+    done: float | None = None           # monotonic time every agent reached its last sample
     newest: dict[str, int] = field(default_factory=dict)
     trajectory_path: Path | None = None
     note: str = ""
@@ -106,7 +106,7 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
     from consensus_core.jsonio import write_json
     from consensus_core.simulation.trajectory import save_npz
 
-    K = cfg.simulation.num_samples
+    last = cfg.simulation.num_samples
     h = cfg.simulation.h
     bag = None
     if plan.record:
@@ -124,7 +124,7 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
             scoped_environ(child_environment(domain_id, run_dir)):
         # the monitor below is a participant of the same domain (hence the scoped environment)
         out.info(f"launch: {cfg.name}: {cfg.num_agents} agents, mode {mode}, T = {cfg.simulation.T:g} s "
-                 f"(K = {K} samples of h = {h:g} s), ROS_DOMAIN_ID={domain_id}"
+                 f"(samples 0..{last} of h = {h:g} s), ROS_DOMAIN_ID={domain_id}"
                  + (f", namespace {plan.node_namespace}" if plan.node_namespace else ""))
         out.info(f"launch: run directory {run_dir}  (logs in {run_dir / 'logs'})")
         # the monitor comes first; the topology manager waits for its subscriptions and its readiness
@@ -186,11 +186,11 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
                                  f"agents seen{ready}, {now - stats.wall_start:.1f} s)")
                     continue
                 k_min = max(min(newest.values()), 0)
-                out.progress(f"launch: t = {k_min * h:.2f} / {cfg.simulation.T:g} s  sample {k_min}/{K}  "
+                out.progress(f"launch: t = {k_min * h:.2f} / {cfg.simulation.T:g} s  sample {k_min}/{last}  "
                              f"{monitor.samples_per_second():.0f} samples/s  wall {now - stats.wall_start:.1f} s")
-                if monitor.all_done(K):
+                if monitor.all_done(last):
                     stats.done = now
-                    out.progress(f"launch: sample {K} (t = {K * h:.2f} s) reached by every agent, "
+                    out.progress(f"launch: sample {last} (t = {last * h:.2f} s) reached by every agent, "
                                  f"{now - stats.first_sample:.2f} s after sample 0", force=True)
                     break
             if bag is not None and stats.done is not None:
@@ -220,7 +220,7 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
                 traj, stats.note = monitor.trajectory(meta={
                     "engine": "ros2-multiprocess", "mode": mode, "config": cfg.name,
                     "seed": cfg.simulation.seed, "domain_id": domain_id, "wall_time_s": run_time,
-                    "steps_per_s": K / run_time if run_time > 0 else None})
+                    "steps_per_s": last / run_time if run_time > 0 else None})
                 if traj is not None:
                     stats.trajectory_path = run_dir / "trajectory.npz"
                     save_npz(traj, stats.trajectory_path)
@@ -255,33 +255,33 @@ def _log_has(path: Path, marker: str) -> bool:
 
 def _result(plan: RunPlan, cfg, mode: str, results: list[ProcessResult], stats: RunStats, code: int,
             run_dir: Path, domain_id: int, config_path: Path, bag: Path | None) -> RunResult:
-    K = cfg.simulation.num_samples
+    last = cfg.simulation.num_samples
     wall = time.monotonic() - stats.wall_start
     run_time = (stats.done - stats.first_sample) if stats.done and stats.first_sample else None
     nodes = tuple(NodeResult(name=r.name, pid=r.pid, returncode=r.returncode, ending=r.ending, ok=r.ok,
                              reason=r.reason, early=r.early, log=r.log_path, wall_time=r.wall_time,
                              samples_reached=stats.newest.get(r.name)) for r in results)
     return RunResult(
-        exit_status=code, run_dir=run_dir, experiment=cfg.name, mode=mode, num_samples=K, domain_id=domain_id,
+        exit_status=code, run_dir=run_dir, experiment=cfg.name, mode=mode, num_samples=last, domain_id=domain_id,
         config_path=config_path, bag=bag, trajectory_path=stats.trajectory_path, namespace=plan.node_namespace,
         nodes=nodes, wall_time=wall, run_time=run_time,
         discovery_time=(stats.first_sample - stats.wall_start) if stats.first_sample else None,
-        samples_per_second=K / run_time if run_time else None, cause=stats.cause, note=stats.note)
+        samples_per_second=last / run_time if run_time else None, cause=stats.cause, note=stats.note)
 
 
 def print_summary(out: Console, result: RunResult) -> None:
     """The per-node summary block printed at the end of a multi-process run."""
-    K = result.num_samples
+    last = result.num_samples
     lines = [f"launch: summary ({result.experiment}, {result.mode}, ROS_DOMAIN_ID={result.domain_id}):"]
     width = max([len(n.name) for n in result.nodes] + [4])
     for n in result.nodes:
         k = n.samples_reached
-        reached = "" if k is None else f"  sample {k if k >= 0 else '-'}/{K}"
+        reached = "" if k is None else f"  sample {k if k >= 0 else '-'}/{last}"
         rc = "-" if n.returncode is None else str(n.returncode)
         lines.append(f"  {n.name:<{width}}  exit {rc:>4}  {'ok  ' if n.ok else 'FAIL'}  {n.reason}{reached}")
     rate = result.samples_per_second
     lines.append(f"  wall time {result.wall_time:.2f} s" + (
-        f"; samples 0..{K} in {result.run_time:.2f} s after discovery ({rate:.0f} samples/s)" if rate else
+        f"; samples 0..{last} in {result.run_time:.2f} s after discovery ({rate:.0f} samples/s)" if rate else
         "; the run did not reach the last sample"))
     if result.trajectory_path is not None:
         lines.append(f"  trajectory: {result.trajectory_path}")
@@ -331,7 +331,7 @@ def _run_inprocess(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
     from consensus_core.simulation.trajectory import save_npz
 
     config_path = write_effective_config(cfg, run_dir)
-    K = cfg.simulation.num_samples
+    last = cfg.simulation.num_samples
     t0 = time.monotonic()
     code = EXIT_OK
     traj = None
@@ -341,7 +341,7 @@ def _run_inprocess(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
         try:
             with reserved_domain(plan.domain_id) as domain_id, scoped_environ(child_environment(domain_id, run_dir)):
                 out.info(f"launch: {cfg.name}: {cfg.num_agents} agents in one process ({plan.executor} executor), "
-                         f"mode {mode}, T = {cfg.simulation.T:g} s (K = {K}), ROS_DOMAIN_ID={domain_id}")
+                         f"mode {mode}, T = {cfg.simulation.T:g} s (samples 0..{last}), ROS_DOMAIN_ID={domain_id}")
                 out.info(f"launch: run directory {run_dir}")
                 design = design_network(cfg)
                 with _namespaced_context(plan.node_namespace, domain_id) as context, \
@@ -349,7 +349,7 @@ def _run_inprocess(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
                                      discovery_timeout=plan.discovery_timeout, start_delay=plan.start_delay) as run:
                     t_run = time.monotonic()
                     # spin in short slices until done, stopped or out of time; then run() returns at once
-                    run.spin_until(lambda: stop.requested or run.monitor.all_done(K), timeout)
+                    run.spin_until(lambda: stop.requested or run.monitor.all_done(last), timeout)
                     if stop.requested:
                         code = stop.exit_code or EXIT_FAILED
                     else:
@@ -369,12 +369,12 @@ def _run_inprocess(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
         path = run_dir / "trajectory.npz"
         save_npz(traj, path)
         rate = traj.meta.get("steps_per_s")
-        lines.append(f"  samples 0..{K}" + (f" at {rate:.0f} samples/s" if rate else ""))
+        lines.append(f"  samples 0..{last}" + (f" at {rate:.0f} samples/s" if rate else ""))
         lines.append(f"  trajectory: {path}")
     lines.append(f"  wall time {wall:.2f} s")
     lines.append(f"  exit status {code}")
     out.always("\n".join(lines))
-    result = RunResult(exit_status=code, run_dir=run_dir, experiment=cfg.name, mode=mode, num_samples=K,
+    result = RunResult(exit_status=code, run_dir=run_dir, experiment=cfg.name, mode=mode, num_samples=last,
                        domain_id=domain_id, config_path=config_path, trajectory_path=path,
                        namespace=plan.node_namespace, inprocess=True, wall_time=wall,
                        samples_per_second=float(rate) if rate else None)
