@@ -47,7 +47,7 @@ def test_disagreement_multichannel_is_pairwise_inf_norm():
 
 
 def test_disagreement_rejects_wrong_rank():
-    with pytest.raises(MetricError, match=r"expected shape \(K\+1, N\)"):
+    with pytest.raises(MetricError, match=r"expected shape \(num_samples\+1, N\)"):
         disagreement(np.zeros(5))
 
 

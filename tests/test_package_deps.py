@@ -28,7 +28,7 @@ ROSDEP_KEYS = {"numpy": "python3-numpy", "scipy": "python3-scipy", "sympy": "pyt
                "yaml": "python3-yaml", "matplotlib": "python3-matplotlib", "setuptools": "python3-setuptools",
                "consensus_core": "consensus_agent"}     # the ROS package consensus_agent installs consensus_core
 ROS_PACKAGES = {"rclpy", "rcl_interfaces", "std_msgs", "builtin_interfaces", "consensus_interfaces",
-                "ament_index_python", "consensus_agent", "topology_manager"}
+                "ament_index_python", "domain_coordinator", "consensus_agent", "topology_manager"}
 # pip only (no rosdep key): named in a comment of consensus_agent/package.xml, installed by requirements.txt
 PIP_ONLY = {"rosbags", "mcap", "backports", "compression"}
 
