@@ -18,26 +18,17 @@ import json
 import math
 import subprocess
 import sys
-import textwrap
 from pathlib import Path
 
 import pytest
 import yaml
 
-from consensus_core.bag import (
-    AGENT_STATE,
-    EXPERIMENT,
-    STORAGES,
-    TOPOLOGY,
-    BagRecorder,
-    agent_state_message,
-    consensus_typestore,
-    experiment_message,
-    recover_bag,
-    topology_message,
-)
+from consensus_core.bag import STORAGES, BagRecorder, consensus_typestore, recover_bag
 from consensus_core.bag.jazzy import set_ros_distro
 from consensus_core.errors import BagError
+from consensus_core.wire import AGENT_STATE, EXPERIMENT, TOPOLOGY
+
+from messages import agent_state_message, experiment_message, topology_message  # noqa: E402 (tests/)
 
 mcap_reader = pytest.importorskip("mcap.reader")  # requirements.txt: a missing mcap fails the other tests
 

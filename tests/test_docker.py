@@ -138,7 +138,6 @@ def _ros_args(command: str) -> tuple[list[str], dict[str, str], dict[str, str]]:
 
 def test_compose_runs_the_paper_example_one_container_per_node():
     from consensus_agent import params as node_params
-    from consensus_agent import recorder_node
 
     doc = _compose()
     services = doc["services"]
@@ -149,7 +148,7 @@ def test_compose_runs_the_paper_example_one_container_per_node():
     declared = {
         "consensus_agent.agent_node": {*node_params.COMMON_PARAMETERS, *node_params.AGENT_PARAMETERS},
         "topology_manager.topology_node": {*node_params.COMMON_PARAMETERS, *node_params.MANAGER_PARAMETERS},
-        "consensus_agent.recorder_node": set(recorder_node.PARAMETERS),
+        "consensus_agent.recorder_node": set(node_params.RECORDER_PARAMETERS),
     }
     networks = set()
     for name, svc in services.items():
