@@ -67,8 +67,8 @@ def placement(node_names: list[str], hosts: list[str], record: bool, overrides: 
     for text in overrides:
         node, sep, host = text.partition("=")
         if not sep or node not in valid or host not in others:
-            raise SystemExit(f"multihost.py: error: --place {text!r}: expected NODE=HOST with NODE one of "
-                             f"{sorted(valid)} and HOST one of {others}")
+            raise ValueError(f"--place {text!r}: expected NODE=HOST with NODE one of {sorted(valid)} and HOST "
+                             f"one of {others}")
         place[node] = host
     return place
 
@@ -79,6 +79,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"multihost.py: error: --hosts: expected at least 2, found {args.hosts}", file=sys.stderr)
         return 2
     names = [f"h{k}" for k in range(args.hosts)]
+    try:                                               # bad input is refused before any namespace exists
+        cfg = load_experiment(args.config)
+        place = placement([a.name for a in cfg.agents], names, args.record, args.place)
+    except (ConsensusError, ValueError) as exc:
+        print(f"multihost.py: error: {exc}", file=sys.stderr)
+        return 2
     if args.network_tag is None:                       # outside: make the network, re-run ourselves on h0
         why = unavailable()
         if why is not None:
@@ -93,12 +99,6 @@ def main(argv: list[str] | None = None) -> int:
                       + ", ".join(f"{h.name} {h.address}" for h in net.hosts.values()), flush=True)
             return subprocess.call(cmd, env=env)
     net = HostNetwork(names, tag=args.network_tag)     # inside h0: the same names, not created again
-    try:
-        cfg = load_experiment(args.config)
-    except ConsensusError as exc:
-        print(f"multihost.py: error: {exc}", file=sys.stderr)
-        return 2
-    place = placement([a.name for a in cfg.agents], names, args.record, args.place)
     if not args.quiet:
         print("multihost: placement " + ", ".join(f"{n}@{h}" for n, h in place.items()) + "; launcher@h0",
               flush=True)
