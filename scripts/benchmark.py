@@ -124,6 +124,36 @@ def bench_realtime(T: float) -> dict:
     return out
 
 
+#: Thm 1's full LQR gain with Q1 = I (the rank-1 gain of Thm 2 is the LQR gain for Q1 = nu q1 nu^T)
+LQR_IDENTITY = {"design": {"gain": "lqr", "Q1": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]}}
+
+
+def bench_law(gain: str, samples: int = 2000) -> dict:
+    """Per-sample cost [us] of one agent (agent3, 2 in-neighbours) under the rank-1 (Thm 2) or the full
+    LQR (Thm 1) law: the cooperative input v_i alone, and v_i plus the sample's plant/compensator step."""
+    from consensus_core.config import load_experiment
+    from consensus_core.design.network_design import design_network
+    from consensus_core.simulation.agent_step import AgentStepper, cooperative_input, gather_neighbours
+    design = design_network(load_experiment(FIXED, overrides=LQR_IDENTITY if gain == "lqr" else {}))
+    a = design.agents[2]
+    st = AgentStepper(a, h=design.config.simulation.h, substeps=design.config.simulation.substeps)
+    xi = [b.xi_hat0 for b in design.agents]
+    row = design.adjacencies[0][a.index]
+    s = st.initial_state()
+    t0 = time.perf_counter()
+    for _ in range(samples):
+        nb = gather_neighbours(row, a.in_neighbours, xi.__getitem__)
+        cooperative_input(design.K, design.mu, row, xi[a.index], nb.xi_hat)
+    law = (time.perf_counter() - t0) / samples
+    t0 = time.perf_counter()
+    for _ in range(samples):
+        nb = gather_neighbours(row, a.in_neighbours, xi.__getitem__)
+        v = cooperative_input(design.K, design.mu, row, xi[a.index], nb.xi_hat)
+        st.advance(s, v)
+    whole = (time.perf_counter() - t0) / samples
+    return {"law_us": 1e6 * law, "sample_us": 1e6 * whole, "predicted_speed": float(design.predictions["predicted_speed"])}
+
+
 def run_case(name: str, args) -> dict:
     if name == "reference":
         return bench_reference(args.T)
@@ -137,6 +167,8 @@ def run_case(name: str, args) -> dict:
         return bench_procs(args.T)
     if name == "realtime":
         return bench_realtime(min(args.T, 10.0))
+    if name in ("law-rank1", "law-lqr"):
+        return bench_law(name.split("-", 1)[1])
     if name.startswith("scale-"):
         n = int(name.split("-", 1)[1])
         from consensus_core.config import parse_experiment
@@ -145,7 +177,8 @@ def run_case(name: str, args) -> dict:
     raise SystemExit(f"benchmark: unknown case {name!r}")
 
 
-CASES = ("reference", "batch", "inproc-single", "inproc-events", "procs", "realtime", "scale-20", "scale-50")
+CASES = ("reference", "batch", "inproc-single", "inproc-events", "procs", "realtime", "scale-20", "scale-50",
+         "law-rank1", "law-lqr")
 
 
 def main(argv=None) -> int:
