@@ -210,7 +210,7 @@ def test_malformed_messages_are_dropped_and_counted(harness):
     assert link.newest(0) == 0
     assert dict(link.dropped) == {("agent1", "length"): 1, ("agent1", "non_finite"): 1,
                                   ("agent1", "sender"): 3, ("agent1", "stale"): 1}
-    np.testing.assert_array_equal(link.xi_hat_at(0, 0), good)
+    np.testing.assert_array_equal(link.payload_at(0, 0), good)
 
     # malformed topology (wrong N; an edge from agent5, not an in-neighbour of agent3): ignored
     h.publish_topology(num_agents=4)

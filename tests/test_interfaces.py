@@ -66,6 +66,7 @@ def sample_agent_state() -> AgentState:
     m.u = np.linspace(-1.0, 1.0, 3)
     m.x = np.array([0.1, 0.2, 0.30000000000000004])
     m.phi = np.array([], dtype=np.float64)
+    m.theta = np.array([], dtype=np.float64)
     m.topology_segment = 4_000_000_000
     m.neighbor_ids = [0, 3, 4_294_967_295]
     m.neighbor_age = np.array([0.0, 1e-3, 2.5e-4])
@@ -186,12 +187,32 @@ def test_msg_text_fields_match_generated_class(name, typestore):
     assert from_text == generated
 
 
+def _decode_cdr(typestore, data: bytes, name: str):
+    """rosbags' decoder on CDR bytes: (message, bytes consumed after the 4-byte encapsulation)."""
+    msgdef = typestore.get_msgdef(ros2_name(name))
+    return msgdef.deserialize_cdr_le(memoryview(data)[4:], 0, msgdef.cls, typestore)
+
+
+def _serialize_slack(msg) -> int:
+    """How much longer than the message rclpy's ``serialize_message`` buffer may be (Jazzy 7.1.6).
+
+    It returns the typesupport's *estimated* size, which aligns to 8 before the elements of every
+    float64 sequence even when it is empty (Fast CDR does not): up to 4 bytes per empty float64[],
+    plus up to 3 of final padding. The middleware (and so raw subscriptions, our recorder, ``ros2 bag
+    record``) sends the exact bytes; the bag reader tolerates such a tail (``bag.reader._Decoder``).
+    """
+    empty = sum(1 for f, t in type(msg).get_fields_and_field_types().items()
+                if t == "sequence<double>" and len(getattr(msg, f)) == 0)
+    return 3 + 4 * empty
+
+
 @pytest.mark.parametrize("name", NAMES)
 def test_rosbags_reads_rclpy_bytes(name, typestore):
     msg = SAMPLES[name]()
     data = serialize_message(msg)
-    decoded = typestore.deserialize_cdr(data, ros2_name(name))
+    decoded, consumed = _decode_cdr(typestore, data, name)
     assert_same_values(msg, decoded)
+    assert 0 <= len(data) - 4 - consumed <= _serialize_slack(msg)
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -204,9 +225,10 @@ def test_rosbags_bytes_match_rclpy_bytes(name, typestore):
     """
     msg = SAMPLES[name]()
     data = serialize_message(msg)
-    decoded = typestore.deserialize_cdr(data, ros2_name(name))
+    decoded, _ = _decode_cdr(typestore, data, name)
     again = bytes(typestore.serialize_cdr(decoded, ros2_name(name)))
-    assert len(again) == len(data)
+    assert len(again) <= len(data) <= len(again) + _serialize_slack(msg)
+    data = data[:len(again)]               # the estimated-size tail (see _serialize_slack) aside
     differing = [i for i in range(len(data)) if again[i] != data[i]]
     assert all(again[i] == 0 for i in differing), f"non-padding bytes differ at {differing}"
     assert deserialize_message(again, CLASSES[name]) == msg

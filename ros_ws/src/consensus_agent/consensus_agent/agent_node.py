@@ -21,6 +21,11 @@ Optional parameters: ``time_scale``, ``qos_depth``, ``lockstep_window`` (overrid
 Exit codes: 0 clean stop (Ctrl-C / SIGTERM), 1 run-time failure (e.g. the simulation diverged),
 2 bad input (config, parameters, design), reported on one line without a traceback.
 
+With ``design.exchange: observer`` (the Remark after Thm 1) neighbours send theta_j = C xi_hat_j and v_j
+only; the node keeps an observer copy of itself and of each in-neighbour
+(:class:`~consensus_core.simulation.estimates.EstimateBank`, the reference's calls) and v_i uses the
+estimates.
+
 Time modes
 ----------
 lockstep
@@ -50,6 +55,7 @@ from consensus_core import wire
 from consensus_core.design import NetworkDesign
 from consensus_core.errors import SimulationError
 from consensus_core.simulation.agent_step import AgentStepper, cooperative_input, gather_neighbours
+from consensus_core.simulation.estimates import EstimateBank
 
 from . import params, qos
 from .links import NeighbourLink
@@ -127,6 +133,9 @@ class AgentNode(Node):
         self.k = -1
         self._s = self.stepper.initial_state()
         self._xi = self.stepper.xi_hat(self._s)     # xi_hat at t_k, computed once per sample
+        self._observer = d.observer                 # design.exchange: observer (None: full exchange)
+        self._bank = EstimateBank(d.observer, (self.index, *self.agent.in_neighbours)) if d.observer else None
+        self._v_prev = np.zeros(1)                  # v_{k-1}, what sample k carries (observer exchange)
         self._started = False
         self.done = False
         self._warned_missing: set[int] = set()
@@ -181,6 +190,14 @@ class AgentNode(Node):
     def _on_neighbour(self, j: int) -> None:
         if self.mode == "lockstep":
             self._advance()
+        elif self._bank is not None:                 # real time: fold in every sample as it arrives
+            s = self.link.newest_sample(j)
+            self._bank.update(j, s.sample, *s.payload)
+
+    def _estimates(self, k: int, received: dict) -> tuple[np.ndarray, dict]:
+        """Observer exchange, lockstep: own and in-neighbours' check_xi at sample k from (theta, v)."""
+        own = self._bank.update(self.index, k, self._observer.output(self._xi), self._v_prev)
+        return own, {j: self._bank.update(j, k, *received[j]) for j in received}
 
     def _on_kick(self) -> None:
         self._kick.cancel()
@@ -214,10 +231,12 @@ class AgentNode(Node):
                 if self.link.newest(o) < k + 1 - self.window:
                     return                                       # flow control: o is too far behind
             row = seg.adjacency[self.index]
-            nb = gather_neighbours(row, self._in, lambda j: self.link.xi_hat_at(j, k))
+            nb = gather_neighbours(row, self._in, lambda j: self.link.payload_at(j, k))
             if not nb.complete:
                 return                                           # wait for the missing sample k
-            v = cooperative_input(self._K, self._mu, row, self._xi, nb.xi_hat)
+            own, used = (self._xi, nb.xi_hat) if self._bank is None else self._estimates(k, nb.xi_hat)
+            v = cooperative_input(self._K, self._mu, row, own, used)
+            self._v_prev = v
             self._s = self.stepper.advance(self._s, v, t=t_k)
             self._xi = self.stepper.xi_hat(self._s)
             self.k = k + 1
@@ -305,7 +324,12 @@ class AgentNode(Node):
                                           f"{seg.index} (valid [{seg.valid_from:.4f}, {seg.valid_until:.4f}))")
         row = seg.adjacency[self.index]
         newest = {j: self.link.newest_sample(j) for j in self._in}
-        nb = gather_neighbours(row, self._in, lambda j: newest[j].xi_hat if newest[j] is not None else None)
+        own = self._xi
+        if self._bank is None:
+            nb = gather_neighbours(row, self._in, lambda j: newest[j].payload if newest[j] is not None else None)
+        else:                       # the estimates at the newest sample of each (folded in on arrival)
+            own = self._bank.update(self.index, k, self._observer.output(self._xi), self._v_prev)
+            nb = gather_neighbours(row, self._in, self._bank.estimate)
         for j in nb.missing:
             if j not in self._warned_missing:
                 self._warned_missing.add(j)
@@ -314,7 +338,8 @@ class AgentNode(Node):
         ids = list(nb.xi_hat)
         ts = self.settings.time_scale
         ages = [(now_ns - self._t0_ns) / 1e9 - newest[j].t / ts for j in ids]
-        v = cooperative_input(self._K, self._mu, row, self._xi, nb.xi_hat)
+        v = cooperative_input(self._K, self._mu, row, own, nb.xi_hat)
+        self._v_prev = v
         self._s = self.stepper.advance(self._s, v, t=t_k)
         self._xi = self.stepper.xi_hat(self._s)
         self._pending = (v, self.stepper.plant_input(self._s, v), seg.index, ids, ages)
@@ -326,7 +351,8 @@ class AgentNode(Node):
             agent_id=self.index, name=self.agent.name, sample=k, t=k * self.h, xi_hat=self._xi,
             y=self.stepper.output(s), v=v, u=u, x=self.stepper.plant_state(s), phi=self.stepper.compensator_state(s),
             topology_segment=int(segment),
-            neighbor_ids=ids, neighbor_age=ages)))
+            neighbor_ids=ids, neighbor_age=ages,
+            theta=self._observer.output(self._xi) if self._observer is not None else ())))
 
 
 def _node_name_from_argv(argv: list[str]) -> str:

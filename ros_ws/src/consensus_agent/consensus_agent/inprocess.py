@@ -42,6 +42,7 @@ from consensus_core.errors import ConfigError, ConsensusError
 from consensus_core.simulation.trajectory import Trajectory
 
 from .agent_node import AgentNode
+from .links import NeighbourLink
 from .monitor import RunMonitor
 from .registry import node_class
 from .spinning import spin_until_stopped
@@ -100,7 +101,7 @@ class InProcessRun:
 
     def __init__(self, design: NetworkDesign, *, context: Context | None = None, domain_id: int | None = None,
                  executor: str = "single", expect_recorder: bool = False, discovery_timeout: float = 30.0,
-                 start_delay: float = 0.5, namespace: str | None = None) -> None:
+                 start_delay: float = 0.5, namespace: str | None = None, link_factory=NeighbourLink) -> None:
         self.design = design
         #: every node of the run lives here (its topics are relative to it): default runtime.namespace
         self.namespace = design.config.runtime.namespace if namespace is None else namespace
@@ -130,7 +131,7 @@ class InProcessRun:
             self.nodes.append(self.manager)
             for a in design.agents:
                 node = AgentNode(namespace=self.namespace, context=context, design=design,
-                                 parameter_overrides=[Parameter("agent", value=a.name)])
+                                 parameter_overrides=[Parameter("agent", value=a.name)], link_factory=link_factory)
                 self.agents.append(node)
                 self.nodes.append(node)
             for n in self.nodes:
@@ -229,7 +230,7 @@ class InProcessRun:
 def run_inprocess(config: str | Path | ExperimentConfig | NetworkDesign, *, mode: str | None = "lockstep",
                   overrides: dict | None = None, context: Context | None = None, domain_id: int | None = None,
                   timeout: float | None = None, executor: str = "single", discovery_timeout: float = 30.0,
-                  start_delay: float = 0.5, namespace: str | None = None) -> Trajectory:
+                  start_delay: float = 0.5, namespace: str | None = None, link_factory=NeighbourLink) -> Trajectory:
     """Run an experiment with every node in one process; return what the monitor recorded.
 
     Parameters
@@ -250,6 +251,9 @@ def run_inprocess(config: str | Path | ExperimentConfig | NetworkDesign, *, mode
     namespace
         The namespace of every node (so of every topic) of the run; default ``runtime.namespace``.
         Two runs in different namespaces share a ROS domain without seeing each other.
+    link_factory
+        The agents' neighbour transport (default :class:`~consensus_agent.links.NeighbourLink`; an
+        impaired or filtering link has the same constructor).
 
     Raises
     ------
@@ -263,5 +267,6 @@ def run_inprocess(config: str | Path | ExperimentConfig | NetworkDesign, *, mode
     if domain_id is None and context is None and "ROS_DOMAIN_ID" in os.environ:
         domain_id = int(os.environ["ROS_DOMAIN_ID"])
     with InProcessRun(design, context=context, domain_id=domain_id, executor=executor,
-                      discovery_timeout=discovery_timeout, start_delay=start_delay, namespace=namespace) as run:
+                      discovery_timeout=discovery_timeout, start_delay=start_delay, namespace=namespace,
+                      link_factory=link_factory) as run:
         return run.run(timeout=timeout)

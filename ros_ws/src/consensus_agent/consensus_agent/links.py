@@ -1,10 +1,11 @@
-"""Transport: how an agent node receives its peers' xi_hat (and the topology segments).
+"""Transport: how an agent node receives what its peers send for the cooperative input.
 
 The control loop of :mod:`consensus_agent.agent_node` sees only this interface:
 
-* ``xi_hat_at(j, k)`` -- agent j's xi_hat at sample k, or None if not (yet) here;
+* ``payload_at(j, k)`` -- what agent j sent for the cooperative input at sample k, or None if not
+  (yet) here: xi_hat_j (``design.exchange: full``) or the pair (theta_j, v_j) (``observer``);
 * ``newest(j)`` -- the newest sample index received from j (-1: never heard from);
-* ``newest_sample(j)`` -- that sample (k, t_k, xi_hat), or None;
+* ``newest_sample(j)`` -- that sample (k, t_k, payload), or None;
 * ``release_before(k)`` -- samples < k are no longer needed (buffers shrink);
 * ``dropped`` -- counts of rejected messages by (sender, reason).
 
@@ -40,7 +41,7 @@ class Sample(NamedTuple):
 
     sample: int
     t: float
-    xi_hat: np.ndarray
+    payload: np.ndarray | tuple[np.ndarray, np.ndarray]   # xi_hat, or (theta, v) with the observer exchange
 
 
 class NeighbourLink:
@@ -72,6 +73,7 @@ class NeighbourLink:
         self._node = node
         self._names = [a.name for a in design.agents]
         self._r = design.r
+        self._theta = design.observer.c if design.observer is not None else None
         self._keep_history = bool(keep_history)
         self._on_receive = on_receive
         self.peers = tuple(sorted(set(int(j) for j in peers)))
@@ -80,7 +82,7 @@ class NeighbourLink:
             raise ValueError(f"buffered peers {sorted(self.buffered)} are not all in peers {list(self.peers)}")
         self._newest = {j: -1 for j in self.peers}
         self._latest: dict[int, Sample] = {}
-        self._buffers: dict[int, dict[int, np.ndarray]] = {j: {} for j in self.buffered}
+        self._buffers: dict[int, dict[int, object]] = {j: {} for j in self.buffered}
         self._floor = 0
         self.dropped: Counter = Counter()
         self._throttle = LogThrottle(5.0)
@@ -92,12 +94,12 @@ class NeighbourLink:
         ]
 
     # ------------------------------------------------------------------ control-loop interface
-    def xi_hat_at(self, j: int, k: int) -> np.ndarray | None:
-        """Agent j's xi_hat at sample k, if received (and not released)."""
+    def payload_at(self, j: int, k: int):
+        """What agent j sent for v at sample k (xi_hat, or (theta, v)), if received (and not released)."""
         if self._keep_history:
             return self._buffers[j].get(k)
         s = self._latest.get(j)
-        return s.xi_hat if s is not None and s.sample == k else None
+        return s.payload if s is not None and s.sample == k else None
 
     def newest(self, j: int) -> int:
         """Newest sample index received from j; -1 if never heard from."""
@@ -122,7 +124,10 @@ class NeighbourLink:
     # ------------------------------------------------------------------ reception
     def _receive(self, j: int, msg: AgentState) -> None:
         name = self._names[j]
-        problem = wire.check_state(msg, j, name, self._r)
+        if self._theta is None:
+            problem = wire.check_state(msg, j, name, self._r)
+        else:                                # the observer exchange uses theta and v only
+            problem = wire.check_state(msg, j, name, None, theta=self._theta)
         if problem is None and msg.sample <= self._newest[j]:
             problem = ("stale", f"sample {msg.sample} not newer than {self._newest[j]} (duplicate or out of order)")
         if problem is not None:
@@ -134,10 +139,13 @@ class NeighbourLink:
                     f"so far; logged at most every {self._throttle.period:g} s]")
             return
         k = int(msg.sample)
-        xi = np.array(msg.xi_hat, dtype=np.float64)
+        if self._theta is None:
+            payload = np.array(msg.xi_hat, dtype=np.float64)
+        else:
+            payload = (np.array(msg.theta, dtype=np.float64), np.array(msg.v, dtype=np.float64))
         self._newest[j] = k
-        self._latest[j] = Sample(k, float(msg.t), xi)
+        self._latest[j] = Sample(k, float(msg.t), payload)
         if j in self.buffered and self._keep_history and k >= self._floor:
-            self._buffers[j][k] = xi
+            self._buffers[j][k] = payload
         if self._on_receive is not None:
             self._on_receive(j)

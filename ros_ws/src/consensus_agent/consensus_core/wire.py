@@ -161,7 +161,8 @@ class StateSample(NamedTuple):
     Row k holds the state at t_k = k h (``xi_hat``, ``y``, ``x``, ``phi``) and the inputs applied over
     ``[t_{k-1}, t_k)`` (``v``, ``u``; zeros at k = 0). ``topology_segment`` is the segment that was in
     force over that interval, ``neighbor_ids`` the in-neighbours whose xi_hat entered v and
-    ``neighbor_age`` the wall age of that data [s] (real time; zeros in lockstep).
+    ``neighbor_age`` the wall age of that data [s] (real time; zeros in lockstep). ``theta`` = C xi_hat
+    at t_k with ``design.exchange: observer`` (empty otherwise).
     """
 
     agent_id: int
@@ -177,6 +178,7 @@ class StateSample(NamedTuple):
     topology_segment: int = 0
     neighbor_ids: Sequence[int] = ()
     neighbor_age: Sequence[float] = ()
+    theta: np.ndarray = ()
 
 
 class TopologySegment(NamedTuple):
@@ -236,6 +238,7 @@ def encode_state(types: MessageTypes, s: StateSample) -> Any:
         agent_id=int(s.agent_id), sample=int(s.sample), t=float(s.t),
         xi_hat=_f64(s.xi_hat), y=_f64(s.y), v=_f64(s.v), u=_f64(s.u), x=_f64(s.x), phi=_f64(s.phi),
         topology_segment=int(s.topology_segment), neighbor_ids=types.uint32_array(ids), neighbor_age=ages,
+        theta=_f64(s.theta),
     )
 
 
@@ -248,27 +251,39 @@ def decode_state(msg: Any) -> StateSample:
         v=np.asarray(msg.v, dtype=np.float64), u=np.asarray(msg.u, dtype=np.float64),
         x=np.asarray(msg.x, dtype=np.float64), phi=np.asarray(msg.phi, dtype=np.float64),
         topology_segment=int(msg.topology_segment), neighbor_ids=tuple(int(j) for j in msg.neighbor_ids),
-        neighbor_age=tuple(float(a) for a in msg.neighbor_age),
+        neighbor_age=tuple(float(a) for a in msg.neighbor_age), theta=np.asarray(msg.theta, dtype=np.float64),
     )
 
 
-def check_state(msg: Any, j: int, name: str, r: int, *, full: bool = False,
-                sizes: tuple[int, int, int] | None = None, outputs: int = 1) -> tuple[str, str] | None:
+def check_state(msg: Any, j: int, name: str, r: int | None, *, full: bool = False,
+                sizes: tuple[int, int, int] | None = None, outputs: int = 1,
+                theta: int | None = None) -> tuple[str, str] | None:
     """Why ``msg`` (received on agent ``j``'s state topic) is malformed, or None if it is acceptable.
 
     Returns ``(reason, detail)``: reason is one of ``sender`` (agent_id / frame_id do not match the
     topic), ``length``, ``non_finite``; detail says what was expected and found. Checks the sender
-    identity, the length of xi_hat (r) and that xi_hat and t are finite; with ``full``, also y, v, u,
-    x, phi: finite, y and v of length ``outputs``, u/x/phi of lengths ``sizes = (m, n, q)`` when given.
+    identity, that t is finite, and what the receiver uses: xi_hat of length r, finite (``r`` None:
+    not checked), and with ``theta`` = c (the observer exchange) theta of length c and v of length
+    ``outputs``, both finite. With ``full``, also y, v, u, x, phi: finite, y and v of length
+    ``outputs``, u/x/phi of lengths ``sizes = (m, n, q)`` when given.
     """
     if msg.agent_id != j:
         return "sender", f"agent_id {msg.agent_id} on the topic of agent {j} ({name!r})"
     if msg.header.frame_id != name:
         return "sender", f"frame_id {msg.header.frame_id!r} on the topic of agent {name!r}"
-    if len(msg.xi_hat) != r:
-        return "length", f"xi_hat of length {len(msg.xi_hat)}, expected r = {r}"
-    if not math.isfinite(msg.t) or not np.all(np.isfinite(msg.xi_hat)):
-        return "non_finite", "non-finite t or xi_hat"
+    if not math.isfinite(msg.t):
+        return "non_finite", "non-finite t"
+    if r is not None:
+        if len(msg.xi_hat) != r:
+            return "length", f"xi_hat of length {len(msg.xi_hat)}, expected r = {r}"
+        if not np.all(np.isfinite(msg.xi_hat)):
+            return "non_finite", "non-finite xi_hat"
+    if theta is not None:
+        if len(msg.theta) != theta or len(msg.v) != outputs:
+            return "length", (f"theta/v of length {len(msg.theta)}/{len(msg.v)}, expected {theta}/{outputs} "
+                              f"(design.exchange: observer)")
+        if not (np.all(np.isfinite(msg.theta)) and np.all(np.isfinite(msg.v))):
+            return "non_finite", "non-finite theta or v"
     if full:
         for field in ("y", "v", "u", "x", "phi"):
             if not np.all(np.isfinite(getattr(msg, field))):

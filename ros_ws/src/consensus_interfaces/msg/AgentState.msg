@@ -4,6 +4,7 @@
 # the inputs that were applied over the interval [t_{k-1}, t_k) that led to it (v, u); at k = 0
 # v and u are zeros. Lengths are not fixed: xi_hat has r*p entries (r = network relative degree,
 # p = number of output channels), y and v have p, u has m_i, x has n_i, phi has (r - r_i)*p.
+# With design.exchange: observer, receivers use only theta and v (the Remark after Thm 1).
 
 std_msgs/Header header         # stamp = simulation time t_k (not wall time); frame_id = agent name
 uint32 agent_id                # 0-based index of the agent in the experiment's agent list
@@ -15,6 +16,7 @@ float64[] v                    # cooperative input held over [t_{k-1}, t_k)
 float64[] u                    # plant input at t_k^- (end of [t_{k-1}, t_k), with v held)
 float64[] x                    # plant state x_i at t_k
 float64[] phi                  # local compensator state phi_i at t_k (empty when r_i = r)
+float64[] theta                # theta_i = C xi_hat_i at t_k (design.exchange: observer; empty otherwise)
 uint32 topology_segment        # Topology.segment that was active over [t_{k-1}, t_k)
 uint32[] neighbor_ids          # in-neighbours j (a_ij > 0) whose xi_hat entered v
 float64[] neighbor_age         # real-time mode: age [s, wall] of the xi_hat used from each; lockstep: 0

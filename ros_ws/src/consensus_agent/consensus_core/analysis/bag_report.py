@@ -108,6 +108,8 @@ def analyse_bag(
         From :func:`read_run` (missing, interrupted, malformed bags), or ``out_dir`` not creatable.
     """
     run = read_run(bag, namespace=namespace, progress=progress)
+    if design is None:
+        design = _observer_design(run)
     report = analyse_run(run, eps=eps, predicted_speed=predicted_speed, design=design, band_relative=band_relative)
     out = Path(out_dir)
     try:
@@ -120,6 +122,20 @@ def analyse_bag(
         written = write_figures(run.trajectory, report, out, topology=run.topology,
                                 name=report.experiment_name or Path(run.path).name)
     return BagAnalysis(run, report, report_path, written)
+
+
+def _observer_design(run) -> NetworkDesign | None:
+    """With ``design.exchange: observer`` the estimation error needs the observer (C, L): the design is
+    rebuilt from the configuration the bag records. None for the full exchange (not needed)."""
+    exp = run.experiment or {}
+    design = exp.get("design") if isinstance(exp.get("design"), dict) else {}
+    config = exp.get("config")
+    if design.get("exchange") != "observer" or not isinstance(config, dict):
+        return None
+    from ..config import parse_experiment  # noqa: PLC0415 (sympy work only for observer runs)
+    from ..design import design_network  # noqa: PLC0415
+
+    return design_network(parse_experiment(config, source=f"{run.path}: recorded configuration"))
 
 
 def write_figures(traj: Trajectory, report: RunReport, out_dir: str | Path, *,
@@ -165,6 +181,10 @@ def summary_lines(report: RunReport, run: RecordedRun | None = None) -> list[str
                 lines.append(f"    vs {key} {_fmt(report.speed_predictions[key])} 1/s: {rel:+.2%}")
     else:
         lines.append(f"  consensus speed: no fit ({report.fit_error}); predicted {_fmt(report.predicted_speed)} 1/s")
+    if report.observer_error_rate is not None:
+        ofit = report.observer_error_fit
+        lines.append(f"  observer error: decays at {_fmt(None if ofit is None else ofit.rate)} 1/s, "
+                     f"predicted {_fmt(report.observer_error_rate)} 1/s (-max Re of the observer poles)")
     final = ", ".join(_fmt(float(v)) for v in report.final_agreement)
     if report.predicted_agreement is not None:
         pred = ", ".join(_fmt(float(v)) for v in report.predicted_agreement)

@@ -43,6 +43,11 @@ def comparison_rows(report: RunReport, *, mean_square: Mapping[str, Any] | None 
     if report.conserved_quantity_drift is not None:
         rows.append(("conserved sum w_i nu^T xi_hat_i", "constant",
                      f"drift {report.conserved_quantity_drift:.3g}", ""))
+    if report.observer_error_rate is not None:
+        ofit = report.observer_error_fit
+        rows.append(("observer error decay [1/s]", _fmt(report.observer_error_rate),
+                     _fmt(None if ofit is None else ofit.rate),
+                     "-max Re(observer poles); estimates rebuilt from the recorded theta, v"))
     if report.ms_rate_stated is not None:
         rows.append(("mean-square rate [1/s] (Thm 4)", _fmt(report.ms_rate_stated),
                      _fmt(None if report.fit_mean_square is None else report.fit_mean_square.rate),

@@ -12,6 +12,9 @@ Compared quantities (predictions come from the experiment's ``design_yaml``, wri
   switching rates, see :mod:`consensus_core.theory.moments`). One run is one path: the report gives
   the fitted rate of the pairwise mean ``||y_i - y_j||^2`` of this path and its ratio to the stated
   rate (an average over many runs is what the theorem is about).
+* ``observer_error_rate`` (``design.exchange: observer``, design given): the decay rate of the
+  estimation error ``||xi_hat - check_xi||`` over all agents, the estimates rebuilt from the recorded
+  xi_hat and v exactly as every observer copy computed them, against -max Re of the observer poles.
 * ``predicted_agreement``: the common output value reached (final agreement error, max abs).
 * Mode occupancy: the fraction of the run's time span spent in each mode, from the recorded topology
   timeline, against the stationary distribution ``pi`` (``stationary_distribution`` in the design,
@@ -38,7 +41,8 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = ["RunReport", "analyse_run", "analyse_trajectory", "mode_occupancy", "switch_count", "path_segments"]
 
-_SPEED_KEYS = ("predicted_speed", "predicted_speed_formula", "predicted_speed_sampled")
+_SPEED_KEYS = ("predicted_speed", "predicted_speed_formula", "predicted_speed_sampled", "predicted_speed_observer",
+               "predicted_speed_sampled_observer")
 
 
 def mode_occupancy(
@@ -121,6 +125,9 @@ class RunReport:
         Switching graph, design given: the exact mean-square disagreement rates of the jump-linear
         network (:func:`consensus_core.theory.moments.ms_rate_sampled` for step h, and
         :func:`~consensus_core.theory.moments.ms_rate_continuous`) [1/s].
+    observer_error_fit, observer_error_rate
+        Observer exchange, design given: the decay fit of the estimation error norm over all agents,
+        and the rate the observer poles give (-max Re p) [1/s].
     """
 
     path: str
@@ -154,6 +161,8 @@ class RunReport:
     conserved_quantity_drift: float | None = None
     exact_ms_rate_sampled: float | None = None
     exact_ms_rate_continuous: float | None = None
+    observer_error_fit: DecayFit | None = None
+    observer_error_rate: float | None = None
 
     def headline(self) -> dict[str, Any]:
         """The flat numbers a reader compares first (JSON-ready; what ``metrics.json`` carries)."""
@@ -184,6 +193,8 @@ class RunReport:
             "path_sq_disagreement_rate": None if self.fit_mean_square is None else self.fit_mean_square.rate,
             "exact_ms_rate_sampled": self.exact_ms_rate_sampled,
             "exact_ms_rate_continuous": self.exact_ms_rate_continuous,
+            "observer_error_rate": self.observer_error_rate,
+            "measured_observer_error_rate": None if self.observer_error_fit is None else self.observer_error_fit.rate,
             "mode_occupancy": [self.mode_occupancy[m] for m in sorted(self.mode_occupancy)],
             "stationary_distribution": self.stationary_distribution,
             "switches": self.switch_count,
@@ -223,6 +234,8 @@ class RunReport:
             "conserved_quantity_drift": self.conserved_quantity_drift,
             "exact_ms_rate_sampled": self.exact_ms_rate_sampled,
             "exact_ms_rate_continuous": self.exact_ms_rate_continuous,
+            "observer_error_fit": asdict(self.observer_error_fit) if self.observer_error_fit is not None else None,
+            "observer_error_rate": self.observer_error_rate,
         }
         return to_jsonable(d)
 
@@ -413,13 +426,15 @@ def analyse_trajectory(
     elif not topology:
         notes.append("no topology recorded: mode occupancy skipped")
 
-    drift = exact_sampled = exact_cont = None
+    drift = exact_sampled = exact_cont = obs_fit = obs_rate = None
     if design is not None and not design.switching:
         from ..network.graphs import left_null_vector  # noqa: PLC0415
 
         w = left_null_vector(design.adjacencies[0])
         c = (np.asarray(traj.xi_hat, dtype=float) @ design.target.nu) @ w
         drift = float(np.nanmax(np.abs(c - c[0])))
+        if design.observer is not None:
+            obs_fit, obs_rate = _observer_error(design, traj, notes)
     elif design is not None:
         from ..theory import moments  # noqa: PLC0415
 
@@ -459,4 +474,20 @@ def analyse_trajectory(
         conserved_quantity_drift=drift,
         exact_ms_rate_sampled=exact_sampled,
         exact_ms_rate_continuous=exact_cont,
+        observer_error_fit=obs_fit,
+        observer_error_rate=obs_rate,
     )
+
+
+def _observer_error(design: NetworkDesign, traj: Trajectory, notes: list[str]) -> tuple[DecayFit | None, float]:
+    """Fit of ||xi_hat - check_xi|| (all agents) and -max Re of the observer poles."""
+    from ..simulation.estimates import estimation_errors  # noqa: PLC0415
+
+    obs = design.observer
+    err = estimation_errors(obs, traj.xi_hat, traj.v)
+    norm = np.linalg.norm(err.reshape(err.shape[0], -1), axis=1)
+    try:
+        return fit_decay_rate(np.asarray(traj.t, dtype=float), norm), obs.error_rate
+    except MetricError as exc:
+        notes.append(f"no decay fit of the observer's estimation error: {exc}")
+        return None, obs.error_rate

@@ -22,8 +22,8 @@ from ..network.graphs import validate_adjacency
 from .expressions import make_symbols, parse_expression
 from .overrides import merge_overrides
 from .specs import (
-    _AGENT_KEYS, _DESIGN_KEYS, _GRAPH_KEYS, _RUNTIME_KEYS, _SIM_KEYS, _TOP_KEYS, _TOPOLOGY_KEYS, DEFAULTS,
-    GAIN_KINDS, RUNTIME_MODES, AgentSpec, DesignSpec, ExperimentConfig, GraphSpec, RuntimeSpec, SimulationSpec,
+    _AGENT_KEYS, _DESIGN_KEYS, _GRAPH_KEYS, _OBSERVER_KEYS, _RUNTIME_KEYS, _SIM_KEYS, _TOP_KEYS, _TOPOLOGY_KEYS, DEFAULTS,
+    EXCHANGE_KINDS, GAIN_KINDS, RUNTIME_MODES, AgentSpec, DesignSpec, ExperimentConfig, GraphSpec, RuntimeSpec, SimulationSpec,
     TopologySpec,
 )
 
@@ -199,10 +199,49 @@ def _parse_design(ctx: _Ctx, raw: Any) -> tuple[DesignSpec, dict]:
     Q1 = None if d["Q1"] is None else ctx.matrix(d["Q1"], "design.Q1")
     if Q1 is not None and gain != "lqr":
         raise ctx.err("Q1 is only used with gain: lqr (rank-1 uses Q1 = nu q1 nu^T)", "design.Q1")
+    exchange = d["exchange"]
+    if exchange not in EXCHANGE_KINDS:
+        raise ctx.err(f"expected one of {list(EXCHANGE_KINDS)}, found {exchange!r}", "design.exchange")
+    obs_C, obs_poles, obs_n = _parse_observer(ctx, d["observer"], exchange)
     normalized = {"b": None if b is None else list(b), "poles": None if poles is None else list(poles),
                   "mu": mu, "q1": q1, "r_hat": r_hat, "gain": gain,
-                  "Q1": None if Q1 is None else Q1.tolist()}
-    return DesignSpec(b=b, poles=poles, mu=mu, q1=q1, r_hat=r_hat, gain=gain, Q1=Q1), normalized
+                  "Q1": None if Q1 is None else Q1.tolist(), "exchange": exchange, "observer": obs_n}
+    return DesignSpec(b=b, poles=poles, mu=mu, q1=q1, r_hat=r_hat, gain=gain, Q1=Q1, exchange=exchange,
+                      observer_C=obs_C, observer_poles=obs_poles), normalized
+
+
+def _parse_observer(ctx: _Ctx, raw: Any, exchange: str) -> tuple[np.ndarray | None, tuple[complex, ...] | None,
+                                                                  dict | None]:
+    """design.observer: C (one row as a list, or a list of rows) and poles (numbers, or [re, im] pairs)."""
+    key = "design.observer"
+    if raw is None:
+        return None, None, None
+    if exchange != "observer":
+        raise ctx.err("the observer is only used with design.exchange: observer", key)
+    ctx.mapping(raw, key, _OBSERVER_KEYS)
+    o = {**DEFAULTS["design.observer"], **raw}
+    C = None
+    if o["C"] is not None:
+        rows = o["C"]
+        if isinstance(rows, (list, tuple)) and rows and not isinstance(rows[0], (list, tuple)):
+            rows = [rows]
+        C = ctx.matrix(rows, f"{key}.C")
+    poles = None
+    if o["poles"] is not None:
+        if not isinstance(o["poles"], (list, tuple)) or not o["poles"]:
+            raise ctx.err(f"expected a list of poles, found {_typename(o['poles'])} {o['poles']!r}", f"{key}.poles")
+        ps = []
+        for k, p in enumerate(o["poles"]):
+            where = f"{key}.poles[{k}]"
+            if isinstance(p, (list, tuple)):
+                re_im = ctx.vector(p, where, length=2)
+                ps.append(complex(re_im[0], re_im[1]))
+            else:
+                ps.append(complex(ctx.number(p, where)))
+        poles = tuple(ps)
+    normalized = {"C": None if C is None else C.tolist(),
+                  "poles": None if poles is None else [p.real if p.imag == 0 else [p.real, p.imag] for p in poles]}
+    return C, poles, normalized
 
 
 def _parse_graph(ctx: _Ctx, raw: Any, k: int, agent_names: list[str]) -> tuple[GraphSpec, dict]:

@@ -19,6 +19,7 @@ from ..errors import ConfigError
 __all__ = [
     "DEFAULTS",
     "GAIN_KINDS",
+    "EXCHANGE_KINDS",
     "RUNTIME_MODES",
     "AgentSpec",
     "DesignSpec",
@@ -33,7 +34,9 @@ __all__ = [
 DEFAULTS: dict[str, Any] = {
     "description": "",
     "agent": {"params": {}, "phi0": None, "input": "u", "u0": 0.0},
-    "design": {"mu": 1.0, "q1": 1.0, "r_hat": 1.0, "gain": "rank1", "Q1": None},
+    "design": {"mu": 1.0, "q1": 1.0, "r_hat": 1.0, "gain": "rank1", "Q1": None, "exchange": "full",
+               "observer": None},
+    "design.observer": {"C": None, "poles": None},
     "topology": {"generator": None, "initial_mode": 0},
     "simulation": {"T": 20.0, "h": 0.01, "substeps": 4, "seed": 0},
     "runtime": {"mode": "lockstep", "namespace": "/consensus", "time_scale": 1.0, "qos_depth": 1000,
@@ -42,12 +45,14 @@ DEFAULTS: dict[str, Any] = {
 
 _TOP_KEYS = {"name", "description", "agents", "design", "topology", "simulation", "runtime"}
 _AGENT_KEYS = {"name", "states", "params", "f", "g", "h", "x0", "phi0", "input", "u0"}
-_DESIGN_KEYS = {"b", "poles", "mu", "q1", "r_hat", "gain", "Q1"}
+_DESIGN_KEYS = {"b", "poles", "mu", "q1", "r_hat", "gain", "Q1", "exchange", "observer"}
+_OBSERVER_KEYS = set(DEFAULTS["design.observer"])
 _TOPOLOGY_KEYS = {"graphs", "generator", "initial_mode"}
 _GRAPH_KEYS = {"name", "adjacency", "edges"}
 _SIM_KEYS = {"T", "h", "substeps", "seed"}
 _RUNTIME_KEYS = set(DEFAULTS["runtime"])
 GAIN_KINDS = ("rank1", "lqr")
+EXCHANGE_KINDS = ("full", "observer")
 RUNTIME_MODES = ("lockstep", "realtime")
 
 
@@ -93,7 +98,12 @@ class AgentSpec:
 
 @dataclass(frozen=True)
 class DesignSpec:
-    """Design parameters: closed-loop polynomial s^r + b_r s^{r-1} + ... + b_2 s (eq. 9), mu, q1, r_hat."""
+    """Design parameters: closed-loop polynomial s^r + b_r s^{r-1} + ... + b_2 s (eq. 9), mu, q1, r_hat.
+
+    ``exchange``: ``full`` (neighbours send xi_hat) or ``observer`` (they send theta = C xi_hat and v;
+    the Remark after Thm 1); ``observer_C`` (rows of C) and ``observer_poles`` (continuous-time, complex)
+    are None for the defaults of :func:`consensus_core.design.observer.make_observer`.
+    """
 
     b: tuple[float, ...] | None
     poles: tuple[float, ...] | None
@@ -102,6 +112,9 @@ class DesignSpec:
     r_hat: float
     gain: str
     Q1: np.ndarray | None
+    exchange: str = "full"
+    observer_C: np.ndarray | None = None
+    observer_poles: tuple[complex, ...] | None = None
 
 
 @dataclass(frozen=True)

@@ -10,10 +10,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 
 from ..errors import AssumptionError, ConfigError
 
-__all__ = ["ClosedLoopTarget", "companion_target", "coefficients_from_poles", "poles_from_coefficients"]
+__all__ = ["ClosedLoopTarget", "companion_target", "coefficients_from_poles", "poles_from_coefficients",
+           "zoh_matrices"]
 
 #: Tolerance for "the root is zero" decisions on characteristic roots.
 ROOT_TOL = 1e-9
@@ -140,3 +142,14 @@ def companion_target(r: int, *, b: tuple[float, ...] | None = None, poles: tuple
     nu = np.array(list(b) + [1.0], dtype=float)
     poles_sorted = tuple(sorted(float(p) for p in roots))
     return ClosedLoopTarget(r=r, b=tuple(float(x) for x in b), poles=poles_sorted, A=A, B=B, nu=nu)
+
+
+def zoh_matrices(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretisation: ``Ad = e^{A h}``, ``Bd = int_0^h e^{A s} ds B``."""
+    if not (np.isfinite(h) and h > 0):
+        raise ConfigError(f"expected h a finite number > 0 [s], found {h!r}", key="h")
+    r, m = A.shape[0], B.shape[1]
+    M = np.zeros((r + m, r + m))
+    M[:r, :r], M[:r, r:] = A * h, B * h
+    E = scipy.linalg.expm(M)
+    return E[:r, :r], E[:r, r:]

@@ -18,6 +18,7 @@ from .compensator import Compensator, make_compensator
 from ..config import AgentSpec, ExperimentConfig
 from ..errors import AssumptionError, ConfigError
 from .gains import GainDesign, lqr_gain, rank1_gain
+from .observer import ObserverDesign, make_observer
 from ..models.augmentation import augment
 from ..models.linearization import LinearizedAgent, linearize_agent
 
@@ -77,6 +78,12 @@ class NetworkDesign:
     generator: np.ndarray
     stationary: np.ndarray
     predictions: dict = field(default_factory=dict)
+    observer: ObserverDesign | None = None   # design.exchange: observer (the Remark after Thm 1)
+
+    @property
+    def exchange(self) -> str:
+        """What neighbours send for v: ``full`` (xi_hat) or ``observer`` (theta = C xi_hat and v)."""
+        return "full" if self.observer is None else "observer"
 
     @property
     def r(self) -> int:
@@ -114,6 +121,8 @@ class NetworkDesign:
             "beta": {a.name: str(a.lin.beta_expr) for a in self.agents},
             "eta_states": {a.name: list(a.lin.eta_states) for a in self.agents},
             "stationary_distribution": self.stationary.tolist(),
+            "exchange": self.exchange,
+            **({"observer": self.observer.to_dict()} if self.observer is not None else {}),
             **{k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in self.predictions.items()},
         }
 
@@ -190,5 +199,16 @@ def design_network(config: ExperimentConfig) -> NetworkDesign:
     predictions = theory.predict(target, gain, mu=d.mu, q1=d.q1, r_hat=d.r_hat, adjacencies=adjs, stationary=pi,
                                  xi_hat0=np.array([ag.xi_hat0 for ag in agents]), h=config.simulation.h)
 
+    observer = None
+    if d.exchange == "observer":
+        if len(adjs) != 1:
+            raise ConfigError("design.exchange: observer needs a fixed graph (the Remark after Thm 1): with a "
+                              "switching topology a receiver would miss theta_j and v_j while the edge is off",
+                              source=config.source, key="design.exchange")
+        observer = make_observer(target, h=config.simulation.h, C=d.observer_C, poles=d.observer_poles,
+                                 speed=predictions["predicted_speed"], source=config.source)
+        predictions.update(theory.observer_predictions(predictions, observer))
+
     return NetworkDesign(config=config, agents=tuple(agents), target=target, gain=gain, mu=d.mu, adjacencies=adjs,
-                         graph_names=names, generator=generator, stationary=pi, predictions=predictions)
+                         graph_names=names, generator=generator, stationary=pi, predictions=predictions,
+                         observer=observer)

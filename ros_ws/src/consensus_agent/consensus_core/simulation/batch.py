@@ -158,6 +158,9 @@ def simulate_batch(design: NetworkDesign, *, runs: int, seeds: Sequence[int] | N
     ConfigError, MarkovError
         Bad arguments.
     """
+    if design.observer is not None:
+        raise ConfigError("design.exchange: observer is run by the reference (simulate_reference) and the "
+                          "distributed runtime; this engine implements the full exchange only", key="design.exchange")
     if isinstance(runs, bool) or not isinstance(runs, (int, np.integer)) or runs < 1:
         raise ConfigError(f"expected runs an integer >= 1, found {runs!r}", key="runs")
     M = int(runs)

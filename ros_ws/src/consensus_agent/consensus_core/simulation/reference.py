@@ -11,6 +11,11 @@ what the distributed agent nodes do, with the same library calls in the same ord
 4. s_i <- :meth:`AgentStepper.advance` (s_i, v_i, t=t_k): v_i held over [t_k, t_{k+1}) (zero-order hold),
    plant + linearizing feedback + compensator integrated with ``substeps`` RK4 steps.
 
+With ``design.exchange: observer`` (the Remark after Thm 1) step 3 uses the estimates check_xi_i(t_k)
+in place of xi_hat_i: between steps 2 and 3 every agent's estimate is updated from theta_i(t_k) =
+C xi_hat_i(t_k) and v_{k-1} (:class:`~consensus_core.simulation.estimates.EstimateBank`), the data
+sample k of agent i carries.
+
 Because steps 1-4 are the node's calls with identical arguments, a distributed run reproduces this
 trajectory to round-off (the contract in ``docs/ARCHITECTURE.md``).
 
@@ -28,6 +33,7 @@ import numpy as np
 
 from ..network import markov
 from .agent_step import AgentStepper, cooperative_input, gather_neighbours
+from .estimates import EstimateBank
 from ..config import SimulationSpec
 from ..design import NetworkDesign
 from ..errors import ConfigError, MarkovError
@@ -107,8 +113,14 @@ def make_steppers(design: NetworkDesign, sim: SimulationSpec) -> list[AgentStepp
 
 
 def reference_step(design: NetworkDesign, steppers: Sequence[AgentStepper], states: Sequence[np.ndarray],
-                   mode: int, t: float) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
+                   mode: int, t: float, *, k: int = 0, bank: EstimateBank | None = None,
+                   v_prev: Sequence[np.ndarray] | None = None
+                   ) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
     """One sample of the whole network: (xi_hat(t_k), v_k, s(t_{k+1})) for every agent.
+
+    With ``design.exchange: observer`` the cooperative input uses the estimates: ``bank`` (following
+    every agent) folds in each agent's theta_i(t_k) = C xi_hat_i(t_k) and ``v_prev[i]`` = v_{k-1} (what
+    sample k of agent i carries), in agent order, before any v_k is computed.
 
     Parameters
     ----------
@@ -131,10 +143,14 @@ def reference_step(design: NetworkDesign, steppers: Sequence[AgentStepper], stat
     adjacency = design.adjacencies[mode]
     K, mu = design.K, design.mu
     xi_hat = [st.xi_hat(s) for st, s in zip(steppers, states)]
+    used = xi_hat
+    if design.observer is not None:
+        obs = design.observer
+        used = [bank.update(i, k, obs.output(xi_hat[i]), v_prev[i]) for i in range(len(xi_hat))]
     v = []
     for i, agent in enumerate(design.agents):
-        nb = gather_neighbours(adjacency[i], agent.in_neighbours, xi_hat.__getitem__)
-        v.append(cooperative_input(K, mu, adjacency[i], xi_hat[i], nb.xi_hat))
+        nb = gather_neighbours(adjacency[i], agent.in_neighbours, used.__getitem__)
+        v.append(cooperative_input(K, mu, adjacency[i], used[i], nb.xi_hat))
     new_states = [st.advance(s, vi, t=t) for st, s, vi in zip(steppers, states, v)]
     return xi_hat, v, new_states
 
@@ -187,6 +203,8 @@ def simulate_reference(design: NetworkDesign, *, T: float | None = None, h: floa
     phi = [np.zeros((last + 1, st.q)) for st in steppers]
 
     states = [st.initial_state() for st in steppers]
+    bank = EstimateBank(design.observer, range(N)) if design.observer is not None else None
+    v_prev = [np.zeros(1) for _ in range(N)]
     for k in range(last + 1):
         for i, (st, s) in enumerate(zip(steppers, states)):
             y[k, i] = st.output(s)
@@ -195,7 +213,9 @@ def simulate_reference(design: NetworkDesign, *, T: float | None = None, h: floa
         if k == last:
             xi_hat[k] = [st.xi_hat(s) for st, s in zip(steppers, states)]
             break
-        xi_k, v_k, states = reference_step(design, steppers, states, int(modes[k]), float(t[k]))
+        xi_k, v_k, states = reference_step(design, steppers, states, int(modes[k]), float(t[k]), k=k, bank=bank,
+                                           v_prev=v_prev)
+        v_prev = v_k
         xi_hat[k] = xi_k
         for i, (st, s, vi) in enumerate(zip(steppers, states, v_k)):
             v[k + 1, i] = vi

@@ -31,12 +31,12 @@ import scipy.linalg
 
 from ..network import graphs
 from ..design import NetworkDesign
+from ..design.closed_loop import zoh_matrices
 from ..errors import ConfigError, MarkovError
 
 __all__ = [
     "SecondMomentCurve",
     "disagreement_basis",
-    "zoh_matrices",
     "mode_matrices",
     "jump_ms_rate_continuous",
     "jump_ms_rate_sampled",
@@ -81,17 +81,6 @@ def disagreement_basis(N: int, r: int) -> np.ndarray:
         raise ConfigError(f"expected r an integer >= 1, found {r!r}", key="r")
     U, _ = np.linalg.qr(np.column_stack([np.ones(N), np.eye(N)[:, : N - 1]]))
     return np.kron(U[:, 1:].T, np.eye(r))
-
-
-def zoh_matrices(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
-    """Exact zero-order-hold discretisation: ``Ad = e^{A h}``, ``Bd = int_0^h e^{A s} ds B``."""
-    if not (np.isfinite(h) and h > 0):
-        raise ConfigError(f"expected h a finite number > 0 [s], found {h!r}", key="h")
-    r, m = A.shape[0], B.shape[1]
-    M = np.zeros((r + m, r + m))
-    M[:r, :r], M[:r, r:] = A * h, B * h
-    E = scipy.linalg.expm(M)
-    return E[:r, :r], E[:r, r:]
 
 
 def mode_matrices(design: NetworkDesign, *, h: float | None = None) -> list[np.ndarray]:

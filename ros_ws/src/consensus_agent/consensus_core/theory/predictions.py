@@ -15,8 +15,8 @@
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
 
+from ..design.closed_loop import zoh_matrices
 from ..network import graphs
 
 __all__ = [
@@ -30,6 +30,7 @@ __all__ = [
     "agreement_value",
     "thm2_eigenvalues",
     "predict",
+    "observer_predictions",
 ]
 
 
@@ -96,12 +97,7 @@ def sampled_disagreement_rate(A, B, K, mu, adjacency, h: float) -> float:
     Exact discretisation of the linearized network: xi_hat(k+1) = (I (x) Ad - mu L (x) Bd K) xi_hat(k),
     Ad = e^{Ah}, Bd = int_0^h e^{As} ds B; rate = -ln(max |eig| over disagreement modes) / h.
     """
-    r = A.shape[0]
-    M = np.zeros((r + 1, r + 1))
-    M[:r, :r] = A * h
-    M[:r, r:] = B * h
-    E = scipy.linalg.expm(M)
-    Ad, Bd = E[:r, :r], E[:r, r:]
+    Ad, Bd = zoh_matrices(A, B, h)
     L = graphs.laplacian(adjacency)
     tol = 1e-9 * max(1.0, float(np.abs(L).sum(axis=1).max()))
     mags = []
@@ -158,3 +154,22 @@ def predict(target, gain, *, mu: float, q1: float, r_hat: float, adjacencies, st
             out["predicted_ms_rate_thm4"] = ms_rate_stated_thm4(target, mu, q1, r_hat, adjacencies, stationary)
         out["lambda_min_neg_A"] = target.lambda_min_neg_A
     return out
+
+
+def observer_predictions(predictions: dict, observer) -> dict:
+    """With the observer variant on a fixed graph: the estimation error e_i = xi_hat_i - check_xi_i obeys
+    e(k) = (I - L C) Ad e(k-1) whatever the network does, and the disagreement of the estimates is driven
+    by the full-exchange dynamics, so the joint system is block triangular and the slower of the two sets
+    of modes sets the speed.
+
+    ``observer_error_rate`` (-max Re of the observer poles, the same at the samples since the error
+    matrix has the eigenvalues exp(p h)), ``predicted_speed_observer`` and ``predicted_speed_sampled_observer``
+    (min of the consensus speed and the error rate). The agreement value does not change: sum_i w_i nu^T
+    xi_hat_i is still conserved, since sum_i w_i v_i = 0 for any estimates.
+    """
+    rate = observer.error_rate
+    return {
+        "observer_error_rate": rate,
+        "predicted_speed_observer": min(predictions["predicted_speed"], rate),
+        "predicted_speed_sampled_observer": min(predictions["predicted_speed_sampled"], rate),
+    }
