@@ -39,6 +39,9 @@ echo "test: ROS_DOMAIN_ID=$ROS_DOMAIN_ID ROS_AUTOMATIC_DISCOVERY_RANGE=$ROS_AUTO
 
 cd "$ROOT"
 cmd=(python -m pytest "$@")
+if [[ $# -eq 0 ]]; then
+    cmd+=(--durations=25)     # the whole suite: list the slowest tests (CI time budget, docs/testing.md)
+fi
 if [[ -n "${CI:-}" ]] && command -v timeout >/dev/null 2>&1; then
     # Hard bound for unattended runs (a test hung inside a C call defeats pytest-timeout).
     cmd=(timeout --kill-after=30 "${CONSENSUS_TEST_TIMEOUT:-2400}" "${cmd[@]}")
