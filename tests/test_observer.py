@@ -167,6 +167,37 @@ def test_observer_error_follows_the_error_model_and_decays_at_the_pole_rate(obse
     np.testing.assert_array_equal(estimation_errors(obs, ref.xi_hat, ref.v), err)
 
 
+def test_a_lost_sample_is_bridged_by_prediction_with_v_held():
+    """Real time can lose samples of a neighbour: folding in sample k after k - 2 predicts twice with the
+    newer v held, then corrects with theta(k)."""
+    design = design_network(load_experiment(OBSERVER))
+    obs = design.observer
+    Ad, Bd = _zoh(design.target.A, design.target.B, obs.h)
+    bank = EstimateBank(obs, [3])
+    start = bank.update(3, 5, np.array([0.4]), np.zeros(1))
+    np.testing.assert_array_equal(start, [0.4, 0.0, 0.0])           # C^+ theta for C = [1, 0, 0]
+    v, theta = np.array([0.2]), np.array([0.1])
+    got = bank.update(3, 7, theta, v)
+    pred = Ad @ (Ad @ start + Bd @ v) + Bd @ v
+    np.testing.assert_allclose(got, pred + obs.L @ (theta - obs.C @ pred), rtol=0, atol=1e-15)
+    assert bank.sample(3) == 7
+    with pytest.raises(ValueError, match="not newer"):
+        bank.update(3, 7, theta, v)
+    with pytest.raises(ValueError, match="not followed"):
+        bank.update(2, 8, theta, v)
+
+
+@pytest.mark.timeout(300)
+def test_real_time_run_with_observers_completes_without_drops(context):
+    from consensus_agent.inprocess import run_inprocess
+
+    design = design_network(load_experiment(OBSERVER, overrides={"simulation": {"T": 1.0}}))
+    run = run_inprocess(design, mode="realtime", context=context, timeout=200.0)
+    assert run.t.size == design.config.simulation.num_samples + 1
+    assert np.all(np.isfinite(run.y)) and np.all(np.isfinite(run.v))
+    assert all(not dropped for dropped in run.meta["link_dropped"].values())
+
+
 @pytest.mark.timeout(300)
 def test_distributed_lockstep_with_only_theta_and_v_equals_the_reference(context):
     """Every received message has everything but theta and v replaced by NaN before the control loop sees
