@@ -27,13 +27,13 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.base import Nodetype
 
-from consensus_interfaces.msg import AgentState, Experiment, Topology
+from consensus_interfaces.msg import AgentExchange, AgentState, Experiment, Topology
 
 REPO = Path(__file__).resolve().parents[1]
 MSG_DIR = REPO / "ros_ws" / "src" / "consensus_interfaces" / "msg"
 PKG = "consensus_interfaces"
-NAMES = ("AgentState", "Topology", "Experiment")
-CLASSES = {"AgentState": AgentState, "Topology": Topology, "Experiment": Experiment}
+NAMES = ("AgentState", "Topology", "Experiment", "AgentExchange")
+CLASSES = {"AgentState": AgentState, "Topology": Topology, "Experiment": Experiment, "AgentExchange": AgentExchange}
 
 
 def ros2_name(name: str) -> str:
@@ -97,7 +97,20 @@ def sample_experiment() -> Experiment:
     return m
 
 
-SAMPLES = {"AgentState": sample_agent_state, "Topology": sample_topology, "Experiment": sample_experiment}
+def sample_agent_exchange() -> AgentExchange:
+    m = AgentExchange()
+    m.header.stamp.sec = 3
+    m.header.frame_id = "agent_4"
+    m.agent_id = 4
+    m.sample = 2**33 + 1
+    m.t = 85899345.93
+    m.theta = np.array([0.625, -1.0 / 3.0])
+    m.v = np.array([2.5e-300])
+    return m
+
+
+SAMPLES = {"AgentState": sample_agent_state, "Topology": sample_topology, "Experiment": sample_experiment,
+           "AgentExchange": sample_agent_exchange}
 
 
 # ----------------------------------------------------------------------------- helpers

@@ -12,8 +12,9 @@ Expectations come from outside the code under test:
 * sum_i w_i nu^T xi_hat_i is conserved whatever the estimates are (sum_i w_i v_i = 0), so the
   agreement value is the full exchange's 0.625; the fitted speed is the predicted one to 1 %;
 * (A, C) observability: C = nu^T sees only the conserved mode and is refused;
-* the distributed lockstep run (5 agent nodes + topology manager in one process) equals the
-  centralised reference bit for bit.
+* the distributed lockstep run (5 agent nodes + topology manager in one process), whose agents subscribe
+  to each other's AgentExchange (theta, v) and never to their AgentState, equals the centralised
+  reference bit for bit.
 """
 
 from __future__ import annotations
@@ -199,20 +200,18 @@ def test_real_time_run_with_observers_completes_without_drops(context):
 
 
 @pytest.mark.timeout(300)
-def test_distributed_lockstep_with_only_theta_and_v_equals_the_reference(context):
-    """Every received message has everything but theta and v replaced by NaN before the control loop sees
-    it (a link that blinds the rest): the run still equals the reference, bit for bit."""
-    from consensus_agent.inprocess import run_inprocess
-    from consensus_agent.links import NeighbourLink
-
-    class ThetaAndVOnly(NeighbourLink):
-        def _receive(self, j, msg):
-            for field in ("xi_hat", "y", "u", "x", "phi"):
-                setattr(msg, field, np.full(len(getattr(msg, field)), np.nan))
-            super()._receive(j, msg)
+def test_distributed_lockstep_with_only_theta_and_v_on_the_wire_equals_the_reference(context):
+    """No agent subscribes to another agent's AgentState: they receive AgentExchange (theta, v) only,
+    and the run equals the reference bit for bit."""
+    from consensus_agent.inprocess import InProcessRun
 
     design = design_network(load_experiment(OBSERVER, overrides={"simulation": {"T": 1.0}}))
-    run = run_inprocess(design, mode="lockstep", context=context, timeout=200.0, link_factory=ThetaAndVOnly)
+    with InProcessRun(design, context=context) as inproc:
+        for node in inproc.agents:
+            topics = {sub.topic_name for sub in node.subscriptions}
+            peers = {design.agents[j].name for j in node.link.peers}
+            assert topics == {f"/consensus/{p}/exchange" for p in peers} | {"/consensus/topology"}
+        run = inproc.run(timeout=200.0)
     assert all(not dropped for dropped in run.meta["link_dropped"].values())
     ref = simulate_reference(design)
     for name in ("y", "xi_hat", "v"):

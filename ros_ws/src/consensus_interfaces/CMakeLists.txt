@@ -13,6 +13,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/AgentState.msg"
   "msg/Topology.msg"
   "msg/Experiment.msg"
+  "msg/AgentExchange.msg"
   DEPENDENCIES std_msgs
 )
 

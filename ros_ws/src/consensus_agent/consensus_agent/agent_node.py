@@ -21,8 +21,9 @@ Optional parameters: ``time_scale``, ``qos_depth``, ``lockstep_window`` (overrid
 Exit codes: 0 clean stop (Ctrl-C / SIGTERM), 1 run-time failure (e.g. the simulation diverged),
 2 bad input (config, parameters, design), reported on one line without a traceback.
 
-With ``design.exchange: observer`` (the Remark after Thm 1) neighbours send theta_j = C xi_hat_j and v_j
-only; the node keeps an observer copy of itself and of each in-neighbour
+With ``design.exchange: observer`` (the Remark after Thm 1) the node also publishes ``<agent>/exchange``
+(AgentExchange: theta_i = C xi_hat_i and v_i) and subscribes to its peers' exchange topics instead of
+their state; it keeps an observer copy of itself and of each in-neighbour
 (:class:`~consensus_core.simulation.estimates.EstimateBank`, the reference's calls) and v_i uses the
 estimates.
 
@@ -50,7 +51,7 @@ import numpy as np
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from consensus_interfaces.msg import AgentState, Topology
+from consensus_interfaces.msg import AgentExchange, AgentState, Topology
 from consensus_core import wire
 from consensus_core.design import NetworkDesign
 from consensus_core.errors import SimulationError
@@ -152,6 +153,8 @@ class AgentNode(Node):
         self._topology = TopologyBook(d)
         self._types = qos.message_types()
         self._pub = self.create_publisher(AgentState, wire.state_topic(self.agent.name), qos.state_qos(st.qos_depth))
+        self._exchange_pub = (self.create_publisher(AgentExchange, wire.exchange_topic(self.agent.name),
+                                                    qos.state_qos(st.qos_depth)) if d.observer else None)
         self._topo_sub = self.create_subscription(Topology, wire.TOPOLOGY_TOPIC, self._on_topology, qos.topology_qos())
         self.link = link_factory(self, design=d, peers=peers, buffered=self._in, depth=st.qos_depth,
                                  keep_history=lockstep, on_receive=self._on_neighbour)
@@ -347,12 +350,16 @@ class AgentNode(Node):
     # ------------------------------------------------------------------ output
     def _publish(self, k: int, v, u, segment: int, ids, ages) -> None:
         s = self._s
+        theta = ()
+        if self._exchange_pub is not None:        # what out-neighbours use: theta and v (before the state)
+            theta = self._observer.output(self._xi)
+            self._exchange_pub.publish(wire.encode_exchange(self._types, wire.ExchangeSample(
+                agent_id=self.index, name=self.agent.name, sample=k, t=k * self.h, theta=theta, v=v)))
         self._pub.publish(wire.encode_state(self._types, wire.StateSample(
             agent_id=self.index, name=self.agent.name, sample=k, t=k * self.h, xi_hat=self._xi,
             y=self.stepper.output(s), v=v, u=u, x=self.stepper.plant_state(s), phi=self.stepper.compensator_state(s),
             topology_segment=int(segment),
-            neighbor_ids=ids, neighbor_age=ages,
-            theta=self._observer.output(self._xi) if self._observer is not None else ())))
+            neighbor_ids=ids, neighbor_age=ages, theta=theta)))
 
 
 def _node_name_from_argv(argv: list[str]) -> str:

@@ -9,6 +9,9 @@ The control loop of :mod:`consensus_agent.agent_node` sees only this interface:
 * ``release_before(k)`` -- samples < k are no longer needed (buffers shrink);
 * ``dropped`` -- counts of rejected messages by (sender, reason).
 
+With ``design.exchange: full`` the link subscribes to the peers' ``<name>/state`` (AgentState); with
+``observer`` to their ``<name>/exchange`` (AgentExchange: theta and v only), never to their state.
+
 :class:`NeighbourLink` is the ideal transport (DDS, what arrives is used as is). An impaired link
 (delay, loss, quantisation) is another class with the same constructor and methods, passed to the
 node as ``link_factory``; the control loop does not change.
@@ -26,7 +29,7 @@ from typing import NamedTuple
 import numpy as np
 from rclpy.node import Node
 
-from consensus_interfaces.msg import AgentState
+from consensus_interfaces.msg import AgentExchange, AgentState
 from consensus_core import wire
 from consensus_core.design import NetworkDesign
 
@@ -45,7 +48,7 @@ class Sample(NamedTuple):
 
 
 class NeighbourLink:
-    """Subscriptions to peers' ``<ns>/<name>/state`` topics, with validation and xi_hat buffers.
+    """Subscriptions to peers' ``<ns>/<name>/state`` (or ``/exchange``) topics, with validation and buffers.
 
     Parameters
     ----------
@@ -87,9 +90,12 @@ class NeighbourLink:
         self.dropped: Counter = Counter()
         self._throttle = LogThrottle(5.0)
         profile = qos.state_qos(depth)
+        # the observer exchange: the peers' AgentExchange (theta, v) topics; never their AgentState
+        msg_type, topic = ((AgentState, wire.state_topic) if self._theta is None else
+                           (AgentExchange, wire.exchange_topic))
         self._subs = [
-            node.create_subscription(AgentState, wire.state_topic(self._names[j]),
-                                     lambda msg, j=j: self._receive(j, msg), profile)
+            node.create_subscription(msg_type, topic(self._names[j]), lambda msg, j=j: self._receive(j, msg),
+                                     profile)
             for j in self.peers
         ]
 
@@ -122,12 +128,12 @@ class NeighbourLink:
         return sum(len(b) for b in self._buffers.values())
 
     # ------------------------------------------------------------------ reception
-    def _receive(self, j: int, msg: AgentState) -> None:
+    def _receive(self, j: int, msg: AgentState | AgentExchange) -> None:
         name = self._names[j]
         if self._theta is None:
             problem = wire.check_state(msg, j, name, self._r)
-        else:                                # the observer exchange uses theta and v only
-            problem = wire.check_state(msg, j, name, None, theta=self._theta)
+        else:
+            problem = wire.check_exchange(msg, j, name, self._theta)
         if problem is None and msg.sample <= self._newest[j]:
             problem = ("stale", f"sample {msg.sample} not newer than {self._newest[j]} (duplicate or out of order)")
         if problem is not None:

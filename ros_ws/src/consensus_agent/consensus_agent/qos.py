@@ -54,7 +54,7 @@ def message_types() -> wire.MessageTypes:
     from builtin_interfaces.msg import Time
     from std_msgs.msg import Header
 
-    from consensus_interfaces.msg import AgentState, Experiment, Topology
+    from consensus_interfaces.msg import AgentExchange, AgentState, Experiment, Topology
 
-    return wire.MessageTypes(AgentState=AgentState, Topology=Topology, Experiment=Experiment, Header=Header,
-                             Time=Time)
+    return wire.MessageTypes(AgentState=AgentState, Topology=Topology, Experiment=Experiment,
+                             AgentExchange=AgentExchange, Header=Header, Time=Time)

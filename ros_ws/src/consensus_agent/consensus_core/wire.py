@@ -41,11 +41,13 @@ __all__ = [
     "AGENT_STATE",
     "TOPOLOGY",
     "EXPERIMENT",
+    "AGENT_EXCHANGE",
     "READY",
     "TOPOLOGY_TOPIC",
     "EXPERIMENT_TOPIC",
     "READY_TOPIC",
     "state_topic",
+    "exchange_topic",
     "resolve",
     "state_topic_agent",
     "QosSpec",
@@ -55,11 +57,15 @@ __all__ = [
     "READY_QOS",
     "MessageTypes",
     "StateSample",
+    "ExchangeSample",
     "TopologySegment",
     "ExperimentInfo",
     "encode_state",
     "decode_state",
     "check_state",
+    "encode_exchange",
+    "decode_exchange",
+    "check_exchange",
     "encode_topology",
     "decode_topology",
     "encode_experiment",
@@ -74,6 +80,7 @@ PACKAGE = "consensus_interfaces"
 AGENT_STATE = f"{PACKAGE}/msg/AgentState"
 TOPOLOGY = f"{PACKAGE}/msg/Topology"
 EXPERIMENT = f"{PACKAGE}/msg/Experiment"
+AGENT_EXCHANGE = f"{PACKAGE}/msg/AgentExchange"
 READY = "std_msgs/msg/String"
 
 # ------------------------------------------------------------------------------------------------
@@ -83,11 +90,18 @@ TOPOLOGY_TOPIC = "topology"
 EXPERIMENT_TOPIC = "experiment"
 READY_TOPIC = "ready"
 _STATE_SUFFIX = "/state"
+_EXCHANGE_SUFFIX = "/exchange"
 
 
 def state_topic(agent_name: str) -> str:
     """``<agent_name>/state`` (relative): agent ``agent_name``'s AgentState topic."""
     return f"{agent_name}{_STATE_SUFFIX}"
+
+
+def exchange_topic(agent_name: str) -> str:
+    """``<agent_name>/exchange`` (relative): agent ``agent_name``'s AgentExchange topic (theta and v,
+    ``design.exchange: observer``)."""
+    return f"{agent_name}{_EXCHANGE_SUFFIX}"
 
 
 def resolve(namespace: str, topic: str) -> str:
@@ -152,6 +166,7 @@ class MessageTypes:
     Experiment: type
     Header: type
     Time: type
+    AgentExchange: type | None = None
     uint32_array: Callable[[Any], Any] = lambda values: [int(v) for v in values]
 
 
@@ -179,6 +194,18 @@ class StateSample(NamedTuple):
     neighbor_ids: Sequence[int] = ()
     neighbor_age: Sequence[float] = ()
     theta: np.ndarray = ()
+
+
+class ExchangeSample(NamedTuple):
+    """One ``AgentExchange``: what agent ``agent_id`` (``name``) sends its out-neighbours at sample k with
+    ``design.exchange: observer``: theta = C xi_hat at t_k and v held over ``[t_{k-1}, t_k)``."""
+
+    agent_id: int
+    name: str
+    sample: int
+    t: float
+    theta: np.ndarray
+    v: np.ndarray
 
 
 class TopologySegment(NamedTuple):
@@ -255,35 +282,23 @@ def decode_state(msg: Any) -> StateSample:
     )
 
 
-def check_state(msg: Any, j: int, name: str, r: int | None, *, full: bool = False,
-                sizes: tuple[int, int, int] | None = None, outputs: int = 1,
-                theta: int | None = None) -> tuple[str, str] | None:
+def check_state(msg: Any, j: int, name: str, r: int, *, full: bool = False,
+                sizes: tuple[int, int, int] | None = None, outputs: int = 1) -> tuple[str, str] | None:
     """Why ``msg`` (received on agent ``j``'s state topic) is malformed, or None if it is acceptable.
 
     Returns ``(reason, detail)``: reason is one of ``sender`` (agent_id / frame_id do not match the
     topic), ``length``, ``non_finite``; detail says what was expected and found. Checks the sender
-    identity, that t is finite, and what the receiver uses: xi_hat of length r, finite (``r`` None:
-    not checked), and with ``theta`` = c (the observer exchange) theta of length c and v of length
-    ``outputs``, both finite. With ``full``, also y, v, u, x, phi: finite, y and v of length
-    ``outputs``, u/x/phi of lengths ``sizes = (m, n, q)`` when given.
+    identity, the length of xi_hat (r) and that xi_hat and t are finite; with ``full``, also y, v, u,
+    x, phi: finite, y and v of length ``outputs``, u/x/phi of lengths ``sizes = (m, n, q)`` when given.
     """
     if msg.agent_id != j:
         return "sender", f"agent_id {msg.agent_id} on the topic of agent {j} ({name!r})"
     if msg.header.frame_id != name:
         return "sender", f"frame_id {msg.header.frame_id!r} on the topic of agent {name!r}"
-    if not math.isfinite(msg.t):
-        return "non_finite", "non-finite t"
-    if r is not None:
-        if len(msg.xi_hat) != r:
-            return "length", f"xi_hat of length {len(msg.xi_hat)}, expected r = {r}"
-        if not np.all(np.isfinite(msg.xi_hat)):
-            return "non_finite", "non-finite xi_hat"
-    if theta is not None:
-        if len(msg.theta) != theta or len(msg.v) != outputs:
-            return "length", (f"theta/v of length {len(msg.theta)}/{len(msg.v)}, expected {theta}/{outputs} "
-                              f"(design.exchange: observer)")
-        if not (np.all(np.isfinite(msg.theta)) and np.all(np.isfinite(msg.v))):
-            return "non_finite", "non-finite theta or v"
+    if len(msg.xi_hat) != r:
+        return "length", f"xi_hat of length {len(msg.xi_hat)}, expected r = {r}"
+    if not math.isfinite(msg.t) or not np.all(np.isfinite(msg.xi_hat)):
+        return "non_finite", "non-finite t or xi_hat"
     if full:
         for field in ("y", "v", "u", "x", "phi"):
             if not np.all(np.isfinite(getattr(msg, field))):
@@ -295,6 +310,40 @@ def check_state(msg: Any, j: int, name: str, r: int | None, *, full: bool = Fals
             if (len(msg.u), len(msg.x), len(msg.phi)) != (m, n, q):
                 return "length", (f"u/x/phi of lengths {len(msg.u)}/{len(msg.x)}/{len(msg.phi)}, "
                                   f"expected {m}/{n}/{q}")
+    return None
+
+
+# ------------------------------------------------------------------------------------------------
+# AgentExchange
+# ------------------------------------------------------------------------------------------------
+def encode_exchange(types: MessageTypes, s: ExchangeSample) -> Any:
+    """The ``AgentExchange`` message of ``s`` (stamp t_k rounded to ns, frame_id the agent's name)."""
+    return types.AgentExchange(
+        header=types.Header(stamp=_time(types, round(float(s.t) * 1e9)), frame_id=s.name),
+        agent_id=int(s.agent_id), sample=int(s.sample), t=float(s.t), theta=_f64(s.theta), v=_f64(s.v))
+
+
+def decode_exchange(msg: Any) -> ExchangeSample:
+    """An ``AgentExchange`` message as an :class:`ExchangeSample` (no checks: see :func:`check_exchange`)."""
+    return ExchangeSample(agent_id=int(msg.agent_id), name=str(msg.header.frame_id), sample=int(msg.sample),
+                          t=float(msg.t), theta=np.asarray(msg.theta, dtype=np.float64),
+                          v=np.asarray(msg.v, dtype=np.float64))
+
+
+def check_exchange(msg: Any, j: int, name: str, theta: int, outputs: int = 1) -> tuple[str, str] | None:
+    """Why an ``AgentExchange`` received on agent ``j``'s exchange topic is malformed, or None.
+
+    Reasons as :func:`check_state`: ``sender``, ``length`` (theta of length ``theta`` = c, v of length
+    ``outputs``), ``non_finite`` (t, theta, v).
+    """
+    if msg.agent_id != j:
+        return "sender", f"agent_id {msg.agent_id} on the topic of agent {j} ({name!r})"
+    if msg.header.frame_id != name:
+        return "sender", f"frame_id {msg.header.frame_id!r} on the topic of agent {name!r}"
+    if len(msg.theta) != theta or len(msg.v) != outputs:
+        return "length", f"theta/v of length {len(msg.theta)}/{len(msg.v)}, expected {theta}/{outputs}"
+    if not (math.isfinite(msg.t) and np.all(np.isfinite(msg.theta)) and np.all(np.isfinite(msg.v))):
+        return "non_finite", "non-finite t, theta or v"
     return None
 
 

@@ -11,7 +11,9 @@ description once on ``<ns>/experiment`` (transient local) so a recording is self
 Start: segment 0 is published only once the ROS graph is connected -- every agent state topic has
 a publisher and its expected subscribers (its in- and out-neighbours in lockstep mode, its
 out-neighbours in real-time mode; this manager when it runs the lockstep clock of a switching
-topology; every expected observer), the topology topic has N + (number of observers) subscribers,
+topology; every expected observer; with ``design.exchange: observer`` the agents' subscriptions are on
+``<agent>/exchange`` instead, the observers' on ``<agent>/state``), the topology topic has N + (number
+of observers) subscribers,
 and every expected observer has announced on ``<ns>/ready`` that ITS OWN subscriptions have matched
 their publishers (:mod:`consensus_agent.readiness`). The graph counts above are what the publishers'
 side sees; DDS discovery is not symmetric, and an observer (recorder, monitor: outside the lockstep
@@ -164,10 +166,16 @@ class TopologyManagerNode(Node):
         d = self.design
         rec = len(self.observers)
         out: dict[str, tuple[int, list[str]]] = {}
+        manager = [self.get_name()] if self.tracks_progress else []
         for a in d.agents:
             subs = set(a.out_neighbours) | (set(a.in_neighbours) if self.mode == "lockstep" else set())
-            names = [self._names[j] for j in sorted(subs)] + ([self.get_name()] if self.tracks_progress else [])
-            out[self.resolve_topic_name(wire.state_topic(a.name))] = (len(names) + rec, names)
+            peers = [self._names[j] for j in sorted(subs)]
+            if d.observer is None:
+                out[self.resolve_topic_name(wire.state_topic(a.name))] = (len(peers) + len(manager) + rec,
+                                                                          peers + manager)
+            else:       # the observer exchange: peers read <agent>/exchange, observers still <agent>/state
+                out[self.resolve_topic_name(wire.exchange_topic(a.name))] = (len(peers), peers)
+                out[self.resolve_topic_name(wire.state_topic(a.name))] = (len(manager) + rec, manager)
         out[self.resolve_topic_name(wire.TOPOLOGY_TOPIC)] = (d.N + rec, list(self._names))
         return out
 
@@ -178,16 +186,20 @@ class TopologyManagerNode(Node):
     def missing_in_graph(self) -> list[str]:
         """Publishers and subscriptions not in the ROS graph yet, one line per topic (readiness aside)."""
         problems = []
+        observed = {self.resolve_topic_name(wire.state_topic(a.name)) for a in self.design.agents} | \
+            {self.resolve_topic_name(wire.TOPOLOGY_TOPIC)}
         for topic, (count, names) in self.expected_subscribers().items():
             have = self.count_subscribers(topic)
             if have < count:
                 present = {i.node_name for i in self.get_subscriptions_info_by_topic(topic)}
-                missing = [n for n in [*names, *self.observers] if n not in present]
+                missing = [n for n in [*names, *(self.observers if topic in observed else ())] if n not in present]
                 problems.append(f"{topic}: {have}/{count} subscribers, missing {missing or '(unnamed)'}")
+        kinds = (wire.state_topic,) + ((wire.exchange_topic,) if self.design.observer is not None else ())
         for a in self.design.agents:
-            topic = self.resolve_topic_name(wire.state_topic(a.name))
-            if self.count_publishers(topic) < 1:
-                problems.append(f"{topic}: no publisher (agent {a.name!r})")
+            for kind in kinds:
+                topic = self.resolve_topic_name(kind(a.name))
+                if self.count_publishers(topic) < 1:
+                    problems.append(f"{topic}: no publisher (agent {a.name!r})")
         return problems
 
     def unready_observers(self) -> list[str]:
