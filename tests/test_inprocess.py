@@ -4,7 +4,7 @@ monitor) in one process, on the paper's example.
 * lockstep equals the centralised reference (consensus_core.simulation.reference.simulate_reference, same seed)
   to 1e-9 on every recorded field -- in fact bit for bit, since nodes and reference make the same
   library calls with the same arguments -- for the fixed graph and for Markov switching, with both
-  executors;
+  executors, and for the MIMO example (Section IV: p = 2 output channels, v, y in R^2, u in R^{m_i});
 * real-time mode reaches consensus (decreasing disagreement), publishes the age of the neighbour data
   it used, and a longer horizon at a faster time scale gets much closer to agreement;
 * a run that cannot complete raises a named error that lists every agent's progress;
@@ -35,6 +35,7 @@ from rosfixtures import context, domain  # noqa: E402,F401  (pytest fixtures)
 ROOT = Path(__file__).resolve().parents[1]
 FIXED = ROOT / "configs" / "paper_fixed.yaml"
 SWITCHING = ROOT / "configs" / "paper_switching.yaml"
+MIMO = ROOT / "configs" / "mimo_example.yaml"   # Section IV: p = 2 channels, m_i = 2 and 3
 SHORT = {"simulation": {"T": 3.0}}
 # Deadlines bound waits on a loaded 2-core CI machine; they are never expectations.
 RUN_TIMEOUT = 120.0
@@ -59,8 +60,8 @@ def _fields(traj):
 # lockstep == centralised reference
 # ------------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("path, executor", [(FIXED, "single"), (FIXED, "events"),
-                                            (SWITCHING, "single"), (SWITCHING, "events")],
-                         ids=["fixed-single", "fixed-events", "switching-single", "switching-events"])
+                                            (SWITCHING, "single"), (SWITCHING, "events"), (MIMO, "single")],
+                         ids=["fixed-single", "fixed-events", "switching-single", "switching-events", "mimo-single"])
 def test_lockstep_equals_reference(context, path, executor):
     design = design_network(load_experiment(path, overrides=SHORT))
     ref = simulate_reference(design)
@@ -78,6 +79,9 @@ def test_lockstep_equals_reference(context, path, executor):
     assert max(worst.values()) == 0.0, worst
     assert run.meta["dropped"] == {} and all(d == {} for d in run.meta["link_dropped"].values())
 
+    if path == MIMO:  # consensus per channel is tested against the exact linear network in test_mimo.py
+        assert run.y.shape == (run.t.size, 4, 2) and [u.shape[1] for u in run.u] == [2, 3, 2, 3]
+        return
     # the paper's example reaches consensus: over 3 s (speed >= 1 s^-1, Thm 2) the output spread
     # (2.8 at t = 0) shrinks to a fraction and keeps decreasing over the last second
     e = disagreement(run)

@@ -120,6 +120,7 @@ class AgentNode(Node):
         self.window = st.lockstep_window
         self.stepper = AgentStepper(self.agent, h=st.h, substeps=st.config.simulation.substeps)
         self._K, self._mu = d.K, d.mu
+        self._p, self._m = d.p, self.agent.lin.m   # v_i in R^p, u_i in R^{m_i} (row 0 of both is zero)
         self._in = self.agent.in_neighbours
         self._out = self.agent.out_neighbours
         self._names = [a.name for a in d.agents]
@@ -150,7 +151,8 @@ class AgentNode(Node):
         self._period = st.h / st.time_scale
         self._tick = self.create_timer(self._period, self._on_tick, autostart=False)
         self.get_logger().info(
-            f"agent {self.agent.name!r} (index {self.index}) ready: {self.mode}, r = {d.r}, r_i = {self.agent.r_i}, "
+            f"agent {self.agent.name!r} (index {self.index}) ready: {self.mode}, "
+            f"{f'r = {d.r}, r_i = {self.agent.r_i}' if d.p == 1 else f'r_l = {[c.r for c in d.channels]}, r_il = {list(self.agent.relative_degrees)}, m_i = {self.agent.lin.m}'}, "
             f"in-neighbours {[self._names[j] for j in self._in]}, out-neighbours "
             f"{[self._names[j] for j in self._out]}, samples 0..{self.num_samples} of h = {st.h} s, "
             f"namespace {self.get_namespace()!r}")
@@ -193,8 +195,7 @@ class AgentNode(Node):
     def _start_lockstep(self) -> None:
         self._started = True
         self.k = 0
-        z = np.zeros(1)
-        self._publish(0, z, z, 0, (), ())
+        self._publish(0, np.zeros(self._p), np.zeros(self._m), 0, (), ())
 
     def _advance(self) -> None:
         """Compute every sample whose inputs are here (at most MAX_SAMPLES_PER_CALLBACK per call)."""
@@ -247,8 +248,7 @@ class AgentNode(Node):
                                           f"start time estimated from its stamp")
             self._started = True
             self.k = 0
-            z = np.zeros(1)
-            self._publish(0, z, z, 0, (), ())       # the initial state is known before the start
+            self._publish(0, np.zeros(self._p), np.zeros(self._m), 0, (), ())  # the initial state is known before the start
             delay = self._t0_ns - self._now_ns()
             if delay > 0:
                 self._tick.timer_period_ns = delay   # first tick exactly at t0, then every period

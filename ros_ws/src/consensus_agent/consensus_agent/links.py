@@ -71,7 +71,7 @@ class NeighbourLink:
                  on_receive: Callable[[int], None] | None = None) -> None:
         self._node = node
         self._names = [a.name for a in design.agents]
-        self._r = design.r
+        self._r = design.xi_len
         self._keep_history = bool(keep_history)
         self._on_receive = on_receive
         self.peers = tuple(sorted(set(int(j) for j in peers)))

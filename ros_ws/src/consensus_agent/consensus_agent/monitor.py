@@ -90,14 +90,14 @@ class RunMonitor:
         self.first_wall: float | None = None      # time.monotonic() of the first sample 0
         self.done_wall: float | None = None       # ... and of the last sample
         self._done = False
-        self._sizes = [(1, a.n_x, a.comp.order) for a in design.agents]
-        K1, N, r = self.num_samples + 1, design.N, design.r
+        self._sizes = [(a.lin.m, a.n_x, a.q) for a in design.agents]
+        K1, N, r, p = self.num_samples + 1, design.N, design.xi_len, design.p
         if collect:
             self._t = np.full(K1, np.nan)
             self._have = np.zeros((K1, N), dtype=bool)
-            self._y = np.full((K1, N, 1), np.nan)
+            self._y = np.full((K1, N, p), np.nan)
             self._xi = np.full((K1, N, r), np.nan)
-            self._v = np.full((K1, N, 1), np.nan)
+            self._v = np.full((K1, N, p), np.nan)
             self._u = [np.full((K1, m), np.nan) for m, _, _ in self._sizes]
             self._x = [np.full((K1, n), np.nan) for _, n, _ in self._sizes]
             self._phi = [np.full((K1, q), np.nan) for _, _, q in self._sizes]
@@ -168,7 +168,8 @@ class RunMonitor:
 
     def _on_state(self, i: int, msg: AgentState) -> None:
         name = self.names[i]
-        problem = wire.check_state(msg, i, name, self.design.r, full=self.collect, sizes=self._sizes[i])
+        problem = wire.check_state(msg, i, name, self.design.xi_len, full=self.collect, sizes=self._sizes[i],
+                                   outputs=self.design.p)
         if problem is None and not 0 <= msg.sample <= self.num_samples:
             problem = ("range", f"sample {msg.sample} outside 0..{self.num_samples}")
         if problem is not None:

@@ -124,8 +124,9 @@ def analyse_bag(
 
 def write_figures(traj: Trajectory, report: RunReport, out_dir: str | Path, *,
                   topology: Sequence[TopologySegmentRecord] = (), name: str = "") -> dict[str, tuple[Path, Path]]:
-    """``outputs``, ``disagreement`` (with the report's fit and predicted slope) and, with a topology
-    timeline, ``topology`` figures as PNG + SVG in ``out_dir``; returns name -> (png, svg)."""
+    """``outputs``, ``disagreement`` (with the report's fit and predicted slope), for a MIMO run one
+    ``disagreement_ch<l>`` per output channel, and, with a topology timeline, ``topology`` figures as
+    PNG + SVG in ``out_dir``; returns name -> (png, svg)."""
     from .plotting import plot_disagreement, plot_outputs, plot_topology_timeline, save_figure  # noqa: PLC0415
 
     out = Path(out_dir)
@@ -134,6 +135,11 @@ def write_figures(traj: Trajectory, report: RunReport, out_dir: str | Path, *,
                "disagreement": save_figure(
                    plot_disagreement(traj, fit=report.fit, predicted_speed=report.predicted_speed,
                                      title=f"{name}: output disagreement"), out / "disagreement")}
+    for c in report.channels:  # MIMO: each channel against its own fit and predicted speed
+        written[f"disagreement_ch{c.channel}"] = save_figure(
+            plot_disagreement(traj, fit=c.fit, predicted_speed=c.speed_predictions.get("predicted_speed"),
+                              channel=c.channel, title=f"{name}: output channel {c.channel} disagreement"),
+            out / f"disagreement_ch{c.channel}")
     if topology:
         t_end = float(traj.t[-1]) if traj.t.size else None
         written["topology"] = save_figure(
@@ -172,6 +178,20 @@ def summary_lines(report: RunReport, run: RecordedRun | None = None) -> list[str
                      f"max error {_fmt(report.agreement_error, '.3g')}")
     else:
         lines.append(f"  agreement: final mean output [{final}] (no prediction)")
+    for c in report.channels:
+        cf = c.fit
+        measured = (f"measured {_fmt(cf.rate)} 1/s (fit over [{cf.t_start:.3g}, {cf.t_end:.3g}] s)" if cf is not None
+                    else f"no fit ({c.fit_error})")
+        rel = c.speed_rel_errors.get("predicted_speed")
+        lines.append(f"  channel {c.channel}: speed {measured}, predicted {_fmt(c.speed_predictions.get('predicted_speed'))}"
+                     f" 1/s" + (f" ({rel:+.2%})" if rel is not None else "")
+                     + (f", sampled-data {_fmt(c.speed_predictions['predicted_speed_sampled'])} 1/s"
+                        f" ({c.speed_rel_errors['predicted_speed_sampled']:+.2%})"
+                        if "predicted_speed_sampled" in c.speed_rel_errors else "")
+                     + f"; agreement {_fmt(c.final_agreement)} vs predicted {_fmt(c.predicted_agreement)}"
+                     + f" (max error {_fmt(c.agreement_error, '.3g')}); disagreement "
+                     f"{_fmt(float(c.disagreement[0]) if c.disagreement.size else None, '.3g')} -> "
+                     f"{_fmt(float(c.disagreement[-1]) if c.disagreement.size else None, '.3g')}")
     band = report.time_to_band
     band_text = f"{band:.4g} s" if math.isfinite(band) else "not reached within the run"
     lines.append(f"  time to disagreement <= {report.eps:g}: {band_text}")

@@ -49,14 +49,15 @@ def plot_disagreement(
     fit: DecayFit | None = None,
     predicted_speed: float | None = None,
     title: str | None = None,
+    channel: int | None = None,
 ) -> Figure:
-    """Disagreement ``max_ij ||y_i - y_j||_inf`` on a log scale.
+    """Disagreement ``max_ij ||y_i - y_j||_inf`` on a log scale (``channel``: of that output only).
 
     With ``fit``, the fitted exponential over its window; with ``predicted_speed``, a line of slope
     ``-predicted_speed`` drawn through the fit's anchor (the fitted value at the window's start, or
     the first positive sample without a fit), so the two slopes compare directly.
     """
-    e = disagreement(traj.y)
+    e = disagreement(traj.y if channel is None else np.asarray(traj.y)[:, :, channel])
     t = np.asarray(traj.t, dtype=float)
     fig = _figure()
     ax = fig.add_subplot()
@@ -75,7 +76,7 @@ def plot_disagreement(
         ax.semilogy(t_line, e_anchor * np.exp(-predicted_speed * (t_line - t_anchor)), ":", lw=1.8,
                     label=f"predicted: {predicted_speed:.4g} 1/s")
     ax.set_xlabel("t [s]")
-    ax.set_ylabel("max |y_i - y_j|")
+    ax.set_ylabel("max |y_i - y_j|" if channel is None else f"max |y_i[{channel}] - y_j[{channel}]|")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(loc="best", fontsize="small")
     ax.set_title(title or "Output disagreement")

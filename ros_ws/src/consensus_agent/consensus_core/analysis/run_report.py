@@ -36,7 +36,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from ..design.network_design import NetworkDesign
     from ..simulation.trajectory import Trajectory
 
-__all__ = ["RunReport", "analyse_run", "analyse_trajectory", "mode_occupancy", "switch_count", "path_segments"]
+__all__ = ["ChannelReport", "RunReport", "analyse_run", "analyse_trajectory", "mode_occupancy", "switch_count", "path_segments"]
 
 _SPEED_KEYS = ("predicted_speed", "predicted_speed_formula", "predicted_speed_sampled")
 
@@ -71,6 +71,83 @@ def switch_count(segments: Sequence[TopologySegmentRecord], t0: float, t1: float
     """Number of mode changes inside ``(t0, t1)`` along the segment timeline."""
     inside = [s for s in sorted(segments, key=lambda s: s.valid_from) if s.valid_until > t0 and s.valid_from < t1]
     return sum(1 for a, b in zip(inside, inside[1:]) if a.mode != b.mode)
+
+
+@dataclass
+class ChannelReport:
+    """One output channel l of a MIMO run (Section IV): its disagreement ``max_i y_i^l - min_i y_i^l``,
+    decay fit against the channel's own predicted speeds, and its agreement value.
+
+    ``conserved_quantity_drift``: ``max_k |c_k - c_0|`` of ``c_k = sum_i w_i nu_l^T xi_hat_i^l(t_k)``
+    (fixed graph, design given)."""
+
+    channel: int
+    disagreement: np.ndarray
+    fit: DecayFit | None
+    fit_error: str | None
+    speed_predictions: dict[str, float]
+    speed_rel_errors: dict[str, float]
+    final_agreement: float
+    predicted_agreement: float | None
+    agreement_error: float | None
+    conserved_quantity_drift: float | None = None
+
+    def headline(self) -> dict[str, Any]:
+        e = self.disagreement
+        return to_jsonable({
+            "channel": self.channel,
+            "disagreement_initial": float(e[0]) if e.size else None,
+            "disagreement_final": float(e[-1]) if e.size else None,
+            "measured_speed": None if self.fit is None else self.fit.rate,
+            "fit_window": None if self.fit is None else [self.fit.t_start, self.fit.t_end],
+            "fit_error": self.fit_error,
+            **self.speed_predictions,
+            "speed_relative_error": self.speed_rel_errors.get("predicted_speed"),
+            "speed_relative_errors": self.speed_rel_errors,
+            "final_value": self.final_agreement,
+            "predicted_agreement": self.predicted_agreement,
+            "agreement_error": self.agreement_error,
+            "conserved_quantity_drift": self.conserved_quantity_drift,
+        })
+
+
+def _channel_reports(traj: Trajectory, pred: Mapping[str, Any], design: NetworkDesign | None,
+                     notes: list[str]) -> list[ChannelReport]:
+    """Per-channel reports of a run with p > 1 outputs (empty for a SISO run)."""
+    y = np.asarray(traj.y, dtype=float)
+    if y.ndim != 3 or y.shape[2] < 2:
+        return []
+    t = np.asarray(traj.t, dtype=float)
+    preds = pred.get("channels") if isinstance(pred.get("channels"), list) else []
+    w = None
+    if design is not None and not design.switching:
+        from ..network.graphs import left_null_vector  # noqa: PLC0415
+
+        w = left_null_vector(design.adjacencies[0])
+    final_outputs = _last_finite(y)
+    out = []
+    for l in range(y.shape[2]):
+        e = disagreement(y[:, :, l])
+        fit, fit_error = None, None
+        try:
+            fit = fit_decay_rate(t, e)
+        except MetricError as exc:
+            fit_error = str(exc)
+            notes.append(f"channel {l}: no decay fit of the disagreement: {exc}")
+        cp = preds[l] if l < len(preds) and isinstance(preds[l], dict) else {}
+        speeds = {k: v for k in _SPEED_KEYS if (v := _number(cp.get(k))) is not None}
+        rel = {k: (fit.rate - v) / v for k, v in speeds.items() if fit is not None and v != 0}
+        pa = _number(cp.get("predicted_agreement"))
+        err = float(np.nanmax(np.abs(final_outputs[:, l] - pa))) if pa is not None else None
+        drift = None
+        if w is not None and l < design.p:
+            c = design.channels[l]
+            z = (np.asarray(traj.xi_hat, dtype=float)[:, :, c.slice] @ c.target.nu) @ w
+            drift = float(np.nanmax(np.abs(z - z[0])))
+        out.append(ChannelReport(channel=l, disagreement=e, fit=fit, fit_error=fit_error, speed_predictions=speeds,
+                                 speed_rel_errors=rel, final_agreement=float(np.nanmean(final_outputs[:, l])),
+                                 predicted_agreement=pa, agreement_error=err, conserved_quantity_drift=drift))
+    return out
 
 
 @dataclass
@@ -121,6 +198,9 @@ class RunReport:
         Switching graph, design given: the exact mean-square disagreement rates of the jump-linear
         network (:func:`consensus_core.theory.moments.ms_rate_sampled` for step h, and
         :func:`~consensus_core.theory.moments.ms_rate_continuous`) [1/s].
+    channels
+        MIMO runs (p > 1): one :class:`ChannelReport` per output channel (empty for SISO runs, whose
+        one channel is the report itself).
     """
 
     path: str
@@ -154,6 +234,7 @@ class RunReport:
     conserved_quantity_drift: float | None = None
     exact_ms_rate_sampled: float | None = None
     exact_ms_rate_continuous: float | None = None
+    channels: list[ChannelReport] = field(default_factory=list)
 
     def headline(self) -> dict[str, Any]:
         """The flat numbers a reader compares first (JSON-ready; what ``metrics.json`` carries)."""
@@ -187,6 +268,7 @@ class RunReport:
             "mode_occupancy": [self.mode_occupancy[m] for m in sorted(self.mode_occupancy)],
             "stationary_distribution": self.stationary_distribution,
             "switches": self.switch_count,
+            **({"channels": [c.headline() for c in self.channels]} if self.channels else {}),
         })
 
     def to_dict(self) -> dict[str, Any]:
@@ -224,6 +306,9 @@ class RunReport:
             "exact_ms_rate_sampled": self.exact_ms_rate_sampled,
             "exact_ms_rate_continuous": self.exact_ms_rate_continuous,
         }
+        if self.channels:
+            d["channels"] = [{**c.headline(), "disagreement": c.disagreement,
+                              "fit": asdict(c.fit) if c.fit is not None else None} for c in self.channels]
         return to_jsonable(d)
 
     def to_json(self, *, indent: int | None = 2) -> str:
@@ -414,7 +499,10 @@ def analyse_trajectory(
         notes.append("no topology recorded: mode occupancy skipped")
 
     drift = exact_sampled = exact_cont = None
-    if design is not None and not design.switching:
+    channels = _channel_reports(traj, pred, design, notes)
+    if design is not None and not design.switching and design.p > 1:
+        drift = max(c.conserved_quantity_drift for c in channels)
+    elif design is not None and not design.switching:
         from ..network.graphs import left_null_vector  # noqa: PLC0415
 
         w = left_null_vector(design.adjacencies[0])
@@ -459,4 +547,5 @@ def analyse_trajectory(
         conserved_quantity_drift=drift,
         exact_ms_rate_sampled=exact_sampled,
         exact_ms_rate_continuous=exact_cont,
+        channels=channels,
     )

@@ -22,7 +22,7 @@ from ..network.graphs import validate_adjacency
 from .expressions import make_symbols, parse_expression
 from .overrides import merge_overrides
 from .specs import (
-    _AGENT_KEYS, _DESIGN_KEYS, _GRAPH_KEYS, _RUNTIME_KEYS, _SIM_KEYS, _TOP_KEYS, _TOPOLOGY_KEYS, DEFAULTS,
+    _AGENT_KEYS, _CHANNEL_KEYS, _DESIGN_KEYS, _GRAPH_KEYS, _RUNTIME_KEYS, _SIM_KEYS, _TOP_KEYS, _TOPOLOGY_KEYS, DEFAULTS,
     GAIN_KINDS, RUNTIME_MODES, AgentSpec, DesignSpec, ExperimentConfig, GraphSpec, RuntimeSpec, SimulationSpec,
     TopologySpec,
 )
@@ -156,23 +156,39 @@ def _parse_agent(ctx: _Ctx, raw: Any, index: int) -> tuple[AgentSpec, dict]:
         )
 
     f = exprs("f", allowed_f)
-    g = exprs("g") if affine else None
+    g = _parse_input_matrix(ctx, raw["g"], key, agent_name, states, allowed, subs) if affine else None
     h_raw = raw["h"]
     if isinstance(h_raw, (list, tuple)):
-        if len(h_raw) != 1:
-            raise ctx.err(f"expected one output expression (SISO), found {len(h_raw)}", f"{key}.h", agent_name)
-        h_raw = h_raw[0]
-    h = parse_expression(h_raw, allowed, source=ctx.source, key=f"{key}.h", agent=agent_name).subs(subs)
+        if len(h_raw) == 0:
+            raise ctx.err("expected one output expression or a list of p >= 1 of them, found []", f"{key}.h",
+                          agent_name)
+        if len(h_raw) == 1:
+            h_raw = h_raw[0]
+        elif not affine:
+            raise ctx.err(f"a general-form agent x' = f(x, u) (no 'g') has one output (SISO, Thm 3), found "
+                          f"{len(h_raw)} output expressions; MIMO agents (Section IV) must be affine: give 'g' "
+                          "as an n x m matrix", f"{key}.h", agent_name)
+    if isinstance(h_raw, (list, tuple)):
+        h = tuple(parse_expression(v, allowed, source=ctx.source, key=f"{key}.h[{k}]", agent=agent_name).subs(subs)
+                  for k, v in enumerate(h_raw))
+    else:
+        h = parse_expression(h_raw, allowed, source=ctx.source, key=f"{key}.h", agent=agent_name).subs(subs)
+    m = 1 if g is None or not isinstance(g[0], tuple) else len(g[0])
+    p = len(h) if isinstance(h, tuple) else 1
+    if m < p:
+        raise ctx.err(f"expected at least as many inputs as outputs (m_i >= p, Definition 3: rank Pi_i = p needs "
+                      f"p <= m_i), found m_i = {m} inputs (columns of g) and p = {p} outputs", f"{key}.g", agent_name)
     x0 = ctx.vector(raw["x0"], f"{key}.x0", agent_name, length=n)
     u0 = ctx.number(raw.get("u0", DEFAULTS["agent"]["u0"]), f"{key}.u0", agent_name)
     phi0_raw = raw.get("phi0", None)
     phi0 = None if phi0_raw is None else ctx.vector(phi0_raw, f"{key}.phi0", agent_name)
     normalized = {"name": agent_name, "states": list(states), "params": params, "f": [str(v) for v in raw["f"]]}
     if affine:
-        normalized["g"] = [str(v) for v in raw["g"]]
+        normalized["g"] = [[str(e) for e in v] if isinstance(v, (list, tuple)) else str(v) for v in raw["g"]]
     else:
         normalized["input"] = input_name
-    normalized.update({"h": str(h_raw), "x0": [float(v) for v in x0],
+    h_text = [str(v) for v in h_raw] if isinstance(h_raw, (list, tuple)) else str(h_raw)
+    normalized.update({"h": h_text, "x0": [float(v) for v in x0],
                        "phi0": None if phi0 is None else [float(v) for v in phi0]})
     if not affine:
         normalized["u0"] = u0
@@ -181,15 +197,63 @@ def _parse_agent(ctx: _Ctx, raw: Any, index: int) -> tuple[AgentSpec, dict]:
     return spec, normalized
 
 
-def _parse_design(ctx: _Ctx, raw: Any) -> tuple[DesignSpec, dict]:
-    ctx.mapping(raw, "design", _DESIGN_KEYS)
-    d = {**DEFAULTS["design"], **raw}
+def _parse_input_matrix(ctx: _Ctx, value: Any, key: str, agent_name: str, states: list, allowed: dict,
+                        subs: dict) -> tuple:
+    """``g``: n expressions (one input, m = 1) or n rows of m expressions (G(x), m inputs, Section IV)."""
+    n = len(states)
+    if not isinstance(value, (list, tuple)):
+        raise ctx.err(f"expected a list of {n} expressions or {n} rows of m expressions (one per state), found "
+                      f"{_typename(value)}", f"{key}.g", agent_name)
+    if len(value) != n:
+        raise ctx.err(f"expected {n} entries (one per state {list(states)}), found {len(value)}", f"{key}.g",
+                      agent_name)
+    rows = [isinstance(v, (list, tuple)) for v in value]
+    if any(rows) and not all(rows):
+        raise ctx.err("expected every entry of g to be an expression (one input) or every entry a row of m "
+                      "expressions (G(x) with m inputs), found a mix", f"{key}.g", agent_name)
+
+    def parse(v: Any, k: str) -> sp.Expr:
+        return parse_expression(v, allowed, source=ctx.source, key=k, agent=agent_name).subs(subs)
+
+    if not any(rows):
+        return tuple(parse(v, f"{key}.g[{k}]") for k, v in enumerate(value))
+    m = len(value[0])
+    if m == 0:
+        raise ctx.err("expected rows of m >= 1 expressions, found an empty row", f"{key}.g[0]", agent_name)
+    for k, row in enumerate(value):
+        if len(row) != m:
+            raise ctx.err(f"expected every row of G to have m = {m} entries (row 0 has {m}), row {k} has {len(row)}",
+                          f"{key}.g[{k}]", agent_name)
+    if m == 1:  # an n x 1 matrix is the single-input g
+        return tuple(parse(row[0], f"{key}.g[{k}][0]") for k, row in enumerate(value))
+    return tuple(tuple(parse(e, f"{key}.g[{k}][{j}]") for j, e in enumerate(row)) for k, row in enumerate(value))
+
+
+def _parse_polynomial(ctx: _Ctx, d: dict, key: str) -> tuple[tuple[float, ...] | None, tuple[float, ...] | None]:
     has_b, has_poles = d.get("b") is not None, d.get("poles") is not None
     if has_b == has_poles:
         raise ctx.err("expected exactly one of 'b' (coefficients b_2..b_r) or 'poles' (the r-1 non-zero poles), "
-                      f"found {'both' if has_b else 'neither'}", "design")
-    b = tuple(float(v) for v in ctx.vector(d["b"], "design.b")) if has_b else None
-    poles = tuple(float(v) for v in ctx.vector(d["poles"], "design.poles")) if has_poles else None
+                      f"found {'both' if has_b else 'neither'}", key)
+    b = tuple(float(v) for v in ctx.vector(d["b"], f"{key}.b")) if has_b else None
+    poles = tuple(float(v) for v in ctx.vector(d["poles"], f"{key}.poles")) if has_poles else None
+    return b, poles
+
+
+def _parse_design(ctx: _Ctx, raw: Any) -> tuple[DesignSpec, dict]:
+    ctx.mapping(raw, "design", _DESIGN_KEYS)
+    d = {**DEFAULTS["design"], **raw}
+    channels_raw = d["channels"]
+    channels = None
+    if channels_raw is not None:
+        if not isinstance(channels_raw, (list, tuple)) or len(channels_raw) == 0:
+            raise ctx.err(f"expected a list with one entry {{b: [...]}} or {{poles: [...]}} per output channel, "
+                          f"found {channels_raw!r:.80}", "design.channels")
+        channels = tuple(_parse_polynomial(ctx, ctx.mapping(c, f"design.channels[{k}]", _CHANNEL_KEYS),
+                                           f"design.channels[{k}]") for k, c in enumerate(channels_raw))
+    if channels is not None and d.get("b") is None and d.get("poles") is None:
+        b, poles = None, None   # every channel gives its own polynomial
+    else:
+        b, poles = _parse_polynomial(ctx, d, "design")
     mu = ctx.number(d["mu"], "design.mu", positive=True)
     q1 = ctx.number(d["q1"], "design.q1", positive=True)
     r_hat = ctx.number(d["r_hat"], "design.r_hat", positive=True)
@@ -199,10 +263,15 @@ def _parse_design(ctx: _Ctx, raw: Any) -> tuple[DesignSpec, dict]:
     Q1 = None if d["Q1"] is None else ctx.matrix(d["Q1"], "design.Q1")
     if Q1 is not None and gain != "lqr":
         raise ctx.err("Q1 is only used with gain: lqr (rank-1 uses Q1 = nu q1 nu^T)", "design.Q1")
+    if Q1 is not None and channels is not None:
+        raise ctx.err("Q1 is one r x r matrix; with per-channel polynomials (design.channels) the LQR gain uses "
+                      "Q1 = nu_l q1 nu_l^T in each channel: leave Q1 out", "design.Q1")
     normalized = {"b": None if b is None else list(b), "poles": None if poles is None else list(poles),
                   "mu": mu, "q1": q1, "r_hat": r_hat, "gain": gain,
                   "Q1": None if Q1 is None else Q1.tolist()}
-    return DesignSpec(b=b, poles=poles, mu=mu, q1=q1, r_hat=r_hat, gain=gain, Q1=Q1), normalized
+    if channels is not None:
+        normalized["channels"] = [{"b": list(cb)} if cb is not None else {"poles": list(cp)} for cb, cp in channels]
+    return DesignSpec(b=b, poles=poles, mu=mu, q1=q1, r_hat=r_hat, gain=gain, Q1=Q1, channels=channels), normalized
 
 
 def _parse_graph(ctx: _Ctx, raw: Any, k: int, agent_names: list[str]) -> tuple[GraphSpec, dict]:
@@ -332,10 +401,19 @@ def parse_experiment(data: Any, *, source: str = "<dict>") -> ExperimentConfig:
     dup = sorted({n for n in agent_names if agent_names.count(n) > 1})
     if dup:
         raise ctx.err(f"agent names must be unique, found duplicates {dup}", "agents")
+    p = agents[0].p
+    for a in agents[1:]:
+        if a.p != p:
+            raise ctx.err(f"every agent must have the same number of outputs p (output consensus compares y_i "
+                          f"in R^p; a SISO network is p = 1): agent {agents[0].name!r} has p = {p}, this agent "
+                          f"has p = {a.p}", f"agents[{a.index}].h", a.name)
     for section in ("design", "topology"):
         if section not in data:
             raise ctx.err(f"missing required section {section!r}", section)
     design, design_n = _parse_design(ctx, data["design"])
+    if design.channels is not None and len(design.channels) != p:
+        raise ctx.err(f"expected one entry per output channel (p = {p}), found {len(design.channels)}",
+                      "design.channels")
     topology, topo_n = _parse_topology(ctx, data["topology"], agent_names)
     simulation, sim_n = _parse_simulation(ctx, data.get("simulation", {}) or {})
     runtime, run_n = _parse_runtime(ctx, data.get("runtime", {}) or {})

@@ -33,7 +33,7 @@ __all__ = [
 DEFAULTS: dict[str, Any] = {
     "description": "",
     "agent": {"params": {}, "phi0": None, "input": "u", "u0": 0.0},
-    "design": {"mu": 1.0, "q1": 1.0, "r_hat": 1.0, "gain": "rank1", "Q1": None},
+    "design": {"mu": 1.0, "q1": 1.0, "r_hat": 1.0, "gain": "rank1", "Q1": None, "channels": None},
     "topology": {"generator": None, "initial_mode": 0},
     "simulation": {"T": 20.0, "h": 0.01, "substeps": 4, "seed": 0},
     "runtime": {"mode": "lockstep", "namespace": "/consensus", "time_scale": 1.0, "qos_depth": 1000,
@@ -42,7 +42,8 @@ DEFAULTS: dict[str, Any] = {
 
 _TOP_KEYS = {"name", "description", "agents", "design", "topology", "simulation", "runtime"}
 _AGENT_KEYS = {"name", "states", "params", "f", "g", "h", "x0", "phi0", "input", "u0"}
-_DESIGN_KEYS = {"b", "poles", "mu", "q1", "r_hat", "gain", "Q1"}
+_DESIGN_KEYS = {"b", "poles", "mu", "q1", "r_hat", "gain", "Q1", "channels"}
+_CHANNEL_KEYS = {"b", "poles"}
 _TOPOLOGY_KEYS = {"graphs", "generator", "initial_mode"}
 _GRAPH_KEYS = {"name", "adjacency", "edges"}
 _SIM_KEYS = {"T", "h", "substeps", "seed"}
@@ -53,11 +54,14 @@ RUNTIME_MODES = ("lockstep", "realtime")
 
 @dataclass(frozen=True)
 class AgentSpec:
-    """One SISO agent: affine x_dot = f(x) + g(x) u (Section III.A), or general x_dot = f(x, u)
-    (Section III.B, Thm 3: ``g`` is None and ``f`` may use the input symbol ``input_name``); y = h(x).
+    """One agent: affine x_dot = f(x) + g(x) u (Section III.A), or general x_dot = f(x, u)
+    (Section III.B, Thm 3: ``g`` is None and ``f`` may use the input symbol ``input_name``); y = h(x);
+    or MIMO affine x_dot = f(x) + G(x) u, y = h(x) in R^p, u in R^m (Section IV, eq. mimo-nonlin-agent-aff).
 
-    ``f``, ``g`` are tuples of sympy expressions over ``states`` (and, general form, the input;
-    parameters already substituted), ``h`` a sympy expression; ``text`` keeps the user's strings.
+    ``f`` is a tuple of sympy expressions over ``states`` (and, general form, the input; parameters
+    already substituted). ``g``: a tuple of n expressions when m = 1, else a tuple of n rows of m
+    expressions (G(x), row k = state k). ``h``: a sympy expression when p = 1, else a tuple of p
+    expressions. ``text`` keeps the user's strings.
     ``u0`` is the initial input u_i(0) of a general agent (its input becomes a state of the augmented
     agent, :mod:`consensus_core.models.augmentation`).
     """
@@ -81,6 +85,31 @@ class AgentSpec:
         return len(self.states)
 
     @property
+    def p(self) -> int:
+        """Number of outputs p (the same for every agent of a network)."""
+        return len(self.h) if isinstance(self.h, tuple) else 1
+
+    @property
+    def m(self) -> int:
+        """Number of inputs m_i (1 for a general-form agent)."""
+        if self.g is None or len(self.g) == 0 or not isinstance(self.g[0], tuple):
+            return 1
+        return len(self.g[0])
+
+    @property
+    def outputs(self) -> tuple[sp.Expr, ...]:
+        """(h_1, ..., h_p)."""
+        return self.h if isinstance(self.h, tuple) else (self.h,)
+
+    @property
+    def input_matrix(self) -> sp.Matrix:
+        """G(x) as an n x m sympy Matrix (affine agents only)."""
+        if self.g is None:
+            raise ValueError(f"agent {self.name!r} is in the general form x' = f(x, u): it has no G(x)")
+        rows = [row if isinstance(row, tuple) else (row,) for row in self.g]
+        return sp.Matrix(rows)
+
+    @property
     def affine(self) -> bool:
         """x_dot = f(x) + g(x) u (g given); False: general x_dot = f(x, u) (Thm 3)."""
         return self.g is not None
@@ -93,7 +122,11 @@ class AgentSpec:
 
 @dataclass(frozen=True)
 class DesignSpec:
-    """Design parameters: closed-loop polynomial s^r + b_r s^{r-1} + ... + b_2 s (eq. 9), mu, q1, r_hat."""
+    """Design parameters: closed-loop polynomial s^r + b_r s^{r-1} + ... + b_2 s (eq. 9), mu, q1, r_hat.
+
+    ``channels`` (MIMO, optional): one (b, poles) pair per output channel l, exactly one of them not
+    None, overriding ``b``/``poles`` for that channel; None: every channel uses ``b``/``poles``.
+    """
 
     b: tuple[float, ...] | None
     poles: tuple[float, ...] | None
@@ -102,6 +135,14 @@ class DesignSpec:
     r_hat: float
     gain: str
     Q1: np.ndarray | None
+    channels: tuple[tuple[tuple[float, ...] | None, tuple[float, ...] | None], ...] | None = None
+
+    def polynomial(self, channel: int) -> tuple[tuple[float, ...] | None, tuple[float, ...] | None, str]:
+        """(b, poles, key) of output channel ``channel``: its own entry of ``channels`` or the default."""
+        if self.channels is not None:
+            b, poles = self.channels[channel]
+            return b, poles, f"design.channels[{channel}]"
+        return self.b, self.poles, "design"
 
 
 @dataclass(frozen=True)
@@ -168,6 +209,11 @@ class ExperimentConfig:
     @property
     def num_agents(self) -> int:
         return len(self.agents)
+
+    @property
+    def p(self) -> int:
+        """Number of output channels (every agent has the same p; checked at load)."""
+        return self.agents[0].p
 
     def agent_index(self, name: str) -> int:
         for a in self.agents:

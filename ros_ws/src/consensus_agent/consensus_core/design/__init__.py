@@ -8,6 +8,6 @@ cooperative gain, and the whole network's design with the paper's assumptions ch
   nodes, engines and scripts make.
 """
 
-from .network_design import AgentDesign, NetworkDesign, design_agent, design_network
+from .network_design import AgentDesign, ChannelDesign, NetworkDesign, design_agent, design_network
 
-__all__ = ["AgentDesign", "NetworkDesign", "design_agent", "design_network"]
+__all__ = ["AgentDesign", "ChannelDesign", "NetworkDesign", "design_agent", "design_network"]

@@ -1,9 +1,18 @@
-"""Input-output feedback linearization of a SISO affine agent (Section III.A), derived once with sympy.
+"""Input-output feedback linearization of an affine agent, derived once with sympy.
 
-For x_dot = f(x) + g(x) u, y = h(x) this computes the Lie derivatives L_f^k h, the relative degree r_i
-(Definition 1), alpha_i = L_f^{r_i} h, beta_i = L_g L_f^{r_i - 1} h, the map x -> xi_i =
-[h, L_f h, ..., L_f^{r_i - 1} h] and, when n_i > r_i, internal-dynamics coordinates eta_i chosen among
-the original states so that x -> (xi_i, eta_i) is a local diffeomorphism at the initial state.
+SISO (Section III.A): for x_dot = f(x) + g(x) u, y = h(x) this computes the Lie derivatives L_f^k h,
+the relative degree r_i (Definition 1), alpha_i = L_f^{r_i} h, beta_i = L_g L_f^{r_i - 1} h, the map
+x -> xi_i = [h, L_f h, ..., L_f^{r_i - 1} h] and, when n_i > r_i, internal-dynamics coordinates eta_i
+chosen among the original states so that x -> (xi_i, eta_i) is a local diffeomorphism at the initial state.
+
+MIMO (Section IV): for x_dot = f(x) + G(x) u, y = h(x) in R^p, u in R^{m_i} (m_i >= p), the same per
+output channel l: the extended vector relative degree {r_i1, ..., r_ip} (Definition 3: condition (i)
+L_{g_j} L_f^k h_l = 0 for every input j and k < r_il - 1, checked symbolically; condition (ii)
+rank Pi_i = p, checked at the initial state), alpha_check_i = [L_f^{r_il} h_l]_l (p,), the decoupling
+matrix Pi_i = [L_{g_j} L_f^{r_il - 1} h_l]_{l,j} (p x m_i, eq. collected-eq) and xi_i =
+[xi_i^1; ...; xi_i^p], xi_i^l = [h_l, ..., L_f^{r_il - 1} h_l]. The decoupling controller
+u = Pi^T (Pi Pi^T)^{-1} (u_check - alpha_check) (eq. mimo-aff-decoupled-ctlr) is
+:func:`decoupling_input`. A SISO agent is the case p = m_i = 1 (Pi = beta).
 
 The symbolic results are turned into numpy functions here, once (the lambdify boundary); nothing
 downstream calls sympy.
@@ -20,7 +29,7 @@ import sympy as sp
 from ..config import AgentSpec
 from ..errors import LinearizationError
 
-__all__ = ["lie_derivative", "LinearizedAgent", "linearize_agent"]
+__all__ = ["lie_derivative", "LinearizedAgent", "linearize_agent", "decoupling_input"]
 
 #: |beta(x0)| below this is treated as zero (the relative degree is then not defined at x0).
 BETA_ZERO_TOL = 1e-12
@@ -48,17 +57,23 @@ class LinearizedAgent:
     n : int
         Plant order n_i.
     r : int
-        Relative degree r_i.
+        Relative degree r_i (SISO); MIMO: kappa_i = sum_l r_il, the length of xi_i.
     xi_exprs, alpha_expr, beta_expr, eta_states
         Symbolic results: xi_{i,k} = L_f^{k-1} h, alpha_i, beta_i, names of the states used as eta_i.
+        MIMO: xi_exprs concatenates the channels, alpha_expr is the tuple alpha_check_i (p), beta_expr
+        the p x m_i sympy Matrix Pi_i.
     lie_g : tuple
-        L_g L_f^k h for k = 0..r_i-1 (all but the last identically zero).
+        L_g L_f^k h for k = 0..r_i-1 (all but the last identically zero); MIMO: one tuple per channel
+        of the rows [L_{g_j} L_f^k h_l]_j.
     f, g, h, xi, eta, alpha, beta : callables
         Numeric functions of the state vector x (1-D array of length n, or an (n, M) array for M
         samples at once): f(x) -> (n,), g(x) -> (n,), h(x) -> scalar, xi(x) -> (r,), eta(x) -> (n-r,),
-        alpha(x), beta(x) -> scalar.
+        alpha(x), beta(x) -> scalar. MIMO (one state): g(x) -> (n, m), h(x) -> (p,), alpha(x) -> (p,),
+        beta(x) -> Pi(x), (p, m).
     parts : callable
         parts(x) -> (f(x), g(x), alpha(x), beta(x), xi(x)) in one call (used by the integrator).
+    p, m, rs
+        Outputs, inputs, and the (extended vector) relative degree (r_i1, ..., r_ip).
     """
 
     name: str
@@ -78,6 +93,21 @@ class LinearizedAgent:
     alpha: Callable
     beta: Callable
     parts: Callable
+    p: int = 1
+    m: int = 1
+    rs: tuple[int, ...] = ()
+
+    @property
+    def mimo(self) -> bool:
+        """More than one output or input (the decoupling matrix Pi_i is not a scalar)."""
+        return self.p > 1 or self.m > 1
+
+    @property
+    def channel_slices(self) -> tuple[slice, ...]:
+        """Where channel l's xi_i^l sits in xi_i (length r_il each)."""
+        rs = self.rs or (self.r,)
+        offs = np.concatenate([[0], np.cumsum(rs)]).astype(int)
+        return tuple(slice(int(offs[l]), int(offs[l + 1])) for l in range(len(rs)))
 
 
 def _lambdify_vector(symbols: tuple[sp.Symbol, ...], exprs: list[sp.Expr]) -> Callable[[np.ndarray], np.ndarray]:
@@ -104,53 +134,114 @@ def _lambdify_scalar(symbols: tuple[sp.Symbol, ...], expr: sp.Expr) -> Callable[
     return call
 
 
+def decoupling_input(alpha, Pi, u_check):
+    """u = Pi^dagger (u_check - alpha_check) (eq. mimo-aff-decoupled-ctlr), Pi^dagger = Pi^T (Pi Pi^T)^{-1}.
+
+    Pi^dagger is the Moore-Penrose right inverse: of all u with Pi u = u_check - alpha_check it is the
+    one of minimum Euclidean norm (for m_i = p it is Pi^{-1}). One state: alpha (p,), Pi (p, m),
+    u_check (p,) -> u (m,). SISO (p = m = 1, scalars): (u_check - alpha) / beta.
+    """
+    if np.ndim(Pi) == 0:
+        return (u_check - alpha) / Pi
+    e = np.asarray(u_check, dtype=float) - alpha
+    M = Pi @ Pi.T
+    if M.shape == (2, 2):  # Cramer's rule: the same solution, without np.linalg.solve's call overhead
+        det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
+        w = np.array([M[1, 1] * e[0] - M[0, 1] * e[1], M[0, 0] * e[1] - M[1, 0] * e[0]]) / det
+    else:
+        w = np.linalg.solve(M, e)
+    return Pi.T @ w
+
+
+def _channel_relative_degree(spec: AgentSpec, l: int, f: sp.Matrix, G: sp.Matrix) -> tuple[int, list, list]:
+    """r_il of Definition 3 (i) (Definition 1 when p = m = 1): the first k with a row
+    [L_{g_j} L_f^k h_l]_j not identically zero; returns (r_il, [L_f^k h_l]_{k <= r_il - 1}, rows)."""
+    X = spec.symbols
+    n, m, p = spec.n, G.shape[1], spec.p
+    h = spec.outputs[l]
+    lf = [sp.expand(h)]  # lf[k] = L_f^k h_l
+    rows = []
+    for k in range(n):
+        row = tuple(lie_derivative(lf[k], G[:, j], X) for j in range(m))
+        rows.append(row)
+        if not all(_is_zero(e) for e in row):
+            return k + 1, lf, rows
+        lf.append(lie_derivative(lf[k], f, X))
+    if p == 1 and m == 1:
+        raise LinearizationError(
+            spec.name,
+            f"relative degree undefined: L_g L_f^k h is identically zero for every k = 0..{n - 1} "
+            f"(n = {n}); the input never reaches the output h = {h}",
+        )
+    raise LinearizationError(
+        spec.name,
+        f"output channel {l} (h_{l + 1} = {h}): relative degree undefined (Definition 3): L_(g_j) L_f^k h_{l + 1} "
+        f"is identically zero for every input j = 1..{m} and k = 0..{n - 1} (n = {n}); no input reaches this output")
+
+
 def linearize_agent(spec: AgentSpec) -> LinearizedAgent:
-    """Derive the normal form of one SISO affine agent.
+    """Derive the normal form of one affine agent (SISO eq. 7; MIMO eq. mimo-linearized).
 
     Raises
     ------
     LinearizationError
-        When L_g L_f^k h vanishes identically for every k < n (relative degree undefined), when
-        beta_i(x0) = 0 (relative degree not defined at the initial state), or when no choice of eta
-        makes the coordinate change non-singular at x0.
+        When L_g L_f^k h vanishes identically for every k < n (relative degree undefined; MIMO: for
+        some output channel, naming it), when beta_i(x0) = 0 (SISO: relative degree not defined at the
+        initial state), when rank Pi_i(x0) < p (MIMO: Definition 3 (ii) fails at x0; the rank found is
+        named), or when no choice of eta makes the coordinate change non-singular at x0.
     """
     if not spec.affine:
         raise LinearizationError(spec.name, "the agent is in the general form x' = f(x, u): linearise its augmented "
                                             "agent (consensus_core.models.augmentation.augment)")
     X = spec.symbols
-    n = spec.n
+    n, p, m = spec.n, spec.p, spec.m
+    siso = p == 1 and m == 1
     f = sp.Matrix(spec.f)
-    g = sp.Matrix(spec.g)
-    lf = [sp.expand(spec.h)]  # lf[k] = L_f^k h
-    lie_g = []
-    r = None
-    for k in range(n):
-        lg = lie_derivative(lf[k], g, X)
-        lie_g.append(lg)
-        if not _is_zero(lg):
-            r = k + 1
-            break
-        lf.append(lie_derivative(lf[k], f, X))
-    if r is None:
-        raise LinearizationError(
-            spec.name,
-            f"relative degree undefined: L_g L_f^k h is identically zero for every k = 0..{n - 1} "
-            f"(n = {n}); the input never reaches the output h = {spec.h}",
-        )
-    beta = sp.simplify(lie_g[-1])
-    alpha = lie_derivative(lf[r - 1], f, X)
-    xi_exprs = tuple(lf[:r])
+    G = spec.input_matrix
+    rs, xi_list, alpha_list, Pi_rows, lie_g = [], [], [], [], []
+    for l in range(p):
+        r_l, lf, rows = _channel_relative_degree(spec, l, f, G)
+        rs.append(r_l)
+        xi_list.extend(lf[:r_l])
+        alpha_list.append(lie_derivative(lf[r_l - 1], f, X))
+        Pi_rows.append([sp.simplify(e) for e in rows[-1]])
+        lie_g.append(tuple(row[0] for row in rows) if siso else tuple(rows))
+    r = sum(rs)
+    xi_exprs = tuple(xi_list)
+    Pi = sp.Matrix(Pi_rows)
 
-    beta_fn = _lambdify_scalar(X, beta)
-    beta0 = beta_fn(spec.x0)
-    if not np.isfinite(beta0) or abs(beta0) < BETA_ZERO_TOL:
-        raise LinearizationError(
-            spec.name,
-            f"beta = L_g L_f^{r - 1} h = {beta} is {beta0!r} at the initial state x0 = {spec.x0.tolist()}: the "
-            f"relative degree {r} is not defined there and u = (u_hat - alpha)/beta does not exist",
-        )
+    if siso:
+        beta, alpha = Pi[0, 0], alpha_list[0]
+        beta_fn = _lambdify_scalar(X, beta)
+        beta0 = beta_fn(spec.x0)
+        if not np.isfinite(beta0) or abs(beta0) < BETA_ZERO_TOL:
+            raise LinearizationError(
+                spec.name,
+                f"beta = L_g L_f^{r - 1} h = {beta} is {beta0!r} at the initial state x0 = {spec.x0.tolist()}: the "
+                f"relative degree {r} is not defined there and u = (u_hat - alpha)/beta does not exist",
+            )
+    else:
+        beta, alpha = Pi, tuple(alpha_list)
+        pi_vec = _lambdify_vector(X, list(Pi))
+        beta_fn = lambda x: pi_vec(x).reshape((p, m) + np.shape(x)[1:])  # noqa: E731
+        Pi0 = beta_fn(spec.x0)
+        if not np.all(np.isfinite(Pi0)):
+            raise LinearizationError(spec.name, f"the decoupling matrix Pi_i = {Pi.tolist()} is not finite at the "
+                                                f"initial state x0 = {spec.x0.tolist()}: {Pi0.tolist()}")
+        sv = np.linalg.svd(Pi0, compute_uv=False)
+        rank = int(np.sum(sv > BETA_ZERO_TOL * max(1.0, float(sv[0]))))
+        if rank < p:
+            raise LinearizationError(
+                spec.name,
+                f"rank Pi_i(x0) = {rank} < p = {p} at the initial state x0 = {spec.x0.tolist()} (Definition 3 (ii)): "
+                f"the extended vector relative degree {tuple(rs)} is not defined there and the decoupling controller "
+                f"u = Pi^T (Pi Pi^T)^-1 (u_check - alpha_check) does not exist; Pi_i = {Pi.tolist()}, Pi_i(x0) = "
+                f"{np.round(Pi0, 12).tolist()}, singular values {sv.tolist()}")
 
     # eta: pick original states, greedily, that keep the Jacobian of (xi, eta) full rank at x0.
+    if r > n:
+        raise LinearizationError(spec.name, f"sum of the relative degrees kappa_i = {r} exceeds n = {n}: xi cannot "
+                                            "be part of a coordinate change")
     jac_xi = sp.Matrix(xi_exprs).jacobian(sp.Matrix(X))
     jac0 = np.array(sp.lambdify([X], jac_xi, modules="numpy")(spec.x0), dtype=float).reshape(r, n)
     if np.linalg.matrix_rank(jac0) < r:
@@ -172,15 +263,31 @@ def linearize_agent(spec: AgentSpec) -> LinearizedAgent:
     eta_states = tuple(spec.states[j] for j in eta_idx)
 
     f_fn = _lambdify_vector(X, list(spec.f))
-    g_fn = _lambdify_vector(X, list(spec.g))
     xi_fn = _lambdify_vector(X, list(xi_exprs))
-    alpha_fn = _lambdify_scalar(X, alpha)
-    h_fn = _lambdify_scalar(X, spec.h)
-    parts_vec = _lambdify_vector(X, list(spec.f) + list(spec.g) + [alpha, beta] + list(xi_exprs))
+    G_flat = list(G)  # row-major n x m (the single-input g when m = 1)
+    if siso:
+        g_fn = _lambdify_vector(X, list(spec.g))
+        alpha_fn = _lambdify_scalar(X, alpha)
+        h_fn = _lambdify_scalar(X, spec.h)
+    else:
+        g_vec = _lambdify_vector(X, G_flat)
+        g_fn = lambda x: g_vec(x).reshape((n, m) + np.shape(x)[1:])  # noqa: E731
+        alpha_fn = _lambdify_vector(X, list(alpha))
+        h_fn = _lambdify_vector(X, list(spec.outputs))
+    parts_vec = _lambdify_vector(X, list(spec.f) + G_flat + list(alpha_list) + list(Pi) + list(xi_exprs))
+    nm, pm = n * m, p * m
 
-    def parts(x: np.ndarray):
-        out = parts_vec(x)
-        return out[:n], out[n:2 * n], out[2 * n], out[2 * n + 1], out[2 * n + 2:]
+    if siso:
+        def parts(x: np.ndarray):
+            out = parts_vec(x)
+            return out[:n], out[n:2 * n], out[2 * n], out[2 * n + 1], out[2 * n + 2:]
+    else:
+        def parts(x: np.ndarray):
+            out = parts_vec(x)
+            rest = out.shape[1:]
+            a = n + nm
+            return (out[:n], out[n:a].reshape((n, m) + rest), out[a:a + p],
+                    out[a + p:a + p + pm].reshape((p, m) + rest), out[a + p + pm:])
 
     def eta_fn(x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, dtype=float)
@@ -188,6 +295,6 @@ def linearize_agent(spec: AgentSpec) -> LinearizedAgent:
 
     return LinearizedAgent(
         name=spec.name, n=n, r=r, states=spec.states, xi_exprs=xi_exprs, alpha_expr=alpha, beta_expr=beta,
-        lie_g=tuple(lie_g), eta_states=eta_states, f=f_fn, g=g_fn, h=h_fn, xi=xi_fn, eta=eta_fn,
-        alpha=alpha_fn, beta=beta_fn, parts=parts,
+        lie_g=lie_g[0] if siso else tuple(lie_g), eta_states=eta_states, f=f_fn, g=g_fn, h=h_fn, xi=xi_fn,
+        eta=eta_fn, alpha=alpha_fn, beta=beta_fn, parts=parts, p=p, m=m, rs=tuple(rs),
     )

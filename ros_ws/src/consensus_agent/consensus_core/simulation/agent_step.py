@@ -4,6 +4,12 @@ The integrated state of agent i is s_i = [x_i; phi_i]. Over [t_k, t_k + h) the c
 is held (zero-order hold); the plant, the linearizing feedback u_i = (u_hat_i - alpha_i) / beta_i
 (evaluated at every Runge-Kutta stage) and the compensator phi_i (eq. 8) are integrated with
 ``substeps`` classical RK4 steps of size h / substeps.
+
+MIMO agents (Section IV): phi_i = [phi_i^1; ...; phi_i^p] (one compensator per output channel),
+v_i in R^p, and the feedback is the decoupling controller u_i = Pi_i^T (Pi_i Pi_i^T)^{-1}
+(u_check_i - alpha_check_i) (eq. mimo-aff-decoupled-ctlr,
+:func:`~consensus_core.models.linearization.decoupling_input`), u_check_{i,l} the channel-l
+compensator output; xi_hat_i = [xi_i^1; phi_i^1; ...; xi_i^p; phi_i^p].
 """
 
 from __future__ import annotations
@@ -15,6 +21,7 @@ import numpy as np
 
 from ..design import AgentDesign
 from ..errors import SimulationError
+from ..models.linearization import decoupling_input
 
 __all__ = ["AgentStepper", "NeighbourData", "cooperative_input", "gather_neighbours"]
 
@@ -64,11 +71,11 @@ def gather_neighbours(a_row: np.ndarray, candidates: Iterable[int],
 
 def cooperative_input(K: np.ndarray, mu: float, a_row: np.ndarray, xi_hat_i: np.ndarray,
                       neighbours: Mapping[int, np.ndarray]) -> np.ndarray:
-    """v_i = -mu K sum_j a_ij (xi_hat_i - xi_hat_j) (eqs. 11, 12, 35), shape (1,).
+    """v_i = -mu K sum_j a_ij (xi_hat_i - xi_hat_j) (eqs. 11, 12, 35), shape (1,) (MIMO: (p,)).
 
     Parameters
     ----------
-    K : (1, r) gain row.
+    K : (1, r) gain row (MIMO: the block-diagonal p x sum_l r_l gain of the channels).
     mu : coupling strength.
     a_row : row i of the active adjacency (a_ij, length N).
     xi_hat_i : own xi_hat at t_k.
@@ -84,7 +91,7 @@ def cooperative_input(K: np.ndarray, mu: float, a_row: np.ndarray, xi_hat_i: np.
 
 
 class AgentStepper:
-    """Plant + feedback linearization + local compensator of one agent, advanced one sample at a time.
+    """Plant + feedback linearization + local compensator(s) of one agent, advanced one sample at a time.
 
     Parameters
     ----------
@@ -104,11 +111,21 @@ class AgentStepper:
         self.n = agent.lin.n          # integrated plant states (an augmented agent's input included)
         self.n_x = agent.n_x          # the plant's own states x_i
         self.augmented = agent.augmented
-        self.q = agent.comp.order
+        self.q = agent.q
+        self.mimo = agent.lin.mimo
+        self.p = len(agent.comps)
         self._parts = agent.lin.parts
-        c = agent.comp
-        self._D, self._E, self._G = c.D, c.E, c.G[:, 0]
-        self._static_row = c.static_row
+        self._xi_slices = agent.lin.channel_slices
+        offs = np.concatenate([[0], np.cumsum([c.order for c in agent.comps])]).astype(int)
+        self._phi_slices = tuple(slice(int(offs[l]), int(offs[l + 1])) for l in range(self.p))
+        self._D = tuple(c.D for c in agent.comps)
+        self._E = tuple(c.E for c in agent.comps)
+        self._G = tuple(c.G[:, 0] for c in agent.comps)
+        self._static_row = tuple(c.static_row for c in agent.comps)
+        # MIMO: per channel (l, xi slice, phi slice) of the channels with / without a compensator
+        chans = list(zip(range(self.p), self._xi_slices, self._phi_slices))
+        self._dynamic = tuple(c for c in chans if c[2].stop > c[2].start)
+        self._static = tuple(c for c in chans if c[2].stop == c[2].start)
 
     # ---------------------------------------------------------------- state views
     def initial_state(self) -> np.ndarray:
@@ -116,8 +133,12 @@ class AgentStepper:
         return self.agent.s0.copy()
 
     def xi_hat(self, s: np.ndarray) -> np.ndarray:
-        """xi_hat_i = [xi_i(x_i); phi_i], length r."""
-        return np.concatenate([self.agent.lin.xi(s[: self.n]), s[self.n:]])
+        """xi_hat_i = [xi_i(x_i); phi_i], length r (MIMO: [xi_i^l; phi_i^l] for l = 1..p)."""
+        xi, phi = self.agent.lin.xi(s[: self.n]), s[self.n:]
+        if self.p == 1:
+            return np.concatenate([xi, phi])
+        return np.concatenate([part for sx, sp_ in zip(self._xi_slices, self._phi_slices)
+                               for part in (xi[sx], phi[sp_])])
 
     def plant_state(self, s: np.ndarray) -> np.ndarray:
         """x_i (the plant's states, without an augmented agent's input state)."""
@@ -128,37 +149,57 @@ class AgentStepper:
         return s[self.n:]
 
     def output(self, s: np.ndarray) -> np.ndarray:
-        """y_i = h_i(x_i), shape (1,)."""
+        """y_i = h_i(x_i), shape (1,) (MIMO: (p,))."""
+        if self.mimo:
+            return np.asarray(self.agent.lin.h(s[: self.n]), dtype=float).reshape(self.p)
         return np.array([self.agent.lin.h(s[: self.n])])
 
     def plant_input(self, s: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """u_i at state s with cooperative input v, shape (1,): the linearising feedback (affine agent)
-        or the input state (augmented agent, whose feedback sets u' = w instead)."""
+        """u_i at state s with cooperative input v, shape (1,) (MIMO: (m_i,)): the linearising feedback
+        (affine agent) or the input state (augmented agent, whose feedback sets u' = w instead)."""
         if self.augmented:
             return s[self.n_x: self.n_x + 1].copy()
         _, _, alpha, beta, xi = self._parts(s[: self.n])
+        if self.mimo:
+            return decoupling_input(alpha, beta, self._u_hat(xi, s[self.n:], np.asarray(v, dtype=float)))
         return np.array([(float(self._u_hat(xi, s[self.n:], float(v[0]))) - alpha) / beta])
 
     # ---------------------------------------------------------------- dynamics
     def _u_hat(self, xi: np.ndarray, phi: np.ndarray, v):
-        if self.q > 0:
-            return phi[0]
-        return self._static_row @ xi + v
+        """The new input of the linearised agent: u_hat (SISO) or u_check in R^p (MIMO, v of shape (p,))."""
+        if not self.mimo:
+            if self.q > 0:
+                return phi[0]
+            return self._static_row[0] @ xi + v
+        out = np.empty(self.p)
+        for l, _, sp_ in self._dynamic:
+            out[l] = phi[sp_.start]
+        for l, sx, _ in self._static:
+            out[l] = self._static_row[l] @ xi[sx] + v[l]
+        return out
 
     def derivative(self, s: np.ndarray, v) -> np.ndarray:
         """d/dt [x; phi] for a held cooperative input v.
 
         Works on one state (s of shape (n + q,), v a float) and on M states at once (s of shape
-        (n + q, M), v of shape (M,)): the batch engine and this class share the dynamics.
+        (n + q, M), v of shape (M,)): the batch engine and this class share the dynamics. MIMO agents:
+        one state only, v of shape (p,).
         """
         x, phi = s[: self.n], s[self.n:]
         f, g, alpha, beta, xi = self._parts(x)
+        if self.mimo:
+            u = decoupling_input(alpha, beta, self._u_hat(xi, phi, v))
+            dx = f + g @ u
+            if self.q == 0:
+                return dx
+            dphi = [self._D[l] @ xi[sx] + self._E[l] @ phi[sp_] + self._G[l] * v[l] for l, sx, sp_ in self._dynamic]
+            return np.concatenate([dx, *dphi])
         u = (self._u_hat(xi, phi, v) - alpha) / beta
         dx = f + g * u
         if self.q == 0:
             return dx
-        G = self._G if np.ndim(v) == 0 else self._G[:, None]
-        dphi = self._D @ xi + self._E @ phi + G * v
+        G = self._G[0] if np.ndim(v) == 0 else self._G[0][:, None]
+        dphi = self._D[0] @ xi + self._E[0] @ phi + G * v
         return np.concatenate([dx, dphi])
 
     def integrate(self, s: np.ndarray, v) -> np.ndarray:
@@ -181,10 +222,17 @@ class AgentStepper:
         SimulationError
             A non-finite state (e.g. beta_i(x) reached 0, or a finite escape) — names the agent and t_k.
         """
-        s = self.integrate(s, float(v[0]))
+        s = self.integrate(s, np.asarray(v, dtype=float).copy() if self.mimo else float(v[0]))
         if not np.all(np.isfinite(s)):
-            beta = self.agent.lin.beta(np.where(np.isfinite(s[: self.n]), s[: self.n], 0.0))
+            x_last = np.where(np.isfinite(s[: self.n]), s[: self.n], 0.0)
+            if self.mimo:
+                sv = np.linalg.svd(self.agent.lin.beta(x_last), compute_uv=False)
+                what = f"smallest singular value of Pi = {sv[-1]:.3g}"
+                cause = "Pi loses rank"
+            else:
+                what = f"beta = {self.agent.lin.beta(x_last):.3g}"
+                cause = "beta -> 0"
             raise SimulationError(
                 f"agent {self.name!r}: state became non-finite over [{t:.6g}, {t + self.h:.6g}) s "
-                f"(beta = {beta:.3g} at the last finite state; a finite escape or beta -> 0)")
+                f"({what} at the last finite state; a finite escape or {cause})")
         return s

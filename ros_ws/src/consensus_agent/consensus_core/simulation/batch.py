@@ -160,6 +160,10 @@ def simulate_batch(design: NetworkDesign, *, runs: int, seeds: Sequence[int] | N
     """
     if isinstance(runs, bool) or not isinstance(runs, (int, np.integer)) or runs < 1:
         raise ConfigError(f"expected runs an integer >= 1, found {runs!r}", key="runs")
+    if design.p > 1 or any(a.lin.mimo for a in design.agents):
+        raise ConfigError(f"the batch engine runs single-input single-output agents only; experiment "
+                          f"{design.config.name!r} has MIMO agents (p = {design.p}): run it with simulate_reference",
+                          key="agents")
     M = int(runs)
     sim = resolve_simulation(design, T=T, h=h, substeps=substeps)
     t = sample_times(sim)

@@ -60,7 +60,8 @@ class _Network:
 
     def rhs(self, S: np.ndarray, mode: int) -> np.ndarray:
         states, _, v = self.inputs(S, mode)
-        return np.concatenate([st.derivative(s, float(vi[0])) for st, s, vi in zip(self.steppers, states, v)])
+        return np.concatenate([st.derivative(s, vi if st.mimo else float(vi[0]))
+                               for st, s, vi in zip(self.steppers, states, v)])
 
 
 def closed_loop_rhs(design: NetworkDesign, mode: int = 0):
@@ -151,11 +152,11 @@ def simulate_continuous(design: NetworkDesign, *, T: float | None = None, t_eval
         k = int(np.argwhere(~np.isfinite(out))[0, 0])
         raise SimulationError(f"continuous solution not finite at t = {te[k]:.6g} s (a finite escape or beta -> 0)")
 
-    N, r = design.N, design.r
-    y = np.zeros((te.size, N, 1))
+    N, r, p = design.N, design.xi_len, design.p
+    y = np.zeros((te.size, N, p))
     xi_hat = np.zeros((te.size, N, r))
-    v = np.zeros((te.size, N, 1))
-    u = [np.zeros((te.size, 1)) for _ in range(N)]
+    v = np.zeros((te.size, N, p))
+    u = [np.zeros((te.size, a.lin.m)) for a in design.agents]
     x = [np.zeros((te.size, st.n_x)) for st in steppers]
     phi = [np.zeros((te.size, st.q)) for st in steppers]
     for k in range(te.size):

@@ -124,8 +124,8 @@ def reference_step(design: NetworkDesign, steppers: Sequence[AgentStepper], stat
 
     Returns
     -------
-    xi_hat : list of (r,) arrays at t_k
-    v : list of (1,) arrays, the inputs held over [t_k, t_{k+1})
+    xi_hat : list of (r,) arrays at t_k (MIMO: (sum_l r_l,))
+    v : list of (1,) arrays, the inputs held over [t_k, t_{k+1}) (MIMO: (p,))
     new_states : list of arrays, s_i(t_{k+1})
     """
     adjacency = design.adjacencies[mode]
@@ -178,11 +178,11 @@ def simulate_reference(design: NetworkDesign, *, T: float | None = None, h: floa
     modes = markov.modes_on_grid(path, t).astype(np.int64)
 
     steppers = make_steppers(design, sim)
-    N, r = design.N, design.r
-    y = np.zeros((last + 1, N, 1))
+    N, r, p = design.N, design.xi_len, design.p
+    y = np.zeros((last + 1, N, p))
     xi_hat = np.zeros((last + 1, N, r))
-    v = np.zeros((last + 1, N, 1))
-    u = [np.zeros((last + 1, 1)) for _ in range(N)]
+    v = np.zeros((last + 1, N, p))
+    u = [np.zeros((last + 1, a.lin.m)) for a in design.agents]
     x = [np.zeros((last + 1, st.n_x)) for st in steppers]
     phi = [np.zeros((last + 1, st.q)) for st in steppers]
 

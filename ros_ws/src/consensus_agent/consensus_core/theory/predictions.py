@@ -30,6 +30,7 @@ __all__ = [
     "agreement_value",
     "thm2_eigenvalues",
     "predict",
+    "combine_channels",
 ]
 
 
@@ -157,4 +158,25 @@ def predict(target, gain, *, mu: float, q1: float, r_hat: float, adjacencies, st
         if gain.kind == "rank1":
             out["predicted_ms_rate_thm4"] = ms_rate_stated_thm4(target, mu, q1, r_hat, adjacencies, stationary)
         out["lambda_min_neg_A"] = target.lambda_min_neg_A
+    return out
+
+
+def combine_channels(per_channel: list[dict]) -> dict:
+    """The predictions of a MIMO network (Section IV) from those of its decoupled output channels.
+
+    After input-output decoupling each channel l is a SISO consensus network of its own, so channel l's
+    predictions are :func:`predict` for its target and gain with xi_hat0 restricted to the channel.
+    ``channels`` keeps them (list, channel order); ``predicted_speed*`` are the minima over the channels
+    (the rate of the whole output vector's disagreement), ``predicted_agreement`` the list of the
+    channels' agreement values (the common output y* in R^p), ``lambda_min_neg_A`` the minimum.
+    """
+    out: dict = {"channels": [dict(c) for c in per_channel]}
+    for key in ("predicted_speed", "predicted_speed_formula", "predicted_speed_sampled", "lambda_min_neg_A",
+                "predicted_ms_rate_thm4"):
+        if all(key in c for c in per_channel):
+            out[key] = float(min(c[key] for c in per_channel))
+    if all("lambda_min_L" in c for c in per_channel):
+        out["lambda_min_L"] = per_channel[0]["lambda_min_L"]
+    if all("predicted_agreement" in c for c in per_channel):
+        out["predicted_agreement"] = [float(c["predicted_agreement"]) for c in per_channel]
     return out
