@@ -68,6 +68,8 @@ def load_design(config_path: str | Path, *, T: float | None = None) -> NetworkDe
 
 def design_summary(design: NetworkDesign) -> dict[str, Any]:
     """The numbers a reader checks first, as plain data."""
+    if design.p > 1:
+        return _design_summary_mimo(design)
     d = design.config.design
     out: dict[str, Any] = {
         "experiment": design.config.name,
@@ -91,10 +93,43 @@ def design_summary(design: NetworkDesign) -> dict[str, Any]:
     return out
 
 
+def _design_summary_mimo(design: NetworkDesign) -> dict[str, Any]:
+    """:func:`design_summary` of a network with p > 1 output channels (Section IV): one entry per channel."""
+    d = design.config.design
+    chans = [{"r": c.r, "b": list(c.target.b), "poles": [0.0, *c.target.poles], "nu": c.target.nu.tolist(),
+              "K": c.gain.K.ravel().tolist(), **pred}
+             for c, pred in zip(design.channels, design.predictions["channels"])]
+    return {
+        "experiment": design.config.name,
+        "agents": [a.name for a in design.agents],
+        "p": design.p,
+        "r": [c.r for c in design.channels],
+        "relative_degrees": [list(a.relative_degrees) for a in design.agents],
+        "inputs": [a.lin.m for a in design.agents],
+        "channels": chans,
+        "gain": d.gain, "mu": design.mu, "q1": d.q1, "r_hat": d.r_hat,
+        "graphs": list(design.graph_names),
+        "stationary_distribution": design.stationary.tolist(),
+        "simulation": {"T": design.config.simulation.T, "h": design.config.simulation.h,
+                       "substeps": design.config.simulation.substeps, "seed": design.config.simulation.seed},
+        **{k: v for k, v in design.predictions.items() if k != "channels"},
+    }
+
+
 def print_design_summary(design: NetworkDesign, file=sys.stdout) -> None:
     s = design_summary(design)
     p = design.predictions
     print(f"== {s['experiment']}: {design.config.description}", file=file)
+    if design.p > 1:
+        print(f"   agents {s['agents']} with m_i = {s['inputs']} inputs, p = {s['p']} outputs, relative degrees "
+              f"(r_i1..r_ip) {s['relative_degrees']}, r_l = max_i r_il = {s['r']}", file=file)
+        for l, c in enumerate(s["channels"]):
+            print(f"   channel {l}: poles {c['poles']}, nu = {c['nu']}, K = {c['K']}; predicted speed "
+                  f"{c['predicted_speed']:.6g} 1/s (sampled-data {c['predicted_speed_sampled']:.6g} 1/s), "
+                  f"agreement y* = {c['predicted_agreement']:.6g}", file=file)
+        print(f"   gain ({s['gain']}), mu = {s['mu']:g}, q1 = {s['q1']:g}, r_hat = {s['r_hat']:g}; graphs {s['graphs']}",
+              file=file)
+        return
     print(f"   agents {s['agents']}, relative degrees {s['relative_degrees']}, r = max r_i = {s['r']}", file=file)
     print(f"   closed loop s^r + ... : b = {s['b']}, poles {s['poles']}, nu = {s['nu']}", file=file)
     print(f"   gain ({s['gain']}): K = {s['K']}, mu = {s['mu']:g}, q1 = {s['q1']:g}, r_hat = {s['r_hat']:g}", file=file)

@@ -25,12 +25,15 @@ import sympy as sp
 import yaml
 
 from consensus_core.analysis import metrics
+from consensus_core.analysis.bag_report import summary_lines
+from consensus_core.analysis.run_report import analyse_trajectory
 from consensus_core.config import load_experiment, parse_experiment
 from consensus_core.design.network_design import design_network
 from consensus_core.errors import ConfigError, LinearizationError
 from consensus_core.models.linearization import decoupling_input
 from consensus_core.simulation.batch import simulate_batch
 from consensus_core.simulation.reference import simulate_reference
+from consensus_core.theory.linear_network import output_series
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "mimo_example.yaml"
 RAW = yaml.safe_load(CONFIG.read_text())
@@ -166,6 +169,14 @@ def test_every_channel_follows_the_exact_sampled_linear_network(l):
     assert np.max(np.abs(traj.y[:, :, l] - y_lin)) < 1e-6
 
 
+@pytest.mark.parametrize("l", [0, 1])
+def test_library_linear_network_matches_the_independent_one(l):
+    # theory.linear_network.output_series (from the design) against the recursion built here from the YAML
+    t, y = output_series(_design(), h=H, num_samples=500, channel=l)
+    assert np.max(np.abs(y - _linear_outputs(l, 500))) < 1e-12
+    assert t[-1] == pytest.approx(5.0, abs=1e-12)
+
+
 @pytest.mark.parametrize("l, window", [(0, (5.0, 10.0)), (1, (3.0, 8.0))])
 def test_every_channel_agrees_at_its_predicted_speed(l, window):
     # The sampled-data rate from the discretised network's disagreement eigenvalues: L has the distinct
@@ -212,23 +223,35 @@ def _raw():
     return copy.deepcopy(RAW)
 
 
-def test_rank_condition_failure_names_agent_and_rank():
+def _small_raw():
+    """agent1 and agent3 of the example (the two m_i = p = 2 agents) on a two-agent cycle: cheap to design."""
     raw = _raw()
-    # agent3: Pi = G = [[x2, 0.2 x2], [0, 1]]... made singular at x0 by x2(0) = 0: rank 1 < p = 2
-    raw["agents"][2]["g"] = [["x2", "0"], ["0", "1"]]
-    raw["agents"][2]["x0"] = [0.4, 0.0]
+    raw["agents"] = [raw["agents"][0], raw["agents"][2]]
+    raw["topology"]["graphs"][0]["edges"] = [["agent1", "agent3", 1.0], ["agent3", "agent1", 1.0]]
+    raw["design"]["channels"] = [{"poles": [-0.5]}, {"poles": []}]   # r_1 = max(2, 1) = 2, r_2 = max(1, 1) = 1
+    return raw
+
+
+def test_rank_condition_failure_names_agent_and_rank():
+    raw = _small_raw()
+    # agent3: Pi = G = [[x2, 0], [0, 1]], singular at x0 where x2(0) = 0: rank 1 < p = 2
+    raw["agents"][1]["g"] = [["x2", "0"], ["0", "1"]]
+    raw["agents"][1]["x0"] = [0.4, 0.0]
     with pytest.raises(LinearizationError, match=r"rank Pi_i\(x0\) = 1 < p = 2") as ei:
         design_network(parse_experiment(raw, source="mimo.yaml"))
     assert ei.value.agent == "agent3" and "Definition 3 (ii)" in str(ei.value)
     assert "agent 'agent3'" in str(ei.value)
+    # away from x2 = 0 the same agent is fine: the check is made at the initial state
+    raw["agents"][1]["x0"] = [0.4, 0.5]
+    assert design_network(parse_experiment(raw, source="mimo.yaml")).agents[1].relative_degrees == (1, 1)
 
 
 def test_channel_without_any_input_is_named():
-    raw = _raw()
-    raw["agents"][0]["f"][2] = "-x3"
-    raw["agents"][0]["g"][2] = ["0", "0"]           # nothing reaches y_2 = x3 of agent1
-    with pytest.raises(LinearizationError, match=r"output channel 1 \(h_2 = x3\): relative degree undefined"):
+    raw = _small_raw()
+    raw["agents"][0]["g"][2] = ["0", "0"]           # nothing reaches y_2 = x3 of agent1 (x3' = -x3)
+    with pytest.raises(LinearizationError, match=r"output channel 1 \(h_2 = x3\): relative degree undefined") as ei:
         design_network(parse_experiment(raw, source="mimo.yaml"))
+    assert ei.value.agent == "agent1"
 
 
 @pytest.mark.parametrize("edit, key, agent, match", [
@@ -250,19 +273,44 @@ def test_bad_mimo_config_is_a_named_config_error(edit, key, agent, match):
 
 
 def test_channel_polynomial_of_the_wrong_length_names_the_channel():
-    raw = _raw()
+    raw = _small_raw()
     raw["design"]["channels"][1] = {"poles": [-1.0, -2.0]}
-    with pytest.raises(ConfigError, match=r"output channel 1: network relative degree r_2 = .* = 2") as ei:
+    with pytest.raises(ConfigError, match=r"output channel 1: network relative degree r_2 = .* = 1") as ei:
         design_network(parse_experiment(raw, source="mimo.yaml"))
     assert ei.value.key == "design.channels[1]"
 
 
 def test_one_default_polynomial_serves_every_channel():
-    raw = _raw()
+    raw = _small_raw()          # r_1 = max(2, 1) = 2, r_2 = max(1, 1) = 1: one pole for channel 0, none for 1
+    del raw["design"]["channels"]
+    raw["design"]["poles"] = [-2.0]
+    with pytest.raises(ConfigError, match=r"output channel 1: .* r_2 = .* = 1, so expected 0 non-zero poles"):
+        design_network(parse_experiment(raw, source="mimo.yaml"))
+    raw = _raw()                # the full example: r_1 = r_2 = 2
     del raw["design"]["channels"]
     raw["design"]["poles"] = [-2.0]
     d = design_network(parse_experiment(raw, source="mimo.yaml"))
     assert [c.target.poles for c in d.channels] == [(-2.0,), (-2.0,)]
+
+
+def test_run_report_has_every_channel():
+    # the analysis (fit, predictions, agreement) per channel, against the test's own numbers above
+    d, traj = _design(), _run()
+    rep = analyse_trajectory(traj, design=d)
+    assert [c.channel for c in rep.channels] == [0, 1]
+    for c in rep.channels:
+        e = metrics.disagreement(traj.y[:, :, c.channel])
+        np.testing.assert_array_equal(c.disagreement, e)
+        assert c.speed_predictions["predicted_speed"] == pytest.approx(min(3 - np.sqrt(2), -POLES[c.channel]),
+                                                                       rel=1e-12)
+        assert c.conserved_quantity_drift < 1e-9
+    assert rep.channels[1].agreement_error < 1e-6      # channel 1 has agreed by T (see above)
+    head = rep.headline()
+    assert [ch["channel"] for ch in head["channels"]] == [0, 1]
+    assert "channels" in rep.to_dict() and len(rep.to_dict()["channels"][0]["disagreement"]) == traj.t.size
+    lines = summary_lines(rep)
+    assert any(line.startswith("  channel 0: speed measured") for line in lines)
+    assert any(line.startswith("  channel 1: speed measured") for line in lines)
 
 
 def test_batch_engine_refuses_mimo():

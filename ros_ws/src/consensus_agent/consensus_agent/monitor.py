@@ -82,6 +82,7 @@ class RunMonitor:
         self._on_done = on_done
         self.names = tuple(a.name for a in design.agents)
         self.newest = [-1] * design.N
+        self._latest_y: list[np.ndarray | None] = [None] * design.N   # y of each agent's newest sample
         self.received = [0] * design.N
         self.dropped: Counter = Counter()
         self._throttle = LogThrottle(5.0)
@@ -144,6 +145,15 @@ class RunMonitor:
         """Agent name -> newest sample received (-1: nothing yet)."""
         return dict(zip(self.names, self.newest))
 
+    def output_spread(self) -> list[float] | None:
+        """Per output channel l, ``max_i y_i^l - min_i y_i^l`` over every agent's newest sample (the
+        live disagreement the launcher shows; in lockstep the agents' newest samples are within the
+        lockstep window of each other). None until every agent has published."""
+        if any(y is None for y in self._latest_y):
+            return None
+        y = np.array(self._latest_y)
+        return (y.max(axis=0) - y.min(axis=0)).tolist()
+
     def samples_per_second(self) -> float:
         """Lockstep steps per wall second: the slowest agent's samples since the first sample 0."""
         if self.first_wall is None:
@@ -183,6 +193,7 @@ class RunMonitor:
         self.received[i] += 1
         if k > self.newest[i]:
             self.newest[i] = k
+            self._latest_y[i] = np.array(msg.y, dtype=float)
         if self.collect:
             self._t[k] = msg.t
             self._have[k, i] = True

@@ -2,8 +2,9 @@
 #
 # Sample k holds the state at simulation time t_k = k*h (plant x, compensator phi, xi_hat) and
 # the inputs that were applied over the interval [t_{k-1}, t_k) that led to it (v, u); at k = 0
-# v and u are zeros. Lengths are not fixed: xi_hat has r*p entries (r = network relative degree,
-# p = number of output channels), y and v have p, u has m_i, x has n_i, phi has (r - r_i)*p.
+# v and u are zeros. Lengths are not fixed: xi_hat has sum_l r_l entries (r_l = network relative
+# degree of output channel l, p channels; SISO: r), y and v have p, u has m_i, x has n_i, phi has
+# sum_l (r_l - r_il). xi_hat is [xi_i^1; phi_i^1; ...; xi_i^p; phi_i^p].
 
 std_msgs/Header header         # stamp = simulation time t_k (not wall time); frame_id = agent name
 uint32 agent_id                # 0-based index of the agent in the experiment's agent list

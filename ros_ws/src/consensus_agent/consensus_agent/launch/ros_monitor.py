@@ -95,6 +95,10 @@ class RosMonitor:
     def samples_per_second(self) -> float:
         return self.monitor.samples_per_second()
 
+    def output_spread(self) -> list[float] | None:
+        """Per output channel, the spread of the agents' newest outputs (see RunMonitor.output_spread)."""
+        return self.monitor.output_spread()
+
     def all_done(self, last: int) -> bool:
         return self.monitor.all_done(last)
 

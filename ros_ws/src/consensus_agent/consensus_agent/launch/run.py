@@ -186,8 +186,12 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
                                  f"agents seen{ready}, {now - stats.wall_start:.1f} s)")
                     continue
                 k_min = max(min(newest.values()), 0)
+                spread = monitor.output_spread() if cfg.p > 1 else None
+                per_channel = ("  disagreement per channel [" + ", ".join(f"{e:.3g}" for e in spread) + "]"
+                               if spread is not None else "")
                 out.progress(f"launch: t = {k_min * h:.2f} / {cfg.simulation.T:g} s  sample {k_min}/{last}  "
-                             f"{monitor.samples_per_second():.0f} samples/s  wall {now - stats.wall_start:.1f} s")
+                             f"{monitor.samples_per_second():.0f} samples/s  wall {now - stats.wall_start:.1f} s"
+                             + per_channel)
                 if monitor.all_done(last):
                     stats.done = now
                     out.progress(f"launch: sample {last} (t = {last * h:.2f} s) reached by every agent, "

@@ -12,11 +12,14 @@ from __future__ import annotations
 
 import numpy as np
 
+import scipy.linalg
+
 from ..design import NetworkDesign
 from ..errors import ConfigError
+from ..network import graphs
 from . import moments
 
-__all__ = ["disagreement_series"]
+__all__ = ["disagreement_series", "output_series"]
 
 
 def disagreement_series(design: NetworkDesign, *, h: float, num_samples: int,
@@ -60,3 +63,47 @@ def disagreement_series(design: NetworkDesign, *, h: float, num_samples: int,
         e[k] = float(dev.max() - dev.min())
         d = Phi @ d
     return np.arange(num_samples + 1, dtype=float) * h, e
+
+
+def output_series(design: NetworkDesign, *, h: float, num_samples: int, channel: int = 0,
+                  mode: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Outputs ``y_i^l(t_k)`` of output channel ``channel`` of the linearised network held in one topology
+    mode, from the design's ``xi_hat_i(0)``: the exact zero-order-hold recursion
+    ``z(k+1) = (I_N (x) Ad_l - mu L (x) Bd_l K_l) z(k)`` on the channel's stacked [xi_i^l; phi_i^l]
+    (Ad_l = e^{A_l h}, Bd_l = int_0^h e^{A_l s} ds B_l), without simulating any plant. SISO: channel 0.
+
+    After input-output decoupling each channel of a MIMO network (Section IV) is such a linear network
+    of its own. Unlike :func:`disagreement_series` this propagates the consensus part too, so it is meant
+    for horizons where round-off in the common mode does not matter (the outputs, not their spread).
+
+    Returns
+    -------
+    t : ndarray (K+1,)
+    y : ndarray (K+1, N)
+
+    Raises
+    ------
+    ConfigError
+        ``num_samples`` not a non-negative integer, ``channel`` or ``mode`` out of range.
+    """
+    if isinstance(num_samples, bool) or not isinstance(num_samples, (int, np.integer)) or num_samples < 0:
+        raise ConfigError(f"expected num_samples an integer >= 0, found {num_samples!r}", key="num_samples")
+    if not 0 <= mode < len(design.adjacencies):
+        raise ConfigError(f"expected mode in 0..{len(design.adjacencies) - 1}, found {mode!r}", key="mode")
+    if isinstance(channel, bool) or not isinstance(channel, (int, np.integer)) or not 0 <= channel < design.p:
+        raise ConfigError(f"expected channel in 0..{design.p - 1}, found {channel!r}", key="channel")
+    c = design.channels[channel]
+    A, B, K = c.target.A, c.target.B, np.asarray(c.gain.K, dtype=float)
+    r = A.shape[0]
+    M = np.zeros((r + 1, r + 1))
+    M[:r, :r], M[:r, r:] = A * h, B * h
+    E = scipy.linalg.expm(M)
+    Ad, Bd = E[:r, :r], E[:r, r:]
+    N = design.N
+    Phi = np.kron(np.eye(N), Ad) - design.mu * np.kron(graphs.laplacian(design.adjacencies[mode]), Bd @ K)
+    z = np.concatenate([a.xi_hat0[c.slice] for a in design.agents])
+    y = np.zeros((num_samples + 1, N))
+    for k in range(num_samples + 1):
+        y[k] = z[0::r]
+        z = Phi @ z
+    return np.arange(num_samples + 1, dtype=float) * h, y
