@@ -26,13 +26,15 @@ import yaml
 
 from consensus_core.analysis import metrics
 from consensus_core.analysis.bag_report import summary_lines
-from consensus_core.analysis.run_report import analyse_trajectory
+from consensus_core.analysis.run_report import analyse_run, analyse_trajectory
+from consensus_core.bag import Sidecar, TopologySegmentRecord, read_run, write_trajectory_bag
 from consensus_core.config import load_experiment, parse_experiment
 from consensus_core.design.network_design import design_network
 from consensus_core.errors import ConfigError, LinearizationError
 from consensus_core.models.linearization import decoupling_input
 from consensus_core.simulation.batch import simulate_batch
 from consensus_core.simulation.reference import simulate_reference
+from consensus_core.simulation.trajectory import Trajectory
 from consensus_core.theory.linear_network import output_series
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "mimo_example.yaml"
@@ -311,6 +313,30 @@ def test_run_report_has_every_channel():
     lines = summary_lines(rep)
     assert any(line.startswith("  channel 0: speed measured") for line in lines)
     assert any(line.startswith("  channel 1: speed measured") for line in lines)
+
+
+def test_bag_round_trip_keeps_every_channel(tmp_path):
+    # the reference run written as a bag (the runtime's topics and messages), read back and analysed
+    # from the bag alone (its embedded design_yaml): every field per channel survives, and so do the
+    # per-channel predictions
+    d, traj = _design(), _run()
+    short = Trajectory(t=traj.t[:301], agent_names=traj.agent_names, y=traj.y[:301], xi_hat=traj.xi_hat[:301],
+                       v=traj.v[:301], u=[u[:301] for u in traj.u], x=[x[:301] for x in traj.x],
+                       phi=[q[:301] for q in traj.phi], mode=traj.mode[:301])
+    seg = TopologySegmentRecord(0, 0, d.graph_names[0], 0.0, float("inf"), d.adjacencies[0], 0)
+    exp = Sidecar(d.config.name, d.config.to_yaml(), d.to_yaml())
+    bag = write_trajectory_bag(tmp_path / "mimo", short, segments=[seg], experiment=exp)
+    run = read_run(bag)
+    for name in ("y", "xi_hat", "v"):
+        np.testing.assert_array_equal(getattr(run.trajectory, name), getattr(short, name))
+    for name in ("u", "x", "phi"):
+        for a, b in zip(getattr(run.trajectory, name), getattr(short, name)):
+            np.testing.assert_array_equal(a, b)
+    rep = analyse_run(run)
+    assert [c.speed_predictions["predicted_speed"] for c in rep.channels] == pytest.approx(
+        [min(3 - np.sqrt(2), -p) for p in POLES], rel=1e-12)
+    assert [c.predicted_agreement for c in rep.channels] == pytest.approx(d.predictions["predicted_agreement"],
+                                                                          abs=1e-15)
 
 
 def test_batch_engine_refuses_mimo():
