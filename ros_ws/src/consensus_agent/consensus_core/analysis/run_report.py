@@ -508,6 +508,8 @@ def analyse_trajectory(
         w = left_null_vector(design.adjacencies[0])
         c = (np.asarray(traj.xi_hat, dtype=float) @ design.target.nu) @ w
         drift = float(np.nanmax(np.abs(c - c[0])))
+    elif design is not None and design.p > 1:
+        notes.append("exact mean-square rates are computed for single-output networks only (theory.moments)")
     elif design is not None:
         from ..theory import moments  # noqa: PLC0415
 
