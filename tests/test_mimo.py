@@ -26,6 +26,7 @@ import yaml
 
 from consensus_core.analysis import metrics
 from consensus_core.analysis.bag_report import summary_lines
+from consensus_core.analysis.comparison import comparison_rows
 from consensus_core.analysis.run_report import analyse_run, analyse_trajectory
 from consensus_core.bag import Sidecar, TopologySegmentRecord, read_run, write_trajectory_bag
 from consensus_core.config import load_experiment, parse_experiment
@@ -310,6 +311,8 @@ def test_run_report_has_every_channel():
     head = rep.headline()
     assert [ch["channel"] for ch in head["channels"]] == [0, 1]
     assert "channels" in rep.to_dict() and len(rep.to_dict()["channels"][0]["disagreement"]) == traj.t.size
+    rows = [r[0] for r in comparison_rows(rep)]
+    assert "channel 0: speed [1/s]" in rows and "channel 1: speed [1/s]" in rows
     lines = summary_lines(rep)
     assert any(line.startswith("  channel 0: speed measured") for line in lines)
     assert any(line.startswith("  channel 1: speed measured") for line in lines)

@@ -40,6 +40,15 @@ def comparison_rows(report: RunReport, *, mean_square: Mapping[str, Any] | None 
         pa = report.predicted_agreement
         rows.append(("agreement value y*", _fmt(pa[0] if pa.size == 1 else pa), _fmt(report.final_agreement),
                      f"max |y_i(T) - y*| = {_fmt(report.agreement_error_max, '.3g')}"))
+    for c in report.channels:  # MIMO: each output channel against its own predictions
+        cm = None if c.fit is None else c.fit.rate
+        rel = c.speed_rel_errors.get("predicted_speed")
+        rows.append((f"channel {c.channel}: speed [1/s]", _fmt(c.speed_predictions.get("predicted_speed")), _fmt(cm),
+                     f"rel. error {rel:+.2%}" if rel is not None else ""))
+        rows.append((f"  channel {c.channel}: sampled-data speed", _fmt(c.speed_predictions.get("predicted_speed_sampled")),
+                     "", ""))
+        rows.append((f"  channel {c.channel}: agreement y*_{c.channel}", _fmt(c.predicted_agreement),
+                     _fmt(c.final_agreement), f"max |y_i(T) - y*| = {_fmt(c.agreement_error, '.3g')}"))
     if report.conserved_quantity_drift is not None:
         rows.append(("conserved sum w_i nu^T xi_hat_i", "constant",
                      f"drift {report.conserved_quantity_drift:.3g}", ""))
