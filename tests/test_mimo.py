@@ -86,6 +86,9 @@ def test_example_network_has_the_documented_structure():
     for c, p in zip(d.channels, POLES):
         np.testing.assert_allclose(c.gain.K, [[-p, 1.0]], rtol=0, atol=1e-15)
     np.testing.assert_allclose(d.K, scipy.linalg.block_diag([[-POLES[0], 1.0]], [[-POLES[1], 1.0]]), atol=1e-15)
+    # the effective configuration (what the launcher hands every node) round-trips through YAML
+    again = parse_experiment(yaml.safe_load(d.config.to_yaml()), source="again.yaml")
+    assert again.raw == d.config.raw and again.p == 2 and [a.m for a in again.agents] == [2, 3, 2, 3]
 
 
 @pytest.mark.parametrize("index", range(4))
