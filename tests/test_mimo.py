@@ -345,6 +345,29 @@ def test_bag_round_trip_keeps_every_channel(tmp_path):
                                                                           abs=1e-15)
 
 
+def test_one_output_two_inputs_is_decoupled_by_the_minimum_norm_input():
+    # p = 1 with m_i = 2 (Definition 3 with p < m_i) next to a one-input agent: Pi is a 1 x 2 row, the
+    # right inverse Pi^T / (Pi Pi^T); the outputs follow the exact linear network as for any channel
+    raw = {"name": "p1m2", "agents": [
+        {"name": "a", "states": ["x1", "x2"], "f": ["x2", "-x1"], "g": [["0", "0"], ["1", "1 + x1**2"]],
+         "h": "x1", "x0": [1.0, 0.0]},
+        {"name": "b", "states": ["x1"], "f": ["-x1**3"], "g": ["1"], "h": "x1", "x0": [-0.5]}],
+        "design": {"poles": [-2.0]},
+        "topology": {"graphs": [{"edges": [["a", "b", 1.0], ["b", "a", 1.0]]}]}}
+    d = design_network(parse_experiment(raw, source="p1m2.yaml"))
+    a = d.agents[0]
+    assert d.p == 1 and a.lin.m == 2 and a.lin.mimo and a.relative_degrees == (2,)
+    x = np.array([0.3, -0.2])
+    Pi = a.lin.beta(x)
+    np.testing.assert_allclose(Pi, [[1.0, 1.09]], rtol=0, atol=1e-15)       # [L_g1 L_f h, L_g2 L_f h] = [1, 1 + x1^2]
+    u = decoupling_input(a.lin.alpha(x), Pi, np.array([0.4]))
+    np.testing.assert_allclose(u, np.linalg.pinv(Pi) @ (0.4 - a.lin.alpha(x)), rtol=0, atol=1e-14)
+    traj = simulate_reference(d, T=2.0, h=0.01, substeps=2)
+    assert traj.u[0].shape == (201, 2) and traj.u[1].shape == (201, 1)
+    _, y = output_series(d, h=0.01, num_samples=200)
+    assert np.max(np.abs(traj.y[:, :, 0] - y)) < 1e-6
+
+
 def test_batch_engine_refuses_mimo():
     with pytest.raises(ConfigError, match="single-input single-output agents only"):
         simulate_batch(_design(), runs=2, T=0.1)

@@ -223,7 +223,11 @@ def linearize_agent(spec: AgentSpec) -> LinearizedAgent:
     else:
         beta, alpha = Pi, tuple(alpha_list)
         pi_vec = _lambdify_vector(X, list(Pi))
-        beta_fn = lambda x: pi_vec(x).reshape((p, m) + np.shape(x)[1:])  # noqa: E731
+
+        def beta_fn(x: np.ndarray) -> np.ndarray:
+            """Pi_i(x), (p, m) (or (p, m, M) for M states)."""
+            return pi_vec(x).reshape((p, m) + np.shape(x)[1:])
+
         Pi0 = beta_fn(spec.x0)
         if not np.all(np.isfinite(Pi0)):
             raise LinearizationError(spec.name, f"the decoupling matrix Pi_i = {Pi.tolist()} is not finite at the "
@@ -271,7 +275,11 @@ def linearize_agent(spec: AgentSpec) -> LinearizedAgent:
         h_fn = _lambdify_scalar(X, spec.h)
     else:
         g_vec = _lambdify_vector(X, G_flat)
-        g_fn = lambda x: g_vec(x).reshape((n, m) + np.shape(x)[1:])  # noqa: E731
+
+        def g_fn(x: np.ndarray) -> np.ndarray:
+            """G_i(x), (n, m) (or (n, m, M) for M states)."""
+            return g_vec(x).reshape((n, m) + np.shape(x)[1:])
+
         alpha_fn = _lambdify_vector(X, list(alpha))
         h_fn = _lambdify_vector(X, list(spec.outputs))
     parts_vec = _lambdify_vector(X, list(spec.f) + G_flat + list(alpha_list) + list(Pi) + list(xi_exprs))
