@@ -65,7 +65,13 @@ def _fields(traj):
 def test_lockstep_equals_reference(context, path, executor):
     design = design_network(load_experiment(path, overrides=SHORT))
     ref = simulate_reference(design)
-    run = run_inprocess(design, mode="lockstep", context=context, executor=executor, timeout=RUN_TIMEOUT)
+    if path == MIMO:  # also read the launcher's live per-channel view from the run's monitor
+        assert design.config.runtime.mode == "lockstep"
+        with InProcessRun(design, context=context, executor=executor) as live:
+            run = live.run(timeout=RUN_TIMEOUT)
+            spread = live.monitor.output_spread()
+    else:
+        run = run_inprocess(design, mode="lockstep", context=context, executor=executor, timeout=RUN_TIMEOUT)
 
     assert run.agent_names == ref.agent_names
     np.testing.assert_array_equal(run.t, ref.t)            # t_k = k*h, computed the same way
@@ -81,6 +87,8 @@ def test_lockstep_equals_reference(context, path, executor):
 
     if path == MIMO:  # consensus per channel is tested against the exact linear network in test_mimo.py
         assert run.y.shape == (run.t.size, 4, 2) and [u.shape[1] for u in run.u] == [2, 3, 2, 3]
+        # the progress view: per channel, the spread of the agents' newest (= last) outputs
+        assert spread == list(ref.y[-1].max(axis=0) - ref.y[-1].min(axis=0))
         return
     # the paper's example reaches consensus: over 3 s (speed >= 1 s^-1, Thm 2) the output spread
     # (2.8 at t = 0) shrinks to a fraction and keeps decreasing over the last second
