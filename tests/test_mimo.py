@@ -36,6 +36,7 @@ from consensus_core.models.linearization import decoupling_input
 from consensus_core.simulation.batch import simulate_batch
 from consensus_core.simulation.reference import simulate_reference
 from consensus_core.simulation.trajectory import Trajectory
+from consensus_core.theory import moments
 from consensus_core.theory.linear_network import output_series
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "mimo_example.yaml"
@@ -366,6 +367,31 @@ def test_one_output_two_inputs_is_decoupled_by_the_minimum_norm_input():
     assert traj.u[0].shape == (201, 2) and traj.u[1].shape == (201, 1)
     _, y = output_series(d, h=0.01, num_samples=200)
     assert np.max(np.abs(traj.y[:, :, 0] - y)) < 1e-6
+
+
+def test_switching_channels_have_the_exact_mean_square_rates_of_their_siso_networks():
+    # After decoupling, channel l is the jump-linear network of double integrators with the closed loop
+    # s (s - p_l) on the same Markov-switching graphs: its exact mean-square rates are those of that
+    # SISO network (designed separately here, x1' = x2, x2' = u, y = x1; the SISO moments are checked
+    # against closed forms in test_moments.py).
+    names = [a["name"] for a in RAW["agents"]]
+    ring = [[names[(k + 1) % 4], names[k]] for k in range(4)]
+    topology = {"graphs": [{"name": "ring", "edges": ring}, {"name": "ring_back", "edges": [e[::-1] for e in ring]}],
+                "generator": [[-1.0, 1.0], [2.0, -2.0]]}
+    raw = _raw()
+    raw["topology"] = copy.deepcopy(topology)
+    d = design_network(parse_experiment(raw, source="mimo_switching.yaml"))
+    rep = analyse_trajectory(simulate_reference(d, T=0.5, substeps=1), design=d)
+    for l, p in enumerate(POLES):
+        siso = {"name": f"siso{l}", "agents": [
+            {"name": n, "states": ["x1", "x2"], "f": ["x2", "0"], "g": ["0", "1"], "h": "x1", "x0": [float(k), 0.0]}
+            for k, n in enumerate(names)], "design": {"poles": [p]}, "topology": copy.deepcopy(topology)}
+        ds = design_network(parse_experiment(siso, source=f"siso{l}.yaml"))
+        assert rep.channels[l].exact_ms_rate_sampled == pytest.approx(moments.ms_rate_sampled(ds, H), rel=1e-10)
+        assert rep.channels[l].exact_ms_rate_continuous == pytest.approx(moments.ms_rate_continuous(ds), rel=1e-10)
+        assert d.predictions["channels"][l]["predicted_ms_rate_thm4"] == pytest.approx(
+            ds.predictions["predicted_ms_rate_thm4"], rel=1e-12)
+    assert rep.exact_ms_rate_sampled == min(c.exact_ms_rate_sampled for c in rep.channels)
 
 
 def test_batch_engine_refuses_mimo():

@@ -79,7 +79,8 @@ class ChannelReport:
     decay fit against the channel's own predicted speeds, and its agreement value.
 
     ``conserved_quantity_drift``: ``max_k |c_k - c_0|`` of ``c_k = sum_i w_i nu_l^T xi_hat_i^l(t_k)``
-    (fixed graph, design given)."""
+    (fixed graph, design given); ``exact_ms_rate_*``: the channel's exact mean-square disagreement
+    rates (switching graphs, design given; :mod:`consensus_core.theory.moments`)."""
 
     channel: int
     disagreement: np.ndarray
@@ -91,6 +92,8 @@ class ChannelReport:
     predicted_agreement: float | None
     agreement_error: float | None
     conserved_quantity_drift: float | None = None
+    exact_ms_rate_sampled: float | None = None
+    exact_ms_rate_continuous: float | None = None
 
     def headline(self) -> dict[str, Any]:
         e = self.disagreement
@@ -108,6 +111,8 @@ class ChannelReport:
             "predicted_agreement": self.predicted_agreement,
             "agreement_error": self.agreement_error,
             "conserved_quantity_drift": self.conserved_quantity_drift,
+            "exact_ms_rate_sampled": self.exact_ms_rate_sampled,
+            "exact_ms_rate_continuous": self.exact_ms_rate_continuous,
         })
 
 
@@ -509,7 +514,14 @@ def analyse_trajectory(
         c = (np.asarray(traj.xi_hat, dtype=float) @ design.target.nu) @ w
         drift = float(np.nanmax(np.abs(c - c[0])))
     elif design is not None and design.p > 1:
-        notes.append("exact mean-square rates are computed for single-output networks only (theory.moments)")
+        from ..theory import moments  # noqa: PLC0415
+
+        for c in channels:
+            c.exact_ms_rate_continuous = float(moments.ms_rate_continuous(design, channel=c.channel))
+            c.exact_ms_rate_sampled = float(moments.ms_rate_sampled(design, design.config.simulation.h,
+                                                                    channel=c.channel))
+        exact_cont = min(c.exact_ms_rate_continuous for c in channels)
+        exact_sampled = min(c.exact_ms_rate_sampled for c in channels)
     elif design is not None:
         from ..theory import moments  # noqa: PLC0415
 

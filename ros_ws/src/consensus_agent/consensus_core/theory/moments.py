@@ -94,12 +94,15 @@ def zoh_matrices(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np
     return E[:r, :r], E[:r, r:]
 
 
-def mode_matrices(design: NetworkDesign, *, h: float | None = None) -> list[np.ndarray]:
+def mode_matrices(design: NetworkDesign, *, h: float | None = None, channel: int = 0) -> list[np.ndarray]:
     """Per mode the disagreement-coordinate matrix: ``F_m`` (``h=None``, continuous) or ``Phi_m`` (ZOH, h).
 
-    Built from ``design.target`` (A, B), ``design.K``, ``design.mu`` and ``design.adjacencies`` only.
+    Built from the target (A, B) and gain K of output channel ``channel`` (SISO: the only one),
+    ``design.mu`` and ``design.adjacencies`` only. After input-output decoupling each channel of a MIMO
+    network (Section IV) is a jump-linear network of its own.
     """
-    A, B, Kg, mu, N, r = design.target.A, design.target.B, np.asarray(design.K, dtype=float), design.mu, design.N, design.r
+    c = design.channels[channel]
+    A, B, Kg, mu, N, r = c.target.A, c.target.B, np.asarray(c.gain.K, dtype=float), design.mu, design.N, c.r
     T2 = disagreement_basis(N, r)
     if h is None:
         Ad, BdK = A, B @ Kg
@@ -167,14 +170,17 @@ def jump_ms_rate_sampled(Phi: Sequence[np.ndarray], P: np.ndarray, h: float) -> 
     return float(-np.log(rho) / h)
 
 
-def ms_rate_continuous(design: NetworkDesign) -> float:
-    """Exact asymptotic mean-square disagreement rate [1/s] of the continuous-time linearized network."""
-    return jump_ms_rate_continuous(mode_matrices(design), design.generator)
+def ms_rate_continuous(design: NetworkDesign, *, channel: int = 0) -> float:
+    """Exact asymptotic mean-square disagreement rate [1/s] of the continuous-time linearized network
+    (of output channel ``channel`` for a MIMO network)."""
+    return jump_ms_rate_continuous(mode_matrices(design, channel=channel), design.generator)
 
 
-def ms_rate_sampled(design: NetworkDesign, h: float) -> float:
-    """Exact asymptotic mean-square disagreement rate [1/s] under the sampled-data scheme with period h."""
-    return jump_ms_rate_sampled(mode_matrices(design, h=h), scipy.linalg.expm(design.generator * h), h)
+def ms_rate_sampled(design: NetworkDesign, h: float, *, channel: int = 0) -> float:
+    """Exact asymptotic mean-square disagreement rate [1/s] under the sampled-data scheme with period h
+    (of output channel ``channel`` for a MIMO network)."""
+    return jump_ms_rate_sampled(mode_matrices(design, h=h, channel=channel), scipy.linalg.expm(design.generator * h),
+                                h)
 
 
 def _initial_mode_weights(design: NetworkDesign) -> np.ndarray:
