@@ -82,6 +82,7 @@ class RunMonitor:
         self._on_done = on_done
         self.names = tuple(a.name for a in design.agents)
         self.newest = [-1] * design.N
+        self._latest_y: list[np.ndarray | None] = [None] * design.N   # y of each agent's newest sample
         self.received = [0] * design.N
         self.dropped: Counter = Counter()
         self._throttle = LogThrottle(5.0)
@@ -90,14 +91,14 @@ class RunMonitor:
         self.first_wall: float | None = None      # time.monotonic() of the first sample 0
         self.done_wall: float | None = None       # ... and of the last sample
         self._done = False
-        self._sizes = [(1, a.n_x, a.comp.order) for a in design.agents]
-        K1, N, r = self.num_samples + 1, design.N, design.r
+        self._sizes = [(a.lin.m, a.n_x, a.q) for a in design.agents]
+        K1, N, r, p = self.num_samples + 1, design.N, design.xi_len, design.p
         if collect:
             self._t = np.full(K1, np.nan)
             self._have = np.zeros((K1, N), dtype=bool)
-            self._y = np.full((K1, N, 1), np.nan)
+            self._y = np.full((K1, N, p), np.nan)
             self._xi = np.full((K1, N, r), np.nan)
-            self._v = np.full((K1, N, 1), np.nan)
+            self._v = np.full((K1, N, p), np.nan)
             self._u = [np.full((K1, m), np.nan) for m, _, _ in self._sizes]
             self._x = [np.full((K1, n), np.nan) for _, n, _ in self._sizes]
             self._phi = [np.full((K1, q), np.nan) for _, _, q in self._sizes]
@@ -144,6 +145,15 @@ class RunMonitor:
         """Agent name -> newest sample received (-1: nothing yet)."""
         return dict(zip(self.names, self.newest))
 
+    def output_spread(self) -> list[float] | None:
+        """Per output channel l, ``max_i y_i^l - min_i y_i^l`` over every agent's newest sample (the
+        live disagreement the launcher shows; in lockstep the agents' newest samples are within the
+        lockstep window of each other). None until every agent has published."""
+        if any(y is None for y in self._latest_y):
+            return None
+        y = np.array(self._latest_y)
+        return (y.max(axis=0) - y.min(axis=0)).tolist()
+
     def samples_per_second(self) -> float:
         """Lockstep steps per wall second: the slowest agent's samples since the first sample 0."""
         if self.first_wall is None:
@@ -168,7 +178,8 @@ class RunMonitor:
 
     def _on_state(self, i: int, msg: AgentState) -> None:
         name = self.names[i]
-        problem = wire.check_state(msg, i, name, self.design.r, full=self.collect, sizes=self._sizes[i])
+        problem = wire.check_state(msg, i, name, self.design.xi_len, full=self.collect, sizes=self._sizes[i],
+                                   outputs=self.design.p)
         if problem is None and not 0 <= msg.sample <= self.num_samples:
             problem = ("range", f"sample {msg.sample} outside 0..{self.num_samples}")
         if problem is not None:
@@ -182,6 +193,7 @@ class RunMonitor:
         self.received[i] += 1
         if k > self.newest[i]:
             self.newest[i] = k
+            self._latest_y[i] = np.array(msg.y, dtype=float)
         if self.collect:
             self._t[k] = msg.t
             self._have[k, i] = True
