@@ -93,9 +93,12 @@ def test_config_errors_name_the_key(overrides, key):
     assert "paper_observer.yaml" in str(err.value)
 
 
-def test_switching_topology_with_the_observer_is_refused():
+def test_switching_topology_or_several_output_channels_with_the_observer_are_refused():
     with pytest.raises(ConfigError, match="design.exchange.*fixed graph"):
         design_network(load_experiment(SWITCHING, overrides={"design": {"exchange": "observer"}}))
+    with pytest.raises(ConfigError, match="design.exchange.*one output channel.*p = 2"):
+        design_network(load_experiment(ROOT / "configs" / "mimo_example.yaml",
+                                       overrides={"design": {"exchange": "observer"}}))
 
 
 def _linear_network_with_observers(design, num_samples):
