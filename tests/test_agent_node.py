@@ -16,6 +16,7 @@ node has provably processed.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import signal
@@ -31,6 +32,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from consensus_core import wire
+from consensus_core.errors import StallError
 from consensus_agent import qos
 from consensus_agent.agent_node import AgentNode
 from consensus_core.simulation.agent_step import AgentStepper, cooperative_input
@@ -86,9 +88,10 @@ class Harness:
             self.executor.spin_once(timeout_sec=0.05)
 
     def publish_topology(self, *, mode=0, segment=0, valid_from=0.0, valid_until=math.inf, stamp_ns=None,
-                         adjacency=None, num_agents=None):
+                         adjacency=None, num_agents=None, run_id=None):
         d = self.design
         m = Topology()
+        m.run_id = d.config.runtime.run_id if run_id is None else run_id
         ns = time.time_ns() if stamp_ns is None else stamp_ns
         m.header.stamp.sec, m.header.stamp.nanosec = divmod(ns, 1_000_000_000)
         m.segment, m.mode, m.graph_name = segment, mode, d.graph_names[mode]
@@ -97,12 +100,13 @@ class Harness:
         m.valid_from, m.valid_until = valid_from, valid_until
         self.topo.publish(m)
 
-    def publish_state(self, j: int, k: int, xi_hat, *, agent_id=None, frame_id=None):
+    def publish_state(self, j: int, k: int, xi_hat, *, agent_id=None, frame_id=None, run_id=None, t=None):
         a = self.design.agents[j]
         m = AgentState()
+        m.run_id = self.design.config.runtime.run_id if run_id is None else run_id
         m.header.frame_id = a.name if frame_id is None else frame_id
         m.agent_id = j if agent_id is None else agent_id
-        m.sample, m.t = k, k * self.design.config.simulation.h
+        m.sample, m.t = k, k * self.design.config.simulation.h if t is None else t
         m.xi_hat = np.asarray(xi_hat, dtype=float)
         m.y, m.v, m.u = [float(xi_hat[0])], [0.0], [0.0]
         m.x = a.x0
@@ -209,7 +213,7 @@ def test_malformed_messages_are_dropped_and_counted(harness):
     h.spin_until(lambda: sum(link.dropped.values()) == 6, "six rejections")
     assert link.newest(0) == 0
     assert dict(link.dropped) == {("agent1", "length"): 1, ("agent1", "non_finite"): 1,
-                                  ("agent1", "sender"): 3, ("agent1", "stale"): 1}
+                                  ("agent1", "sender"): 3, ("agent1", "duplicate"): 1}
     np.testing.assert_array_equal(link.xi_hat_at(0, 0), good)
 
     # malformed topology (wrong N; an edge from agent5, not an in-neighbour of agent3): ignored
@@ -221,6 +225,55 @@ def test_malformed_messages_are_dropped_and_counted(harness):
     assert node.k == -1 and h.out == []
     h.publish_topology()
     h.spin_until(lambda: h.samples() == [0], "sample 0 after a valid topology")
+
+
+def test_foreign_forged_and_impossible_samples_never_reach_the_control_law(harness):
+    # issue 10: a message of another run, a sample beyond the run (10^9), beyond the lockstep window
+    # (this agent has published nothing, so with W = 2 agent1 can be at sample 1 at most) and a time
+    # stamp from the future must all be rejected, counted per sender and reason, and not block the
+    # real samples that follow.
+    d = small_design(run_id=7)
+    h = harness(d, "agent3")
+    node, link = h.agent, h.agent.link
+    h.publish_topology(run_id=8)                                   # another run's graph: not a start
+    h.publish_state(0, 0, [9.0, 9.0, 9.0], run_id=8)               # another run's agent1
+    h.publish_state(0, 10**9, [9.0, 9.0, 9.0])                     # forged: beyond the last sample 5
+    h.publish_state(0, 3, [9.0, 9.0, 9.0])                         # beyond the window: 3 > -1 + W
+    h.publish_state(0, 0, [9.0, 9.0, 9.0], t=1.0)                  # sample 0 stamped t = 1 s
+    h.spin_until(lambda: sum(link.dropped.values()) == 4 and node._topology.foreign == 1, "four rejections")
+    assert dict(link.dropped) == {("agent1", "foreign_run"): 1, ("agent1", "ahead"): 2, ("agent1", "stamp"): 1}
+    assert link.newest(0) == -1 and node.k == -1                  # nothing accepted, not started
+    # the real run goes on as if nothing had come: sample 1 from the real samples 0 only
+    h.publish_topology()
+    h.publish_state(0, 0, xi(d, 0, 0))
+    h.publish_state(1, 0, xi(d, 1, 0))
+    h.spin_until(lambda: len(h.out) >= 2, "sample 1")
+    a3 = d.agents[2]
+    v = cooperative_input(d.K, d.mu, d.adjacencies[0][2], a3.xi_hat0, {0: xi(d, 0, 0), 1: xi(d, 1, 0)})
+    np.testing.assert_array_equal(h.out[1][1].v, v)
+    assert h.out[1][1].run_id == 7 and h.out[0][1].run_id == 7
+    report = node.report()
+    assert report["rejected"] == {"agent1": {"ahead": 2, "foreign_run": 1, "stamp": 1}}
+    assert report["topology_foreign"] == 1
+
+
+def test_lockstep_stall_watchdog_names_who_waits_for_whom(harness, tmp_path):
+    # agent2 never sends sample 0: after stall_timeout (0.5 s here) the node ends the run with a
+    # StallError naming agent3, the missing sample and its sender, and writes its report.
+    d = small_design(stall_timeout=0.5)
+    report = tmp_path / "agent3.json"
+    h = harness(d, "agent3", report=str(report))
+    h.publish_topology()
+    h.publish_state(0, 0, xi(d, 0, 0))
+    h.publish_state(3, 0, xi(d, 3, 0))
+    t0 = time.monotonic()
+    with pytest.raises(StallError, match=r"agent 'agent3' made no progress .* at sample 0: "
+                                         r"waits for sample 0 of 'agent2' \(newest received: none\)"):
+        h.spin_until(lambda: False, "the watchdog", timeout=WAIT)
+    assert time.monotonic() - t0 >= 0.5                              # not before the deadline
+    assert h.agent.k == 0
+    saved = json.loads(report.read_text())
+    assert saved["failure"].startswith("stalled: agent 'agent3'") and saved["sample"] == 0
 
 
 def test_parameters_override_the_config(harness):

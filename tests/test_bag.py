@@ -350,6 +350,41 @@ def test_duplicates_and_gaps_are_counted(tmp_path):
     assert run.experiment is None
 
 
+def test_stray_messages_are_left_out_and_reported(tmp_path):
+    # issue 10: one message with another frame name made the reader reject a complete bag, one huge
+    # sample number made it allocate until the OOM killer came. Both (and another run's message, a
+    # stamp from the future, a wrong length) are now left out, counted per topic and reason.
+    store = consensus_typestore()
+    cfg = "name: s\nagents:\n- name: a\n- name: b\nsimulation: {T: 0.05, h: 0.01}\nruntime: {run_id: 9}\n"
+    bag = tmp_path / "stray"
+    ta, tb = f"{NS}/a/state", f"{NS}/b/state"
+    with BagRecorder(bag) as rec:
+        rec.add_topic(f"{NS}/experiment", EXPERIMENT)
+        rec.add_topic(ta, AGENT_STATE)
+        rec.add_topic(tb, AGENT_STATE)
+        rec.write_message(f"{NS}/experiment", 1, experiment_message(store, name="s", config_yaml=cfg, design_yaml="r: 2\n"))
+
+        def state(i, k, **kw):
+            fields = dict(agent_id=i, name="ab"[i], sample=k, t=k * 0.01, xi_hat=[k, i], y=[k + i], v=[0], u=[0],
+                          x=[0], run_id=9)
+            return agent_state_message(store, **{**fields, **kw})
+        ts = 10
+        for k in range(6):
+            for i, topic in enumerate((ta, tb)):
+                ts += 1
+                rec.write_message(topic, ts, state(i, k))
+            if k == 2:
+                for stray in (state(0, 3, name="zulu"), state(0, 10**9, t=10**9 * 0.01), state(0, 3, run_id=8),
+                              state(0, 3, t=1.0), state(0, 3, xi_hat=[1.0, 2.0, 3.0])):
+                    ts += 1
+                    rec.write_message(ta, ts, stray)
+    run = read_run(bag)
+    assert run.rejected == {ta: {"ahead": 1, "foreign_run": 1, "length": 1, "sender": 1, "stamp": 1}}
+    np.testing.assert_array_equal(run.trajectory.meta["sample"], np.arange(6))
+    np.testing.assert_array_equal(run.trajectory.y[:, :, 0], np.arange(6)[:, None] + [0, 1])
+    assert all(c.missing_samples == () and c.duplicate_count == 0 for c in run.comm)
+
+
 # ------------------------------------------------------------------ interruption inside the process
 
 

@@ -372,3 +372,25 @@ def test_params_are_substituted_as_numbers():
     raw["agents"][3]["params"] = {"k": 0.25}
     spec = parse_experiment(raw).agents[3]
     assert sp.simplify(spec.f[0] - (-0.25 * x1 - x1**3 + x2)) == 0
+
+
+# ------------------------------------------------------------------------------------ runtime (issue 10)
+def test_runtime_reliability_keys_defaults_and_bounds():
+    rt = parse_experiment(paper_config(), source="x.yaml").runtime
+    assert (rt.run_id, rt.stall_timeout, rt.stale_after) == (0, 10.0, 0.5)
+    assert DEFAULTS["runtime"]["stall_timeout"] == 10.0
+    rt = parse_experiment(paper_config(runtime={"run_id": 2**64 - 1, "stall_timeout": 0, "stale_after": 1e-3}),
+                          source="x.yaml").runtime
+    assert (rt.run_id, rt.stall_timeout, rt.stale_after) == (2**64 - 1, 0.0, 1e-3)
+    for bad, key, what in [({"run_id": 2**64}, "runtime.run_id", "< 2\\*\\*64"), ({"run_id": -1}, "runtime.run_id", ">= 0"),
+                           ({"stall_timeout": -1.0}, "runtime.stall_timeout", ">= 0"),
+                           ({"stale_after": 0}, "runtime.stale_after", "> 0")]:
+        with pytest.raises(ConfigError, match=rf"x.yaml.*{key}.*{what}"):
+            parse_experiment(paper_config(runtime=bad), source="x.yaml")
+
+
+def test_scientific_notation_in_the_file_is_a_number(tmp_path):
+    p = tmp_path / "sci.yaml"
+    p.write_text(yaml.safe_dump(paper_config(simulation={"T": 2.0})).replace("T: 2.0", "T: 2e0"))
+    assert "T: 2e0" in p.read_text()
+    assert load_experiment(p).simulation.T == 2.0

@@ -157,3 +157,27 @@ def test_make_symbols_rejects_bad_names_naming_the_index(names, bad_index):
         make_symbols(names, source="s.yaml", key="agents[0].states", agent="ag")
     assert f"agents[0].states[{bad_index}]" in str(ei.value)
     assert "s.yaml" in str(ei.value) and "'ag'" in str(ei.value)
+
+
+# ------------------------------------------------------------------------------------ bounded (issue 10)
+@pytest.mark.parametrize("text", ["9**9**9**9", "x1**(10**10)", "x1^9^9^9", "2**(3*1000)", "(x1 + 1)**-1e6"])
+def test_huge_constant_exponents_are_refused_before_evaluation(text):
+    # 9**9**9**9 used to hang validation (sympy computes 9**(9**9) exactly, then tries the next power);
+    # ^ is power here (convert_xor), so x1^9^9^9 is the same tower. Refused from the text alone, at once.
+    import time
+
+    t0 = time.monotonic()
+    with pytest.raises(ExpressionError, match=r"is too large: expected \|exponent\| <= 1000") as e:
+        parse(text)
+    assert time.monotonic() - t0 < 1.0     # no evaluation happened: far below any sympy attempt
+    assert_names_where(e.value)
+
+
+def test_sizes_are_bounded_and_moderate_powers_pass():
+    assert parse("x1**1000") == SYMS["x1"] ** 1000          # |exponent| <= 1000 is fine
+    assert parse("x1**x2") == SYMS["x1"] ** SYMS["x2"]        # a symbolic exponent is not a constant tower
+    with pytest.raises(ExpressionError, match="expected at most 4000") as e:
+        parse("+".join(["x1"] * 1500))                       # 4499 characters
+    assert_names_where(e.value)
+    with pytest.raises(ExpressionError, match="syntax nodes, expected at most 2000"):
+        parse("+".join(["1"] * 1100))                        # 3299 nodes in 2199 characters

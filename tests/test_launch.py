@@ -39,6 +39,7 @@ from consensus_agent.launch import (
     tail,
 )
 
+from rosfixtures import context, domain  # noqa: E402,F401  (pytest fixtures)
 from waiting import wait_for  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -409,6 +410,34 @@ def test_launcher_timeout(launcher):
     assert proc.returncode == 124, stdout + stderr
     assert "--timeout 3 s expired" in stdout
     assert all(not pid_alive(p) for p in _node_pids(out))
+
+
+def test_sigkilled_launcher_leaves_no_orphan_nodes(launcher):
+    # issue 10: SIGKILL gives the launcher no chance to stop its children; before PR_SET_PDEATHSIG
+    # its 6 nodes stayed up orphaned while the domain was handed out again. Now the kernel kills them.
+    proc, out = launcher()
+    wait_for(lambda: _all_ready(out, 6) or proc.poll() is not None, STARTUP, "all stand-in nodes ready")
+    assert proc.poll() is None, proc.communicate()
+    pids = _node_pids(out)
+    assert len(pids) == 6 and all(pid_alive(p) for p in pids)
+    os.kill(proc.pid, signal.SIGKILL)                 # the launcher only, not its session
+    proc.communicate(timeout=60)
+    wait_for(lambda: not any(pid_alive(p) for p in pids), 30.0, "every node to die with the launcher")
+
+
+def test_launcher_refuses_a_domain_where_other_nodes_live(tmp_path, context, domain):
+    # another run's node is alive on the domain given with --domain-id: refused before anything starts
+    from rclpy.node import Node
+
+    other = Node("agent1", namespace="/consensus", context=context)
+    try:
+        r = _run_cli("--config", str(PAPER), "--set", "simulation.T=0.1", "--domain-id", str(domain),
+                     "--out", str(tmp_path / "run"))
+    finally:
+        other.destroy_node()
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert f"--domain-id {domain}: 1 node(s) of another run are alive on this domain: /consensus/agent1" in r.stderr
+    assert not (tmp_path / "run" / "processes.json").exists()      # nothing was started
 
 
 def _run_cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:

@@ -50,3 +50,12 @@ def test_format_overrides_round_trips_through_parse_override():
     back = {".".join(k): v for k, v in (parse_override(t) for t in texts)}
     assert back == {"design.b": [6.0, 5.0], "design.mu": 0.1, "simulation.seed": 3, "design.gain": "lqr",
                     "agents.agent3.x0": [0.0, 1.0, 0.0]}
+
+
+# issue 10: YAML 1.1 (PyYAML) reads 1e6 as a string; --set simulation.T=1e6 was "found str"
+@pytest.mark.parametrize("text, value", [("simulation.T=1e6", 1e6), ("simulation.h=2E-3", 2e-3),
+                                         ("design.mu=-1e+2", -100.0), ("agents.0.x0=[1e-3, 0, 2]", [1e-3, 0, 2]),
+                                         ("name='1e6'", "1e6")])
+def test_scientific_notation_is_a_number(text, value):
+    parts, parsed = parse_override(text)
+    assert parsed == value and type(parsed) is type(value)

@@ -29,3 +29,12 @@ def test_npz_round_trip_is_exact(tmp_path):
     np.testing.assert_array_equal(back.meta["arr"], tr.meta["arr"])
     assert back.meta["nested"] == {"x": [1, 2]} and back.meta["seed"] == 3
     assert not list((tmp_path / "sub").glob("*.tmp.npz"))   # written atomically, no leftovers
+
+
+def test_meta_with_tuple_keys_is_written(tmp_path):
+    # issue 10: the launcher crashed ("keys must be str") writing a trajectory whose meta held the
+    # monitor's dropped counter, keyed by (sender, reason) tuples; jsonio joins them with "/".
+    tr = _traj(np.random.default_rng(1))
+    tr.meta["dropped"] = {("agent2", "stale"): 3, ("topology", "malformed"): 1}
+    save_npz(tr, tmp_path / "t.npz")
+    assert load_npz(tmp_path / "t.npz").meta["dropped"] == {"agent2/stale": 3, "topology/malformed": 1}

@@ -39,7 +39,9 @@ realtime
 
 from __future__ import annotations
 
+import math
 import sys
+import time
 
 import numpy as np
 from rclpy.node import Node
@@ -48,7 +50,8 @@ from rclpy.parameter import Parameter
 from consensus_interfaces.msg import AgentState, Topology
 from consensus_core import wire
 from consensus_core.design import NetworkDesign
-from consensus_core.errors import SimulationError
+from consensus_core.errors import SimulationError, StallError
+from consensus_core.jsonio import write_json
 from consensus_core.simulation.agent_step import AgentStepper, cooperative_input, gather_neighbours
 
 from . import params, qos
@@ -57,7 +60,8 @@ from .throttle import LogThrottle
 from .topology_book import TopologyBook
 from .spinning import run_node_main
 
-__all__ = ["AgentNode", "main", "MAX_SAMPLES_PER_CALLBACK", "MAX_TICKS_PER_CALLBACK", "DEFAULT_NODE_NAME"]
+__all__ = ["AgentNode", "main", "MAX_SAMPLES_PER_CALLBACK", "MAX_TICKS_PER_CALLBACK", "DEFAULT_NODE_NAME",
+           "CLOCK_SLACK"]
 
 #: Samples one callback may compute before yielding to the executor (so, in one process, one agent
 #: cannot starve the others); the rest is resumed by a zero-period one-shot timer.
@@ -68,6 +72,10 @@ MAX_SAMPLES_PER_CALLBACK = 50
 #: catches up with data as fresh as it can be.
 MAX_TICKS_PER_CALLBACK = 1
 DEFAULT_NODE_NAME = "consensus_agent"
+#: Real time: wall seconds a sender's clock may be ahead of this agent's (one machine: none; hosts
+#: synchronised by NTP: milliseconds). A sample more than this ahead of the schedule t0 + k h /
+#: time_scale is rejected as one the sender cannot have reached.
+CLOCK_SLACK = 0.5
 
 
 class AgentNode(Node):
@@ -110,6 +118,7 @@ class AgentNode(Node):
         except BaseException:
             self.destroy_node()
             raise
+        self._report_path = values["report"]
         st = self.settings
         d = st.design
         self.design = d
@@ -137,6 +146,13 @@ class AgentNode(Node):
         self._pending = None            # real time: (v, u, segment, ids, ages) for the next publication
         self._t0_ns: int | None = None
         self._tick_k = 0                # real time: next tick to process
+        self._run_id = st.config.runtime.run_id
+        self._stall_timeout = st.config.runtime.stall_timeout
+        self._stale_after = st.config.runtime.stale_after
+        self._progress_wall = time.monotonic()   # lockstep: when self.k last advanced
+        self.stale_uses: dict[str, int] = {}     # real time: ticks that used a neighbour's data older than stale_after
+        self.max_age: dict[str, float] = {}      # real time: the oldest data used from each neighbour [s, wall]
+        self.failure: str | None = None          # the diagnosis that ended the run (stall), if any
 
         lockstep = self.mode == "lockstep"
         peers = set(self._in) | (set(self._out) if lockstep else set())
@@ -145,10 +161,13 @@ class AgentNode(Node):
         self._pub = self.create_publisher(AgentState, wire.state_topic(self.agent.name), qos.state_qos(st.qos_depth))
         self._topo_sub = self.create_subscription(Topology, wire.TOPOLOGY_TOPIC, self._on_topology, qos.topology_qos())
         self.link = link_factory(self, design=d, peers=peers, buffered=self._in, depth=st.qos_depth,
-                                 keep_history=lockstep, on_receive=self._on_neighbour)
+                                 keep_history=lockstep, on_receive=self._on_neighbour, limit=self._sample_limit)
         self._kick = self.create_timer(0.0, self._on_kick, autostart=False)
         self._period = st.h / st.time_scale
         self._tick = self.create_timer(self._period, self._on_tick, autostart=False)
+        self._watchdog = None
+        if lockstep and self._stall_timeout > 0:
+            self._watchdog = self.create_timer(min(1.0, self._stall_timeout / 4), self._on_watchdog)
         self.get_logger().info(
             f"agent {self.agent.name!r} (index {self.index}) ready: {self.mode}, r = {d.r}, r_i = {self.agent.r_i}, "
             f"in-neighbours {[self._names[j] for j in self._in]}, out-neighbours "
@@ -172,11 +191,82 @@ class AgentNode(Node):
         else:
             self._on_segment_realtime(seg)
 
+    def _sample_limit(self, j: int) -> tuple[int, str] | None:
+        """The highest sample agent j can have published by now (see :class:`~consensus_agent.links.NeighbourLink`)."""
+        if self.mode == "lockstep":
+            if j in self._in:
+                # j computes sample k+1 only once this agent's sample k+1-W is out (flow control): k+1 <= self.k + W
+                return self.k + self.window, (f"lockstep window W = {self.window} over this agent's "
+                                              f"sample {self.k}")
+            return None
+        if self._t0_ns is None:
+            return None
+        ahead = (self._now_ns() - self._t0_ns) * 1e-9 + CLOCK_SLACK
+        k_max = max(0, math.floor(ahead * self.settings.time_scale / self.h))
+        return k_max, f"the real-time schedule, with {CLOCK_SLACK:g} s of clock slack"
+
     def _check_row(self, seg: wire.TopologySegment) -> str | None:
         extra = [self._names[j] for j in np.flatnonzero(seg.adjacency[self.index] > 0) if j not in self._in]
         if extra:
             return f"agent {self.agent.name!r} would receive from {extra}, not in-neighbours in any graph of the config"
         return None
+
+    def _on_watchdog(self) -> None:
+        """Lockstep: end the run, naming who waits for whom, after stall_timeout s without progress."""
+        if not self._started or self.done:
+            self._progress_wall = time.monotonic()
+            return
+        idle = time.monotonic() - self._progress_wall
+        if idle < self._stall_timeout:
+            return
+        self.failure = (f"stalled: agent {self.agent.name!r} made no progress for {idle:.1f} s "
+                        f"(runtime.stall_timeout = {self._stall_timeout:g} s) at sample {self.k}: {self._waiting_for()}")
+        self.get_logger().error(self.failure)
+        self._write_report()
+        raise StallError(self.failure)
+
+    def _waiting_for(self) -> str:
+        """What sample k+1 waits for (the topology segment, an out-neighbour's progress, in-neighbours' samples)."""
+        k = self.k
+        t_k = k * self.h
+        seg = self._topology.covering(t_k)
+        if seg is None:
+            return f"waits for the topology segment covering t = {t_k:.4f} s (from the topology manager)"
+        behind = [f"{self._names[o]!r} (newest received: {_sample_text(self.link.newest(o))}, needs >= {k + 1 - self.window})"
+                  for o in self._out if self.link.newest(o) < k + 1 - self.window]
+        if behind:
+            return f"waits for out-neighbour(s) {', '.join(behind)} (flow control, W = {self.window})"
+        row = seg.adjacency[self.index]
+        nb = gather_neighbours(row, self._in, lambda j: self.link.xi_hat_at(j, k))
+        missing = [f"sample {k} of {self._names[j]!r} (newest received: {_sample_text(self.link.newest(j))})"
+                   for j in nb.missing]
+        return f"waits for {', '.join(missing)}" if missing else "nothing missing (a bug)"
+
+    def report(self) -> dict:
+        """The node's counters: rejected messages per sender and reason, foreign/malformed topology, real-time
+        staleness and overruns, and the failure diagnosis (if any)."""
+        return {"agent": self.agent.name, "run_id": self._run_id, "mode": self.mode, "sample": self.k,
+                "done": self.done, "rejected": self.link.rejected(),
+                "topology_rejected": self.topology_dropped, "topology_foreign": self._topology.foreign,
+                "stale_after": self._stale_after, "stale_uses": dict(self.stale_uses),
+                "max_age": dict(self.max_age), "overruns": self.overruns, "failure": self.failure}
+
+    def _write_report(self) -> None:
+        path = self._report_path
+        if path is None:
+            return
+        try:
+            write_json(path, self.report())
+        except OSError as exc:
+            self.get_logger().warning(f"cannot write the report {path}: {exc.strerror or exc}")
+
+    def destroy_node(self) -> None:
+        if getattr(self, "link", None) is not None:
+            self._write_report()
+            rej = self.link.rejected()
+            if rej:
+                self.get_logger().warning(f"rejected messages (sender: reason: count): {rej}")
+        super().destroy_node()
 
     def _on_neighbour(self, j: int) -> None:
         if self.mode == "lockstep":
@@ -192,6 +282,7 @@ class AgentNode(Node):
     # ------------------------------------------------------------------ lockstep
     def _start_lockstep(self) -> None:
         self._started = True
+        self._progress_wall = time.monotonic()
         self.k = 0
         z = np.zeros(1)
         self._publish(0, z, z, 0, (), ())
@@ -221,6 +312,7 @@ class AgentNode(Node):
             self._s = self.stepper.advance(self._s, v, t=t_k)
             self._xi = self.stepper.xi_hat(self._s)
             self.k = k + 1
+            self._progress_wall = time.monotonic()
             self._publish(self.k, v, self.stepper.plant_input(self._s, v), seg.index, nb.active,
                           (0.0,) * len(nb.active))
             self.link.release_before(self.k)
@@ -314,6 +406,16 @@ class AgentNode(Node):
         ids = list(nb.xi_hat)
         ts = self.settings.time_scale
         ages = [(now_ns - self._t0_ns) / 1e9 - newest[j].t / ts for j in ids]
+        for j, age in zip(ids, ages):
+            name = self._names[j]
+            if age > self.max_age.get(name, -math.inf):
+                self.max_age[name] = age
+            if age > self._stale_after:      # policy: hold the last value (zero-order hold), flag it
+                self.stale_uses[name] = self.stale_uses.get(name, 0) + 1
+                if self._throttle(f"stale {name}"):
+                    self.get_logger().warning(
+                        f"stale data: xi_hat of {name!r} used at t = {t_k:.4f} s is {age:.3f} s old (> runtime."
+                        f"stale_after = {self._stale_after:g} s; held, {self.stale_uses[name]} stale ticks so far)")
         v = cooperative_input(self._K, self._mu, row, self._xi, nb.xi_hat)
         self._s = self.stepper.advance(self._s, v, t=t_k)
         self._xi = self.stepper.xi_hat(self._s)
@@ -322,11 +424,15 @@ class AgentNode(Node):
     # ------------------------------------------------------------------ output
     def _publish(self, k: int, v, u, segment: int, ids, ages) -> None:
         s = self._s
-        self._pub.publish(wire.encode_state(self._types, wire.StateSample(
+        self._pub.publish(wire.encode_state(self._types, wire.StateSample(run_id=self._run_id,
             agent_id=self.index, name=self.agent.name, sample=k, t=k * self.h, xi_hat=self._xi,
             y=self.stepper.output(s), v=v, u=u, x=self.stepper.plant_state(s), phi=self.stepper.compensator_state(s),
             topology_segment=int(segment),
             neighbor_ids=ids, neighbor_age=ages)))
+
+
+def _sample_text(k: int) -> str:
+    return "none" if k < 0 else f"sample {k}"
 
 
 def _node_name_from_argv(argv: list[str]) -> str:

@@ -24,6 +24,8 @@ Example::
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import os
 import signal
 import time
@@ -36,6 +38,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from consensus_core import wire
 from consensus_core.config import ExperimentConfig, load_experiment, merge_overrides, parse_experiment
 from consensus_core.design.network_design import NetworkDesign, design_network
 from consensus_core.errors import ConfigError, ConsensusError
@@ -90,6 +93,20 @@ def _make_executor(kind: str, context: Context):
     raise ConfigError(f"expected executor one of {list(EXECUTORS)}, found {kind!r}", source="run_inprocess")
 
 
+def with_run_id(design: NetworkDesign, run_id: int | None = None) -> NetworkDesign:
+    """``design`` with ``runtime.run_id`` set: ``run_id``, else a fresh one (:func:`consensus_core.wire.new_run_id`)
+    when the config has none (0). Nothing is recomputed: only the config record changes."""
+    cfg = design.config
+    if run_id is None:
+        if cfg.runtime.run_id != 0:
+            return design
+        run_id = wire.new_run_id()
+    raw = copy.deepcopy(cfg.raw)
+    raw.setdefault("runtime", {})["run_id"] = int(run_id)
+    config = dataclasses.replace(cfg, runtime=dataclasses.replace(cfg.runtime, run_id=int(run_id)), raw=raw)
+    return dataclasses.replace(design, config=config)
+
+
 class InProcessRun:
     """The nodes of an in-process run; use as a context manager, or call :meth:`close`.
 
@@ -101,6 +118,7 @@ class InProcessRun:
     def __init__(self, design: NetworkDesign, *, context: Context | None = None, domain_id: int | None = None,
                  executor: str = "single", expect_recorder: bool = False, discovery_timeout: float = 30.0,
                  start_delay: float = 0.5, namespace: str | None = None) -> None:
+        design = with_run_id(design)
         self.design = design
         #: every node of the run lives here (its topics are relative to it): default runtime.namespace
         self.namespace = design.config.runtime.namespace if namespace is None else namespace
@@ -201,8 +219,14 @@ class InProcessRun:
             "agent_samples_per_s": self.monitor.agent_samples_per_second(),
             "late_ticks": {a.agent.name: a.overruns for a in self.agents},
             "link_dropped": {a.agent.name: dict(a.link.dropped) for a in self.agents},
+            "run_id": self.design.config.runtime.run_id,
+            "reports": self.reports(),
         }
         return self.monitor.trajectory(meta=meta)
+
+    def reports(self) -> dict[str, dict]:
+        """Each agent's counters (:meth:`consensus_agent.agent_node.AgentNode.report`), by agent name."""
+        return {a.agent.name: a.report() for a in self.agents}
 
     def close(self) -> None:
         ex = getattr(self, "executor", None)

@@ -6,7 +6,14 @@ The control loop of :mod:`consensus_agent.agent_node` sees only this interface:
 * ``newest(j)`` -- the newest sample index received from j (-1: never heard from);
 * ``newest_sample(j)`` -- that sample (k, t_k, xi_hat), or None;
 * ``release_before(k)`` -- samples < k are no longer needed (buffers shrink);
-* ``dropped`` -- counts of rejected messages by (sender, reason).
+* ``dropped`` -- counts of rejected messages by (sender, reason); :meth:`rejected` as a nested dict.
+
+Every message is checked before anything of it is used (reasons: :data:`consensus_core.wire.REJECT_REASONS`):
+another run's ``run_id``, a wrong sender identity, wrong lengths, NaN/inf, ``t`` or the header stamp not
+``k h``, a sample beyond the last one of the run or beyond what the sender can have reached (``limit``,
+given by the node: the lockstep window, the real-time schedule), a duplicate and an out-of-order sample.
+A rejected message never reaches the buffers (so never the control law); it is counted per sender and
+reason and logged at most every 5 s per sender.
 
 :class:`NeighbourLink` is the ideal transport (DDS, what arrives is used as is). An impaired link
 (delay, loss, quantisation) is another class with the same constructor and methods, passed to the
@@ -64,12 +71,21 @@ class NeighbourLink:
         keep only the newest.
     on_receive
         Called with j after each accepted message (the node's "maybe advance" hook).
+    limit
+        ``limit(j)``: the highest sample agent j can have published by now and why (``(k_max, reason)``),
+        or None when nothing bounds it (then only the run's last sample does). A higher one is rejected
+        as ``ahead``: a forged or foreign sample must not pose as the newest.
     """
 
     def __init__(self, node: Node, *, design: NetworkDesign, peers: Iterable[int], buffered: Iterable[int],
                  depth: int, keep_history: bool,
-                 on_receive: Callable[[int], None] | None = None) -> None:
+                 on_receive: Callable[[int], None] | None = None,
+                 limit: Callable[[int], tuple[int, str] | None] | None = None) -> None:
         self._node = node
+        self._run_id = design.config.runtime.run_id
+        self._h = design.config.simulation.h
+        self._last = design.config.simulation.num_samples
+        self._limit = limit
         self._names = [a.name for a in design.agents]
         self._r = design.r
         self._keep_history = bool(keep_history)
@@ -119,12 +135,32 @@ class NeighbourLink:
     def buffered_count(self) -> int:
         return sum(len(b) for b in self._buffers.values())
 
+    def rejected(self) -> dict[str, dict[str, int]]:
+        """Rejected messages: sender (the topic's agent) -> reason -> count."""
+        out: dict[str, dict[str, int]] = {}
+        for (who, reason), n in sorted(self.dropped.items()):
+            out.setdefault(who, {})[reason] = n
+        return out
+
     # ------------------------------------------------------------------ reception
+    def check(self, j: int, msg: AgentState) -> tuple[str, str] | None:
+        """Why the message on agent j's topic is rejected (``(reason, detail)``), or None."""
+        problem = wire.check_state(msg, j, self._names[j], self._r, run_id=self._run_id, h=self._h, last=self._last)
+        if problem is not None:
+            return problem
+        k, newest = int(msg.sample), self._newest[j]
+        if k == newest:
+            return "duplicate", f"sample {k} received twice"
+        if k < newest:
+            return "stale", f"sample {k} older than the newest received, {newest} (out of order)"
+        bound = self._limit(j) if self._limit is not None else None
+        if bound is not None and k > bound[0]:
+            return "ahead", f"sample {k}, but {self._names[j]!r} cannot be beyond sample {bound[0]} yet ({bound[1]})"
+        return None
+
     def _receive(self, j: int, msg: AgentState) -> None:
         name = self._names[j]
-        problem = wire.check_state(msg, j, name, self._r)
-        if problem is None and msg.sample <= self._newest[j]:
-            problem = ("stale", f"sample {msg.sample} not newer than {self._newest[j]} (duplicate or out of order)")
+        problem = self.check(j, msg)
         if problem is not None:
             self.dropped[(name, problem[0])] += 1
             if self._throttle(name):

@@ -28,6 +28,7 @@ from consensus_interfaces.msg import AgentState, Topology
 from consensus_core import wire
 from consensus_core.design import NetworkDesign
 from consensus_core.errors import ConsensusError
+from consensus_core.simulation.memory import check_trajectory_memory
 from consensus_core.simulation.trajectory import Trajectory
 
 from . import qos
@@ -93,6 +94,7 @@ class RunMonitor:
         self._sizes = [(1, a.n_x, a.comp.order) for a in design.agents]
         K1, N, r = self.num_samples + 1, design.N, design.r
         if collect:
+            check_trajectory_memory(design, what="the run monitor's trajectory buffers")
             self._t = np.full(K1, np.nan)
             self._have = np.zeros((K1, N), dtype=bool)
             self._y = np.full((K1, N, 1), np.nan)
@@ -168,7 +170,8 @@ class RunMonitor:
 
     def _on_state(self, i: int, msg: AgentState) -> None:
         name = self.names[i]
-        problem = wire.check_state(msg, i, name, self.design.r, full=self.collect, sizes=self._sizes[i])
+        problem = wire.check_state(msg, i, name, self.design.r, full=self.collect, sizes=self._sizes[i],
+                                   run_id=self.design.config.runtime.run_id, h=self.h)
         if problem is None and not 0 <= msg.sample <= self.num_samples:
             problem = ("range", f"sample {msg.sample} outside 0..{self.num_samples}")
         if problem is not None:

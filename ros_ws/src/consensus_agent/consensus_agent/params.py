@@ -33,6 +33,7 @@ from rclpy.parameter import Parameter
 
 from consensus_core.config import DEFAULTS, ExperimentConfig, load_experiment, merge_overrides, parse_experiment
 from consensus_core.design.network_design import AgentDesign, NetworkDesign, design_network
+from consensus_core.config import yamlio
 from consensus_core.errors import ConfigError
 
 __all__ = [
@@ -78,6 +79,8 @@ COMMON_PARAMETERS: dict[str, ParamSpec] = {
 AGENT_PARAMETERS: dict[str, ParamSpec] = {
     **COMMON_PARAMETERS,
     "agent": ParamSpec(str, None, "name of this node's agent in the config"),
+    "report": ParamSpec(str, None, "JSON file the node writes its counters to when it ends (rejected messages, "
+                                   "staleness, overruns, the stall diagnosis)"),
 }
 MANAGER_PARAMETERS: dict[str, ParamSpec] = {
     **COMMON_PARAMETERS,
@@ -205,7 +208,7 @@ def _overrides(values: dict[str, Any], where: str) -> dict:
     text = values.get("overrides")
     if text is not None:
         try:
-            parsed = yaml.safe_load(text)
+            parsed = yamlio.safe_load(text)
         except yaml.YAMLError as exc:
             raise ConfigError(f"expected a YAML mapping, found invalid YAML: {exc}".replace("\n", " "),
                               source=where, key="overrides") from None
@@ -336,10 +339,10 @@ def namespace_of_config(path: str | None, overrides: str | None = None) -> str |
     if path is None:
         return default
     try:
-        data = yaml.safe_load(Path(path).expanduser().read_text())
+        data = yamlio.safe_load(Path(path).expanduser().read_text())
         if overrides is not None:
-            over = yaml.safe_load(overrides)
-            over = yaml.safe_load(over) if isinstance(over, str) else over
+            over = yamlio.safe_load(overrides)
+            over = yamlio.safe_load(over) if isinstance(over, str) else over
             if isinstance(over, dict):
                 data = merge_overrides(data, over)
         ns = (data.get("runtime") or {}).get("namespace", default)

@@ -22,10 +22,13 @@ class TopologyBook:
 
     ``covering(t)`` returns the segment with ``valid_from <= t < valid_until`` (the convention of
     ``docs/ARCHITECTURE.md`` and :func:`consensus_core.network.markov.modes_on_grid`); queries with
-    non-decreasing t are O(1) amortised.
+    non-decreasing t are O(1) amortised. Segments of another run (``run_id`` not the design's
+    ``runtime.run_id``) are refused and counted in :attr:`foreign`.
     """
 
     def __init__(self, design: NetworkDesign) -> None:
+        self._run_id = design.config.runtime.run_id
+        self.foreign = 0
         self._N = design.N
         self._num_graphs = len(design.adjacencies)
         self._segs: dict[int, wire.TopologySegment] = {}
@@ -49,6 +52,8 @@ class TopologyBook:
         segment, and ``(None, problem)`` when malformed (nothing stored).
         """
         seg, problem = self.parse(msg)
+        if problem is not None and problem.startswith("foreign run"):
+            self.foreign += 1
         if problem is None and check is not None:
             problem = check(seg)
         if problem is not None:
@@ -64,7 +69,7 @@ class TopologyBook:
 
     def parse(self, msg) -> tuple[wire.TopologySegment | None, str | None]:
         """A Topology message as a segment, or (None, what is wrong with it) (:func:`consensus_core.wire.decode_topology`)."""
-        return wire.decode_topology(msg, num_agents=self._N, num_graphs=self._num_graphs)
+        return wire.decode_topology(msg, num_agents=self._N, num_graphs=self._num_graphs, run_id=self._run_id)
 
     def covering(self, t: float) -> wire.TopologySegment | None:
         """The segment with valid_from <= t < valid_until, if received."""

@@ -19,6 +19,7 @@ __all__ = [
     "MarkovError",
     "RiccatiError",
     "SimulationError",
+    "StallError",
     "BagError",
     "MessageError",
     "MetricError",
@@ -111,6 +112,10 @@ class RiccatiError(ConsensusError, RuntimeError):
 
 class SimulationError(ConsensusError, RuntimeError):
     """A simulation produced non-finite values or could not proceed."""
+
+
+class StallError(SimulationError):
+    """A lockstep run made no progress within ``runtime.stall_timeout`` (the message names who waits for whom)."""
 
 
 class BagError(ConsensusError, ValueError):

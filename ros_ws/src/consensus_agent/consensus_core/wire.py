@@ -65,6 +65,9 @@ __all__ = [
     "encode_experiment",
     "decode_experiment",
     "stamp_ns",
+    "new_run_id",
+    "run_id_of",
+    "REJECT_REASONS",
 ]
 
 # ------------------------------------------------------------------------------------------------
@@ -177,6 +180,7 @@ class StateSample(NamedTuple):
     topology_segment: int = 0
     neighbor_ids: Sequence[int] = ()
     neighbor_age: Sequence[float] = ()
+    run_id: int = 0
 
 
 class TopologySegment(NamedTuple):
@@ -192,6 +196,7 @@ class TopologySegment(NamedTuple):
     valid_from: float
     valid_until: float
     stamp_ns: int = 0
+    run_id: int = 0
 
 
 class ExperimentInfo(NamedTuple):
@@ -236,6 +241,7 @@ def encode_state(types: MessageTypes, s: StateSample) -> Any:
         agent_id=int(s.agent_id), sample=int(s.sample), t=float(s.t),
         xi_hat=_f64(s.xi_hat), y=_f64(s.y), v=_f64(s.v), u=_f64(s.u), x=_f64(s.x), phi=_f64(s.phi),
         topology_segment=int(s.topology_segment), neighbor_ids=types.uint32_array(ids), neighbor_age=ages,
+        run_id=int(s.run_id),
     )
 
 
@@ -248,19 +254,51 @@ def decode_state(msg: Any) -> StateSample:
         v=np.asarray(msg.v, dtype=np.float64), u=np.asarray(msg.u, dtype=np.float64),
         x=np.asarray(msg.x, dtype=np.float64), phi=np.asarray(msg.phi, dtype=np.float64),
         topology_segment=int(msg.topology_segment), neighbor_ids=tuple(int(j) for j in msg.neighbor_ids),
-        neighbor_age=tuple(float(a) for a in msg.neighbor_age),
+        neighbor_age=tuple(float(a) for a in msg.neighbor_age), run_id=run_id_of(msg),
     )
 
 
+def run_id_of(msg: Any) -> int:
+    """``msg.run_id``; 0 for a message of a definition without the field (a bag recorded before it)."""
+    return int(getattr(msg, "run_id", 0))
+
+
+def new_run_id() -> int:
+    """A fresh random run id in [1, 2**63): what the launcher writes into ``runtime.run_id``."""
+    import secrets
+
+    return 1 + secrets.randbelow(2**63 - 1)
+
+
+#: Why a received AgentState is rejected (the keys of every per-sender rejection counter).
+REJECT_REASONS = {
+    "foreign_run": "run_id of another experiment run",
+    "sender": "agent_id / frame_id do not match the topic",
+    "length": "a vector of the wrong length",
+    "non_finite": "NaN or inf",
+    "stamp": "t not t_k = k h of its sample k (a time stamp from the future or the past)",
+    "ahead": "a sample the sender cannot have reached yet (beyond the horizon, the lockstep window or the "
+             "real-time schedule)",
+    "duplicate": "a sample already received",
+    "stale": "a sample older than the newest received (out of order)",
+}
+
+
 def check_state(msg: Any, j: int, name: str, r: int, *, full: bool = False,
-                sizes: tuple[int, int, int] | None = None, outputs: int = 1) -> tuple[str, str] | None:
+                sizes: tuple[int, int, int] | None = None, outputs: int = 1, run_id: int | None = None,
+                h: float | None = None, last: int | None = None) -> tuple[str, str] | None:
     """Why ``msg`` (received on agent ``j``'s state topic) is malformed, or None if it is acceptable.
 
-    Returns ``(reason, detail)``: reason is one of ``sender`` (agent_id / frame_id do not match the
-    topic), ``length``, ``non_finite``; detail says what was expected and found. Checks the sender
-    identity, the length of xi_hat (r) and that xi_hat and t are finite; with ``full``, also y, v, u,
-    x, phi: finite, y and v of length ``outputs``, u/x/phi of lengths ``sizes = (m, n, q)`` when given.
+    Returns ``(reason, detail)``: reason is one of ``foreign_run`` (``run_id`` given and not the
+    message's), ``sender`` (agent_id / frame_id do not match the topic), ``length``, ``non_finite``,
+    ``stamp`` (with ``h``: t is not k h, the simulation time of its sample) and ``ahead`` (with
+    ``last``: sample > last, beyond the horizon); detail says what was expected and found (see
+    :data:`REJECT_REASONS`). Checks the run, the sender identity, the length of xi_hat (r) and that
+    xi_hat and t are finite; with ``full``, also y, v, u, x, phi: finite, y and v of length
+    ``outputs``, u/x/phi of lengths ``sizes = (m, n, q)`` when given.
     """
+    if run_id is not None and run_id_of(msg) != run_id:
+        return "foreign_run", f"run_id {run_id_of(msg)}, this run is {run_id}"
     if msg.agent_id != j:
         return "sender", f"agent_id {msg.agent_id} on the topic of agent {j} ({name!r})"
     if msg.header.frame_id != name:
@@ -269,6 +307,12 @@ def check_state(msg: Any, j: int, name: str, r: int, *, full: bool = False,
         return "length", f"xi_hat of length {len(msg.xi_hat)}, expected r = {r}"
     if not math.isfinite(msg.t) or not np.all(np.isfinite(msg.xi_hat)):
         return "non_finite", "non-finite t or xi_hat"
+    if last is not None and msg.sample > last:
+        return "ahead", f"sample {msg.sample} beyond the last sample {last} of the run"
+    if h is not None:
+        k = int(msg.sample)
+        if msg.t != k * h:
+            return "stamp", f"t = {msg.t!r} s at sample {k}, expected k h = {k * h!r} s"
     if full:
         for field in ("y", "v", "u", "x", "phi"):
             if not np.all(np.isfinite(getattr(msg, field))):
@@ -295,19 +339,22 @@ def encode_topology(types: MessageTypes, seg: TopologySegment) -> Any:
         header=types.Header(stamp=_time(types, seg.stamp_ns), frame_id=""),
         segment=int(seg.index), mode=int(seg.mode), graph_name=str(seg.graph_name), num_agents=int(adj.shape[0]),
         adjacency=np.ascontiguousarray(adj.ravel()), valid_from=float(seg.valid_from),
-        valid_until=float(seg.valid_until),
+        valid_until=float(seg.valid_until), run_id=int(seg.run_id),
     )
 
 
-def decode_topology(msg: Any, *, num_agents: int | None = None,
-                    num_graphs: int | None = None) -> tuple[TopologySegment | None, str | None]:
+def decode_topology(msg: Any, *, num_agents: int | None = None, num_graphs: int | None = None,
+                    run_id: int | None = None) -> tuple[TopologySegment | None, str | None]:
     """A ``Topology`` message as a :class:`TopologySegment`, or ``(None, what is wrong with it)``.
 
     Checks that the adjacency has ``num_agents``^2 entries (``num_agents`` = N of the experiment when
     given, else the message's own), is a valid adjacency (:func:`consensus_core.network.graphs.validate_adjacency`:
     finite, non-negative, no self-loops), that ``mode < num_graphs`` when given, and that the validity
-    is an interval ``[valid_from, valid_until)`` with ``valid_from >= 0``.
+    is an interval ``[valid_from, valid_until)`` with ``valid_from >= 0``, and (``run_id`` given) that
+    it belongs to that run (the detail then starts with ``foreign run``).
     """
+    if run_id is not None and run_id_of(msg) != run_id:
+        return None, f"foreign run: run_id {run_id_of(msg)}, this run is {run_id}"
     n = int(msg.num_agents)
     if num_agents is not None and n != num_agents:
         return None, f"num_agents {n}, expected N = {num_agents}"
@@ -323,7 +370,7 @@ def decode_topology(msg: Any, *, num_agents: int | None = None,
     if not (math.isfinite(msg.valid_from) and msg.valid_from >= 0 and msg.valid_until > msg.valid_from):
         return None, f"validity [{msg.valid_from}, {msg.valid_until}) is not an interval in [0, inf]"
     return TopologySegment(int(msg.segment), int(msg.mode), str(msg.graph_name), a, float(msg.valid_from),
-                           float(msg.valid_until), stamp_ns(msg.header.stamp)), None
+                           float(msg.valid_until), stamp_ns(msg.header.stamp), run_id_of(msg)), None
 
 
 # ------------------------------------------------------------------------------------------------

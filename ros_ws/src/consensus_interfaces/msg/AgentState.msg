@@ -18,3 +18,4 @@ float64[] phi                  # local compensator state phi_i at t_k (empty whe
 uint32 topology_segment        # Topology.segment that was active over [t_{k-1}, t_k)
 uint32[] neighbor_ids          # in-neighbours j (a_ij > 0) whose xi_hat entered v
 float64[] neighbor_age         # real-time mode: age [s, wall] of the xi_hat used from each; lockstep: 0
+uint64 run_id                  # experiment run id (runtime.run_id, chosen by the launcher): receivers ignore other runs

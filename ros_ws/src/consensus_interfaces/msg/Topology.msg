@@ -12,3 +12,4 @@ uint32 num_agents              # N
 float64[] adjacency            # N*N row-major; adjacency[i*N + j] = a_ij > 0 iff agent i receives from j
 float64 valid_from             # simulation time [s] from which this graph holds
 float64 valid_until            # simulation time [s] until which it holds; +inf when not known yet
+uint64 run_id                  # experiment run id (runtime.run_id, chosen by the launcher): receivers ignore other runs

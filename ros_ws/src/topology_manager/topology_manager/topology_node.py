@@ -268,17 +268,26 @@ class TopologyManagerNode(Node):
         d = self.design
         self._topo_pub.publish(wire.encode_topology(qos.message_types(), wire.TopologySegment(
             index=seg.index, mode=seg.mode, graph_name=d.graph_names[seg.mode], adjacency=d.adjacencies[seg.mode],
-            valid_from=seg.valid_from, valid_until=seg.valid_until, stamp_ns=int(stamp_ns))))
+            valid_from=seg.valid_from, valid_until=seg.valid_until, stamp_ns=int(stamp_ns),
+            run_id=self.settings.config.runtime.run_id)))
         self.released = index + 1
         if index > 0 or len(self.segments) > 1:
             self.get_logger().info(f"segment {seg.index}: graph {d.graph_names[seg.mode]!r} on "
                                    f"[{seg.valid_from:.4f}, {seg.valid_until:.4f}) s")
 
     def _on_state(self, i: int, msg: AgentState) -> None:
-        if msg.agent_id != i or msg.header.frame_id != self._names[i]:
+        # only the progress matters here: the run, the sender and a sample the run can have
+        st = self.settings
+        problem = None
+        if wire.run_id_of(msg) != st.config.runtime.run_id:
+            problem = f"run_id {wire.run_id_of(msg)} of another run (this run is {st.config.runtime.run_id})"
+        elif msg.agent_id != i or msg.header.frame_id != self._names[i]:
+            problem = f"agent_id {msg.agent_id} / frame_id {msg.header.frame_id!r}"
+        elif msg.sample > st.num_samples:
+            problem = f"sample {msg.sample} beyond the last sample {st.num_samples}"
+        if problem is not None:
             if self._throttle(i):
-                self.get_logger().warning(f"ignored a state with agent_id {msg.agent_id} / frame_id "
-                                          f"{msg.header.frame_id!r} on the topic of {self._names[i]!r}")
+                self.get_logger().warning(f"ignored a state on the topic of {self._names[i]!r}: {problem}")
             return
         if msg.sample > self._newest[i]:
             self._newest[i] = int(msg.sample)

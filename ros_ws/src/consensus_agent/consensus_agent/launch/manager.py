@@ -4,7 +4,9 @@ ROS-free (no rclpy import), in the spirit of the ``launch`` core that ``launch_r
 child leads its own session (``start_new_session=True``), so a terminal's Ctrl-C reaches only the
 launcher, which forwards it, and every signal goes to the child's whole process group (a child's own
 children included). A process counts as stopped once it has been reaped *and* its group holds no live
-process any more.
+process any more. On Linux every child also gets ``PR_SET_PDEATHSIG`` = SIGKILL (:func:`die_with_parent`):
+a launcher killed with SIGKILL, which can run no clean-up, takes its children with it, so no node of
+its run outlives it on the domain it held.
 
 Example
 -------
@@ -29,7 +31,37 @@ from .logs import log_header, tail
 from .procfs import group_members
 from .spec import Ending, ProcessResult, ProcessSpec, describe_returncode
 
-__all__ = ["ProcessManager", "DEFAULT_SIGINT_TIMEOUT", "DEFAULT_SIGTERM_TIMEOUT", "DEFAULT_SIGKILL_TIMEOUT"]
+__all__ = ["ProcessManager", "DEFAULT_SIGINT_TIMEOUT", "DEFAULT_SIGTERM_TIMEOUT", "DEFAULT_SIGKILL_TIMEOUT",
+           "die_with_parent"]
+
+_PR_SET_PDEATHSIG = 1    # <linux/prctl.h>
+
+
+def _find_prctl():
+    """libc's ``prctl``, resolved in the parent (the forked child must not load libraries), or None."""
+    import ctypes
+
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):   # pragma: no cover - not Linux
+        return None
+
+
+_PRCTL = _find_prctl()
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """In a child between fork and exec: have the kernel SIGKILL it when its parent (thread) dies.
+
+    ``prctl(PR_SET_PDEATHSIG, SIGKILL)`` through ctypes (the setting survives exec of a non-setuid
+    program, so the Python the child runs keeps it). If the parent died before the call, the child
+    exits at once. No-op where prctl does not exist (not Linux).
+    """
+    if _PRCTL is None:                  # pragma: no cover - not Linux
+        return
+    _PRCTL(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    if os.getppid() != parent_pid:      # the parent is already gone: the signal would never come
+        os._exit(1)
 
 #: seconds a process gets to exit after SIGINT before SIGTERM is sent
 DEFAULT_SIGINT_TIMEOUT = 10.0
@@ -154,9 +186,11 @@ class ProcessManager:
             log.write(log_header(spec.argv, spec.env).encode())
             log.flush()
             try:
+                parent = os.getpid()
                 popen = subprocess.Popen(spec.argv, stdin=subprocess.DEVNULL, stdout=log,
                                          stderr=subprocess.STDOUT, env=env, cwd=spec.cwd,
-                                         start_new_session=True, close_fds=True)
+                                         start_new_session=True, close_fds=True,
+                                         preexec_fn=lambda: die_with_parent(parent))
             except OSError as exc:
                 log.write(f"launcher: cannot start: {exc}\n".encode())
                 raise ProcessStartError(spec.name, f"{spec.argv[0]}: {exc.strerror or exc}") from None

@@ -18,7 +18,8 @@ from typing import Any
 from .plan import MONITOR_NAME, RECORDER_NAME, TOPOLOGY_NAME, RunPlan
 from .spec import ProcessSpec
 
-__all__ = ["child_environment", "node_specs", "recorder_ros_args", "reserved_domain", "ros_args", "scoped_environ"]
+__all__ = ["child_environment", "node_specs", "recorder_ros_args", "report_path", "reserved_domain", "ros_args",
+           "scoped_environ"]
 
 
 def ros_args(params: Mapping[str, Any], remaps: Mapping[str, str] | None = None) -> list[str]:
@@ -83,9 +84,15 @@ def node_specs(plan: RunPlan, cfg, mode: str, config_path: Path, bag: Path | Non
         node_ns))))
     for a in cfg.agents:
         specs.append(ProcessSpec(a.name, (py, "-m", plan.agent_module, *ros_args(
-            {"config": str(config_path), "agent": a.name, "mode": mode},
+            {"config": str(config_path), "agent": a.name, "mode": mode,
+             "report": str(report_path(config_path.parent, a.name))},
             {"__node": a.name, **node_ns}))))
     return [placed(spec, plan) for spec in specs]
+
+
+def report_path(run_dir: Path, agent: str) -> Path:
+    """``<run_dir>/reports/<agent>.json``: where an agent writes its counters when it ends (parameter ``report``)."""
+    return Path(run_dir) / "reports" / f"{agent}.json"
 
 
 def placed(spec: ProcessSpec, plan: RunPlan) -> ProcessSpec:

@@ -233,6 +233,12 @@ class RunResult:
         The node whose failure ended the run, or None.
     note
         E.g. why no trajectory was saved.
+    run_id
+        The run id every message of this run carried (``runtime.run_id``).
+    reliability
+        What the nodes reported (:func:`consensus_agent.launch.run.reliability_report`): rejected
+        messages per receiving agent, sender and reason, the monitor's rejections, real-time stale-data
+        ticks and the oldest data used per neighbour, overruns, and the diagnosis of a stall.
     """
 
     exit_status: int
@@ -253,6 +259,8 @@ class RunResult:
     samples_per_second: float | None = None
     cause: str | None = None
     note: str = ""
+    run_id: int = 0
+    reliability: dict = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -265,6 +273,7 @@ class RunResult:
     def to_summary(self) -> dict[str, Any]:
         """The content of ``summary.json`` (docs/launch.md)."""
         ns = {"namespace": self.namespace} if self.namespace is not None else {}
+        ns.update(run_id=self.run_id, reliability=self.reliability)
         if self.inprocess:
             return {"experiment": self.experiment, "mode": self.mode, "inprocess": True,
                     "domain_id": self.domain_id, "exit_status": self.exit_status, "wall_time": self.wall_time,
@@ -291,24 +300,32 @@ def effective_config(plan: RunPlan):
     """
     import yaml
 
-    from consensus_core.config import apply_overrides, parse_experiment
+    from consensus_core.config import apply_overrides, parse_experiment, yamlio
     from consensus_core.errors import ConsensusError
 
     path = Path(plan.config)
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yamlio.safe_load(path.read_text())
     except OSError as exc:
         raise PlanError(f"--config {path}: cannot read: {exc.strerror or exc}") from None
     except yaml.YAMLError as exc:
         raise PlanError(f"--config {path}: not valid YAML: {exc}") from None
     overrides = list(plan.overrides)
+    auto = 0
+    runtime = data.get("runtime") if isinstance(data, dict) else None
+    if not (isinstance(runtime, dict) and "run_id" in runtime) and not any(
+            o.split("=", 1)[0].strip() == "runtime.run_id" for o in overrides):
+        from consensus_core.wire import new_run_id
+
+        overrides.insert(0, f"runtime.run_id={new_run_id()}")    # this run's own id (a user's id is kept)
+        auto = 1
     if plan.T is not None:
         overrides.append(f"simulation.T={plan.T!r}")
     if plan.mode is not None:
         overrides.append(f"runtime.mode={plan.mode}")
     try:
         data = apply_overrides(data, overrides)
-        source = str(path) + (" (with overrides)" if overrides else "")
+        source = str(path) + (" (with overrides)" if len(overrides) > auto else "")
         cfg = parse_experiment(data, source=source)
     except ConsensusError as exc:  # OverrideError is a ConfigError
         raise PlanError(str(exc)) from None

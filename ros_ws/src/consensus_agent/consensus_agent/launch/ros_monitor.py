@@ -85,6 +85,17 @@ class RosMonitor:
             if sum(self.monitor.received) == before:
                 break
 
+    def other_nodes(self, wait: float) -> list[str]:
+        """Every node of the domain but this one (``/ns/name``), after ``wait`` s of discovery."""
+        import time
+
+        end = time.monotonic() + wait
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=min(0.05, max(end - time.monotonic(), 0.0)))
+        own = (self.node.get_name(), self.node.get_namespace())
+        return sorted(f"{ns.rstrip('/')}/{name}" for name, ns in self.node.get_node_names_and_namespaces()
+                      if (name, ns) != own)
+
     def newest(self) -> dict[str, int]:
         return self.monitor.progress()
 

@@ -44,7 +44,12 @@ from .plan import (
 )
 from .spec import ProcessResult
 
-__all__ = ["run_experiment", "RunStats"]
+__all__ = ["run_experiment", "RunStats", "reliability_report", "DOMAIN_CHECK_S"]
+
+#: With an explicit ``--domain-id``: seconds the launcher listens for nodes already on that domain
+#: before it starts anything (a reserved domain needs no check: no other launcher holds it, and the
+#: children of a killed launcher die with it).
+DOMAIN_CHECK_S = 1.0
 
 
 def run_experiment(plan: RunPlan, *, console: Console | None = None) -> RunResult:
@@ -98,12 +103,14 @@ class RunStats:
     trajectory_path: Path | None = None
     note: str = ""
     cause: str | None = None            # the node whose failure ended the run
+    monitor_rejected: dict = field(default_factory=dict)   # (sender, reason) -> count, the monitor's
 
 
 def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -> RunResult:
     from consensus_core.design.network_design import design_network
     from consensus_core.errors import ConsensusError
     from consensus_core.jsonio import write_json
+    from consensus_core.simulation.memory import check_trajectory_memory
     from consensus_core.simulation.trajectory import save_npz
 
     last = cfg.simulation.num_samples
@@ -115,6 +122,7 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
             raise PlanError(f"--record {bag}: already exists")
     try:
         design = design_network(cfg)  # fail here, once, rather than in every node
+        check_trajectory_memory(design, what="the launcher's monitor (the run's trajectory)")
     except ConsensusError as exc:
         raise PlanError(str(exc)) from None
     config_path = write_effective_config(cfg, run_dir)
@@ -132,6 +140,13 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
         from .ros_monitor import RosMonitor
 
         monitor = RosMonitor(design, namespace=plan.node_namespace)
+        if plan.domain_id is not None:
+            others = monitor.other_nodes(DOMAIN_CHECK_S)
+            if others:
+                monitor.close()
+                raise PlanError(f"--domain-id {domain_id}: {len(others)} node(s) of another run are alive on this "
+                                f"domain: {', '.join(others)}; stop them or choose another domain (or leave "
+                                f"--domain-id out: the launcher then reserves a free one)")
         specs = node_specs(plan, cfg, mode, config_path, bag, observers=[MONITOR_NAME])
         deadline = stats.wall_start + plan.timeout if plan.timeout else math.inf
         code: int | None = None
@@ -210,6 +225,7 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
                     monitor.spin(0.05)
         finally:
             stats.newest = dict(monitor.newest())
+            stats.monitor_rejected = dict(monitor.monitor.dropped)
             out.progress(f"launch: stopping {len(pm.running())} nodes (SIGINT)", force=True)
             # From here on every signal is a repeat: it hurries the shutdown (StopLatch.on_repeat)
             signalled = stop.signum is not None
@@ -240,7 +256,8 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
                 code = EXIT_TIMEOUT
             else:
                 code = EXIT_OK
-        result = _result(plan, cfg, mode, results, stats, code, run_dir, domain_id, config_path, bag)
+        reliability = reliability_report(run_dir, [a.name for a in cfg.agents], stats.monitor_rejected)
+        result = _result(plan, cfg, mode, results, stats, code, run_dir, domain_id, config_path, bag, reliability)
         print_summary(out, result)
         write_json(run_dir / "summary.json", result.to_summary())
         return result
@@ -253,8 +270,63 @@ def _log_has(path: Path, marker: str) -> bool:
         return False
 
 
+def reliability_report(run_dir: Path | None, agents: list[str], monitor_rejected: dict | None = None, *,
+                       reports: dict[str, dict] | None = None) -> dict:
+    """What the agents wrote into ``<run_dir>/reports/<agent>.json`` when they ended, gathered.
+
+    ``rejected``: receiving agent -> sender -> reason -> count (only non-empty); ``monitor_rejected``:
+    ``"sender/reason"`` -> count; ``stale``: agent -> neighbour -> real-time ticks that used data older
+    than ``runtime.stale_after``; ``max_age``: agent -> neighbour -> oldest data used [s, wall];
+    ``overruns``: agent -> ticks processed more than one period late; ``failures``: agent -> diagnosis
+    (a stall); ``missing_reports``: agents that wrote none (killed, or not started); ``warnings``: one
+    line per finding, printed in the summary. ``reports`` (agent -> report dict; in process) replaces
+    the files.
+    """
+    import json
+
+    from .nodes import report_path
+
+    out: dict = {"rejected": {}, "monitor_rejected": {}, "stale": {}, "max_age": {}, "overruns": {},
+                 "failures": {}, "missing_reports": [], "warnings": []}
+    for (who, reason), n in sorted((monitor_rejected or {}).items()):
+        out["monitor_rejected"][f"{who}/{reason}"] = int(n)
+    for name in agents:
+        try:
+            rep = reports[name] if reports is not None else json.loads(report_path(run_dir, name).read_text())
+        except (OSError, ValueError, KeyError):
+            out["missing_reports"].append(name)
+            continue
+        if rep.get("rejected"):
+            out["rejected"][name] = rep["rejected"]
+        if rep.get("stale_uses"):
+            out["stale"][name] = rep["stale_uses"]
+        if rep.get("max_age"):
+            out["max_age"][name] = rep["max_age"]
+        if rep.get("overruns"):
+            out["overruns"][name] = rep["overruns"]
+        if rep.get("failure"):
+            out["failures"][name] = rep["failure"]
+        if rep.get("topology_foreign") or rep.get("topology_rejected"):
+            out["rejected"].setdefault(name, {})["topology"] = {
+                "foreign_run": rep.get("topology_foreign", 0), "malformed": rep.get("topology_rejected", 0)}
+    for name, by_sender in out["rejected"].items():
+        counts = ", ".join(f"{sender}: " + ", ".join(f"{n} {reason}" for reason, n in reasons.items())
+                           for sender, reasons in by_sender.items())
+        out["warnings"].append(f"{name} rejected messages ({counts})")
+    if out["monitor_rejected"]:
+        out["warnings"].append(f"the launcher's monitor rejected messages ({out['monitor_rejected']})")
+    for name, by in out["stale"].items():
+        worst = out["max_age"].get(name, {})
+        out["warnings"].append(f"{name} used stale data: " + ", ".join(
+            f"{nb} in {n} ticks (oldest {worst.get(nb, float('nan')):.3f} s)" for nb, n in by.items()))
+    for name, why in out["failures"].items():
+        out["warnings"].append(f"{name}: {why}")
+    return out
+
+
 def _result(plan: RunPlan, cfg, mode: str, results: list[ProcessResult], stats: RunStats, code: int,
-            run_dir: Path, domain_id: int, config_path: Path, bag: Path | None) -> RunResult:
+            run_dir: Path, domain_id: int, config_path: Path, bag: Path | None,
+            reliability: dict | None = None) -> RunResult:
     last = cfg.simulation.num_samples
     wall = time.monotonic() - stats.wall_start
     run_time = (stats.done - stats.first_sample) if stats.done and stats.first_sample else None
@@ -266,7 +338,8 @@ def _result(plan: RunPlan, cfg, mode: str, results: list[ProcessResult], stats: 
         config_path=config_path, bag=bag, trajectory_path=stats.trajectory_path, namespace=plan.node_namespace,
         nodes=nodes, wall_time=wall, run_time=run_time,
         discovery_time=(stats.first_sample - stats.wall_start) if stats.first_sample else None,
-        samples_per_second=last / run_time if run_time else None, cause=stats.cause, note=stats.note)
+        samples_per_second=last / run_time if run_time else None, cause=stats.cause, note=stats.note,
+        run_id=cfg.runtime.run_id, reliability=reliability or {})
 
 
 def print_summary(out: Console, result: RunResult) -> None:
@@ -287,6 +360,8 @@ def print_summary(out: Console, result: RunResult) -> None:
         lines.append(f"  trajectory: {result.trajectory_path}")
     if result.note:
         lines.append(f"  note: {result.note}")
+    for w in result.reliability.get("warnings", ()):
+        lines.append(f"  warning: {w}")
     lines.append(f"  exit status {result.exit_status}")
     out.always("\n".join(lines))
 
@@ -328,6 +403,7 @@ def _run_inprocess(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
     from consensus_core.design.network_design import design_network
     from consensus_core.errors import ConsensusError
     from consensus_core.jsonio import write_json
+    from consensus_core.simulation.memory import check_trajectory_memory
     from consensus_core.simulation.trajectory import save_npz
 
     config_path = write_effective_config(cfg, run_dir)
@@ -337,16 +413,22 @@ def _run_inprocess(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
     traj = None
     domain_id = plan.domain_id
     timeout = plan.timeout if plan.timeout is not None else _inprocess_timeout(cfg, plan.start_delay)
-    with StopLatch() as stop:
+    collected: dict = {}
+    run_id = cfg.runtime.run_id
+    with StopLatch() as stop, contextlib.ExitStack() as stack:
         try:
             with reserved_domain(plan.domain_id) as domain_id, scoped_environ(child_environment(domain_id, run_dir)):
                 out.info(f"launch: {cfg.name}: {cfg.num_agents} agents in one process ({plan.executor} executor), "
                          f"mode {mode}, T = {cfg.simulation.T:g} s (samples 0..{last}), ROS_DOMAIN_ID={domain_id}")
                 out.info(f"launch: run directory {run_dir}")
                 design = design_network(cfg)
+                check_trajectory_memory(design, what="the in-process run's monitor (the run's trajectory)")
                 with _namespaced_context(plan.node_namespace, domain_id) as context, \
                         InProcessRun(design, context=context, domain_id=domain_id, executor=plan.executor,
                                      discovery_timeout=plan.discovery_timeout, start_delay=plan.start_delay) as run:
+                    run_id = run.design.config.runtime.run_id
+                    stack.callback(lambda: collected.update(reports=run.reports(),
+                                                            monitor=dict(run.monitor.dropped)))
                     t_run = time.monotonic()
                     # spin in short slices until done, stopped or out of time; then run() returns at once
                     run.spin_until(lambda: stop.requested or run.monitor.all_done(last), timeout)
@@ -362,6 +444,8 @@ def _run_inprocess(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
             out.error(f"launch: in-process run failed: {type(exc).__name__}: {exc}")
             code = EXIT_FAILED
     wall = time.monotonic() - t0
+    reliability = reliability_report(None, [a.name for a in cfg.agents], collected.get("monitor"),
+                                     reports=collected.get("reports", {}))
     lines = [f"launch: summary ({cfg.name}, in-process, {mode}, ROS_DOMAIN_ID={domain_id}):"]
     path = None
     rate = None
@@ -372,11 +456,12 @@ def _run_inprocess(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
         lines.append(f"  samples 0..{last}" + (f" at {rate:.0f} samples/s" if rate else ""))
         lines.append(f"  trajectory: {path}")
     lines.append(f"  wall time {wall:.2f} s")
+    lines.extend(f"  warning: {w}" for w in reliability["warnings"])
     lines.append(f"  exit status {code}")
     out.always("\n".join(lines))
     result = RunResult(exit_status=code, run_dir=run_dir, experiment=cfg.name, mode=mode, num_samples=last,
                        domain_id=domain_id, config_path=config_path, trajectory_path=path,
                        namespace=plan.node_namespace, inprocess=True, wall_time=wall,
-                       samples_per_second=float(rate) if rate else None)
+                       samples_per_second=float(rate) if rate else None, run_id=run_id, reliability=reliability)
     write_json(run_dir / "summary.json", result.to_summary())
     return result

@@ -51,6 +51,7 @@ def _bag_info(run: RecordedRun) -> dict[str, Any]:
         "path": str(run.path),
         "storage": run.storage,
         "topic_counts": dict(run.topic_counts),
+        "rejected": dict(run.rejected),
         "duration_s": run.duration_s,
         "wall_duration_s": run.wall_duration_s,
         "start_time_ns": run.start_time_ns,
@@ -153,6 +154,9 @@ def summary_lines(report: RunReport, run: RecordedRun | None = None) -> list[str
         lines.append(f"{head}: {run.trajectory.num_samples} samples of {len(report.agent_names)} agents, "
                      f"t = {_fmt(float(report.t[0]) if report.t.size else None)}..{_fmt(float(report.t[-1]) if report.t.size else None)} s "
                      f"({run.storage}, {sum(run.topic_counts.values())} messages)")
+        for topic, reasons in sorted(run.rejected.items()):
+            lines.append(f"  left out (not of this run, or impossible): {topic}: "
+                         + ", ".join(f"{n} {reason}" for reason, n in sorted(reasons.items())))
     else:
         lines.append(f"{head}: {len(report.agent_names)} agents")
     fit = report.fit

@@ -104,6 +104,65 @@ def _expected_agent_names(experiment: dict[str, Any] | None) -> list[str] | None
     return [str(n) for n in names] if names and all(n is not None for n in names) else None
 
 
+class _Admission:
+    """Which recorded messages belong to the recorded run (the rest is counted, not kept).
+
+    With the experiment's config (topic or sidecar): the run id (``runtime.run_id``; 0 for bags
+    recorded before it existed, whose messages read as 0 too), the agent index and name of each state
+    topic, samples 0..num_samples at t = k h. Without it: only that frame_id names the topic's agent and
+    that t and xi_hat are finite.
+    """
+
+    def __init__(self, root: str, experiment: dict[str, Any] | None) -> None:
+        from collections import Counter
+
+        self._root = root
+        self.rejected: Counter = Counter()
+        cfg = experiment.get("config") if experiment else None
+        self._run_id = self._h = self._last = None
+        self._index: dict[str, int] = {}
+        self._lengths: dict[str, tuple[int, ...]] = {}
+        names = _expected_agent_names(experiment)
+        if names is not None:
+            self._index = {n: i for i, n in enumerate(names)}
+        try:
+            runtime = cfg.get("runtime") or {}
+            sim = cfg.get("simulation") or {}
+            self._run_id = int(runtime.get("run_id", 0))
+            h, T = float(sim["h"]), float(sim["T"])
+            if h > 0 and math.isfinite(T / h):
+                self._h, self._last = h, int(math.floor(T / h + 1e-9))
+        except (AttributeError, KeyError, TypeError, ValueError):
+            pass
+
+    def state(self, topic: str, msg: Any) -> bool:
+        name = wire.state_topic_agent(self._root, topic) or ""
+        if self._index and name not in self._index:
+            self.rejected[(topic, "sender")] += 1          # not an agent of the recorded run
+            return False
+        j = self._index.get(name, int(msg.agent_id))
+        lengths = tuple(len(getattr(msg, f)) for f in ("xi_hat", "y", "v", "u", "x", "phi"))
+        problem = wire.check_state(msg, j, name, lengths[0], run_id=self._run_id, h=self._h, last=self._last)
+        if problem is None and lengths != self._lengths.setdefault(topic, lengths):
+            problem = ("length", "")                       # not the lengths of the topic's first message
+        if problem is not None:
+            self.rejected[(topic, problem[0])] += 1
+            return False
+        return True
+
+    def topology(self, topic: str, msg: Any) -> bool:
+        if self._run_id is not None and wire.run_id_of(msg) != self._run_id:
+            self.rejected[(topic, "foreign_run")] += 1
+            return False
+        return True
+
+    def rejected_dict(self) -> dict[str, dict[str, int]]:
+        out: dict[str, dict[str, int]] = {}
+        for (topic, reason), n in sorted(self.rejected.items()):
+            out.setdefault(topic, {})[reason] = n
+        return out
+
+
 class _Decoder:
     """``AnyReader.deserialize`` that tolerates trailing bytes after a complete CDR message.
 
@@ -250,6 +309,7 @@ def _read(reader: AnyReader, path: Path, ns: str, progress: bool) -> RecordedRun
     states: dict[int, list[tuple[int, str, Any]]] = defaultdict(list)
     topo_msgs: dict[int, tuple[int, Any]] = {}
     first_ts, last_ts = None, None
+    admit = _Admission(root, experiment)
     try:
         for conn, ts, raw in reader.messages(connections=conns):
             bar.step()
@@ -257,8 +317,9 @@ def _read(reader: AnyReader, path: Path, ns: str, progress: bool) -> RecordedRun
             last_ts = ts if last_ts is None else max(last_ts, ts)
             msg = decode(raw, conn.msgtype, conn.topic)
             if conn.msgtype == AGENT_STATE:
-                states[int(msg.agent_id)].append((ts, conn.topic, msg))
-            else:
+                if admit.state(conn.topic, msg):
+                    states[int(msg.agent_id)].append((ts, conn.topic, msg))
+            elif admit.topology(conn.topic, msg):
                 topo_msgs[int(msg.segment)] = (ts, msg)  # the last message of a segment wins
     finally:
         bar.finish()
@@ -281,6 +342,7 @@ def _read(reader: AnyReader, path: Path, ns: str, progress: bool) -> RecordedRun
         wall_duration_s=(last_ts - first_ts) / 1e9 if first_ts is not None else 0.0,
         start_time_ns=int(first_ts) if first_ts is not None else 0,
         topic_counts=topic_counts,
+        rejected=admit.rejected_dict(),
     )
 
 

@@ -162,6 +162,11 @@ class RecordedRun:
         Bag timestamp of the first message [ns since epoch].
     topic_counts : dict
         Messages per topic in the bag.
+    rejected : dict
+        AgentState and Topology messages left out, ``topic -> reason -> count`` (reasons as in
+        :data:`consensus_core.wire.REJECT_REASONS`): another run's ``run_id``, a frame_id / agent_id that is
+        not the topic's agent, a sample beyond the recorded run's last one, ``t`` not ``k h``, NaN/inf or
+        wrong lengths. The rest is analysed; the memory used is bounded by the run's own samples.
     """
 
     path: Path
@@ -174,3 +179,4 @@ class RecordedRun:
     wall_duration_s: float
     start_time_ns: int
     topic_counts: dict[str, int] = field(default_factory=dict)
+    rejected: dict[str, dict[str, int]] = field(default_factory=dict)

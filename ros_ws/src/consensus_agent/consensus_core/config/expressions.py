@@ -8,6 +8,7 @@ the file, key and agent.
 from __future__ import annotations
 
 import ast
+import math
 from collections.abc import Mapping, Sequence
 
 import sympy as sp
@@ -19,7 +20,16 @@ from sympy.parsing.sympy_parser import (
 
 from ..errors import ExpressionError
 
-__all__ = ["ALLOWED_FUNCTIONS", "parse_expression", "make_symbols"]
+__all__ = ["ALLOWED_FUNCTIONS", "MAX_EXPRESSION_CHARS", "MAX_EXPRESSION_NODES", "MAX_EXPONENT",
+           "parse_expression", "make_symbols"]
+
+#: Bounds checked on the text before sympy evaluates anything, so that validation ends quickly:
+#: the length of one expression [characters], its syntax-tree size [nodes], and the largest
+#: |exponent| of a power whose exponent is a number or arithmetic on numbers (``9**9**9**9`` would
+#: make sympy compute a number with ~10^8 digits, then one with more digits than atoms in the universe).
+MAX_EXPRESSION_CHARS = 4000
+MAX_EXPRESSION_NODES = 2000
+MAX_EXPONENT = 1000
 
 #: Functions and constants an expression may use.
 ALLOWED_FUNCTIONS: dict[str, object] = {
@@ -60,10 +70,21 @@ def _disallowed_syntax(text: str) -> str | None:
     subscripts, lambdas etc. would run before any check on the result; they are refused here.
     """
     try:
-        tree = ast.parse(text.strip(), mode="eval")
+        # sympy reads ``^`` as ``**`` (convert_xor): check what it will evaluate, not Python's xor
+        tree = ast.parse(text.strip().replace("^", "**"), mode="eval")
     except SyntaxError:
         return None  # sympy reports the syntax error
-    for node in ast.walk(tree):
+    if len(text) > MAX_EXPRESSION_CHARS:
+        return f"expression of {len(text)} characters, expected at most {MAX_EXPRESSION_CHARS}"
+    nodes = list(ast.walk(tree))
+    if len(nodes) > MAX_EXPRESSION_NODES:
+        return f"expression of {len(nodes)} syntax nodes, expected at most {MAX_EXPRESSION_NODES}"
+    for node in nodes:
+        if isinstance(node, ast.BinOp) and isinstance(node.op, (ast.Pow, ast.BitXor)):
+            e = _constant_value(node.right)
+            if e is not None and not abs(e) <= MAX_EXPONENT:
+                return (f"exponent {ast.unparse(node.right)} (= {e:.3g}) is too large: expected "
+                        f"|exponent| <= {MAX_EXPONENT}")
         if isinstance(node, ast.Constant):
             if isinstance(node.value, bool) or not isinstance(node.value, (int, float)):
                 return f"constant {node.value!r} is not a number"
@@ -75,6 +96,39 @@ def _disallowed_syntax(text: str) -> str | None:
             if not isinstance(node.func, ast.Name) or node.func.id not in ALLOWED_FUNCTIONS or node.keywords:
                 what = node.func.id if isinstance(node.func, ast.Name) else type(node.func).__name__
                 return f"call of {what!r} is not allowed; allowed functions are {sorted(ALLOWED_FUNCTIONS)}"
+    return None
+
+
+def _constant_value(node: ast.AST) -> float | None:
+    """The value of a subtree made of numbers and arithmetic only, in float arithmetic (``inf`` on
+    overflow), or None when it contains a name or a call. Bounded: float operations only."""
+    if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)) and not isinstance(node.value, bool):
+        try:
+            return float(node.value)
+        except OverflowError:
+            return math.inf
+    if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
+        v = _constant_value(node.operand)
+        return None if v is None else (-v if isinstance(node.op, ast.USub) else v)
+    if isinstance(node, ast.BinOp):
+        a, b = _constant_value(node.left), _constant_value(node.right)
+        if a is None or b is None:
+            return None
+        try:
+            if isinstance(node.op, ast.Add):
+                return a + b
+            if isinstance(node.op, ast.Sub):
+                return a - b
+            if isinstance(node.op, ast.Mult):
+                return a * b
+            if isinstance(node.op, (ast.Pow, ast.BitXor)):
+                r = abs(a) ** b
+                return r if isinstance(r, float) else math.inf
+            return abs(a) / b if b else math.inf           # Div, FloorDiv, Mod: a magnitude bound
+        except OverflowError:
+            return math.inf
+        except ZeroDivisionError:
+            return math.inf
     return None
 
 
@@ -132,8 +186,9 @@ def parse_expression(
     Raises
     ------
     ExpressionError
-        Unparsable text, unknown names, a non-finite result (``zoo``, ``nan``, ``oo``) or a non-real
-        constant (``sqrt(-1)``).
+        Unparsable text, unknown names, a non-finite result (``zoo``, ``nan``, ``oo``), a non-real
+        constant (``sqrt(-1)``), or an expression beyond the bounds (:data:`MAX_EXPRESSION_CHARS`,
+        :data:`MAX_EXPRESSION_NODES`, :data:`MAX_EXPONENT`), refused before anything is evaluated.
     """
     if isinstance(text, bool) or not isinstance(text, (str, int, float)):
         raise ExpressionError(

@@ -20,6 +20,7 @@ import yaml
 from ..errors import ConfigError, GraphError
 from ..network.graphs import validate_adjacency
 from .expressions import make_symbols, parse_expression
+from . import yamlio
 from .overrides import merge_overrides
 from .specs import (
     _AGENT_KEYS, _DESIGN_KEYS, _GRAPH_KEYS, _RUNTIME_KEYS, _SIM_KEYS, _TOP_KEYS, _TOPOLOGY_KEYS, DEFAULTS,
@@ -303,10 +304,15 @@ def _parse_runtime(ctx: _Ctx, raw: Any) -> tuple[RuntimeSpec, dict]:
     if window >= depth:
         raise ctx.err(f"expected lockstep_window < qos_depth = {depth} (so no sample is overwritten before it is "
                       f"read), found {window}", "runtime.lockstep_window")
+    run_id = ctx.integer(d["run_id"], "runtime.run_id", minimum=0)
+    if run_id >= 2**64:
+        raise ctx.err(f"expected an integer < 2**64 (the uint64 field run_id), found {run_id}", "runtime.run_id")
+    stall = ctx.number(d["stall_timeout"], "runtime.stall_timeout", nonneg=True)
+    stale = ctx.number(d["stale_after"], "runtime.stale_after", positive=True)
     spec = RuntimeSpec(mode=d["mode"], namespace=ns.rstrip("/") or "/", time_scale=time_scale, qos_depth=depth,
-                       lockstep_window=window)
+                       lockstep_window=window, run_id=run_id, stall_timeout=stall, stale_after=stale)
     return spec, {"mode": spec.mode, "namespace": spec.namespace, "time_scale": time_scale, "qos_depth": depth,
-                  "lockstep_window": window}
+                  "lockstep_window": window, "run_id": run_id, "stall_timeout": stall, "stale_after": stale}
 
 
 # --------------------------------------------------------------------------------------------------
@@ -363,7 +369,7 @@ def load_experiment(path: str | Path, *, overrides: dict | None = None) -> Exper
     except OSError as exc:
         raise ConfigError(f"cannot read file: {exc.strerror or exc}", source=source) from None
     try:
-        data = yaml.safe_load(text)
+        data = yamlio.safe_load(text)
     except yaml.YAMLError as exc:
         raise ConfigError(f"not valid YAML: {exc}", source=source) from None
     if overrides:

@@ -19,6 +19,7 @@ from typing import Any, Iterable
 import yaml
 
 from ..errors import OverrideError
+from . import yamlio
 
 __all__ = ["merge_overrides", "parse_override", "apply_overrides", "format_overrides"]
 
@@ -33,7 +34,7 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     if any(not p for p in parts):
         raise OverrideError(f"--set {text!r}: empty part in the dotted key {key!r}")
     try:
-        parsed = yaml.safe_load(value) if value.strip() else None
+        parsed = yamlio.safe_load(value) if value.strip() else None
     except yaml.YAMLError as exc:
         raise OverrideError(f"--set {text!r}: the value is not valid YAML: {exc}") from None
     if value.strip() == "":

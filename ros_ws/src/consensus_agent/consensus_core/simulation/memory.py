@@ -1,0 +1,56 @@
+"""Memory a run's trajectory needs, checked before anything is allocated.
+
+A trajectory holds one row per sample (``num_samples + 1 = floor(T / h) + 1`` rows) of every agent's
+t, y, xi_hat, v, u, x, phi and two integer columns (segment, neighbours used): :func:`trajectory_bytes`.
+:func:`check_trajectory_memory` compares that with the memory available now (``MemAvailable`` of
+``/proc/meminfo``) and raises a :class:`~consensus_core.errors.ConfigError` naming ``simulation.T``
+and ``simulation.h`` when more than :data:`MEMORY_FRACTION` of it would be needed, so ``--T 1e6`` is
+one clear line instead of a process killed by the out-of-memory killer.
+"""
+
+from __future__ import annotations
+
+from ..errors import ConfigError
+
+__all__ = ["MEMORY_FRACTION", "trajectory_bytes", "available_bytes", "check_trajectory_memory"]
+
+#: The share of the available memory one trajectory may take.
+MEMORY_FRACTION = 0.5
+
+
+def trajectory_bytes(design) -> int:
+    """Bytes of a full trajectory of ``design`` (float64 and int64 arrays, one row per sample)."""
+    cfg = design.config
+    rows = cfg.simulation.num_samples + 1
+    p = 1
+    per_row = 1 + design.N * (p + design.r + p + 2)                        # t; y, xi_hat, v, segment + used
+    per_row += sum(a.n_x + a.comp.order + 1 for a in design.agents)         # x, phi, u (m_i = 1)
+    return 8 * rows * per_row
+
+
+def available_bytes() -> int | None:
+    """``MemAvailable`` of ``/proc/meminfo`` in bytes, or None where it cannot be read."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def check_trajectory_memory(design, *, what: str = "the trajectory", available: int | None = None) -> int:
+    """Raise ConfigError if ``what`` (a full trajectory of ``design``) would need more than
+    MEMORY_FRACTION of the available memory (``available`` bytes; default :func:`available_bytes`).
+    Returns the bytes needed."""
+    need = trajectory_bytes(design)
+    avail = available_bytes() if available is None else available
+    if avail is not None and need > MEMORY_FRACTION * avail:
+        sim = design.config.simulation
+        raise ConfigError(
+            f"{what} would need {need / 2**30:.2f} GiB for {sim.num_samples + 1} samples (T / h = {sim.T:g} / "
+            f"{sim.h:g}) of {design.N} agents, more than {MEMORY_FRACTION:.0%} of the {avail / 2**30:.2f} GiB "
+            f"available; shorten simulation.T or lengthen simulation.h",
+            source=design.config.source, key="simulation.T")
+    return need
