@@ -317,6 +317,21 @@ def test_realtime_missing_neighbour_is_left_out_and_ages_grow(harness):
     assert np.all(recv >= t0_ns / 1e9 + np.arange(1, K + 1) * P - 1e-3)
 
 
+def test_realtime_sample_beyond_the_schedule_is_rejected(harness):
+    # a sample the sender cannot have reached on the wall-clock schedule (t0 + k h / time_scale, 0.5 s
+    # of clock slack): with t0 0.3 s ahead, nothing beyond sample 20 (0.2 s / h) is possible yet
+    d = design_network(load_experiment(FIXED, overrides={"simulation": {"T": 5.0}, "runtime": {"mode": "realtime"}}))
+    h = harness(d, "agent3")
+    link = h.agent.link
+    h.publish_topology(stamp_ns=time.time_ns() + 300_000_000)
+    h.spin_until(lambda: h.agent._t0_ns is not None, "the start time")
+    h.publish_state(0, 400, [9.0, 9.0, 9.0])                 # 4 s ahead of the schedule
+    h.publish_state(0, 0, xi(d, 0, 0))                      # the real one
+    h.spin_until(lambda: link.newest(0) == 0 and link.dropped, "the forged sample rejected, the real one kept")
+    assert dict(link.dropped) == {("agent1", "ahead"): 1}
+    np.testing.assert_array_equal(link.newest_sample(0).xi_hat, xi(d, 0, 0))
+
+
 # ------------------------------------------------------------------------------------------------
 # command line
 # ------------------------------------------------------------------------------------------------

@@ -207,3 +207,23 @@ def test_a_finite_start_of_the_same_plant_advances():
     st = AgentStepper(d.agents[0], h=H, substeps=4)
     s1 = st.advance(st.initial_state(), np.array([0.0]), t=0.0)
     assert np.all(np.isfinite(s1))
+
+
+def test_beta_crossing_zero_is_an_error_after_a_warning():
+    # issue 10: beta crossing zero went unflagged (u jumped from 140 to -183). Here x1'' = (1 - x1) u, so
+    # beta = 1 - x1 (beta(x0) = 1); a small held v drives x1 slowly (< 0.01 per sample near x1 = 1) through
+    # 1. |beta| < 0.01 (x1 > 0.99) must be warned about first, and the crossing must stop the agent.
+    entry = agent("sing", ["x1", "x2"], ["x2", "0"], ["0", "1 - x1"], "x1", [0.0, 0.0])
+    d = design_network(parse_experiment(two_agent_config(entry)))
+    st = AgentStepper(d.agents[0], h=H, substeps=4)
+    s, v = st.initial_state(), np.array([0.3])      # x1 = 1 near t = sqrt(2/0.3) = 2.6 s, 0.0077 per sample
+    k, before = 0, None
+    with pytest.raises(SimulationError, match=r"agent 'sing': beta_i crossed zero over \[[\d.]+, [\d.]+\) s") as e:
+        while k < 5000:
+            before = s
+            s = st.advance(s, v, t=k * H)
+            k += 1
+    assert 0.99 < before[0] < 1.0                        # the last state had 1 - x1 = beta in (0, 0.01)
+    assert st.beta_warning is not None and "agent 'sing': beta_i = " in st.beta_warning
+    assert 0 < float(st.beta_warning.split("beta_i = ")[1].split()[0]) <= 0.01       # printed to 3 digits
+    assert "beta(x0) = 1" in str(e.value)

@@ -153,6 +153,7 @@ class AgentNode(Node):
         self.stale_uses: dict[str, int] = {}     # real time: ticks that used a neighbour's data older than stale_after
         self.max_age: dict[str, float] = {}      # real time: the oldest data used from each neighbour [s, wall]
         self.failure: str | None = None          # the diagnosis that ended the run (stall), if any
+        self._beta_logged = False
 
         lockstep = self.mode == "lockstep"
         peers = set(self._in) | (set(self._out) if lockstep else set())
@@ -190,6 +191,20 @@ class AgentNode(Node):
             self._advance()
         else:
             self._on_segment_realtime(seg)
+
+    def _step(self, v: np.ndarray, t_k: float) -> np.ndarray:
+        """One sample of the library's step; a SimulationError (non-finite state, beta_i crossing zero) is
+        logged, kept as the run's failure (in the report) and re-raised (exit 1)."""
+        try:
+            s = self.stepper.advance(self._s, v, t=t_k)
+        except SimulationError as exc:
+            self.failure = str(exc)
+            self.get_logger().error(self.failure)
+            raise
+        if self.stepper.beta_warning is not None and not self._beta_logged:
+            self._beta_logged = True
+            self.get_logger().warning(self.stepper.beta_warning)
+        return s
 
     def _sample_limit(self, j: int) -> tuple[int, str] | None:
         """The highest sample agent j can have published by now (see :class:`~consensus_agent.links.NeighbourLink`)."""
@@ -249,7 +264,8 @@ class AgentNode(Node):
                 "done": self.done, "rejected": self.link.rejected(),
                 "topology_rejected": self.topology_dropped, "topology_foreign": self._topology.foreign,
                 "stale_after": self._stale_after, "stale_uses": dict(self.stale_uses),
-                "max_age": dict(self.max_age), "overruns": self.overruns, "failure": self.failure}
+                "max_age": dict(self.max_age), "overruns": self.overruns, "failure": self.failure,
+                "beta_warning": self.stepper.beta_warning}
 
     def _write_report(self) -> None:
         path = self._report_path
@@ -309,7 +325,7 @@ class AgentNode(Node):
             if not nb.complete:
                 return                                           # wait for the missing sample k
             v = cooperative_input(self._K, self._mu, row, self._xi, nb.xi_hat)
-            self._s = self.stepper.advance(self._s, v, t=t_k)
+            self._s = self._step(v, t_k)
             self._xi = self.stepper.xi_hat(self._s)
             self.k = k + 1
             self._progress_wall = time.monotonic()
@@ -417,7 +433,7 @@ class AgentNode(Node):
                         f"stale data: xi_hat of {name!r} used at t = {t_k:.4f} s is {age:.3f} s old (> runtime."
                         f"stale_after = {self._stale_after:g} s; held, {self.stale_uses[name]} stale ticks so far)")
         v = cooperative_input(self._K, self._mu, row, self._xi, nb.xi_hat)
-        self._s = self.stepper.advance(self._s, v, t=t_k)
+        self._s = self._step(v, t_k)
         self._xi = self.stepper.xi_hat(self._s)
         self._pending = (v, self.stepper.plant_input(self._s, v), seg.index, ids, ages)
 

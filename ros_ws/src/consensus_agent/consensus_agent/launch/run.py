@@ -306,6 +306,8 @@ def reliability_report(run_dir: Path | None, agents: list[str], monitor_rejected
             out["overruns"][name] = rep["overruns"]
         if rep.get("failure"):
             out["failures"][name] = rep["failure"]
+        if rep.get("beta_warning"):
+            out["warnings"].append(rep["beta_warning"])
         if rep.get("topology_foreign") or rep.get("topology_rejected"):
             out["rejected"].setdefault(name, {})["topology"] = {
                 "foreign_run": rep.get("topology_foreign", 0), "malformed": rep.get("topology_rejected", 0)}

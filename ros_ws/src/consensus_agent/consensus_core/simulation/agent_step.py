@@ -16,7 +16,15 @@ import numpy as np
 from ..design import AgentDesign
 from ..errors import SimulationError
 
-__all__ = ["AgentStepper", "NeighbourData", "cooperative_input", "gather_neighbours"]
+__all__ = ["AgentStepper", "NeighbourData", "cooperative_input", "gather_neighbours", "BETA_WARN_FRACTION",
+           "BETA_ERROR_FRACTION"]
+
+#: Run-time validity of the linearizing feedback u = (u_hat - alpha)/beta along a trajectory, relative to
+#: |beta_i(x0)| (checked at every sample): below BETA_WARN_FRACTION a warning (once per agent), at or below
+#: BETA_ERROR_FRACTION, or with the sign of beta_i(x0) lost (a crossing between two samples), a
+#: SimulationError naming the agent, beta and t.
+BETA_WARN_FRACTION = 1e-2
+BETA_ERROR_FRACTION = 1e-9
 
 
 class NeighbourData(NamedTuple):
@@ -109,6 +117,10 @@ class AgentStepper:
         c = agent.comp
         self._D, self._E, self._G = c.D, c.E, c.G[:, 0]
         self._static_row = c.static_row
+        self._beta0 = float(agent.lin.beta(agent.s0[: self.n]))
+        #: the first time |beta_i| fell below BETA_WARN_FRACTION |beta_i(x0)| (a message naming agent, value
+        #: and t), or None; the node logs and reports it, the run goes on
+        self.beta_warning: str | None = None
 
     # ---------------------------------------------------------------- state views
     def initial_state(self) -> np.ndarray:
@@ -187,4 +199,20 @@ class AgentStepper:
             raise SimulationError(
                 f"agent {self.name!r}: state became non-finite over [{t:.6g}, {t + self.h:.6g}) s "
                 f"(beta = {beta:.3g} at the last finite state; a finite escape or beta -> 0)")
+        self._check_beta(s, t)
         return s
+
+    def _check_beta(self, s: np.ndarray, t: float) -> None:
+        """beta_i along the trajectory (at each sample): a sign change from beta_i(x0), or
+        |beta_i| <= BETA_ERROR_FRACTION |beta_i(x0)|, is an error (the linearizing feedback is singular on
+        the way); |beta_i| < BETA_WARN_FRACTION |beta_i(x0)| is recorded once in :attr:`beta_warning`."""
+        beta = float(self.agent.lin.beta(s[: self.n]))
+        b0 = self._beta0
+        if beta * b0 <= 0 or abs(beta) <= BETA_ERROR_FRACTION * abs(b0):
+            raise SimulationError(
+                f"agent {self.name!r}: beta_i crossed zero over [{t:.6g}, {t + self.h:.6g}) s: beta = {beta:.3g} "
+                f"at t = {t + self.h:.6g} s, beta(x0) = {b0:.3g} (u = (u_hat - alpha)/beta is singular there)")
+        if self.beta_warning is None and abs(beta) < BETA_WARN_FRACTION * abs(b0):
+            self.beta_warning = (f"agent {self.name!r}: beta_i = {beta:.3g} at t = {t + self.h:.6g} s, below "
+                                 f"{BETA_WARN_FRACTION:g} |beta(x0)| = {BETA_WARN_FRACTION * abs(b0):.3g}: "
+                                 f"approaching the singularity of the linearizing feedback")
