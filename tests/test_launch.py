@@ -519,6 +519,51 @@ def test_run_experiment_in_process_of_the_caller(tmp_path, monkeypatch):
     assert os.environ.get("ROS_LOG_DIR") != str(tmp_path / "run" / "logs" / "ros")  # environment restored
 
 
+def test_complete_run_whose_monitor_missed_samples_is_not_ok(tmp_path, monkeypatch):
+    # issue 10: at 500 Hz the launcher's monitor missed samples, saved no trajectory, and the run still
+    # ended "exit status 0". A stand-in monitor that sees every agent done but misses samples: exit 1.
+    from consensus_agent.launch import Console, RunPlan, run_experiment
+    from consensus_agent.launch import ros_monitor
+
+    class MissingMonitor:
+        ready: set = set()
+
+        def __init__(self, design, namespace=None):
+            self.names = [a.name for a in design.agents]
+            self.monitor = type("M", (), {"dropped": {}})()
+
+        def spin(self, timeout):
+            time.sleep(timeout)
+
+        def newest(self):
+            return {n: 50 for n in self.names}
+
+        def agents_discovered(self):
+            return len(self.names)
+
+        def samples_per_second(self):
+            return 0.0
+
+        def all_done(self, last):
+            return True
+
+        def trajectory(self, meta):
+            return None, "no trajectory saved: monitor did not receive every sample: {'agent2': '3 samples, first [7, 8, 9]'}"
+
+        def close(self):
+            pass
+
+    (tmp_path / "fake_node.py").write_text(FAKE_NODE)
+    monkeypatch.setenv("PYTHONPATH", str(tmp_path) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    monkeypatch.setattr(ros_monitor, "RosMonitor", MissingMonitor)
+    plan = RunPlan(config=PAPER, overrides=("simulation.T=0.5",), out=tmp_path / "run", agent_module="fake_node",
+                   topology_module="fake_node", timeout=120, sigint_timeout=5.0)
+    result = run_experiment(plan, console=Console(quiet=True))
+    assert result.exit_status == 1 and result.trajectory_path is None
+    assert "monitor did not receive every sample" in result.note
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["exit_status"] == 1
+
+
 def test_run_plan_validation_names_the_option(tmp_path):
     from consensus_agent.launch import PlanError, RunPlan, run_experiment
 

@@ -254,6 +254,9 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
                 code = EXIT_FAILED
             elif timed_out:
                 code = EXIT_TIMEOUT
+            elif stats.done is not None and stats.trajectory_path is None:
+                code = EXIT_FAILED      # complete, but the monitor missed samples: the run is not recorded whole
+                out.error(f"launch: {stats.note}")
             else:
                 code = EXIT_OK
         reliability = reliability_report(run_dir, [a.name for a in cfg.agents], stats.monitor_rejected)
