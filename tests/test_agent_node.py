@@ -34,7 +34,7 @@ from rclpy.parameter import Parameter
 from consensus_core import wire
 from consensus_core.errors import StallError
 from consensus_agent import qos
-from consensus_agent.agent_node import AgentNode
+from consensus_agent.agent_node import AgentNode, drop_stale
 from consensus_core.simulation.agent_step import AgentStepper, cooperative_input
 from consensus_core.config import load_experiment
 from consensus_core.design.network_design import design_network
@@ -330,6 +330,43 @@ def test_realtime_sample_beyond_the_schedule_is_rejected(harness):
     h.spin_until(lambda: link.newest(0) == 0 and link.dropped, "the forged sample rejected, the real one kept")
     assert dict(link.dropped) == {("agent1", "ahead"): 1}
     np.testing.assert_array_equal(link.newest_sample(0).xi_hat, xi(d, 0, 0))
+
+
+def test_drop_stale_renormalises_the_remaining_weights():
+    # a_i1 = 1, a_i2 = 2; agent 2 stale: agent 1's weight becomes 3 (the coupling sum is kept)
+    row = np.array([0.0, 1.0, 2.0, 0.0])
+    a, b = np.array([1.0, 0.0]), np.array([5.0, 5.0])
+    new_row, used = drop_stale(row, {1: a, 2: b}, [2])
+    np.testing.assert_array_equal(new_row, [0.0, 3.0, 2.0, 0.0])
+    assert list(used) == [1] and used[1] is a
+    new_row, used = drop_stale(row, {1: a, 2: b}, [1, 2])       # nothing fresh: no coupling, v = 0
+    assert used == {}
+
+
+@pytest.mark.parametrize("policy", ["hold", "drop"])
+def test_realtime_stale_neighbours_are_flagged_and_dropped_or_held(harness, policy):
+    # both in-neighbours speak once (sample 0), then fall silent: after stale_after = 0.05 s their data is
+    # stale; "hold" keeps using it (v constant), "drop" leaves them out (v = 0, no neighbour listed)
+    d = design_network(load_experiment(FIXED, overrides={"simulation": {"T": 0.3}, "runtime": {
+        "mode": "realtime", "stale_after": 0.05, "stale_policy": policy}}))
+    h = harness(d, "agent3")
+    node = h.agent
+    h.publish_state(0, 0, xi(d, 0, 0))
+    h.publish_state(1, 0, xi(d, 1, 0))
+    h.spin_until(lambda: node.link.newest(0) == 0 and node.link.newest(1) == 0, "both samples 0")
+    h.publish_topology(stamp_ns=time.time_ns() + 100_000_000)
+    h.spin_until(lambda: node.done, "sample K")
+    h.spin_until(lambda: len(h.out) == node.num_samples + 1, "every sample at the driver")
+    msgs = [m for _, m in h.out]
+    late = [m for m in msgs[1:] if max(m.neighbor_age, default=1.0) > 0.05 or len(m.neighbor_ids) == 0]
+    assert set(node.stale_uses) == {"agent1", "agent2"} and node.stale_uses["agent1"] >= 20   # 30 ticks, > 0.05 s
+    if policy == "hold":
+        assert all(list(m.neighbor_ids) == [0, 1] for m in msgs[1:])
+        assert max(node.max_age.values()) > 0.2
+    else:
+        assert len(late) >= 20
+        assert all(list(m.neighbor_ids) == [] and list(m.v) == [0.0] for m in late)
+        assert max(node.max_age.values()) <= 0.05        # nothing older than stale_after entered v
 
 
 # ------------------------------------------------------------------------------------------------

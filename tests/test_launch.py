@@ -564,6 +564,33 @@ def test_complete_run_whose_monitor_missed_samples_is_not_ok(tmp_path, monkeypat
     assert json.loads((tmp_path / "run" / "summary.json").read_text())["exit_status"] == 1
 
 
+def test_reliability_report_gathers_the_agents_reports(tmp_path):
+    # the summary's reliability section, from report files as agent nodes write them (AgentNode.report)
+    from consensus_agent.launch.run import reliability_report
+
+    reports = tmp_path / "reports"
+    reports.mkdir()
+    base = {"rejected": {}, "topology_rejected": 0, "topology_foreign": 0, "stale_uses": {}, "max_age": {},
+            "overruns": 0, "max_lag": 0.0, "failure": None, "beta_warning": None}
+    (reports / "a1.json").write_text(json.dumps({**base, "rejected": {"a2": {"ahead": 2, "foreign_run": 5}},
+                                                 "topology_foreign": 1}))
+    (reports / "a2.json").write_text(json.dumps({**base, "stale_uses": {"a1": 7}, "max_age": {"a1": 8.4},
+                                                 "overruns": 800, "max_lag": 8.1}))
+    (reports / "a3.json").write_text(json.dumps({**base, "failure": "stalled: agent 'a3' ..."}))
+    rel = reliability_report(tmp_path, ["a1", "a2", "a3", "a4"], {("a2", "foreign_run"): 3})
+    assert rel["rejected"] == {"a1": {"a2": {"ahead": 2, "foreign_run": 5},
+                                      "topology": {"foreign_run": 1, "malformed": 0}}}
+    assert rel["monitor_rejected"] == {"a2/foreign_run": 3}
+    assert rel["stale"] == {"a2": {"a1": 7}} and rel["max_age"] == {"a2": {"a1": 8.4}}
+    assert rel["overruns"] == {"a2": 800} and rel["failures"] == {"a3": "stalled: agent 'a3' ..."}
+    assert rel["missing_reports"] == ["a4"]                     # killed, or never started
+    text = "\n".join(rel["warnings"])
+    assert "a1 rejected messages (a2: 2 ahead, 5 foreign_run, topology: 1 foreign_run, 0 malformed)" in text
+    assert "a2 used stale data: a1 in 7 ticks (oldest 8.400 s)" in text
+    assert "a2 fell behind the real-time schedule: 800 ticks" in text and "(latest 8.100 s late)" in text
+    assert "a3: stalled: agent 'a3' ..." in text
+
+
 def test_run_plan_validation_names_the_option(tmp_path):
     from consensus_agent.launch import PlanError, RunPlan, run_experiment
 

@@ -141,6 +141,7 @@ class AgentNode(Node):
         self._warned_missing: set[int] = set()
         self._warned_late: set[int] = set()
         self.overruns = 0                # real time: ticks processed more than one period late
+        self.max_lag = 0.0               # real time: the latest a tick was processed [s, wall] (a burst catch-up)
         self.topology_dropped = 0        # malformed Topology messages
         self._throttle = LogThrottle(5.0)
         self._pending = None            # real time: (v, u, segment, ids, ages) for the next publication
@@ -264,7 +265,8 @@ class AgentNode(Node):
                 "done": self.done, "rejected": self.link.rejected(),
                 "topology_rejected": self.topology_dropped, "topology_foreign": self._topology.foreign,
                 "stale_after": self._stale_after, "stale_uses": dict(self.stale_uses),
-                "max_age": dict(self.max_age), "overruns": self.overruns, "failure": self.failure,
+                "max_age": dict(self.max_age), "overruns": self.overruns, "max_lag": self.max_lag,
+                "failure": self.failure,
                 "beta_warning": self.stepper.beta_warning}
 
     def _write_report(self) -> None:
@@ -388,6 +390,7 @@ class AgentNode(Node):
             lag = now - (self._t0_ns + self._tick_k * period_ns)
             if lag > period_ns:
                 self.overruns += 1
+                self.max_lag = max(self.max_lag, lag / 1e9)
                 if self._throttle("late"):
                     self.get_logger().warning(f"tick {self._tick_k} processed {lag / 1e6:.1f} ms late "
                                               f"({self.overruns} ticks more than one period late so far)")
@@ -422,17 +425,26 @@ class AgentNode(Node):
         ids = list(nb.xi_hat)
         ts = self.settings.time_scale
         ages = [(now_ns - self._t0_ns) / 1e9 - newest[j].t / ts for j in ids]
+        used = nb.xi_hat
+        drop = self.settings.config.runtime.stale_policy == "drop"
+        stale = []
         for j, age in zip(ids, ages):
             name = self._names[j]
-            if age > self.max_age.get(name, -math.inf):
-                self.max_age[name] = age
-            if age > self._stale_after:      # policy: hold the last value (zero-order hold), flag it
+            if age > self._stale_after:
+                stale.append(j)
                 self.stale_uses[name] = self.stale_uses.get(name, 0) + 1
                 if self._throttle(f"stale {name}"):
+                    what = "dropped from v, weights renormalised" if drop else "held"
                     self.get_logger().warning(
-                        f"stale data: xi_hat of {name!r} used at t = {t_k:.4f} s is {age:.3f} s old (> runtime."
-                        f"stale_after = {self._stale_after:g} s; held, {self.stale_uses[name]} stale ticks so far)")
-        v = cooperative_input(self._K, self._mu, row, self._xi, nb.xi_hat)
+                        f"stale data: xi_hat of {name!r} at t = {t_k:.4f} s is {age:.3f} s old (> runtime."
+                        f"stale_after = {self._stale_after:g} s; {what}; {self.stale_uses[name]} stale ticks so far)")
+            if (not drop or age <= self._stale_after) and age > self.max_age.get(name, -math.inf):
+                self.max_age[name] = age         # the oldest data that entered v
+        if drop and stale:
+            row, used = drop_stale(row, nb.xi_hat, stale)
+            ages = [a for j, a in zip(ids, ages) if j in used]
+            ids = list(used)
+        v = cooperative_input(self._K, self._mu, row, self._xi, used)
         self._s = self._step(v, t_k)
         self._xi = self.stepper.xi_hat(self._s)
         self._pending = (v, self.stepper.plant_input(self._s, v), seg.index, ids, ages)
@@ -445,6 +457,20 @@ class AgentNode(Node):
             y=self.stepper.output(s), v=v, u=u, x=self.stepper.plant_state(s), phi=self.stepper.compensator_state(s),
             topology_segment=int(segment),
             neighbor_ids=ids, neighbor_age=ages)))
+
+
+def drop_stale(row: np.ndarray, xi_hat: dict[int, np.ndarray], stale) -> tuple[np.ndarray, dict[int, np.ndarray]]:
+    """Real-time ``stale_policy: drop``: the row and neighbour data without the ``stale`` j, the remaining
+    weights scaled so that their sum is the sum over every available neighbour (the agent's coupling gain
+    sum_j a_ij is kept). With no fresh neighbour left, v_i = 0 (nothing to couple to)."""
+    fresh = {j: x for j, x in xi_hat.items() if j not in set(stale)}
+    total = sum(row[j] for j in xi_hat)
+    kept = sum(row[j] for j in fresh)
+    out = np.array(row, dtype=float)
+    if kept > 0:
+        for j in fresh:
+            out[j] = row[j] * (total / kept)
+    return out, fresh
 
 
 def _sample_text(k: int) -> str:

@@ -289,7 +289,7 @@ def reliability_report(run_dir: Path | None, agents: list[str], monitor_rejected
 
     from .nodes import report_path
 
-    out: dict = {"rejected": {}, "monitor_rejected": {}, "stale": {}, "max_age": {}, "overruns": {},
+    out: dict = {"rejected": {}, "monitor_rejected": {}, "stale": {}, "max_age": {}, "overruns": {}, "max_lag": {},
                  "failures": {}, "missing_reports": [], "warnings": []}
     for (who, reason), n in sorted((monitor_rejected or {}).items()):
         out["monitor_rejected"][f"{who}/{reason}"] = int(n)
@@ -307,6 +307,7 @@ def reliability_report(run_dir: Path | None, agents: list[str], monitor_rejected
             out["max_age"][name] = rep["max_age"]
         if rep.get("overruns"):
             out["overruns"][name] = rep["overruns"]
+            out["max_lag"][name] = rep.get("max_lag", 0.0)
         if rep.get("failure"):
             out["failures"][name] = rep["failure"]
         if rep.get("beta_warning"):
@@ -324,6 +325,9 @@ def reliability_report(run_dir: Path | None, agents: list[str], monitor_rejected
         worst = out["max_age"].get(name, {})
         out["warnings"].append(f"{name} used stale data: " + ", ".join(
             f"{nb} in {n} ticks (oldest {worst.get(nb, float('nan')):.3f} s)" for nb, n in by.items()))
+    for name, n in out["overruns"].items():
+        out["warnings"].append(f"{name} fell behind the real-time schedule: {n} ticks processed more than one "
+                               f"period late, caught up in a burst (latest {out['max_lag'].get(name, 0.0):.3f} s late)")
     for name, why in out["failures"].items():
         out["warnings"].append(f"{name}: {why}")
     return out

@@ -24,8 +24,8 @@ from . import yamlio
 from .overrides import merge_overrides
 from .specs import (
     _AGENT_KEYS, _DESIGN_KEYS, _GRAPH_KEYS, _RUNTIME_KEYS, _SIM_KEYS, _TOP_KEYS, _TOPOLOGY_KEYS, DEFAULTS,
-    GAIN_KINDS, RUNTIME_MODES, AgentSpec, DesignSpec, ExperimentConfig, GraphSpec, RuntimeSpec, SimulationSpec,
-    TopologySpec,
+    GAIN_KINDS, RUNTIME_MODES, STALE_POLICIES, AgentSpec, DesignSpec, ExperimentConfig, GraphSpec, RuntimeSpec,
+    SimulationSpec, TopologySpec,
 )
 
 __all__ = ["is_absolute_namespace", "load_experiment", "parse_experiment"]
@@ -309,10 +309,14 @@ def _parse_runtime(ctx: _Ctx, raw: Any) -> tuple[RuntimeSpec, dict]:
         raise ctx.err(f"expected an integer < 2**64 (the uint64 field run_id), found {run_id}", "runtime.run_id")
     stall = ctx.number(d["stall_timeout"], "runtime.stall_timeout", nonneg=True)
     stale = ctx.number(d["stale_after"], "runtime.stale_after", positive=True)
+    if d["stale_policy"] not in STALE_POLICIES:
+        raise ctx.err(f"expected one of {list(STALE_POLICIES)}, found {d['stale_policy']!r}", "runtime.stale_policy")
     spec = RuntimeSpec(mode=d["mode"], namespace=ns.rstrip("/") or "/", time_scale=time_scale, qos_depth=depth,
-                       lockstep_window=window, run_id=run_id, stall_timeout=stall, stale_after=stale)
+                       lockstep_window=window, run_id=run_id, stall_timeout=stall, stale_after=stale,
+                       stale_policy=d["stale_policy"])
     return spec, {"mode": spec.mode, "namespace": spec.namespace, "time_scale": time_scale, "qos_depth": depth,
-                  "lockstep_window": window, "run_id": run_id, "stall_timeout": stall, "stale_after": stale}
+                  "lockstep_window": window, "run_id": run_id, "stall_timeout": stall, "stale_after": stale,
+                  "stale_policy": spec.stale_policy}
 
 
 # --------------------------------------------------------------------------------------------------

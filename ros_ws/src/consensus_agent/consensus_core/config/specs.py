@@ -37,7 +37,8 @@ DEFAULTS: dict[str, Any] = {
     "topology": {"generator": None, "initial_mode": 0},
     "simulation": {"T": 20.0, "h": 0.01, "substeps": 4, "seed": 0},
     "runtime": {"mode": "lockstep", "namespace": "/consensus", "time_scale": 1.0, "qos_depth": 1000,
-                "lockstep_window": 100, "run_id": 0, "stall_timeout": 10.0, "stale_after": 0.5},
+                "lockstep_window": 100, "run_id": 0, "stall_timeout": 10.0, "stale_after": 0.5,
+                "stale_policy": "hold"},
 }
 
 _TOP_KEYS = {"name", "description", "agents", "design", "topology", "simulation", "runtime"}
@@ -48,6 +49,7 @@ _GRAPH_KEYS = {"name", "adjacency", "edges"}
 _SIM_KEYS = {"T", "h", "substeps", "seed"}
 _RUNTIME_KEYS = set(DEFAULTS["runtime"])
 GAIN_KINDS = ("rank1", "lqr")
+STALE_POLICIES = ("hold", "drop")
 RUNTIME_MODES = ("lockstep", "realtime")
 
 
@@ -152,6 +154,7 @@ class RuntimeSpec:
     run_id: int = 0                 # the run's id in every AgentState/Topology (0: not chosen; the launcher picks one)
     stall_timeout: float = 10.0     # lockstep: wall s without progress before the run is ended as stalled (0: off)
     stale_after: float = 0.5        # real time: wall s of age above which a neighbour's data counts as stale
+    stale_policy: str = "hold"      # real time: "hold" the stale value, or "drop" it (weights renormalised)
 
 
 @dataclass(frozen=True)
