@@ -377,14 +377,15 @@ def test_params_are_substituted_as_numbers():
 # ------------------------------------------------------------------------------------ runtime (issue 10)
 def test_runtime_reliability_keys_defaults_and_bounds():
     rt = parse_experiment(paper_config(), source="x.yaml").runtime
-    assert (rt.run_id, rt.stall_timeout, rt.stale_after) == (0, 10.0, 0.5)
+    assert (rt.run_id, rt.stall_timeout, rt.stale_after, rt.stale_policy) == (0, 10.0, 0.5, "hold")
     assert DEFAULTS["runtime"]["stall_timeout"] == 10.0
     rt = parse_experiment(paper_config(runtime={"run_id": 2**64 - 1, "stall_timeout": 0, "stale_after": 1e-3}),
                           source="x.yaml").runtime
     assert (rt.run_id, rt.stall_timeout, rt.stale_after) == (2**64 - 1, 0.0, 1e-3)
     for bad, key, what in [({"run_id": 2**64}, "runtime.run_id", "< 2\\*\\*64"), ({"run_id": -1}, "runtime.run_id", ">= 0"),
                            ({"stall_timeout": -1.0}, "runtime.stall_timeout", ">= 0"),
-                           ({"stale_after": 0}, "runtime.stale_after", "> 0")]:
+                           ({"stale_after": 0}, "runtime.stale_after", "> 0"),
+                           ({"stale_policy": "renormalise"}, "runtime.stale_policy", r"one of \['hold', 'drop'\]")]:
         with pytest.raises(ConfigError, match=rf"x.yaml.*{key}.*{what}"):
             parse_experiment(paper_config(runtime=bad), source="x.yaml")
 
