@@ -236,7 +236,8 @@ class AgentNode(Node):
         if idle < self._stall_timeout:
             return
         self.failure = (f"stalled: agent {self.agent.name!r} made no progress for {idle:.1f} s "
-                        f"(runtime.stall_timeout = {self._stall_timeout:g} s) at sample {self.k}: {self._waiting_for()}")
+                        f"(runtime.stall_timeout = {self._stall_timeout:g} s) at sample {self.k}: "
+                        f"{self._waiting_for()}")
         self.get_logger().error(self.failure)
         self._write_report()
         raise StallError(self.failure)
@@ -248,7 +249,8 @@ class AgentNode(Node):
         seg = self._topology.covering(t_k)
         if seg is None:
             return f"waits for the topology segment covering t = {t_k:.4f} s (from the topology manager)"
-        behind = [f"{self._names[o]!r} (newest received: {_sample_text(self.link.newest(o))}, needs >= {k + 1 - self.window})"
+        behind = [f"{self._names[o]!r} (newest received: {_sample_text(self.link.newest(o))}, "
+                  f"needs >= {k + 1 - self.window})"
                   for o in self._out if self.link.newest(o) < k + 1 - self.window]
         if behind:
             return f"waits for out-neighbour(s) {', '.join(behind)} (flow control, W = {self.window})"

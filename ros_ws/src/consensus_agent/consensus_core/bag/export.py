@@ -10,6 +10,7 @@ from collections.abc import Collection, Sequence
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from .. import wire
 from ..errors import BagError
@@ -30,6 +31,17 @@ def _segment_at(segments: Sequence[TopologySegmentRecord], t: float) -> Topology
         if seg.valid_from <= t < seg.valid_until:
             return seg
     return None
+
+
+def _run_id_of(experiment: Sidecar | None) -> int:
+    """``runtime.run_id`` of the experiment's config (0 when there is none or it cannot be read)."""
+    from ..config import yamlio
+
+    try:
+        cfg = yamlio.safe_load(experiment.config_yaml) if experiment is not None else None
+        return int((cfg.get("runtime") or {}).get("run_id", 0))
+    except (AttributeError, TypeError, ValueError, yaml.YAMLError):
+        return 0
 
 
 def write_trajectory_bag(
@@ -64,6 +76,9 @@ def write_trajectory_bag(
     omit
         ``(agent index, sample)`` pairs to leave out (fault injection: message loss).
 
+    Every AgentState and Topology carries the experiment's ``runtime.run_id`` (0 without an experiment
+    or when its config names none), so the bag reads back as one run.
+
     Returns
     -------
     Path of the bag.
@@ -74,6 +89,7 @@ def write_trajectory_bag(
     if samples.shape != (traj.num_samples,):
         raise BagError(f"{path}: traj.meta['sample'] has shape {samples.shape}, expected ({traj.num_samples},)")
     skip = {(int(a), int(k)) for a, k in omit}
+    run_id = _run_id_of(experiment)
     with BagRecorder(path, storage=storage) as rec:
         types = message_types(rec.typestore)
         topics = [wire.resolve(namespace, wire.state_topic(name)) for name in traj.agent_names]
@@ -84,7 +100,7 @@ def write_trajectory_bag(
             ts = start_ns + max(0, round(seg.valid_from * 1e9))
             rec.write_message(topology_topic, ts, wire.encode_topology(types, wire.TopologySegment(
                 index=seg.segment, mode=seg.mode, graph_name=seg.graph_name, adjacency=seg.adjacency,
-                valid_from=seg.valid_from, valid_until=seg.valid_until, stamp_ns=ts)))
+                valid_from=seg.valid_from, valid_until=seg.valid_until, stamp_ns=ts, run_id=run_id)))
 
         if experiment is not None:
             rec.add_topic(experiment_topic, wire.EXPERIMENT)
@@ -113,7 +129,7 @@ def write_trajectory_bag(
                     agent_id=i, name=traj.agent_names[i], sample=k, t=t_k, xi_hat=traj.xi_hat[r, i],
                     y=traj.y[r, i], v=traj.v[r, i], u=traj.u[i][r], x=traj.x[i][r], phi=traj.phi[i][r],
                     topology_segment=seg.segment if seg is not None else 0, neighbor_ids=nbrs,
-                    neighbor_age=np.zeros(len(nbrs))))
+                    neighbor_age=np.zeros(len(nbrs)), run_id=run_id))
                 rec.write_message(topics[i], start_ns + round(t_k * 1e9) + i, msg)
         for seg in pending:  # segments starting after the last sample
             write_segment(seg)

@@ -107,10 +107,11 @@ def _expected_agent_names(experiment: dict[str, Any] | None) -> list[str] | None
 class _Admission:
     """Which recorded messages belong to the recorded run (the rest is counted, not kept).
 
-    With the experiment's config (topic or sidecar): the run id (``runtime.run_id``; 0 for bags
-    recorded before it existed, whose messages read as 0 too), the agent index and name of each state
-    topic, samples 0..num_samples at t = k h. Without it: only that frame_id names the topic's agent and
-    that t and xi_hat are finite.
+    With the experiment's config (topic or sidecar): the run id (``runtime.run_id`` when not 0; 0 means
+    none was chosen: nodes started by hand, or a bag recorded before the field existed), the agent index
+    and name of each state topic, samples 0..num_samples at t = k h (to 1e-9 relative), the vector lengths
+    of the topic's first message. Without it: only that frame_id names the topic's agent, that t and xi_hat
+    are finite, and the lengths.
     """
 
     def __init__(self, root: str, experiment: dict[str, Any] | None) -> None:
@@ -128,7 +129,7 @@ class _Admission:
         try:
             runtime = cfg.get("runtime") or {}
             sim = cfg.get("simulation") or {}
-            self._run_id = int(runtime.get("run_id", 0))
+            self._run_id = int(runtime.get("run_id", 0)) or None   # 0: no id chosen (nodes started by hand)
             h, T = float(sim["h"]), float(sim["T"])
             if h > 0 and math.isfinite(T / h):
                 self._h, self._last = h, int(math.floor(T / h + 1e-9))
@@ -142,7 +143,11 @@ class _Admission:
             return False
         j = self._index.get(name, int(msg.agent_id))
         lengths = tuple(len(getattr(msg, f)) for f in ("xi_hat", "y", "v", "u", "x", "phi"))
-        problem = wire.check_state(msg, j, name, lengths[0], run_id=self._run_id, h=self._h, last=self._last)
+        problem = wire.check_state(msg, j, name, lengths[0], run_id=self._run_id, last=self._last)
+        if problem is None and self._h is not None:
+            kh = int(msg.sample) * self._h          # other engines' t may differ from k h in the last bits
+            if not abs(float(msg.t) - kh) <= 1e-9 * max(1.0, abs(kh)):
+                problem = ("stamp", "")
         if problem is None and lengths != self._lengths.setdefault(topic, lengths):
             problem = ("length", "")                       # not the lengths of the topic's first message
         if problem is not None:
@@ -324,6 +329,9 @@ def _read(reader: AnyReader, path: Path, ns: str, progress: bool) -> RecordedRun
     finally:
         bar.finish()
 
+    if not states:
+        raise BagError(f"{path}: no AgentState of the recorded run is left: every one was left out "
+                       f"(topic -> reason -> count: {admit.rejected_dict()})")
     topology = _segments(path, topo_msgs)
     traj, comm = _trajectory(path, states, topology)
     traj.meta.update({"source": "bag", "path": str(path), "namespace": ns or "/", "lenient_decodes": decode.lenient})
