@@ -80,6 +80,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run all nodes in this one process (consensus_agent.inprocess.run_inprocess)")
     p.add_argument("--quiet", action="store_true", help="no banner and no progress lines")
     g = p.add_argument_group("process management")
+    g.add_argument("--domain-check", type=float, default=2.0, metavar="SECONDS",
+                   help="with --domain-id: how long to listen for nodes already on that domain before starting "
+                        "(refused as soon as one is seen; default 2)")
     g.add_argument("--discovery-timeout", type=float, default=60.0, metavar="SECONDS",
                    help="how long the topology manager waits for the graph before giving up (default 60)")
     g.add_argument("--start-delay", type=float, default=0.5, metavar="SECONDS",
@@ -122,6 +125,7 @@ def plan_from_args(args: argparse.Namespace) -> RunPlan:
         record=args.record is not None, bag=args.record or None, storage=args.storage, record_clock=args.record_clock,
         record_drain=args.record_drain, domain_id=args.domain_id, timeout=args.timeout, namespace=args.namespace,
         inprocess=args.inprocess, executor=args.executor, discovery_timeout=args.discovery_timeout,
+        domain_check=args.domain_check,
         start_delay=args.start_delay, sigint_timeout=args.sigint_timeout, sigterm_timeout=args.sigterm_timeout,
         quiet=args.quiet, python=args.python, agent_module=args.agent_module,
         topology_module=args.topology_module, recorder_module=args.recorder_module,

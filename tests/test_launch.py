@@ -431,8 +431,10 @@ def test_launcher_refuses_a_domain_where_other_nodes_live(tmp_path, context, dom
 
     other = Node("agent1", namespace="/consensus", context=context)
     try:
+        # the launcher refuses as soon as it sees the node; the long window only bounds a loaded machine's
+        # discovery (measured: 1 s was not always enough at load 9 on 2 cores)
         r = _run_cli("--config", str(PAPER), "--set", "simulation.T=0.1", "--domain-id", str(domain),
-                     "--out", str(tmp_path / "run"))
+                     "--domain-check", "30", "--out", str(tmp_path / "run"))
     finally:
         other.destroy_node()
     assert r.returncode == 2, r.stdout + r.stderr

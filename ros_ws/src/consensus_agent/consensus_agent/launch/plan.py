@@ -87,6 +87,9 @@ class RunPlan:
         ``inprocess``: ``"single"`` or ``"events"``.
     discovery_timeout, start_delay
         Passed to the topology manager [s].
+    domain_check
+        With ``domain_id``: how long [s] the launcher listens for nodes already on that domain before it
+        starts anything (it refuses as soon as it sees one).
     sigint_timeout, sigterm_timeout
         Shutdown deadlines [s]: SIGINT -> SIGTERM -> SIGKILL.
     quiet
@@ -119,6 +122,7 @@ class RunPlan:
     executor: str = "single"
     discovery_timeout: float = 60.0
     start_delay: float = 0.5
+    domain_check: float = 2.0
     sigint_timeout: float = 10.0
     sigterm_timeout: float = 5.0
     quiet: bool = False
@@ -145,7 +149,7 @@ class RunPlan:
         if self.domain_id is not None and not 0 <= self.domain_id <= 232:
             raise PlanError(f"--domain-id: expected 0..232, found {self.domain_id}")
         for name in ("T", "timeout", "discovery_timeout", "start_delay", "sigint_timeout", "sigterm_timeout",
-                     "record_drain"):
+                     "record_drain", "domain_check"):
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v >= 0 and (v > 0 or name == "start_delay")):
                 raise PlanError(f"--{name.replace('_', '-')}: expected a positive number, found {v}")

@@ -86,15 +86,18 @@ class RosMonitor:
                 break
 
     def other_nodes(self, wait: float) -> list[str]:
-        """Every node of the domain but this one (``/ns/name``), after ``wait`` s of discovery."""
+        """The nodes of the domain but this one (``/ns/name``): the first ones discovered within ``wait`` s
+        (returns as soon as there are some), else []."""
         import time
 
         end = time.monotonic() + wait
-        while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=min(0.05, max(end - time.monotonic(), 0.0)))
         own = (self.node.get_name(), self.node.get_namespace())
-        return sorted(f"{ns.rstrip('/')}/{name}" for name, ns in self.node.get_node_names_and_namespaces()
-                      if (name, ns) != own)
+        while True:
+            found = sorted(f"{ns.rstrip('/')}/{name}" for name, ns in self.node.get_node_names_and_namespaces()
+                           if (name, ns) != own)
+            if found or time.monotonic() >= end:
+                return found
+            self.executor.spin_once(timeout_sec=min(0.05, max(end - time.monotonic(), 0.0)))
 
     def newest(self) -> dict[str, int]:
         return self.monitor.progress()

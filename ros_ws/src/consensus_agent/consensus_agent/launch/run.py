@@ -46,10 +46,10 @@ from .spec import ProcessResult
 
 __all__ = ["run_experiment", "RunStats", "reliability_report", "DOMAIN_CHECK_S"]
 
-#: With an explicit ``--domain-id``: seconds the launcher listens for nodes already on that domain
-#: before it starts anything (a reserved domain needs no check: no other launcher holds it, and the
-#: children of a killed launcher die with it).
-DOMAIN_CHECK_S = 1.0
+#: With an explicit ``--domain-id``: default seconds the launcher listens for nodes already on that
+#: domain before it starts anything (``RunPlan.domain_check``; a reserved domain needs no check: no other
+#: launcher holds it, and the children of a killed launcher die with it).
+DOMAIN_CHECK_S = 2.0
 
 
 def run_experiment(plan: RunPlan, *, console: Console | None = None) -> RunResult:
@@ -141,7 +141,7 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
 
         monitor = RosMonitor(design, namespace=plan.node_namespace)
         if plan.domain_id is not None:
-            others = monitor.other_nodes(DOMAIN_CHECK_S)
+            others = monitor.other_nodes(plan.domain_check)
             if others:
                 monitor.close()
                 raise PlanError(f"--domain-id {domain_id}: {len(others)} node(s) of another run are alive on this "
