@@ -621,6 +621,13 @@ def test_end_to_end_paper_fixed_lockstep(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert len(summary["nodes"]) == 6 and all(n["ok"] for n in summary["nodes"])
     assert all(n["samples_reached"] == 200 for n in summary["nodes"] if n["name"].startswith("agent"))
+    # issue 10: the run's own id (in the effective config) and every agent's report, with nothing rejected
+    import yaml
+    run_id = yaml.safe_load((out / "config.yaml").read_text())["runtime"]["run_id"]
+    assert summary["run_id"] == run_id and run_id > 0
+    rel = summary["reliability"]
+    assert rel["missing_reports"] == [] and rel["rejected"] == {} and rel["monitor_rejected"] == {}
+    assert rel["failures"] == {} and rel["stale"] == {}
     from consensus_core.simulation.trajectory import load_npz
 
     traj = load_npz(out / "trajectory.npz")
@@ -658,6 +665,7 @@ def test_inprocess_mode(tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["inprocess"] and summary["num_samples"] == 50
+    assert summary["run_id"] > 0 and summary["reliability"]["missing_reports"] == []    # issue 10
     from consensus_core.simulation.trajectory import load_npz
 
     traj = load_npz(out / "trajectory.npz")
