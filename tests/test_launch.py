@@ -39,6 +39,7 @@ from consensus_agent.launch import (
     tail,
 )
 
+from rosfixtures import context, domain  # noqa: E402,F401  (pytest fixtures)
 from waiting import wait_for  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -411,6 +412,36 @@ def test_launcher_timeout(launcher):
     assert all(not pid_alive(p) for p in _node_pids(out))
 
 
+def test_sigkilled_launcher_leaves_no_orphan_nodes(launcher):
+    # issue 10: SIGKILL gives the launcher no chance to stop its children; before PR_SET_PDEATHSIG
+    # its 6 nodes stayed up orphaned while the domain was handed out again. Now the kernel kills them.
+    proc, out = launcher()
+    wait_for(lambda: _all_ready(out, 6) or proc.poll() is not None, STARTUP, "all stand-in nodes ready")
+    assert proc.poll() is None, proc.communicate()
+    pids = _node_pids(out)
+    assert len(pids) == 6 and all(pid_alive(p) for p in pids)
+    os.kill(proc.pid, signal.SIGKILL)                 # the launcher only, not its session
+    proc.communicate(timeout=60)
+    wait_for(lambda: not any(pid_alive(p) for p in pids), 30.0, "every node to die with the launcher")
+
+
+def test_launcher_refuses_a_domain_where_other_nodes_live(tmp_path, context, domain):
+    # another run's node is alive on the domain given with --domain-id: refused before anything starts
+    from rclpy.node import Node
+
+    other = Node("agent1", namespace="/consensus", context=context)
+    try:
+        # the launcher refuses as soon as it sees the node; the long window only bounds a loaded machine's
+        # discovery (measured: 1 s was not always enough at load 9 on 2 cores)
+        r = _run_cli("--config", str(PAPER), "--set", "simulation.T=0.1", "--domain-id", str(domain),
+                     "--domain-check", "30", "--out", str(tmp_path / "run"))
+    finally:
+        other.destroy_node()
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert f"--domain-id {domain}: 1 node(s) of another run are alive on this domain: /consensus/agent1" in r.stderr
+    assert not (tmp_path / "run" / "processes.json").exists()      # nothing was started
+
+
 def _run_cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, str(LAUNCH), *args], capture_output=True, text=True, timeout=timeout)
 
@@ -490,6 +521,78 @@ def test_run_experiment_in_process_of_the_caller(tmp_path, monkeypatch):
     assert os.environ.get("ROS_LOG_DIR") != str(tmp_path / "run" / "logs" / "ros")  # environment restored
 
 
+def test_complete_run_whose_monitor_missed_samples_is_not_ok(tmp_path, monkeypatch):
+    # issue 10: at 500 Hz the launcher's monitor missed samples, saved no trajectory, and the run still
+    # ended "exit status 0". A stand-in monitor that sees every agent done but misses samples: exit 1.
+    from consensus_agent.launch import Console, RunPlan, run_experiment
+    from consensus_agent.launch import ros_monitor
+
+    class MissingMonitor:
+        ready: set = set()
+
+        def __init__(self, design, namespace=None):
+            self.names = [a.name for a in design.agents]
+            self.monitor = type("M", (), {"dropped": {}})()
+
+        def spin(self, timeout):
+            time.sleep(timeout)
+
+        def newest(self):
+            return {n: 50 for n in self.names}
+
+        def agents_discovered(self):
+            return len(self.names)
+
+        def samples_per_second(self):
+            return 0.0
+
+        def all_done(self, last):
+            return True
+
+        def trajectory(self, meta):
+            return None, "no trajectory saved: monitor did not receive every sample: {'agent2': '3 samples, first [7, 8, 9]'}"
+
+        def close(self):
+            pass
+
+    (tmp_path / "fake_node.py").write_text(FAKE_NODE)
+    monkeypatch.setenv("PYTHONPATH", str(tmp_path) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    monkeypatch.setattr(ros_monitor, "RosMonitor", MissingMonitor)
+    plan = RunPlan(config=PAPER, overrides=("simulation.T=0.5",), out=tmp_path / "run", agent_module="fake_node",
+                   topology_module="fake_node", timeout=120, sigint_timeout=5.0)
+    result = run_experiment(plan, console=Console(quiet=True))
+    assert result.exit_status == 1 and result.trajectory_path is None
+    assert "monitor did not receive every sample" in result.note
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["exit_status"] == 1
+
+
+def test_reliability_report_gathers_the_agents_reports(tmp_path):
+    # the summary's reliability section, from report files as agent nodes write them (AgentNode.report)
+    from consensus_agent.launch.run import reliability_report
+
+    reports = tmp_path / "reports"
+    reports.mkdir()
+    base = {"rejected": {}, "topology_rejected": 0, "topology_foreign": 0, "stale_uses": {}, "max_age": {},
+            "overruns": 0, "max_lag": 0.0, "failure": None, "beta_warning": None}
+    (reports / "a1.json").write_text(json.dumps({**base, "rejected": {"a2": {"ahead": 2, "foreign_run": 5}},
+                                                 "topology_foreign": 1}))
+    (reports / "a2.json").write_text(json.dumps({**base, "stale_uses": {"a1": 7}, "max_age": {"a1": 8.4},
+                                                 "overruns": 800, "max_lag": 8.1}))
+    (reports / "a3.json").write_text(json.dumps({**base, "failure": "stalled: agent 'a3' ..."}))
+    rel = reliability_report(tmp_path, ["a1", "a2", "a3", "a4"], {("a2", "foreign_run"): 3})
+    assert rel["rejected"] == {"a1": {"a2": {"ahead": 2, "foreign_run": 5},
+                                      "topology": {"foreign_run": 1, "malformed": 0}}}
+    assert rel["monitor_rejected"] == {"a2/foreign_run": 3}
+    assert rel["stale"] == {"a2": {"a1": 7}} and rel["max_age"] == {"a2": {"a1": 8.4}}
+    assert rel["overruns"] == {"a2": 800} and rel["failures"] == {"a3": "stalled: agent 'a3' ..."}
+    assert rel["missing_reports"] == ["a4"]                     # killed, or never started
+    text = "\n".join(rel["warnings"])
+    assert "a1 rejected messages (a2: 2 ahead, 5 foreign_run, topology: 1 foreign_run, 0 malformed)" in text
+    assert "a2 used stale data: a1 in 7 ticks (oldest 8.400 s)" in text
+    assert "a2 fell behind the real-time schedule: 800 ticks" in text and "(latest 8.100 s late)" in text
+    assert "a3: stalled: agent 'a3' ..." in text
+
+
 def test_run_plan_validation_names_the_option(tmp_path):
     from consensus_agent.launch import PlanError, RunPlan, run_experiment
 
@@ -518,6 +621,13 @@ def test_end_to_end_paper_fixed_lockstep(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert len(summary["nodes"]) == 6 and all(n["ok"] for n in summary["nodes"])
     assert all(n["samples_reached"] == 200 for n in summary["nodes"] if n["name"].startswith("agent"))
+    # issue 10: the run's own id (in the effective config) and every agent's report, with nothing rejected
+    import yaml
+    run_id = yaml.safe_load((out / "config.yaml").read_text())["runtime"]["run_id"]
+    assert summary["run_id"] == run_id and run_id > 0
+    rel = summary["reliability"]
+    assert rel["missing_reports"] == [] and rel["rejected"] == {} and rel["monitor_rejected"] == {}
+    assert rel["failures"] == {} and rel["stale"] == {}
     from consensus_core.simulation.trajectory import load_npz
 
     traj = load_npz(out / "trajectory.npz")
@@ -555,6 +665,7 @@ def test_inprocess_mode(tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["inprocess"] and summary["num_samples"] == 50
+    assert summary["run_id"] > 0 and summary["reliability"]["missing_reports"] == []    # issue 10
     from consensus_core.simulation.trajectory import load_npz
 
     traj = load_npz(out / "trajectory.npz")

@@ -9,3 +9,4 @@ uint64 sample                  # k
 float64 t                      # t_k [s], full float64 precision
 float64[] theta                # theta_i = C xi_hat_i at t_k (c entries, c = rows of C)
 float64[] v                    # cooperative input held over [t_{k-1}, t_k) (p entries)
+uint64 run_id                  # experiment run id (runtime.run_id, chosen by the launcher): receivers ignore other runs

@@ -85,6 +85,20 @@ class RosMonitor:
             if sum(self.monitor.received) == before:
                 break
 
+    def other_nodes(self, wait: float) -> list[str]:
+        """The nodes of the domain but this one (``/ns/name``): the first ones discovered within ``wait`` s
+        (returns as soon as there are some), else []."""
+        import time
+
+        end = time.monotonic() + wait
+        own = (self.node.get_name(), self.node.get_namespace())
+        while True:
+            found = sorted(f"{ns.rstrip('/')}/{name}" for name, ns in self.node.get_node_names_and_namespaces()
+                           if (name, ns) != own)
+            if found or time.monotonic() >= end:
+                return found
+            self.executor.spin_once(timeout_sec=min(0.05, max(end - time.monotonic(), 0.0)))
+
     def newest(self) -> dict[str, int]:
         return self.monitor.progress()
 

@@ -26,7 +26,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
-import scipy.signal
 
 from ..errors import AssumptionError, ConfigError
 from .closed_loop import ClosedLoopTarget, zoh_matrices
@@ -163,6 +162,8 @@ def _as_poles(poles, r: int, c: int, source: str | None) -> tuple[complex, ...]:
 
 def _place(Amat: np.ndarray, C: np.ndarray, poles) -> np.ndarray:
     """Gain G with eig(Amat - G C) = poles (dual pole placement)."""
+    import scipy.signal  # noqa: PLC0415 (1.4 s of imports: paid by observer designs only, not every node)
+
     res = scipy.signal.place_poles(Amat.T, C.T, np.asarray(poles))
     return np.asarray(res.gain_matrix, dtype=float).T
 
