@@ -22,6 +22,7 @@ __all__ = [
     "BagError",
     "MessageError",
     "MetricError",
+    "CompilationError",
 ]
 
 
@@ -123,3 +124,7 @@ class MessageError(ConsensusError, ValueError):
 
 class MetricError(ConsensusError, ValueError):
     """A metric cannot be computed from the given signal (wrong shape, too few usable points)."""
+
+
+class CompilationError(ConsensusError, RuntimeError):
+    """The compiled agent step could not be generated, built or loaded (no C compiler, compiler error)."""

@@ -10,6 +10,12 @@ v_i in R^p, and the feedback is the decoupling controller u_i = Pi_i^T (Pi_i Pi_
 (u_check_i - alpha_check_i) (eq. mimo-aff-decoupled-ctlr,
 :func:`~consensus_core.models.linearization.decoupling_input`), u_check_{i,l} the channel-l
 compensator output; xi_hat_i = [xi_i^1; phi_i^1; ...; xi_i^p; phi_i^p].
+
+Engines: one-state calls (:meth:`AgentStepper.advance`, ``xi_hat``, ``output``, ``plant_input``) run
+the agent's compiled fused step (:mod:`.compiled_step`, C via the system compiler, cached) when it is
+available, else the numpy code of this module (``AgentStepper.engine`` says which). The numpy
+:meth:`~AgentStepper.derivative` / :meth:`~AgentStepper.integrate` stay the readable statement of the
+dynamics, the fallback, and the vectorised batch path; the two engines agree to round-off.
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ import numpy as np
 from ..design import AgentDesign
 from ..errors import SimulationError
 from ..models.linearization import decoupling_input
+from .compiled_step import CompiledAgent, try_load_compiled
 
 __all__ = ["AgentStepper", "NeighbourData", "cooperative_input", "gather_neighbours"]
 
@@ -101,9 +108,16 @@ class AgentStepper:
         Sample period [s].
     substeps : int
         RK4 steps per sample.
+    engine : {"compiled", "numpy"}, optional
+        Force an engine; default ``CONSENSUS_STEP`` (auto: compiled when a C compiler works).
+
+    Raises
+    ------
+    CompilationError
+        ``engine="compiled"`` (or ``CONSENSUS_STEP=compiled``) and the step cannot be compiled.
     """
 
-    def __init__(self, agent: AgentDesign, *, h: float, substeps: int) -> None:
+    def __init__(self, agent: AgentDesign, *, h: float, substeps: int, engine: str | None = None) -> None:
         self.agent = agent
         self.name = agent.name
         self.h = float(h)
@@ -126,6 +140,9 @@ class AgentStepper:
         chans = list(zip(range(self.p), self._xi_slices, self._phi_slices))
         self._dynamic = tuple(c for c in chans if c[2].stop > c[2].start)
         self._static = tuple(c for c in chans if c[2].stop == c[2].start)
+        self._compiled: CompiledAgent | None = try_load_compiled(agent, h=self.h, substeps=self.substeps,
+                                                                 engine=engine)
+        self.engine = "compiled" if self._compiled is not None else "numpy"
 
     # ---------------------------------------------------------------- state views
     def initial_state(self) -> np.ndarray:
@@ -134,6 +151,8 @@ class AgentStepper:
 
     def xi_hat(self, s: np.ndarray) -> np.ndarray:
         """xi_hat_i = [xi_i(x_i); phi_i], length r (MIMO: [xi_i^l; phi_i^l] for l = 1..p)."""
+        if self._compiled is not None and np.ndim(s) == 1:
+            return self._compiled.xi_hat(s)
         xi, phi = self.agent.lin.xi(s[: self.n]), s[self.n:]
         if self.p == 1:
             return np.concatenate([xi, phi])
@@ -150,6 +169,8 @@ class AgentStepper:
 
     def output(self, s: np.ndarray) -> np.ndarray:
         """y_i = h_i(x_i), shape (1,) (MIMO: (p,))."""
+        if self._compiled is not None and np.ndim(s) == 1:
+            return self._compiled.output(s)
         if self.mimo:
             return np.asarray(self.agent.lin.h(s[: self.n]), dtype=float).reshape(self.p)
         return np.array([self.agent.lin.h(s[: self.n])])
@@ -157,6 +178,8 @@ class AgentStepper:
     def plant_input(self, s: np.ndarray, v: np.ndarray) -> np.ndarray:
         """u_i at state s with cooperative input v, shape (1,) (MIMO: (m_i,)): the linearising feedback
         (affine agent) or the input state (augmented agent, whose feedback sets u' = w instead)."""
+        if self._compiled is not None and np.ndim(s) == 1:
+            return self._compiled.plant_input(s, v)
         if self.augmented:
             return s[self.n_x: self.n_x + 1].copy()
         _, _, alpha, beta, xi = self._parts(s[: self.n])
@@ -222,8 +245,12 @@ class AgentStepper:
         SimulationError
             A non-finite state (e.g. beta_i(x) reached 0, or a finite escape) — names the agent and t_k.
         """
-        s = self.integrate(s, np.asarray(v, dtype=float).copy() if self.mimo else float(v[0]))
-        if not np.all(np.isfinite(s)):
+        if self._compiled is not None:
+            s, finite = self._compiled.step(s, v)
+        else:
+            s = self.integrate(s, np.asarray(v, dtype=float).copy() if self.mimo else float(v[0]))
+            finite = bool(np.all(np.isfinite(s)))
+        if not finite:
             x_last = np.where(np.isfinite(s[: self.n]), s[: self.n], 0.0)
             if self.mimo:
                 sv = np.linalg.svd(self.agent.lin.beta(x_last), compute_uv=False)

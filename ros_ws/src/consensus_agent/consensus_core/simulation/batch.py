@@ -11,6 +11,11 @@ indexing). Per run the arithmetic is that of :class:`~consensus_core.agent_step.
 :func:`~consensus_core.agent_step.cooperative_input` (ascending j), so a run agrees with
 :func:`~consensus_core.reference.simulate_reference` for the same seed to round-off (not bit for bit:
 numpy may order or fuse floating-point operations differently on arrays than on scalars).
+
+When the agents' compiled fused steps are available (:mod:`.compiled_step`, the ones
+:class:`~consensus_core.agent_step.AgentStepper` runs), the states are (M, n_i + q_i) arrays and each
+agent's sample over all M runs is one compiled call (a C loop over runs); only the coupling stays
+in numpy. ``meta['step_engine']`` says which engine ran ("compiled" or "numpy").
 """
 
 from __future__ import annotations
@@ -125,6 +130,33 @@ def _initial_states(design: NetworkDesign, M: int, x0_batch) -> list[np.ndarray]
     return out
 
 
+def _run_compiled(compiled, names, states, stack, modes, Kg, mu, nbrs, y, xi_hat, t, h, seeds_arr) -> None:
+    """The sample loop on (M, n_i + q_i) states with the agents' compiled steps; fills y, xi_hat."""
+    last = y.shape[1] - 1
+    KT = np.ascontiguousarray(Kg.T)  # (r, 1)
+    for k in range(last + 1):
+        xis = [c.xi_hat_batch(S) for c, S in zip(compiled, states)]  # each (M, r)
+        for i, (c, S) in enumerate(zip(compiled, states)):
+            y[:, k, i, :] = c.output_batch(S)
+            xi_hat[:, k, i, :] = xis[i]
+        if k == last:
+            break
+        a_k = stack[modes[:, k]]  # (M, N, N)
+        new_states = []
+        for i, c in enumerate(compiled):
+            acc = np.zeros_like(xis[i])
+            for j in nbrs[i]:
+                acc += a_k[:, i, j, None] * (xis[i] - xis[j])  # a_ij = 0 adds exact zeros
+            v = -mu * (acc @ KT)  # (M, 1)
+            S_new, bad = c.step_batch(states[i], v)
+            if bad >= 0:
+                raise SimulationError(f"agent {names[i]!r}: state became non-finite in run {bad} (seed "
+                                      f"{int(seeds_arr[bad])}) over [{t[k]:.6g}, {t[k] + h:.6g}) s "
+                                      "(a finite escape or beta -> 0)")
+            new_states.append(S_new)
+        states = new_states
+
+
 def simulate_batch(design: NetworkDesign, *, runs: int, seeds: Sequence[int] | None = None,
                    x0_batch: np.ndarray | Sequence[np.ndarray] | None = None, T: float | None = None,
                    h: float | None = None, substeps: int | None = None,
@@ -183,6 +215,8 @@ def simulate_batch(design: NetworkDesign, *, runs: int, seeds: Sequence[int] | N
     modes = np.stack([markov.modes_on_grid(p, t) for p in paths]).astype(np.int64)  # (M, num_samples+1)
 
     agents = [_BatchAgent(a, sim.h, sim.substeps) for a in design.agents]
+    compiled = [ag.stepper._compiled for ag in agents]
+    engine = "compiled" if all(c is not None for c in compiled) else "numpy"
     N, r = design.N, design.r
     stack = np.stack(design.adjacencies)  # (ell, N, N)
     Kg = np.asarray(design.K, dtype=float)  # (1, r)
@@ -192,7 +226,10 @@ def simulate_batch(design: NetworkDesign, *, runs: int, seeds: Sequence[int] | N
     y = np.zeros((M, last + 1, N, 1))
     xi_hat = np.zeros((M, last + 1, N, r))
     states = _initial_states(design, M, x0_batch)
-    for k in range(last + 1):
+    if engine == "compiled":
+        _run_compiled(compiled, [a.name for a in agents], [np.ascontiguousarray(S.T) for S in states], stack,
+                      modes, Kg, mu, nbrs, y, xi_hat, t, sim.h, seeds_arr)
+    for k in range(last + 1 if engine == "numpy" else 0):  # the numpy path (no compiled steps)
         xis = [ag.xi_hat(S) for ag, S in zip(agents, states)]  # each (r, M)
         for i, (ag, S) in enumerate(zip(agents, states)):
             y[:, k, i, 0] = ag.output(S)
@@ -217,6 +254,7 @@ def simulate_batch(design: NetworkDesign, *, runs: int, seeds: Sequence[int] | N
 
     meta = {
         "engine": "vectorized",
+        "step_engine": engine,
         "experiment": design.config.name,
         "T": sim.T,
         "h": sim.h,

@@ -205,6 +205,7 @@ def simulate_reference(design: NetworkDesign, *, T: float | None = None, h: floa
 
     meta = {
         "engine": "reference",
+        "step_engine": steppers[0].engine if steppers else "numpy",
         "experiment": design.config.name,
         "seed": sim.seed if given_path is None else None,  # None: the caller supplied the path
         "T": sim.T,
