@@ -4,7 +4,13 @@
 Measured, each ``--repeat`` times (median, min, max reported):
 
 * ``reference``   centralised sampled-data reference, paper_fixed (steps/s; a step = every agent one sample)
-* ``batch``       vectorised engine, paper_switching, M Monte Carlo runs at once (run-steps/s)
+* ``batch``       batch engine, paper_switching, M Monte Carlo runs at once (run-steps/s, agent-samples/s)
+* ``*-numpy``     the same with CONSENSUS_STEP=numpy (the numpy step instead of the compiled one; shorter T)
+* ``law-*``       per-sample cost of one agent: cooperative input, input + step, and the compiled step
+                  (AgentStepper.advance) of agent3 (static law) and agent1 (compensator) alone [us]
+* ``candidate-*`` issue 11's tool choice on the five paper agents: the fused step as C (system cc +
+                  ctypes, the library's), numba @njit(cache=True) or plain Python scalar code: first use
+                  in a fresh process with an empty cache (cold) and again (cached), per-sample cost
 * ``inproc-*``    all nodes in one process, lockstep, single-threaded / events executor (steps/s)
 * ``procs``       one OS process per node (consensus_agent.launch.run_experiment), lockstep (steps/s after discovery)
 * ``realtime``    one OS process per node, real-time mode at time_scale 1: neighbour data age p50/p99
@@ -60,6 +66,25 @@ def scaled_config(n: int, *, T: float) -> dict:
             "simulation": {"T": T, "h": 0.01, "substeps": 4, "seed": 0}}
 
 
+class _engine:
+    """CONSENSUS_STEP set for the duration of a case (read when the AgentSteppers are made)."""
+
+    def __init__(self, engine: str | None):
+        self.engine, self.old = engine, None
+
+    def __enter__(self):
+        self.old = os.environ.get("CONSENSUS_STEP")
+        if self.engine:
+            os.environ["CONSENSUS_STEP"] = self.engine
+        return self
+
+    def __exit__(self, *exc):
+        if self.old is None:
+            os.environ.pop("CONSENSUS_STEP", None)
+        else:
+            os.environ["CONSENSUS_STEP"] = self.old
+
+
 def bench_reference(T: float) -> dict:
     from consensus_core.config import load_experiment
     from consensus_core.design.network_design import design_network
@@ -80,7 +105,8 @@ def bench_batch(T: float, runs: int) -> dict:
     b = simulate_batch(design, runs=runs)
     dt = time.perf_counter() - t0
     steps = b.t.shape[0] - 1
-    return {"steps_per_s": steps / dt, "run_steps_per_s": runs * steps / dt}
+    return {"steps_per_s": steps / dt, "run_steps_per_s": runs * steps / dt,
+            "agent_samples_per_s": runs * steps * design.N / dt}
 
 
 def bench_inprocess(config, T: float, executor: str) -> dict:
@@ -151,14 +177,162 @@ def bench_law(gain: str, samples: int = 2000) -> dict:
         v = cooperative_input(design.K, design.mu, row, xi[a.index], nb.xi_hat)
         st.advance(s, v)
     whole = (time.perf_counter() - t0) / samples
-    return {"law_us": 1e6 * law, "sample_us": 1e6 * whole, "predicted_speed": float(design.predictions["predicted_speed"])}
+    # the compiled step alone (AgentStepper.advance of agent3 and of agent1, which has a compensator)
+    step = {}
+    for i in (2, 0):
+        sti = AgentStepper(design.agents[i], h=design.config.simulation.h, substeps=design.config.simulation.substeps)
+        si = sti.initial_state()
+        reps = []
+        for _ in range(5):
+            t0 = time.perf_counter()
+            for _ in range(samples):
+                sti.advance(si, v)
+            reps.append((time.perf_counter() - t0) / samples)
+        step[f"advance_agent{i + 1}_us"] = 1e6 * statistics.median(reps)
+    return {"law_us": 1e6 * law, "sample_us": 1e6 * whole, **step,
+            "predicted_speed": float(design.predictions["predicted_speed"])}
+
+
+
+def _py_printer():
+    from sympy.printing.pycode import PythonCodePrinter
+
+    class _Py(PythonCodePrinter):
+        def _print_Pow(self, expr, rational=False):
+            b, e = expr.as_base_exp()
+            if e.is_Integer and 2 <= int(e) <= 8:
+                base = self.parenthesize(b, 100)
+                return "(" + "*".join([base] * int(e)) + ")"
+            return super()._print_Pow(expr, rational=rational)
+
+    return _Py()
+
+def generate_python(agent, *, h, substeps, numba=False):
+    """Candidate tools of issue 11 (not used by the library): the fused step of a SISO affine agent as
+    plain-Python scalar code (numba=False) or the same code under numba's @njit(cache=True)."""
+    from consensus_core.simulation import compiled_step as cs
+    lin = agent.lin; c = agent.comps[0]
+    assert not lin.mimo and not agent.augmented
+    X, ex = cs._expressions(agent)
+    n, q = lin.n, c.order; D = n + q
+    pr = _py_printer()
+    alloc = (lambda k: f"np.empty({k})") if numba else (lambda k: f"[0.0] * {k}")
+    L = ["import math", "import numpy as np", "", "def parts(X, F, G, AL, PI, XI):"]
+    L += cs._assign_block(pr, X, [("F", ex["f"]), ("G", ex["G"]), ("AL", ex["alpha"]), ("PI", ex["Pi"]),
+                                  ("XI", ex["xi"])], "X")
+    L = [l.replace("const double ", "").rstrip(";") for l in L]
+    L += ["", "def deriv(s, v, ds):",
+          f"    F = {alloc(n)}; G = {alloc(n)}; AL = {alloc(1)}; PI = {alloc(1)}; XI = {alloc(lin.r)}",
+          "    parts(s, F, G, AL, PI, XI)"]
+    if q > 0:
+        L.append(f"    uc = s[{n}]")
+    else:
+        L.append(f"    uc = ({cs._dot(c.static_row, 'XI')}) + v")
+    L.append("    u = (uc - AL[0]) / PI[0]")
+    for i in range(n):
+        L.append(f"    ds[{i}] = F[{i}] + G[{i}]*u")
+    for a in range(q):
+        L.append(f"    ds[{n + a}] = (({cs._dot(c.D[a], 'XI')}) + ({cs._dot(c.E[a], 's', n)})) + {cs._lit(c.G[a, 0])}*v")
+    dt = float(h) / int(substeps)
+    L += ["", "def step(s0, v):",
+          f"    s = {alloc(D)}; k1 = {alloc(D)}; k2 = {alloc(D)}; k3 = {alloc(D)}; k4 = {alloc(D)}; tmp = {alloc(D)}",
+          f"    dt = {cs._lit(dt)}",
+          f"    for i in range({D}): s[i] = s0[i]",
+          f"    for it in range({int(substeps)}):",
+          "        deriv(s, v, k1)",
+          f"        for i in range({D}): tmp[i] = s[i] + (0.5 * dt) * k1[i]",
+          "        deriv(tmp, v, k2)",
+          f"        for i in range({D}): tmp[i] = s[i] + (0.5 * dt) * k2[i]",
+          "        deriv(tmp, v, k3)",
+          f"        for i in range({D}): tmp[i] = s[i] + dt * k3[i]",
+          "        deriv(tmp, v, k4)",
+          f"        for i in range({D}): s[i] = s[i] + (dt / 6.0) * (((k1[i] + 2.0 * k2[i]) + 2.0 * k3[i]) + k4[i])",
+          "    return s", ""]
+    src = "\n".join(L)
+    if numba:
+        src = src.replace("import numpy as np", "import numpy as np\nfrom numba import njit")
+        for fn in ("def parts", "def deriv", "def step"):
+            src = src.replace(fn, "@njit(cache=True)\n" + fn)
+    return src
+
+
+def _probe(kind: str, cache: str, agents: str) -> dict:
+    """In a fresh process: first-use cost (build or cache load + first call) and per-sample cost of the
+    candidate ``kind`` (c, numba, python) for the paper agents ``agents`` (comma-separated indices)."""
+    import importlib
+    import json
+
+    from consensus_core.config import load_experiment
+    from consensus_core.design.network_design import design_network
+    design = design_network(load_experiment(FIXED))
+    h, sub = design.config.simulation.h, design.config.simulation.substeps
+    idx = [int(i) for i in agents.split(",")]
+    t0 = time.perf_counter()
+    calls = []
+    for i in idx:
+        a = design.agents[i]
+        s0 = a.s0.copy()
+        if kind == "c":
+            from consensus_core.simulation.compiled_step import load_compiled
+            c = load_compiled(a, h=h, substeps=sub, directory=Path(cache))
+            calls.append((lambda c=c, s0=s0: c.step(s0, 0.1)))
+        else:
+            src = generate_python(a, h=h, substeps=sub, numba=kind == "numba")
+            import hashlib
+            f = Path(cache) / f"cand_{kind}_{hashlib.sha256(src.encode()).hexdigest()[:16]}.py"
+            if not f.exists():
+                f.write_text(src)
+            if cache not in sys.path:
+                sys.path.insert(0, cache)
+            mod = importlib.import_module(f.stem)
+            calls.append((lambda m=mod, s0=s0: m.step(s0, 0.1)) if kind == "numba"
+                         else (lambda m=mod, s0=s0: m.step(s0.tolist(), 0.1)))
+        calls[-1]()
+    first_use = time.perf_counter() - t0
+    per = []
+    for call in calls:
+        reps = []
+        n = 2000 if kind == "python" else 20000
+        for _ in range(5):
+            t1 = time.perf_counter()
+            for _ in range(n):
+                call()
+            reps.append((time.perf_counter() - t1) / n)
+        per.append(statistics.median(reps))
+    return json.loads(json.dumps({"first_use_ms": 1e3 * first_use, "sample_us": 1e6 * statistics.median(per)}))
+
+
+def bench_candidates(kind: str) -> dict:
+    """Candidate ``kind`` on the five paper agents: first use cold (empty cache) and cached (a second
+    fresh process), per-sample cost (median over agents of the median of 5 repeats)."""
+    import json
+    import subprocess
+
+    with tempfile.TemporaryDirectory() as tmp:
+        env = dict(os.environ, NUMBA_CACHE_DIR=tmp)
+        out = {}
+        for label in ("cold", "cached"):
+            proc = subprocess.run([sys.executable, __file__, "--probe", kind, tmp, "0,1,2,3,4"], env=env,
+                                  capture_output=True, text=True)
+            if proc.returncode != 0:
+                raise RuntimeError(f"probe {kind} failed: {proc.stderr.strip()[-1500:]}")
+            r = json.loads(proc.stdout.strip().splitlines()[-1])
+            out[f"first_use_{label}_ms"] = r["first_use_ms"]
+        out["sample_us"] = r["sample_us"]
+    return out
 
 
 def run_case(name: str, args) -> dict:
     if name == "reference":
         return bench_reference(args.T)
+    if name == "reference-numpy":
+        with _engine("numpy"):
+            return bench_reference(min(args.T, 2.0))
     if name == "batch":
         return bench_batch(args.T, args.runs)
+    if name == "batch-numpy":
+        with _engine("numpy"):
+            return bench_batch(min(args.T, 2.0), args.runs)
     if name == "inproc-single":
         return bench_inprocess(FIXED, args.T, "single")
     if name == "inproc-events":
@@ -169,6 +343,11 @@ def run_case(name: str, args) -> dict:
         return bench_realtime(min(args.T, 10.0))
     if name in ("law-rank1", "law-lqr"):
         return bench_law(name.split("-", 1)[1])
+    if name in ("law-rank1-numpy", "law-lqr-numpy"):
+        with _engine("numpy"):
+            return bench_law(name.split("-")[1], samples=200)
+    if name.startswith("candidate-"):
+        return bench_candidates(name.split("-", 1)[1])
     if name.startswith("scale-"):
         n = int(name.split("-", 1)[1])
         from consensus_core.config import parse_experiment
@@ -177,8 +356,8 @@ def run_case(name: str, args) -> dict:
     raise SystemExit(f"benchmark: unknown case {name!r}")
 
 
-CASES = ("reference", "batch", "inproc-single", "inproc-events", "procs", "realtime", "scale-20", "scale-50",
-         "law-rank1", "law-lqr")
+CASES = ("reference", "reference-numpy", "batch", "batch-numpy", "inproc-single", "inproc-events", "procs", "realtime", "scale-20", "scale-50",
+         "law-rank1", "law-lqr", "law-rank1-numpy", "law-lqr-numpy", "candidate-c", "candidate-numba", "candidate-python")
 
 
 def main(argv=None) -> int:
@@ -190,6 +369,10 @@ def main(argv=None) -> int:
     p.add_argument("--runs", type=int, default=200, help="Monte Carlo runs of the batch case")
     p.add_argument("--json", type=Path, default=None, help="write raw results here")
     p.add_argument("--markdown", action="store_true")
+    if argv is None and len(sys.argv) == 5 and sys.argv[1] == "--probe":  # internal: bench_candidates
+        import json
+        print(json.dumps(_probe(*sys.argv[2:])))
+        return 0
     args = p.parse_args(argv)
 
     machine = {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform(),

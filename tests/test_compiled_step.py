@@ -56,10 +56,11 @@ def test_second_build_is_a_cache_hit(tmp_path):
     first = compiled_step.load_compiled(a, h=H, substeps=SUBSTEPS, directory=tmp_path)
     second = compiled_step.load_compiled(a, h=H, substeps=SUBSTEPS, directory=tmp_path)
     assert first.compiled_now and not second.compiled_now
-    assert first.path == second.path and len(list(tmp_path.glob("*.so"))) == 1
+    assert second.path.samefile(first.path) and len(list(tmp_path.glob("agent_*.so"))) == 1
     # a different sample period is different code (h is a literal of the source)
     third = compiled_step.load_compiled(a, h=2 * H, substeps=SUBSTEPS, directory=tmp_path)
-    assert third.compiled_now and third.path != first.path
+    assert third.compiled_now and not third.path.samefile(first.path)
+    assert len(list(tmp_path.glob("agent_*.so"))) == 2
 
 
 def test_missing_compiler_falls_back_to_numpy_or_is_named(tmp_path, monkeypatch):

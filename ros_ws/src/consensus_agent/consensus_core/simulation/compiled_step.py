@@ -316,8 +316,7 @@ def compile_agent(source: str, *, directory: Path | None = None) -> tuple[Path, 
         raise CompilationError(f"no C compiler found (CC={os.environ.get('CC') or 'cc'} is not on PATH); install "
                                "one (apt-get install gcc) or set CONSENSUS_STEP=numpy")
     directory = Path(directory) if directory is not None else cache_dir()
-    key = hashlib.sha256("\0".join([source, os.path.realpath(cc), " ".join(CFLAGS), platform.machine(),
-                                    "1"]).encode()).hexdigest()[:24]
+    key = hashlib.sha256("\0".join([source, _cc_key(cc)]).encode()).hexdigest()[:24]
     lib = directory / f"agent_{key}.so"
     if lib.exists():
         return lib, False
@@ -341,6 +340,12 @@ def compile_agent(source: str, *, directory: Path | None = None) -> tuple[Path, 
 _P = ctypes.c_void_p
 
 
+def _cc_key(cc: str | None) -> str:
+    """Short hash of the compiler (resolved path), the flags and the machine."""
+    return hashlib.sha256("\0".join([os.path.realpath(cc) if cc else "-", " ".join(CFLAGS),
+                                     platform.machine()]).encode()).hexdigest()[:12]
+
+
 class CompiledAgent:
     """The loaded fused step of one agent, called on numpy float64 arrays.
 
@@ -353,47 +358,46 @@ class CompiledAgent:
         self.dim, self.p, self.m, self.xi_hat_len = dim, p, m, xi_hat_len
         lib = ctypes.CDLL(str(self.path))
         self._lib = lib
-        for name, res, nargs in (("cs_step", ctypes.c_int, 3), ("cs_xi_hat", None, 2), ("cs_output", None, 2),
-                                 ("cs_plant_input", None, 3)):
+        for name, res in (("cs_step", ctypes.c_int), ("cs_xi_hat", None), ("cs_output", None),
+                          ("cs_plant_input", None)):
             fn = getattr(lib, name)
-            fn.argtypes = [_P] * nargs
+            fn.argtypes = None  # called with the fixed ctypes buffers below only (no per-call conversion)
             fn.restype = res
         for name, res in (("cs_step_batch", ctypes.c_long), ("cs_xi_hat_batch", None), ("cs_output_batch", None)):
             fn = getattr(lib, name)
             fn.argtypes = [_P, _P, _P, ctypes.c_long] if name == "cs_step_batch" else [_P, _P, ctypes.c_long]
             fn.restype = res
         self._step, self._xi, self._out, self._u = lib.cs_step, lib.cs_xi_hat, lib.cs_output, lib.cs_plant_input
-        # fixed buffers for the one-state calls: numpy views of ctypes arrays, addresses bound once
-        self._bs = (ctypes.c_double * dim)()
-        self._bv = (ctypes.c_double * max(p, m))()
-        self._bo = (ctypes.c_double * max(dim, xi_hat_len, m, p))()
-        self._s = np.frombuffer(self._bs, dtype=float)
-        self._v = np.frombuffer(self._bv, dtype=float)
-        self._o = np.frombuffer(self._bo, dtype=float)
-        self._ps, self._pv, self._po = (ctypes.cast(b, _P) for b in (self._bs, self._bv, self._bo))
+        # fixed buffers of the exact sizes for the one-state calls: ctypes arrays (passed as pointers)
+        # and numpy views of them (filled / copied out with one slice assignment each)
+        self._buf = {k: (ctypes.c_double * size)() for k, size in
+                     (("s", dim), ("v", p), ("s_out", dim), ("xi", xi_hat_len), ("y", p), ("u", m))}
+        self._np = {k: np.frombuffer(b, dtype=float) for k, b in self._buf.items()}
+        self._bs, self._bv = self._buf["s"], self._buf["v"]
+        self._s, self._v = self._np["s"], self._np["v"]
 
     def step(self, s: np.ndarray, v) -> tuple[np.ndarray, bool]:
         """(s(t_k + h), finite) from s(t_k) with v (length p) held."""
         self._s[:] = s
-        self._v[: self.p] = v
-        ok = self._step(self._ps, self._pv, self._po)
-        return self._o[: self.dim].copy(), bool(ok)
+        self._v[:] = v
+        ok = self._step(self._bs, self._bv, self._buf["s_out"])
+        return self._np["s_out"].copy(), bool(ok)
 
     def xi_hat(self, s: np.ndarray) -> np.ndarray:
         self._s[:] = s
-        self._xi(self._ps, self._po)
-        return self._o[: self.xi_hat_len].copy()
+        self._xi(self._bs, self._buf["xi"])
+        return self._np["xi"].copy()
 
     def output(self, s: np.ndarray) -> np.ndarray:
         self._s[:] = s
-        self._out(self._ps, self._po)
-        return self._o[: self.p].copy()
+        self._out(self._bs, self._buf["y"])
+        return self._np["y"].copy()
 
     def plant_input(self, s: np.ndarray, v) -> np.ndarray:
         self._s[:] = s
-        self._v[: self.p] = v
-        self._u(self._ps, self._pv, self._po)
-        return self._o[: self.m].copy()
+        self._v[:] = v
+        self._u(self._bs, self._bv, self._buf["u"])
+        return self._np["u"].copy()
 
     # batches: S (M, dim) C-contiguous float64, V (M, p)
     def step_batch(self, S: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, int]:
@@ -417,16 +421,47 @@ class CompiledAgent:
         return out
 
 
+def _design_key(agent, h: float, substeps: int) -> str:
+    """SHA-256 of everything the generated source is made from: this generator's own code, the
+    agent's expressions and compensator constants, h, substeps (so a cached library is found without
+    re-running sympy's CSE; any change of the generator or the design is a new key)."""
+    lin = agent.lin
+    parts = [Path(__file__).read_bytes().hex(), repr(agent.spec.states), agent.spec.input_name,
+             repr([str(e) for e in agent.spec.f]), repr([str(e) for e in agent.spec.outputs]),
+             repr(None if agent.spec.g is None else [str(e) for e in agent.spec.g]),
+             repr([str(e) for e in lin.xi_exprs]), str(lin.alpha_expr), str(lin.beta_expr),
+             repr(agent.augmented), repr((lin.n, lin.m, lin.rs, lin.r)), repr(float(h)), repr(int(substeps))]
+    for c in agent.comps:
+        parts += [repr(c.r_i), repr(c.r), *(np.asarray(a, dtype=float).tobytes().hex()
+                                            for a in (c.D, c.E, c.G, c.static_row))]
+    return hashlib.sha256("\0".join(parts).encode()).hexdigest()[:24]
+
+
 def load_compiled(agent, *, h: float, substeps: int, directory: Path | None = None) -> CompiledAgent:
     """Generate, compile (or find in the cache) and load the fused step of one agent.
+
+    The cache is looked up first under the design key (:func:`_design_key`: no sympy work on a hit),
+    then, after generating, under the hash of the source (:func:`compile_agent`).
 
     Raises
     ------
     CompilationError
         No working C compiler, or the design cannot be printed to C.
     """
-    source = generate_c(agent, h=h, substeps=substeps)
-    path, now = compile_agent(source, directory=directory)
+    directory = Path(directory) if directory is not None else cache_dir()
+    cc = _compiler()
+    link = directory / f"design_{_design_key(agent, h, substeps)}_{_cc_key(cc)}.so"
+    if cc is not None and link.exists():
+        path, now = link, False
+    else:
+        source = generate_c(agent, h=h, substeps=substeps)
+        path, now = compile_agent(source, directory=directory)
+        try:
+            tmp = directory / f".{link.name}.{os.getpid()}"
+            os.link(path, tmp)
+            os.replace(tmp, link)
+        except OSError:
+            pass  # the design-key shortcut is an optimisation only
     comps = agent.comps
     try:
         return CompiledAgent(path, dim=agent.lin.n + agent.q, p=len(comps), m=agent.lin.m,
