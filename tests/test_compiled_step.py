@@ -82,3 +82,14 @@ def test_bad_engine_choice_is_named(monkeypatch):
         AgentStepper(a, h=H, substeps=SUBSTEPS)
     with pytest.raises(CompilationError, match="expected engine one of"):
         AgentStepper(a, h=H, substeps=SUBSTEPS, engine="jit")
+
+
+def test_unusable_cache_directory_falls_back_with_its_name(tmp_path, monkeypatch):
+    a = design_network(load_experiment(CONFIGS / "paper_fixed.yaml")).agents[1]
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    monkeypatch.setenv("CONSENSUS_CACHE_DIR", str(blocker / "cache"))  # below a regular file: cannot exist
+    monkeypatch.setattr(compiled_step, "_WARNED", set())
+    with pytest.warns(RuntimeWarning, match="cannot create the compiled-code cache .*a-file/cache"):
+        st = AgentStepper(a, h=H, substeps=SUBSTEPS)
+    assert st.engine == "numpy"

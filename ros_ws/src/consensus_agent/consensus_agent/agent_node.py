@@ -155,7 +155,7 @@ class AgentNode(Node):
             f"{f'r = {d.r}, r_i = {self.agent.r_i}' if d.p == 1 else f'r_l = {[c.r for c in d.channels]}, r_il = {list(self.agent.relative_degrees)}, m_i = {self.agent.lin.m}'}, "
             f"in-neighbours {[self._names[j] for j in self._in]}, out-neighbours "
             f"{[self._names[j] for j in self._out]}, samples 0..{self.num_samples} of h = {st.h} s, "
-            f"namespace {self.get_namespace()!r}")
+            f"namespace {self.get_namespace()!r}, step engine {self.stepper.engine}")
 
     # ------------------------------------------------------------------ callbacks
     def _on_topology(self, msg: Topology) -> None:

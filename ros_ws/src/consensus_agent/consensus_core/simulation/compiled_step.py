@@ -324,16 +324,19 @@ def compile_agent(source: str, *, directory: Path | None = None) -> tuple[Path, 
         directory.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise CompilationError(f"cannot create the compiled-code cache {directory}: {exc}") from None
-    with tempfile.TemporaryDirectory(dir=directory, prefix=".build-") as tmp:
-        src = Path(tmp) / "agent.c"
-        src.write_text(source)
-        obj = Path(tmp) / "agent.so"
-        proc = subprocess.run([cc, *CFLAGS, "-o", str(obj), str(src), "-lm"], capture_output=True, text=True)
-        if proc.returncode != 0 or not obj.exists():
-            raise CompilationError(f"{cc} failed (exit {proc.returncode}) on the generated agent source: "
-                                   f"{proc.stderr.strip()[-2000:]}")
-        (directory / f"agent_{key}.c").write_text(source)
-        os.replace(obj, lib)
+    try:
+        with tempfile.TemporaryDirectory(dir=directory, prefix=".build-") as tmp:
+            src = Path(tmp) / "agent.c"
+            src.write_text(source)
+            obj = Path(tmp) / "agent.so"
+            proc = subprocess.run([cc, *CFLAGS, "-o", str(obj), str(src), "-lm"], capture_output=True, text=True)
+            if proc.returncode != 0 or not obj.exists():
+                raise CompilationError(f"{cc} failed (exit {proc.returncode}) on the generated agent source: "
+                                       f"{proc.stderr.strip()[-2000:]}")
+            (directory / f"agent_{key}.c").write_text(source)
+            os.replace(obj, lib)
+    except OSError as exc:
+        raise CompilationError(f"cannot build into the compiled-code cache {directory}: {exc}") from None
     return lib, True
 
 
