@@ -47,6 +47,7 @@ __all__ = [
     "MarkovPath",
     "sample_path",
     "sample_path_from_seed",
+    "sample_paths_from_seeds",
     "modes_on_grid",
 ]
 
@@ -295,7 +296,13 @@ def sample_path(
     -------
     MarkovPath
     """
-    q = validate_generator(generator)
+    return _sample_path_checked_q(validate_generator(generator), horizon=horizon, initial_mode=initial_mode,
+                                  rng=rng)
+
+
+def _sample_path_checked_q(q: np.ndarray, *, horizon, initial_mode, rng) -> MarkovPath:
+    """:func:`sample_path` for a generator already returned by :func:`validate_generator` (the batch
+    engine samples many paths of one generator; checking it once is enough)."""
     ell = q.shape[0]
     if not isinstance(rng, np.random.Generator):
         raise MarkovError(
@@ -356,11 +363,26 @@ def sample_path_from_seed(
     Every process that needs the switching signal (topology manager, centralised reference) calls
     this with the experiment's seed and gets the identical path.
     """
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise MarkovError(f"expected seed a non-negative int, found {seed!r}")
-    return sample_path(
-        generator, horizon=horizon, initial_mode=initial_mode, rng=np.random.default_rng(int(seed))
-    )
+    return sample_paths_from_seeds(generator, horizon=horizon, initial_mode=initial_mode, seeds=[seed])[0]
+
+
+def sample_paths_from_seeds(
+    generator: ArrayLike,
+    *,
+    horizon: float,
+    initial_mode: int | Literal["stationary"],
+    seeds,
+) -> list[MarkovPath]:
+    """``[sample_path_from_seed(generator, ..., seed=s) for s in seeds]`` with the generator checked
+    once (the Monte Carlo engine's paths; each is the path every other caller gets for its seed)."""
+    q = validate_generator(generator)
+    out = []
+    for seed in seeds:
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise MarkovError(f"expected seed a non-negative int, found {seed!r}")
+        out.append(_sample_path_checked_q(q, horizon=horizon, initial_mode=initial_mode,
+                                          rng=np.random.default_rng(int(seed))))
+    return out
 
 
 def modes_on_grid(path: MarkovPath, t_grid: ArrayLike) -> np.ndarray:

@@ -211,7 +211,10 @@ def simulate_batch(design: NetworkDesign, *, runs: int, seeds: Sequence[int] | N
         seeds_arr = (np.arange(M, dtype=np.int64) + sim.seed) if seeds is None else np.asarray(seeds, dtype=np.int64)
         if seeds_arr.shape != (M,):
             raise ConfigError(f"expected {M} seeds (one per run), found shape {seeds_arr.shape}", key="seeds")
-        paths = [resolve_path(design, horizon=sim.T, seed=int(s)) for s in seeds_arr]
+        # = [resolve_path(design, horizon=sim.T, seed=s) for s in seeds_arr], the generator checked once
+        paths = markov.sample_paths_from_seeds(design.generator, horizon=sim.T,
+                                               initial_mode=design.config.topology.initial_mode,
+                                               seeds=[int(s) for s in seeds_arr])
     modes = np.stack([markov.modes_on_grid(p, t) for p in paths]).astype(np.int64)  # (M, num_samples+1)
 
     agents = [_BatchAgent(a, sim.h, sim.substeps) for a in design.agents]
