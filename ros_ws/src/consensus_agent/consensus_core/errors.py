@@ -23,6 +23,7 @@ __all__ = [
     "BagError",
     "MessageError",
     "MetricError",
+    "CompilationError",
 ]
 
 
@@ -128,3 +129,7 @@ class MessageError(ConsensusError, ValueError):
 
 class MetricError(ConsensusError, ValueError):
     """A metric cannot be computed from the given signal (wrong shape, too few usable points)."""
+
+
+class CompilationError(ConsensusError, RuntimeError):
+    """The compiled agent step could not be generated, built or loaded (no C compiler, compiler error)."""
