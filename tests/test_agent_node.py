@@ -34,7 +34,8 @@ from rclpy.parameter import Parameter
 from consensus_core import wire
 from consensus_core.errors import StallError
 from consensus_agent import qos
-from consensus_agent.agent_node import AgentNode, drop_stale
+from consensus_agent.agent_node import AgentNode
+from consensus_core.simulation.agent_step import drop_stale
 from consensus_core.simulation.agent_step import AgentStepper, cooperative_input
 from consensus_core.config import load_experiment
 from consensus_core.design.network_design import design_network

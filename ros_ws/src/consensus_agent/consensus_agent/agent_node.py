@@ -58,7 +58,7 @@ from consensus_core import wire
 from consensus_core.design import NetworkDesign
 from consensus_core.errors import SimulationError, StallError
 from consensus_core.jsonio import write_json
-from consensus_core.simulation.agent_step import AgentStepper, cooperative_input, gather_neighbours
+from consensus_core.simulation.agent_step import AgentStepper, cooperative_input, drop_stale, gather_neighbours
 from consensus_core.simulation.estimates import EstimateBank
 
 from . import params, qos
@@ -146,7 +146,7 @@ class AgentNode(Node):
         self._xi = self.stepper.xi_hat(self._s)     # xi_hat at t_k, computed once per sample
         self._observer = d.observer                 # design.exchange: observer (None: full exchange)
         self._bank = EstimateBank(d.observer, (self.index, *self.agent.in_neighbours)) if d.observer else None
-        self._v_prev = np.zeros(1)                  # v_{k-1}, what sample k carries (observer exchange)
+        self._v_prev = np.zeros(d.p)                # v_{k-1}, what sample k carries (observer exchange)
         self._started = False
         self.done = False
         self._warned_missing: set[int] = set()
@@ -493,20 +493,6 @@ class AgentNode(Node):
             y=self.stepper.output(s), v=v, u=u, x=self.stepper.plant_state(s), phi=self.stepper.compensator_state(s),
             topology_segment=int(segment),
             neighbor_ids=ids, neighbor_age=ages, theta=theta)))
-
-
-def drop_stale(row: np.ndarray, xi_hat: dict[int, np.ndarray], stale) -> tuple[np.ndarray, dict[int, np.ndarray]]:
-    """Real-time ``stale_policy: drop``: the row and neighbour data without the ``stale`` j, the remaining
-    weights scaled so that their sum is the sum over every available neighbour (the agent's coupling gain
-    sum_j a_ij is kept). With no fresh neighbour left, v_i = 0 (nothing to couple to)."""
-    fresh = {j: x for j, x in xi_hat.items() if j not in set(stale)}
-    total = sum(row[j] for j in xi_hat)
-    kept = sum(row[j] for j in fresh)
-    out = np.array(row, dtype=float)
-    if kept > 0:
-        for j in fresh:
-            out[j] = row[j] * (total / kept)
-    return out, fresh
 
 
 def _sample_text(k: int) -> str:

@@ -160,11 +160,15 @@ def _as_poles(poles, r: int, c: int, source: str | None) -> tuple[complex, ...]:
     return ps
 
 
-def _place(Amat: np.ndarray, C: np.ndarray, poles) -> np.ndarray:
+def _place(Amat: np.ndarray, C: np.ndarray, poles, source: str | None = None) -> np.ndarray:
     """Gain G with eig(Amat - G C) = poles (dual pole placement)."""
     import scipy.signal  # noqa: PLC0415 (1.4 s of imports: paid by observer designs only, not every node)
 
-    res = scipy.signal.place_poles(Amat.T, C.T, np.asarray(poles))
+    try:
+        res = scipy.signal.place_poles(Amat.T, C.T, np.asarray(poles))
+    except ValueError as exc:          # e.g. poles scipy cannot place with this C
+        raise ConfigError(f"cannot place the observer poles {[complex(p) for p in poles]}: {exc}",
+                          source=source, key="design.observer.poles") from exc
     return np.asarray(res.gain_matrix, dtype=float).T
 
 
@@ -202,8 +206,8 @@ def make_observer(target: ClosedLoopTarget, *, h: float, C=None, poles=None, spe
                                           f"xi_hat (e.g. C = nu^T only sees the conserved mode)")
     ps = _as_poles(default_observer_poles(target, speed) if poles is None else poles, r, Cm.shape[0], source)
     Ad, Bd = zoh_matrices(target.A, target.B, h)
-    Md = _place(Ad, Cm, [np.exp(p * h) for p in ps])
+    Md = _place(Ad, Cm, [np.exp(p * h) for p in ps], source)
     L = np.linalg.solve(Ad, Md)            # (I - L C) Ad is similar to Ad - Ad L C = Ad - Md C
-    M = _place(target.A, Cm, ps)
+    M = _place(target.A, Cm, ps, source)
     return ObserverDesign(C=Cm, poles=ps, h=float(h), Ad=Ad, Bd=Bd, L=L, M=M,
                           C_pinv=scipy.linalg.pinv(Cm))

@@ -30,8 +30,8 @@ from ..errors import SimulationError
 from ..models.linearization import decoupling_input
 from .compiled_step import CompiledAgent, try_load_compiled
 
-__all__ = ["AgentStepper", "NeighbourData", "cooperative_input", "gather_neighbours", "BETA_WARN_FRACTION",
-           "BETA_ERROR_FRACTION"]
+__all__ = ["AgentStepper", "NeighbourData", "cooperative_input", "drop_stale", "gather_neighbours",
+           "BETA_WARN_FRACTION", "BETA_ERROR_FRACTION"]
 
 #: Run-time validity of the linearizing feedback u = (u_hat - alpha)/beta along a trajectory, relative to
 #: |beta_i(x0)| (checked at every sample): below BETA_WARN_FRACTION a warning (once per agent), at or below
@@ -103,6 +103,21 @@ def cooperative_input(K: np.ndarray, mu: float, a_row: np.ndarray, xi_hat_i: np.
         if a != 0.0:
             acc += a * (xi_hat_i - neighbours[j])
     return -mu * (K @ acc)
+
+
+def drop_stale(row: np.ndarray, xi_hat: dict[int, np.ndarray], stale) -> tuple[np.ndarray, dict[int, np.ndarray]]:
+    """Real-time ``stale_policy: drop``: the row and neighbour data without the ``stale`` j, the remaining
+    weights scaled so that their sum is the sum over every available neighbour (the agent's coupling gain
+    sum_j a_ij is kept). With no fresh neighbour left, v_i = 0 (nothing to couple to)."""
+    fresh = {j: x for j, x in xi_hat.items() if j not in set(stale)}
+    total = sum(row[j] for j in xi_hat)
+    kept = sum(row[j] for j in fresh)
+    out = np.array(row, dtype=float)
+    if kept > 0:
+        for j in fresh:
+            out[j] = row[j] * (total / kept)
+    return out, fresh
+
 
 
 class AgentStepper:
