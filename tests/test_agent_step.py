@@ -130,6 +130,32 @@ def test_views_of_the_state(design):
     np.testing.assert_array_equal(st1.xi_hat(np.array([0.5, 1.0, 0.0, 0.25])), [1.0, 0.0, 0.25])
 
 
+def test_state_from_inverts_the_published_views(design):
+    # a restarted agent rebuilds s_i from its last AgentState (x, u, phi): exactly the state it had
+    rng = np.random.default_rng(3)
+    for i in (0, 2):                      # agent1 has a compensator (phi), agent3 none
+        st = stepper(design, i)
+        s = random_state(rng, st)
+        v = np.array([0.7])
+        back = st.state_from(st.plant_state(s), st.plant_input(s, v), st.compensator_state(s))
+        np.testing.assert_array_equal(back, s)
+    with pytest.raises(SimulationError, match=r"agent 'agent1': expected phi of 1 finite numbers, found \[\]"):
+        stepper(design, 0).state_from([0.1, 0.2, 0.3], [0.0], [])
+    with pytest.raises(SimulationError, match="agent 'agent3': expected x of 3 finite numbers"):
+        stepper(design, 2).state_from([0.1, float("nan"), 0.3], [0.0], [])
+
+
+def test_state_from_an_augmented_agent_keeps_its_input_state():
+    from consensus_core.config import load_experiment
+    from pathlib import Path
+
+    d = design_network(load_experiment(Path(__file__).resolve().parents[1] / "configs" / "mixed_general.yaml"))
+    st = next(AgentStepper(a, h=H, substeps=4) for a in d.agents if a.augmented)
+    s = st.initial_state() + 0.1
+    back = st.state_from(st.plant_state(s), st.plant_input(s, np.zeros(1)), st.compensator_state(s))
+    np.testing.assert_array_equal(back, s)        # [x; u; phi]: u is the augmented agent's state
+
+
 def test_initial_state_is_a_copy(design):
     st = stepper(design, 0)
     s = st.initial_state()

@@ -331,6 +331,8 @@ with open(path, "rb") as f:
         elif schema.name == "consensus_interfaces/msg/Topology":
             rec = dict(graph_name=m.graph_name, num_agents=m.num_agents, adjacency=list(m.adjacency),
                        valid_until=repr(m.valid_until))
+        elif schema.name == "diagnostic_msgs/msg/DiagnosticArray":
+            rec = dict(agents=[st.hardware_id for st in m.status], keys=[kv.key for st in m.status for kv in st.values])
         else:
             rec = dict(name=m.name, config_yaml=m.config_yaml)
         out.setdefault(channel.topic, []).append(rec)
@@ -354,6 +356,8 @@ with AnyReader([Path(sys.argv[1])], default_typestore=get_typestore(Stores.ROS2_
         elif conn.msgtype == "consensus_interfaces/msg/Topology":
             rec = dict(graph_name=m.graph_name, num_agents=m.num_agents, adjacency=m.adjacency.tolist(),
                        valid_until=repr(m.valid_until))
+        elif conn.msgtype == "diagnostic_msgs/msg/DiagnosticArray":
+            rec = dict(agents=[st.hardware_id for st in m.status], keys=[kv.key for st in m.status for kv in st.values])
         else:
             rec = dict(name=m.name, config_yaml=m.config_yaml)
         out.setdefault(conn.topic, []).append(rec)

@@ -390,6 +390,20 @@ def test_runtime_reliability_keys_defaults_and_bounds():
             parse_experiment(paper_config(runtime=bad), source="x.yaml")
 
 
+def test_agent_failure_policy_keys():
+    # issue 10 item 4: going on without (or restarting) a dead agent is real time only; lockstep refuses it
+    rt = parse_experiment(paper_config(), source="x.yaml").runtime
+    assert (rt.on_agent_failure, rt.max_restarts) == ("stop", 3)
+    rt = parse_experiment(paper_config(runtime={"mode": "realtime", "on_agent_failure": "restart", "max_restarts": 0}),
+                          source="x.yaml").runtime
+    assert (rt.on_agent_failure, rt.max_restarts) == ("restart", 0)
+    for bad, what in [({"on_agent_failure": "continue"}, "expected 'stop' in lockstep mode"),
+                      ({"mode": "realtime", "on_agent_failure": "ignore"}, r"one of \['stop', 'continue', 'restart'\]"),
+                      ({"mode": "realtime", "max_restarts": -1}, "max_restarts.*>= 0")]:
+        with pytest.raises(ConfigError, match=rf"x.yaml.*runtime.*{what}"):
+            parse_experiment(paper_config(runtime=bad), source="x.yaml")
+
+
 def test_scientific_notation_in_the_file_is_a_number(tmp_path):
     p = tmp_path / "sci.yaml"
     p.write_text(yaml.safe_dump(paper_config(simulation={"T": 2.0})).replace("T: 2.0", "T: 2e0"))

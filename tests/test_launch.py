@@ -546,10 +546,10 @@ def test_complete_run_whose_monitor_missed_samples_is_not_ok(tmp_path, monkeypat
         def samples_per_second(self):
             return 0.0
 
-        def all_done(self, last):
+        def all_done(self, last, excluding=()):
             return True
 
-        def trajectory(self, meta):
+        def trajectory(self, meta, allow_missing=()):
             return None, "no trajectory saved: monitor did not receive every sample: {'agent2': '3 samples, first [7, 8, 9]'}"
 
         def close(self):

@@ -27,8 +27,8 @@ PYTHON_PACKAGES = {"consensus_agent": ["consensus_agent", "consensus_core"], "to
 ROSDEP_KEYS = {"numpy": "python3-numpy", "scipy": "python3-scipy", "sympy": "python3-sympy",
                "yaml": "python3-yaml", "matplotlib": "python3-matplotlib", "setuptools": "python3-setuptools",
                "consensus_core": "consensus_agent"}     # the ROS package consensus_agent installs consensus_core
-ROS_PACKAGES = {"rclpy", "rcl_interfaces", "std_msgs", "builtin_interfaces", "consensus_interfaces",
-                "ament_index_python", "domain_coordinator", "consensus_agent", "topology_manager"}
+ROS_PACKAGES = {"rclpy", "rcl_interfaces", "std_msgs", "diagnostic_msgs", "builtin_interfaces",
+                "consensus_interfaces", "ament_index_python", "domain_coordinator", "consensus_agent", "topology_manager"}
 # pip only (no rosdep key): named in a comment of consensus_agent/package.xml, installed by requirements.txt
 PIP_ONLY = {"rosbags", "mcap", "backports", "compression"}
 

@@ -281,9 +281,11 @@ def test_inprocess_config_mode_round_trip(tmp_path, ctx, storage):
         assert tm["offered_qos_profiles"][0]["durability"] == "transient_local"
     if storage == "mcap":
         schemas = _mcap_schemas(bag_path / "bag.mcap")
+        # the diagnostics topic is declared up front too (here nobody publishes on it)
         assert schemas == {"consensus_interfaces/msg/AgentState": "ros2msg",
                            "consensus_interfaces/msg/Topology": "ros2msg",
-                           "consensus_interfaces/msg/Experiment": "ros2msg"}
+                           "consensus_interfaces/msg/Experiment": "ros2msg",
+                           "diagnostic_msgs/msg/DiagnosticArray": "ros2msg"}
 
 
 @pytest.mark.timeout(180)
@@ -585,3 +587,8 @@ def test_launch_record_round_trip_equals_reference(tmp_path):
     assert mine.time_to_band == theirs.time_to_band
     assert run.experiment["source"] == "topic" and run.experiment["config"]["simulation"]["T"] == 2.0
     assert (bag / "experiment.yaml").is_file()
+    # issue 10: the agents' own counters are in the bag (diagnostics), the final ones included: every agent
+    # at its last sample, done, nothing rejected, of this run
+    assert sorted(run.diagnostics) == [a.name for a in cfg.agents]
+    for name, rep in run.diagnostics.items():
+        assert (rep["sample"], rep["done"], rep["rejected"], rep["run_id"]) == (K, True, {}, cfg.runtime.run_id), name

@@ -80,3 +80,7 @@ def test_distributed_engine_records_a_bag_equal_to_the_reference(tmp_path):
         out = _read_alone(script, d / "bag", blocked)
         states = {t: v for t, v in out.items() if t.endswith("/state")}
         assert len(states) == 5 and all(len(v) == 201 for v in states.values()), {t: len(v) for t, v in out.items()}
+        # the agents' diagnostics decode with stock tools too, every agent's counters among them
+        diag = out["/consensus/diagnostics"]
+        assert {a for rec in diag for a in rec["agents"]} == {f"agent{i}" for i in range(1, 6)}
+        assert all("rejected" in rec["keys"] or any(k.startswith("rejected/") for k in rec["keys"]) for rec in diag)

@@ -50,16 +50,21 @@ import sys
 import time
 
 import numpy as np
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
 from consensus_interfaces.msg import AgentExchange, AgentState, Topology
-from consensus_core import wire
+from consensus_core import diagnostics, wire
+from consensus_core.periods import PeriodHistogram
 from consensus_core.design import NetworkDesign
-from consensus_core.errors import SimulationError, StallError
+from consensus_core.errors import ConfigError, SimulationError, StallError
 from consensus_core.jsonio import write_json
 from consensus_core.simulation.agent_step import AgentStepper, cooperative_input, drop_stale, gather_neighbours
 from consensus_core.simulation.estimates import EstimateBank
+from consensus_core.simulation.resume import ResumePoint, read_resume_point
 
 from . import params, qos
 from .links import NeighbourLink
@@ -127,6 +132,17 @@ class AgentNode(Node):
             raise
         self._report_path = values["report"]
         st = self.settings
+        self._resume: ResumePoint | None = None
+        if values["resume"] is not None:
+            try:
+                if st.mode != "realtime":
+                    raise ConfigError("expected mode realtime (a lockstep agent cannot rejoin: its neighbours "
+                                      "wait for every sample)", source=where, key="resume")
+                self._resume = read_resume_point(values["resume"], agent=self.agent.name,
+                                                 run_id=st.config.runtime.run_id)
+            except BaseException:
+                self.destroy_node()
+                raise
         d = st.design
         self.design = d
         self.index = self.agent.index
@@ -143,6 +159,13 @@ class AgentNode(Node):
         # run state: sample k published, state s at t_k
         self.k = -1
         self._s = self.stepper.initial_state()
+        if self._resume is not None:                # restarted: the state of the last sample published
+            try:
+                self._s = self.stepper.state_from(self._resume.x, self._resume.u, self._resume.phi)
+            except SimulationError as exc:
+                self.destroy_node()
+                raise ConfigError(str(exc), source=values["resume"]) from None
+        self._k0 = 0                                # the first sample this process publishes (resumed: later)
         self._xi = self.stepper.xi_hat(self._s)     # xi_hat at t_k, computed once per sample
         self._observer = d.observer                 # design.exchange: observer (None: full exchange)
         self._bank = EstimateBank(d.observer, (self.index, *self.agent.in_neighbours)) if d.observer else None
@@ -166,6 +189,10 @@ class AgentNode(Node):
         self.max_age: dict[str, float] = {}      # real time: the oldest data used from each neighbour [s, wall]
         self.failure: str | None = None          # the diagnosis that ended the run (stall), if any
         self._beta_logged = False
+        self.rejoined: dict | None = None        # restarted: {"from_sample", "at_sample"}
+        self._manager_seen = False               # a publisher on the topology topic was seen
+        self._feeding = False                    # restarted: the resume file's segments are being added
+        self.topology_lost: dict | None = None   # the topology manager went away: when, and which graph stays in force
 
         lockstep = self.mode == "lockstep"
         peers = set(self._in) | (set(self._out) if lockstep else set())
@@ -174,15 +201,25 @@ class AgentNode(Node):
         self._pub = self.create_publisher(AgentState, wire.state_topic(self.agent.name), qos.state_qos(st.qos_depth))
         self._exchange_pub = (self.create_publisher(AgentExchange, wire.exchange_topic(self.agent.name),
                                                     qos.state_qos(st.qos_depth)) if d.observer else None)
-        self._topo_sub = self.create_subscription(Topology, wire.TOPOLOGY_TOPIC, self._on_topology, qos.topology_qos())
+        self._topo_sub = self.create_subscription(
+            Topology, wire.TOPOLOGY_TOPIC, self._on_topology, qos.topology_qos(),
+            event_callbacks=SubscriptionEventCallbacks(liveliness=self._on_manager_liveliness))
         self.link = link_factory(self, design=d, peers=peers, buffered=self._in, depth=st.qos_depth,
                                  keep_history=lockstep, on_receive=self._on_neighbour, limit=self._sample_limit)
+        self._diag_pub = self.create_publisher(DiagnosticArray, wire.DIAGNOSTICS_TOPIC, qos.diagnostics_qos())
+        self._diag_timer = self.create_timer(diagnostics.DIAGNOSTICS_PERIOD, self._publish_diagnostics)
         self._kick = self.create_timer(0.0, self._on_kick, autostart=False)
         self._period = st.h / st.time_scale
+        self._periods = PeriodHistogram(self._period)     # real time: wall periods between processed ticks
         self._tick = self.create_timer(self._period, self._on_tick, autostart=False)
         self._watchdog = None
         if lockstep and self._stall_timeout > 0:
             self._watchdog = self.create_timer(min(1.0, self._stall_timeout / 4), self._on_watchdog)
+        if self._resume is not None:       # restarted: the segments the launcher had (the manager may be gone)
+            self._feeding = True
+            for seg in self._resume.topology:
+                self._on_topology(wire.encode_topology(self._types, seg))
+            self._feeding = False
         self.get_logger().info(
             f"agent {self.agent.name!r} (index {self.index}) ready: {self.mode}, "
             f"{f'r = {d.r}, r_i = {self.agent.r_i}' if d.p == 1 else f'r_l = {[c.r for c in d.channels]}, r_il = {list(self.agent.relative_degrees)}, m_i = {self.agent.lin.m}'}, "
@@ -241,6 +278,26 @@ class AgentNode(Node):
             return f"agent {self.agent.name!r} would receive from {extra}, not in-neighbours in any graph of the config"
         return None
 
+    def _on_manager_liveliness(self, info) -> None:
+        """Notice (once) that the topology manager is gone (its liveliness lease, wire.TOPOLOGY_LIVELINESS_LEASE,
+        expired or its publisher was destroyed): the last graph received stays in force."""
+        if info.alive_count > 0:
+            self._manager_seen = True
+            return
+        if self.done or self.topology_lost is not None or not self._manager_seen:
+            return
+        seg = self._topology.newest()
+        t_k = max(self.k, 0) * self.h
+        self.topology_lost = {"t": t_k, "segment": None if seg is None else seg.index,
+                              "mode": None if seg is None else seg.mode,
+                              "valid_until": None if seg is None else seg.valid_until}
+        graph = ("no segment was received" if seg is None else
+                 f"segment {seg.index} (mode {seg.mode}, valid until t = {seg.valid_until:g} s)")
+        then = ("real time: that graph is used from then on" if self.mode == "realtime" else
+                "lockstep: a sample beyond it waits, and the stall watchdog ends the run")
+        self.get_logger().warning(f"the topology manager is gone (no publisher on {wire.TOPOLOGY_TOPIC!r}) at "
+                                  f"t = {t_k:.4f} s; the last graph received stays in force: {graph} ({then})")
+
     def _on_watchdog(self) -> None:
         """Lockstep: end the run, naming who waits for whom, after stall_timeout s without progress."""
         if not self._started or self.done:
@@ -262,7 +319,9 @@ class AgentNode(Node):
         t_k = k * self.h
         seg = self._topology.covering(t_k)
         if seg is None:
-            return f"waits for the topology segment covering t = {t_k:.4f} s (from the topology manager)"
+            gone = (f"; the topology manager is gone since t = {self.topology_lost['t']:.4f} s"
+                    if self.topology_lost is not None else "")
+            return f"waits for the topology segment covering t = {t_k:.4f} s (from the topology manager{gone})"
         behind = [f"{self._names[o]!r} (newest received: {_sample_text(self.link.newest(o))}, "
                   f"needs >= {k + 1 - self.window})"
                   for o in self._out if self.link.newest(o) < k + 1 - self.window]
@@ -282,8 +341,21 @@ class AgentNode(Node):
                 "topology_rejected": self.topology_dropped, "topology_foreign": self._topology.foreign,
                 "stale_after": self._stale_after, "stale_uses": dict(self.stale_uses),
                 "max_age": dict(self.max_age), "overruns": self.overruns, "max_lag": self.max_lag,
-                "failure": self.failure,
+                "failure": self.failure, "rejoined": self.rejoined, "topology_lost": self.topology_lost,
+                "tick_period": self._periods.summary() if self.mode == "realtime" else None,
                 "beta_warning": self.stepper.beta_warning}
+
+    def _publish_diagnostics(self) -> None:
+        """The report as one DiagnosticStatus on ``diagnostics`` (recorded into the bag; consensus_core.diagnostics)."""
+        rep = self.report()
+        status = DiagnosticStatus(level=bytes([diagnostics.report_level(rep)]),
+                                  name=f"{self.get_namespace().rstrip('/')}/{self.agent.name}",
+                                  message=diagnostics.report_message(rep), hardware_id=self.agent.name,
+                                  values=[KeyValue(key=k, value=v) for k, v in diagnostics.report_values(rep)])
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.frame_id = self.agent.name
+        self._diag_pub.publish(msg)
 
     def _write_report(self) -> None:
         path = self._report_path
@@ -297,6 +369,10 @@ class AgentNode(Node):
     def destroy_node(self) -> None:
         if getattr(self, "link", None) is not None:
             self._write_report()
+            try:
+                self._publish_diagnostics()          # the final counters (the recorder is stopped after the agents)
+            except Exception as exc:                 # noqa: BLE001 - a context already shut down: the file has them
+                self.get_logger().debug(f"final diagnostics not published: {exc}")
             rej = self.link.rejected()
             if rej:
                 self.get_logger().warning(f"rejected messages (sender: reason: count): {rej}")
@@ -366,6 +442,7 @@ class AgentNode(Node):
         if not self.done:
             self.done = True
             self._tick.cancel()
+            self._publish_diagnostics()      # the final counters, while the agent still lives (the recorder waits)
             self.get_logger().info(f"done: published sample {self.num_samples} (t = {self.num_samples * self.h:g} s)")
 
     # ------------------------------------------------------------------ real time
@@ -381,6 +458,9 @@ class AgentNode(Node):
                 self.get_logger().warning(f"first topology segment received is {seg.index}, not 0; "
                                           f"start time estimated from its stamp")
             self._started = True
+            if self._resume is not None:
+                self._rejoin(seg)
+                return
             self.k = 0
             self._publish(0, np.zeros(self._p), np.zeros(self._m), 0, (), ())  # the initial state is known before the start
             delay = self._t0_ns - self._now_ns()
@@ -392,9 +472,28 @@ class AgentNode(Node):
             self._tick.reset()
             return
         t_k = max(self.k, 0) * self.h
-        if seg.valid_from < t_k:
+        if seg.valid_from < t_k and not self._feeding:
             self.get_logger().warning(f"topology segment {seg.index} (from t = {seg.valid_from:.4f} s) arrived late: "
                                       f"this agent is already at t = {t_k:.4f} s")
+
+    def _rejoin(self, seg: wire.TopologySegment) -> None:
+        """Restarted (``resume``): publish the resumed state as the next due sample, then tick from there."""
+        point = self._resume
+        due = math.ceil((self._now_ns() - self._t0_ns) / (self._period * 1e9))
+        k = min(max(point.sample + 1, due), self.num_samples)
+        self.k = self._k0 = self._tick_k = k
+        covering = self._topology.covering(k * self.h) or seg
+        self._publish(k, np.zeros(self._p), np.asarray(point.u, dtype=float), covering.index, (), ())
+        self.rejoined = {"from_sample": point.sample, "at_sample": k}
+        self.get_logger().warning(
+            f"restarted: resumed from the last published sample {point.sample} (t = {point.t:.4f} s) at sample {k} "
+            f"(t = {k * self.h:.4f} s): samples {point.sample + 1}..{k - 1} were not simulated (the process was "
+            f"down; the plant state is held over the outage)")
+        if k >= self.num_samples:
+            self._finish()
+            return
+        self._tick.timer_period_ns = max(1, self._t0_ns + int(k * self._period * 1e9) - self._now_ns())
+        self._tick.reset()
 
     def _on_tick(self) -> None:
         if self._tick.timer_period_ns != int(round(self._period * 1e9)):
@@ -418,13 +517,14 @@ class AgentNode(Node):
                 if self._throttle("late"):
                     self.get_logger().warning(f"tick {self._tick_k} processed {lag / 1e6:.1f} ms late "
                                               f"({self.overruns} ticks more than one period late so far)")
+            self._periods.event(now * 1e-9)
             self._tick_once(self._tick_k, now)
             self._tick_k += 1
             budget -= 1
 
     def _tick_once(self, k: int, now_ns: int) -> None:
         """Tick k: publish sample k (k >= 1), then compute v_k from the newest data and advance."""
-        if k >= 1:
+        if k > self._k0:
             self.k = k
             self._publish(k, *self._pending)
         if k >= self.num_samples:

@@ -138,10 +138,22 @@ class RunMonitor:
         return self.readiness is not None and self.readiness.ready
 
     # ------------------------------------------------------------------ progress
-    def all_done(self, last: int | None = None) -> bool:
-        """Every agent has published sample ``last`` (default: the config's last sample, num_samples)."""
+    def all_done(self, last: int | None = None, *, excluding=()) -> bool:
+        """Every agent (but those named in ``excluding``: given up) has published sample ``last`` (default:
+        the config's last sample, num_samples)."""
         last = self.num_samples if last is None else last
-        return min(self.newest) >= last
+        return min((k for n, k in zip(self.names, self.newest) if n not in excluding), default=last) >= last
+
+    def last_sample_of(self, name: str) -> dict | None:
+        """The newest sample received from agent ``name`` (collect mode): {"sample", "t", "x", "u", "phi"},
+        with the topology segments received ("topology"), or None (nothing yet). What a restarted agent
+        resumes from."""
+        i = self.names.index(name)
+        k = self.newest[i]
+        if not self.collect or k < 0:
+            return None
+        return {"sample": k, "t": float(self._t[k]), "x": self._x[i][k].tolist(), "u": self._u[i][k].tolist(),
+                "phi": self._phi[i][k].tolist(), "topology": tuple(self.topology.segments())}
 
     def progress(self) -> dict[str, int]:
         """Agent name -> newest sample received (-1: nothing yet)."""
@@ -229,20 +241,23 @@ class RunMonitor:
         return {n: np.flatnonzero(~self._have[:, i]).tolist() for i, n in enumerate(self.names)
                 if not self._have[:, i].all()}
 
-    def trajectory(self, *, meta: dict | None = None) -> Trajectory:
+    def trajectory(self, *, meta: dict | None = None, allow_missing=()) -> Trajectory:
         """The run as a Trajectory (row k = sample k of every agent).
 
         ``mode[k]`` is sigma(t_k) from the topology segments received; ``meta`` gets the monitor's
-        counters (dropped messages, ages summary, segments used) on top of ``meta``.
+        counters (dropped messages, ages summary, segments used) on top of ``meta``. The agents named
+        in ``allow_missing`` (given up or restarted by the launcher's failure policy) may lack samples:
+        their rows are NaN there, and ``meta["missing_samples"]`` gives their count per agent.
 
         Raises
         ------
         IncompleteRun
-            Some sample of some agent was not received (named in the message).
+            Some sample of some other agent was not received (named in the message).
         """
         if not self.collect:
             raise IncompleteRun("monitor was created with collect=False")
-        missing = self.missing()
+        gaps = self.missing()
+        missing = {n: ks for n, ks in gaps.items() if n not in allow_missing}
         if missing:
             summary = {n: (f"{len(ks)} samples, first {ks[:5]}") for n, ks in missing.items()}
             raise IncompleteRun(f"monitor did not receive every sample: {summary}")
@@ -257,6 +272,7 @@ class RunMonitor:
             "topology_segment": self._seg.copy(),
             "neighbours_used": self._used_neighbours.copy(),
             "segments_received": len(self.topology),
+            **({"missing_samples": {n: len(ks) for n, ks in gaps.items()}} if gaps else {}),
         }
         return Trajectory(t=self._t.copy(), agent_names=self.names, y=self._y.copy(), xi_hat=self._xi.copy(),
                           v=self._v.copy(), u=[a.copy() for a in self._u], x=[a.copy() for a in self._x],

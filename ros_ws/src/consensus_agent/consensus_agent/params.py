@@ -81,6 +81,9 @@ AGENT_PARAMETERS: dict[str, ParamSpec] = {
     "agent": ParamSpec(str, None, "name of this node's agent in the config"),
     "report": ParamSpec(str, None, "JSON file the node writes its counters to when it ends (rejected messages, "
                                    "staleness, overruns, the stall diagnosis)"),
+    "resume": ParamSpec(str, None, "real time: JSON file with this agent's last published sample (written by the "
+                                   "launcher when it restarts a dead agent); the agent resumes from it at the "
+                                   "current tick"),
 }
 MANAGER_PARAMETERS: dict[str, ParamSpec] = {
     **COMMON_PARAMETERS,

@@ -11,20 +11,26 @@ from __future__ import annotations
 
 from functools import lru_cache
 
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.duration import Duration
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
 
 from consensus_core import wire
 
-__all__ = ["profile", "state_qos", "topology_qos", "experiment_qos", "ready_qos", "message_types"]
+__all__ = ["profile", "state_qos", "topology_qos", "experiment_qos", "ready_qos", "diagnostics_qos", "message_types"]
 
 
 def profile(spec: wire.QosSpec) -> QoSProfile:
     """The rclpy profile of a :class:`~consensus_core.wire.QosSpec` (keep last ``spec.depth``)."""
+    lively = {}
+    if spec.liveliness_lease > 0:
+        lively = {"liveliness": LivelinessPolicy.AUTOMATIC,
+                  "liveliness_lease_duration": Duration(nanoseconds=int(round(spec.liveliness_lease * 1e9)))}
     return QoSProfile(
         reliability=ReliabilityPolicy.RELIABLE if spec.reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if spec.transient_local else DurabilityPolicy.VOLATILE,
         history=HistoryPolicy.KEEP_LAST,
         depth=int(spec.depth),
+        **lively,
     )
 
 
@@ -41,6 +47,11 @@ def topology_qos() -> QoSProfile:
 def experiment_qos() -> QoSProfile:
     """``experiment``: :data:`consensus_core.wire.EXPERIMENT_QOS`."""
     return profile(wire.EXPERIMENT_QOS)
+
+
+def diagnostics_qos() -> QoSProfile:
+    """``diagnostics`` (diagnostic_msgs/DiagnosticArray): :data:`consensus_core.wire.DIAGNOSTICS_QOS`."""
+    return profile(wire.DIAGNOSTICS_QOS)
 
 
 def ready_qos() -> QoSProfile:

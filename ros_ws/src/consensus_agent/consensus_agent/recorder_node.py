@@ -56,7 +56,8 @@ Readiness (late matches)
     matched publisher (``no publisher matched yet on [...]``).
 
 Log lines other tools rely on
-    ``recorder: complete ...`` (with ``config``, once samples 0..K of every agent are recorded;
+    ``recorder: complete ...`` (with ``config``, once samples 0..K of every agent are recorded, and the
+    final diagnostics, ``done``, of every agent that publishes diagnostics;
     ``scripts/launch.py`` waits for it), ``recorder: N messages flushed to disk``,
     ``recorder: ready: ...`` (readiness announced).
 
@@ -82,6 +83,7 @@ import numpy as np
 from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
@@ -140,6 +142,7 @@ class TopicPlan:
     msgtype: str
     qos: QoSProfile
     agent: str | None = None          # agent name for ``<ns>/<agent>/state`` of a config
+    optional: bool = False            # recorded when published, but readiness does not wait for a publisher
 
 
 @dataclass(frozen=True)
@@ -216,6 +219,9 @@ def resolve_settings(values: dict[str, Any], *, namespace: str = DEFAULT_NAMESPA
         planned.append(TopicPlan(wire.resolve(namespace, wire.TOPOLOGY_TOPIC), wire.TOPOLOGY, qos.topology_qos()))
         planned.append(TopicPlan(wire.resolve(namespace, wire.EXPERIMENT_TOPIC), wire.EXPERIMENT,
                                  qos.experiment_qos()))
+        # the agents' counters (consensus_core.diagnostics); optional: a bag of other publishers has none
+        planned.append(TopicPlan(wire.resolve(namespace, wire.DIAGNOSTICS_TOPIC), wire.DIAGNOSTIC_ARRAY,
+                                 qos.diagnostics_qos(), optional=True))
     known = {p.topic for p in planned}
     requested = []
     for t in values.get("topics") or ():
@@ -372,6 +378,8 @@ class RecorderNode(Node):
         self._seen = {a: np.zeros(last + 1, dtype=bool) for a in self._agent_of_topic.values()} if last is not None else {}
         self._seen_count = dict.fromkeys(self._seen, 0)
         self._newest = dict.fromkeys(self._seen, -1)
+        self._diag_agents: set[str] = set()    # agents whose diagnostics were recorded
+        self._diag_done: set[str] = set()      # ... and whose final ("done") diagnostics were
         self._clock_sample = -1                # newest sample written to /clock
         self._flushed = 0                      # message count at the last logged flush
         self._flush_time = 0.0
@@ -422,7 +430,9 @@ class RecorderNode(Node):
     def unready_topics(self) -> list[str]:
         """Topics to record that hold readiness back: not yet found (``topics``) or subscribed with no
         matched publisher on this side (``get_publisher_count() == 0``)."""
-        return list(self._pending) + [t for t, sub in self._subs.items() if sub.get_publisher_count() < 1]
+        optional = {p.topic for p in self.settings.planned if p.optional}
+        return list(self._pending) + [t for t, sub in self._subs.items()
+                                      if t not in optional and sub.get_publisher_count() < 1]
 
     def stop(self) -> None:
         """No more callbacks: destroy the subscriptions and timers (the bag stays open)."""
@@ -477,6 +487,10 @@ class RecorderNode(Node):
             def callback(raw: bytes, info: dict, topic: str = topic, agent: str = agent) -> None:
                 self._write(topic, raw, info)
                 self._note_state(agent, raw, info)
+        elif msgtype == wire.DIAGNOSTIC_ARRAY and self._seen:
+            def callback(raw: bytes, info: dict, topic: str = topic, cls=cls) -> None:
+                self._write(topic, raw, info)
+                self._note_diagnostics(raw, cls)
         else:
             def callback(raw: bytes, info: dict, topic: str = topic) -> None:
                 self._write(topic, raw, info)
@@ -507,14 +521,33 @@ class RecorderNode(Node):
             seen[k] = True
             self._seen_count[agent] += 1
             self._newest[agent] = max(self._newest[agent], k)
-            if not self.complete and self._seen_count[agent] == seen.size and all(
-                    c == seen.size for c in self._seen_count.values()):
-                self.complete = True
-                self._flush()
-                last = seen.size - 1
-                self.get_logger().info(
-                    f"{COMPLETE_MARKER}: samples 0..{last} of all {len(self._seen)} agents recorded "
-                    f"({self.message_count} messages, {time.monotonic() - self._started_at:.1f} s)")
+            self._check_complete()
+
+    def _note_diagnostics(self, raw: bytes, cls) -> None:
+        """An agent's diagnostics: which agents publish them, and which have said they are done."""
+        try:
+            msg = deserialize_message(raw, cls)
+        except Exception:                    # noqa: BLE001 - malformed: recorded as is, not counted
+            return
+        for st in msg.status:
+            if st.hardware_id in self._seen:
+                self._diag_agents.add(st.hardware_id)
+                if any(kv.key == "done" and kv.value == "true" for kv in st.values):
+                    self._diag_done.add(st.hardware_id)
+        self._check_complete()
+
+    def _check_complete(self) -> None:
+        """Complete: samples 0..K of every agent, and the final diagnostics of every agent that publishes them."""
+        if self.complete or not self._seen:
+            return
+        size = next(iter(self._seen.values())).size
+        if any(c != size for c in self._seen_count.values()) or not self._diag_agents <= self._diag_done:
+            return
+        self.complete = True
+        self._flush()
+        self.get_logger().info(
+            f"{COMPLETE_MARKER}: samples 0..{size - 1} of all {len(self._seen)} agents recorded "
+            f"({self.message_count} messages, {time.monotonic() - self._started_at:.1f} s)")
 
     def _write_clock(self, k: int, info: dict) -> None:
         """/clock = t_k = k h (simulation time, the AgentState header stamps' time base) at the bag time

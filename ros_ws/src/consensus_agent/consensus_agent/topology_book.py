@@ -40,6 +40,10 @@ class TopologyBook:
     def get(self, index: int) -> wire.TopologySegment | None:
         return self._segs.get(index)
 
+    def segments(self) -> list[wire.TopologySegment]:
+        """Every segment held, by index."""
+        return [self._segs[i] for i in sorted(self._segs)]
+
     def newest(self) -> wire.TopologySegment | None:
         return self._segs[max(self._segs)] if self._segs else None
 

@@ -15,9 +15,11 @@ topic                        type                                 QoS (:class:`Q
 ===========================  ===================================  ==========================================
 ``<agent_name>/state``       ``consensus_interfaces/msg/AgentState``  reliable, transient local, keep last
                                                                   ``runtime.qos_depth`` (:func:`state_qos`)
-``topology``                 ``consensus_interfaces/msg/Topology``    reliable, transient local, keep last 100
+``topology``                 ``consensus_interfaces/msg/Topology``    reliable, transient local, keep last 100,
+                                                                  automatic liveliness, lease 2 s
 ``experiment``               ``consensus_interfaces/msg/Experiment``  reliable, transient local, keep last 1
 ``ready``                    ``std_msgs/msg/String``              reliable, transient local, keep last 50
+``diagnostics``              ``diagnostic_msgs/msg/DiagnosticArray``  reliable, transient local, keep last 1
 ===========================  ===================================  ==========================================
 
 The reasons for each choice are in ``docs/topics.md``.
@@ -53,6 +55,7 @@ __all__ = [
     "QosSpec",
     "state_qos",
     "TOPOLOGY_QOS",
+    "TOPOLOGY_LIVELINESS_LEASE",
     "EXPERIMENT_QOS",
     "READY_QOS",
     "MessageTypes",
@@ -85,6 +88,7 @@ TOPOLOGY = f"{PACKAGE}/msg/Topology"
 EXPERIMENT = f"{PACKAGE}/msg/Experiment"
 AGENT_EXCHANGE = f"{PACKAGE}/msg/AgentExchange"
 READY = "std_msgs/msg/String"
+DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
 
 # ------------------------------------------------------------------------------------------------
 # topics (relative to the node namespace)
@@ -92,6 +96,8 @@ READY = "std_msgs/msg/String"
 TOPOLOGY_TOPIC = "topology"
 EXPERIMENT_TOPIC = "experiment"
 READY_TOPIC = "ready"
+#: every agent's counters (consensus_core.diagnostics), relative like every topic of an experiment
+DIAGNOSTICS_TOPIC = "diagnostics"
 _STATE_SUFFIX = "/state"
 _EXCHANGE_SUFFIX = "/exchange"
 
@@ -130,11 +136,13 @@ def state_topic_agent(namespace: str, topic: str) -> str | None:
 # ------------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class QosSpec:
-    """A topic's QoS as plain data (reliability, durability, keep-last depth)."""
+    """A topic's QoS as plain data (reliability, durability, keep-last depth; ``liveliness_lease`` > 0:
+    automatic liveliness with that lease [s], so that subscribers learn within it that the publisher is gone)."""
 
     reliable: bool
     transient_local: bool
     depth: int
+    liveliness_lease: float = 0.0
 
 
 def state_qos(depth: int) -> QosSpec:
@@ -144,9 +152,15 @@ def state_qos(depth: int) -> QosSpec:
     return QosSpec(True, True, int(depth))
 
 
-TOPOLOGY_QOS = QosSpec(True, True, 100)
+#: The topology manager's liveliness lease [s]: an agent learns within it that the manager is gone (a
+#: SIGKILLed process sends no goodbye; without a lease DDS notices only when the participant's own lease,
+#: 20 s by default with Fast DDS, expires).
+TOPOLOGY_LIVELINESS_LEASE = 2.0
+TOPOLOGY_QOS = QosSpec(True, True, 100, liveliness_lease=TOPOLOGY_LIVELINESS_LEASE)
 EXPERIMENT_QOS = QosSpec(True, True, 1)
 READY_QOS = QosSpec(True, True, 50)
+#: one latched status per agent (a late subscriber gets each agent's newest)
+DIAGNOSTICS_QOS = QosSpec(True, True, 1)
 
 # ------------------------------------------------------------------------------------------------
 # records

@@ -18,6 +18,8 @@ Example
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import os
 import signal
 import subprocess
@@ -197,6 +199,36 @@ class ProcessManager:
         self._children[spec.name] = _Child(spec=spec, popen=popen, log_path=log_path, started=time.monotonic())
         return popen.pid
 
+    def restart(self, spec: ProcessSpec) -> int:
+        """Start ``spec`` again under its name, once the process of that name has exited; returns the new PID.
+
+        The ended process stays among the results as ``<name>.<n>`` (n = 1, 2, ...), its log moved to
+        ``<name>.<n>.log``; the new one logs to ``<name>.log``.
+
+        Raises
+        ------
+        LaunchError
+            No process of that name, it still runs, or the manager is shutting down.
+        """
+        old = self._child(spec.name)
+        if not old.reap(time.monotonic(), self._shutting_down):
+            raise LaunchError(f"cannot restart {spec.name!r}: it is still running")
+        if self._shutting_down:
+            raise LaunchError(f"cannot restart {spec.name!r}: the manager is shutting down")
+        n = 1
+        while f"{spec.name}.{n}" in self._children:
+            n += 1
+        kept = f"{spec.name}.{n}"
+        moved = self.log_dir / f"{kept}.log"
+        with contextlib.suppress(OSError):
+            os.replace(old.log_path, moved)
+            old.log_path = moved
+        old.spec = dataclasses.replace(old.spec, name=kept)
+        old.reported = True
+        del self._children[spec.name]
+        self._children[kept] = old
+        return self.start(spec)
+
     def start_all(self, specs: Iterable[ProcessSpec]) -> None:
         """Start several processes in order (stops nothing if one fails: call :meth:`shutdown`)."""
         for spec in specs:
@@ -210,6 +242,10 @@ class ProcessManager:
 
     def pid(self, name: str) -> int:
         return self._child(name).pid
+
+    def spec(self, name: str) -> ProcessSpec:
+        """What process ``name`` was started with."""
+        return self._child(name).spec
 
     def log_path(self, name: str) -> Path:
         return self._child(name).log_path

@@ -85,6 +85,20 @@ class RosMonitor:
             if sum(self.monitor.received) == before:
                 break
 
+    def drain(self, *, quiet: float = 1.0, limit: float = 5.0) -> None:
+        """Take what is still on its way: spin until nothing new arrived for ``quiet`` s (at most ``limit`` s).
+        Before the launcher acts on a dead agent, so that its newest sample is the last it published."""
+        import time
+
+        end = time.monotonic() + limit
+        while time.monotonic() < end:
+            before = sum(self.monitor.received)
+            t0 = time.monotonic()
+            self.executor.spin_once(timeout_sec=quiet)
+            # nothing new within the whole quiet period: done (a return before it ran another callback)
+            if sum(self.monitor.received) == before and time.monotonic() - t0 >= 0.9 * quiet:
+                return
+
     def other_nodes(self, wait: float) -> list[str]:
         """The nodes of the domain but this one (``/ns/name``): the first ones discovered within ``wait`` s
         (returns as soon as there are some), else []."""
@@ -113,15 +127,18 @@ class RosMonitor:
         """Per output channel, the spread of the agents' newest outputs (see RunMonitor.output_spread)."""
         return self.monitor.output_spread()
 
-    def all_done(self, last: int) -> bool:
-        return self.monitor.all_done(last)
+    def all_done(self, last: int, *, excluding=()) -> bool:
+        return self.monitor.all_done(last, excluding=excluding)
 
-    def trajectory(self, meta: dict):
+    def last_sample_of(self, name: str) -> dict | None:
+        return self.monitor.last_sample_of(name)
+
+    def trajectory(self, meta: dict, *, allow_missing=()):
         """(Trajectory, "") or (None, why not)."""
         from consensus_agent.monitor import IncompleteRun
 
         try:
-            return self.monitor.trajectory(meta=meta), ""
+            return self.monitor.trajectory(meta=meta, allow_missing=allow_missing), ""
         except IncompleteRun as exc:
             return None, f"no trajectory saved: {exc}"
 

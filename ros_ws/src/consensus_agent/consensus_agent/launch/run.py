@@ -15,6 +15,7 @@ stops the run in order (exit status 130/143), a second one hurries the shutdown.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import os
 import signal
@@ -26,6 +27,7 @@ from consensus_agent.stopping import StopLatch
 
 from .console import Console, failure_report
 from .errors import PlanError
+from .failures import RESTART, STOP, FailurePolicy
 from .manager import ProcessManager
 from .nodes import child_environment, node_specs, reserved_domain, scoped_environ
 from .plan import (
@@ -111,6 +113,7 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
     from consensus_core.errors import ConsensusError
     from consensus_core.jsonio import write_json
     from consensus_core.simulation.memory import check_trajectory_memory
+    from consensus_core.simulation.resume import ResumePoint, write_resume_point
     from consensus_core.simulation.trajectory import save_npz
 
     last = cfg.simulation.num_samples
@@ -152,6 +155,20 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
         code: int | None = None
         timed_out = False
         results: list[ProcessResult] = []
+        policy = FailurePolicy(frozenset(a.name for a in cfg.agents), cfg.runtime.on_agent_failure,
+                               cfg.runtime.max_restarts)
+
+        def restart(name: str) -> None:
+            """Start a dead agent again from the last sample the monitor has of it (runtime.on_agent_failure)."""
+            spec = next(s for s in specs if s.name == name)
+            last_sample = monitor.last_sample_of(name)
+            argv = spec.argv
+            if last_sample is not None:
+                path = write_resume_point(run_dir / "resume" / f"{name}.{policy.restarts[name]}.json",
+                                          ResumePoint(agent=name, run_id=cfg.runtime.run_id, **last_sample))
+                argv = (*argv, "-p", f"resume:={path}")
+            pm.restart(dataclasses.replace(spec, argv=argv))
+            record_pids()
 
         def stop_reason() -> str | None:
             """Why the run must end now (signal, failed node, deadline), or None."""
@@ -161,10 +178,17 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
                 out.always(f"launch: {name} received; stopping the nodes (again to hurry)")
                 code = stop.exit_code or code
                 return "signal"
-            failed = [r for r in pm.poll() if not r.ok]
-            if failed:
-                stats.cause = failed[0].name
-                return "failure"
+            for r in (r for r in pm.poll() if not r.ok):
+                started = stats.first_sample is not None
+                if started and r.name in policy.agents:
+                    monitor.drain()          # its last samples may still be on their way
+                action = policy.decide(r, newest=monitor.newest().get(r.name, -1), started=started)
+                if action == STOP:
+                    stats.cause = r.name
+                    return "failure"
+                out.error(f"launch: warning: {policy.tolerated[-1]}")
+                if action == RESTART:
+                    restart(r.name)
             if time.monotonic() >= deadline:
                 timed_out = True
                 out.always(f"launch: --timeout {plan.timeout:g} s expired; stopping the nodes")
@@ -176,7 +200,7 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
                 "domain_id": domain_id, "launcher_pid": os.getpid(),
                 **({"namespace": plan.node_namespace} if plan.node_namespace else {}),
                 "processes": [{"name": n, "pid": pm.pid(n), "log": str(pm.log_path(n)),
-                               "argv": list(next(s.argv for s in specs if s.name == n))} for n in pm.names]})
+                               "argv": list(pm.spec(n).argv)} for n in pm.names]})
 
         try:
             try:
@@ -207,7 +231,7 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
                 out.progress(f"launch: t = {k_min * h:.2f} / {cfg.simulation.T:g} s  sample {k_min}/{last}  "
                              f"{monitor.samples_per_second():.0f} samples/s  wall {now - stats.wall_start:.1f} s"
                              + per_channel)
-                if monitor.all_done(last):
+                if monitor.all_done(last, excluding=policy.lost):
                     stats.done = now
                     out.progress(f"launch: sample {last} (t = {last * h:.2f} s) reached by every agent, "
                                  f"{now - stats.first_sample:.2f} s after sample 0", force=True)
@@ -240,12 +264,15 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
                 traj, stats.note = monitor.trajectory(meta={
                     "engine": "ros2-multiprocess", "mode": mode, "config": cfg.name,
                     "seed": cfg.simulation.seed, "domain_id": domain_id, "wall_time_s": run_time,
-                    "steps_per_s": last / run_time if run_time > 0 else None})
+                    "steps_per_s": last / run_time if run_time > 0 else None},
+                    allow_missing={*policy.lost, *policy.restarts})
                 if traj is not None:
                     stats.trajectory_path = run_dir / "trajectory.npz"
                     save_npz(traj, stats.trajectory_path)
             monitor.close()
-        failures = sorted((r for r in results if not r.ok), key=lambda r: r.name != stats.cause)
+        tolerated = policy.tolerated_names()
+        failures = sorted((r for r in results if not r.ok and r.name not in tolerated),
+                          key=lambda r: r.name != stats.cause)
         for r in failures:
             if stats.cause is not None and r.name != stats.cause:
                 out.error(failure_report(r, lines=8, prefix="while stopping the others, "))
@@ -254,7 +281,7 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
         if code is None and signalled:  # a signal that came while the loop was not looking
             code = stop.exit_code
         if code is None:
-            if failures or stats.cause is not None:
+            if failures or stats.cause is not None or policy.exit_failed:
                 code = EXIT_FAILED
             elif timed_out:
                 code = EXIT_TIMEOUT
@@ -264,6 +291,11 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
             else:
                 code = EXIT_OK
         reliability = reliability_report(run_dir, [a.name for a in cfg.agents], stats.monitor_rejected)
+        if policy.tolerated:
+            reliability["node_failures"] = list(policy.tolerated)
+            reliability["lost_agents"] = dict(policy.lost)
+            reliability["restarts"] = dict(policy.restarts)
+            reliability["warnings"] = [*policy.tolerated, *reliability["warnings"]]
         result = _result(plan, cfg, mode, results, stats, code, run_dir, domain_id, config_path, bag, reliability)
         print_summary(out, result)
         write_json(run_dir / "summary.json", result.to_summary())

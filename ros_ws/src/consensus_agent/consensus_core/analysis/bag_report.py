@@ -23,6 +23,7 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 from .run_report import RunReport, analyse_run
+from ..diagnostics import OK, report_level, report_message
 from ..bag import RecordedRun, read_run
 from ..bag.records import TopologySegmentRecord
 from ..errors import BagError
@@ -52,6 +53,7 @@ def _bag_info(run: RecordedRun) -> dict[str, Any]:
         "storage": run.storage,
         "topic_counts": dict(run.topic_counts),
         "rejected": dict(run.rejected),
+        "diagnostics": dict(run.diagnostics),
         "duration_s": run.duration_s,
         "wall_duration_s": run.wall_duration_s,
         "start_time_ns": run.start_time_ns,
@@ -179,6 +181,10 @@ def summary_lines(report: RunReport, run: RecordedRun | None = None) -> list[str
         for topic, reasons in sorted(run.rejected.items()):
             lines.append(f"  left out (not of this run, or impossible): {topic}: "
                          + ", ".join(f"{n} {reason}" for reason, n in sorted(reasons.items())))
+        for agent, rep in sorted(run.diagnostics.items()):     # the agents' own counters, recorded
+            if report_level(rep) != OK:
+                lines.append(f"  {agent} reported: {report_message(rep)}"
+                             + (f" (rejected: {rep['rejected']})" if rep.get("rejected") else ""))
     else:
         lines.append(f"{head}: {len(report.agent_names)} agents")
     fit = report.fit

@@ -329,6 +329,8 @@ def _read(reader: AnyReader, path: Path, ns: str, progress: bool) -> RecordedRun
     finally:
         bar.finish()
 
+    diag = _diagnostics(reader, decode, topics.get(wire.resolve(ns or "/", wire.DIAGNOSTICS_TOPIC), []),
+                        {n for n in (expected_names or ())}, admit)
     if not states:
         raise BagError(f"{path}: no AgentState of the recorded run is left: every one was left out "
                        f"(topic -> reason -> count: {admit.rejected_dict()})")
@@ -351,7 +353,34 @@ def _read(reader: AnyReader, path: Path, ns: str, progress: bool) -> RecordedRun
         start_time_ns=int(first_ts) if first_ts is not None else 0,
         topic_counts=topic_counts,
         rejected=admit.rejected_dict(),
+        diagnostics=diag,
     )
+
+
+def _diagnostics(reader: AnyReader, decode, conns: list, names: set[str], admit) -> dict[str, dict]:
+    """agent -> its newest report on ``<ns>/diagnostics`` (statuses of other names, another run or that do not
+    parse are left out and counted as ``diagnostics`` rejections)."""
+    from ..diagnostics import report_from_values
+
+    conns = [c for c in conns if c.msgtype == wire.DIAGNOSTIC_ARRAY]
+    out: dict[str, tuple[int, dict]] = {}
+    for conn, ts, raw in reader.messages(connections=conns) if conns else ():
+        try:
+            msg = decode(raw, conn.msgtype, conn.topic)
+            for st in msg.status:
+                rep = report_from_values((kv.key, kv.value) for kv in st.values)
+                name = st.hardware_id
+                if names and name not in names:
+                    admit.rejected[(conn.topic, "sender")] += 1
+                    continue
+                if admit._run_id is not None and rep.get("run_id") != admit._run_id:
+                    admit.rejected[(conn.topic, "foreign_run")] += 1
+                    continue
+                if name not in out or ts >= out[name][0]:
+                    out[name] = (ts, rep)
+        except (BagError, ValueError, AttributeError, TypeError):
+            admit.rejected[(conn.topic, "malformed")] += 1
+    return {n: rep for n, (_, rep) in sorted(out.items())}
 
 
 def _storage_of(path: Path) -> str:

@@ -167,6 +167,10 @@ class RecordedRun:
         :data:`consensus_core.wire.REJECT_REASONS`): another run's ``run_id``, a frame_id / agent_id that is
         not the topic's agent, a sample beyond the recorded run's last one, ``t`` not ``k h``, NaN/inf or
         wrong lengths. The rest is analysed; the memory used is bounded by the run's own samples.
+    diagnostics : dict
+        The agents' own counters, from the newest ``<ns>/diagnostics`` status each agent published
+        (:mod:`consensus_core.diagnostics`): agent -> report (``rejected``, ``stale_uses``, ``overruns``,
+        ``failure``, ...). Empty when the bag has no diagnostics.
     """
 
     path: Path
@@ -180,3 +184,4 @@ class RecordedRun:
     start_time_ns: int
     topic_counts: dict[str, int] = field(default_factory=dict)
     rejected: dict[str, dict[str, int]] = field(default_factory=dict)
+    diagnostics: dict[str, dict[str, Any]] = field(default_factory=dict)

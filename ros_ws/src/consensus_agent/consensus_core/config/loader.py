@@ -24,7 +24,7 @@ from . import yamlio
 from .overrides import merge_overrides
 from .specs import (
     _AGENT_KEYS, _CHANNEL_KEYS, _DESIGN_KEYS, _GRAPH_KEYS, _OBSERVER_KEYS, _RUNTIME_KEYS, _SIM_KEYS, _TOP_KEYS,
-    _TOPOLOGY_KEYS, DEFAULTS, EXCHANGE_KINDS, GAIN_KINDS, RUNTIME_MODES, STALE_POLICIES, AgentSpec, DesignSpec,
+    _TOPOLOGY_KEYS, DEFAULTS, EXCHANGE_KINDS, GAIN_KINDS, RUNTIME_MODES, STALE_POLICIES, AGENT_FAILURE_POLICIES, AgentSpec, DesignSpec,
     ExperimentConfig, GraphSpec, RuntimeSpec, SimulationSpec, TopologySpec,
 )
 
@@ -419,12 +419,20 @@ def _parse_runtime(ctx: _Ctx, raw: Any) -> tuple[RuntimeSpec, dict]:
     stale = ctx.number(d["stale_after"], "runtime.stale_after", positive=True)
     if d["stale_policy"] not in STALE_POLICIES:
         raise ctx.err(f"expected one of {list(STALE_POLICIES)}, found {d['stale_policy']!r}", "runtime.stale_policy")
+    policy = d["on_agent_failure"]
+    if policy not in AGENT_FAILURE_POLICIES:
+        raise ctx.err(f"expected one of {list(AGENT_FAILURE_POLICIES)}, found {policy!r}", "runtime.on_agent_failure")
+    if policy != "stop" and d["mode"] != "realtime":
+        raise ctx.err(f"expected 'stop' in lockstep mode (a lockstep run cannot go on without an agent: its "
+                      f"out-neighbours wait for its samples), found {policy!r}; use runtime.mode: realtime",
+                      "runtime.on_agent_failure")
+    restarts = ctx.integer(d["max_restarts"], "runtime.max_restarts", minimum=0)
     spec = RuntimeSpec(mode=d["mode"], namespace=ns.rstrip("/") or "/", time_scale=time_scale, qos_depth=depth,
                        lockstep_window=window, run_id=run_id, stall_timeout=stall, stale_after=stale,
-                       stale_policy=d["stale_policy"])
+                       stale_policy=d["stale_policy"], on_agent_failure=policy, max_restarts=restarts)
     return spec, {"mode": spec.mode, "namespace": spec.namespace, "time_scale": time_scale, "qos_depth": depth,
                   "lockstep_window": window, "run_id": run_id, "stall_timeout": stall, "stale_after": stale,
-                  "stale_policy": spec.stale_policy}
+                  "stale_policy": spec.stale_policy, "on_agent_failure": policy, "max_restarts": restarts}
 
 
 # --------------------------------------------------------------------------------------------------

@@ -41,7 +41,7 @@ DEFAULTS: dict[str, Any] = {
     "simulation": {"T": 20.0, "h": 0.01, "substeps": 4, "seed": 0},
     "runtime": {"mode": "lockstep", "namespace": "/consensus", "time_scale": 1.0, "qos_depth": 1000,
                 "lockstep_window": 100, "run_id": 0, "stall_timeout": 10.0, "stale_after": 0.5,
-                "stale_policy": "hold"},
+                "stale_policy": "hold", "on_agent_failure": "stop", "max_restarts": 3},
 }
 
 _TOP_KEYS = {"name", "description", "agents", "design", "topology", "simulation", "runtime"}
@@ -56,6 +56,8 @@ _RUNTIME_KEYS = set(DEFAULTS["runtime"])
 GAIN_KINDS = ("rank1", "lqr")
 EXCHANGE_KINDS = ("full", "observer")
 STALE_POLICIES = ("hold", "drop")
+#: runtime.on_agent_failure: what the launcher does when an agent's process dies (continue/restart: real time only)
+AGENT_FAILURE_POLICIES = ("stop", "continue", "restart")
 RUNTIME_MODES = ("lockstep", "realtime")
 
 
@@ -207,6 +209,8 @@ class RuntimeSpec:
     stall_timeout: float = 10.0     # lockstep: wall s without progress before the run is ended as stalled (0: off)
     stale_after: float = 0.5        # real time: wall s of age above which a neighbour's data counts as stale
     stale_policy: str = "hold"      # real time: "hold" the stale value, or "drop" it (weights renormalised)
+    on_agent_failure: str = "stop"  # launcher: an agent died -> "stop" the run, "continue" without it, "restart" it
+    max_restarts: int = 3           # on_agent_failure: restart -> at most this many restarts per agent, then continue
 
 
 @dataclass(frozen=True)

@@ -176,6 +176,26 @@ class AgentStepper:
         """s_i(0) = [x_i(0); phi_i(0)]."""
         return self.agent.s0.copy()
 
+    def state_from(self, x, u, phi) -> np.ndarray:
+        """s_i from what an AgentState carries (x_i, u_i, phi_i): [x; phi], or [x; u; phi] for an augmented
+        agent (whose input is a state). The inverse of :meth:`plant_state`, :meth:`plant_input` (augmented)
+        and :meth:`compensator_state`; a restarted agent resumes from its last published sample with it.
+
+        Raises
+        ------
+        SimulationError
+            Wrong lengths or non-finite values (named).
+        """
+        parts = [("x", x, self.n_x)] + ([("u", u, 1)] if self.augmented else []) + [("phi", phi, self.q)]
+        out = []
+        for what, val, size in parts:
+            arr = np.asarray(val, dtype=float).reshape(-1)
+            if arr.size != size or not np.all(np.isfinite(arr)):
+                raise SimulationError(f"agent {self.name!r}: expected {what} of {size} finite numbers, "
+                                      f"found {arr.tolist()}")
+            out.append(arr)
+        return np.concatenate(out)
+
     def xi_hat(self, s: np.ndarray) -> np.ndarray:
         """xi_hat_i = [xi_i(x_i); phi_i], length r (MIMO: [xi_i^l; phi_i^l] for l = 1..p)."""
         if self._compiled is not None and np.ndim(s) == 1:
