@@ -30,6 +30,7 @@ restriction to ``[0, T]`` of the path for any longer horizon with the same seed.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 from typing import Literal
@@ -48,7 +49,10 @@ __all__ = [
     "sample_path",
     "sample_path_from_seed",
     "sample_paths_from_seeds",
+    "sample_paths_fast",
+    "FastPaths",
     "modes_on_grid",
+    "modes_on_grid_batch",
 ]
 
 
@@ -300,9 +304,10 @@ def sample_path(
                                   rng=rng)
 
 
-def _sample_path_checked_q(q: np.ndarray, *, horizon, initial_mode, rng) -> MarkovPath:
+def _sample_path_checked_q(q: np.ndarray, *, horizon, initial_mode, rng, tables=None) -> MarkovPath:
     """:func:`sample_path` for a generator already returned by :func:`validate_generator` (the batch
-    engine samples many paths of one generator; checking it once is enough)."""
+    engine samples many paths of one generator; checking it once is enough). ``tables``:
+    :func:`_jump_tables` of ``q`` when the caller has them already."""
     ell = q.shape[0]
     if not isinstance(rng, np.random.Generator):
         raise MarkovError(
@@ -333,22 +338,47 @@ def _sample_path_checked_q(q: np.ndarray, *, horizon, initial_mode, rng) -> Mark
             f"expected initial_mode an int or 'stationary', found {type(initial_mode).__name__}"
         )
 
-    times, modes = [0.0], [mode]
-    t = 0.0
-    if ell > 1:
-        while True:
-            rate = -q[mode, mode]
-            t = t + rng.exponential(1.0 / rate)
-            if t >= horizon:
-                break
-            candidates = np.delete(np.arange(ell), mode)
-            mode = int(candidates[_inverse_cdf(q[mode, candidates], rng.random())])
-            times.append(t)
-            modes.append(mode)
+    times, modes = _jump_chain(q, _jump_tables(q) if tables is None else tables, mode, horizon, rng)
     return MarkovPath(
         switch_times=np.array(times), modes=np.array(modes, dtype=np.int64), horizon=horizon,
         num_modes=ell,
     )
+
+
+def _jump_tables(q: np.ndarray) -> list[tuple[float, list[int], list[float], int]]:
+    """Per mode m: (1 / rate_m, candidates j != m ascending, their normalised cumulative weights as
+    :func:`_inverse_cdf` computes them, the position of the last candidate with a positive weight).
+    Precomputed once per generator so that the jump loop makes no numpy calls besides the two draws."""
+    ell = q.shape[0]
+    out = []
+    for m in range(ell if ell > 1 else 0):  # a one-state chain never jumps
+        candidates = np.delete(np.arange(ell), m)
+        w = q[m, candidates]
+        cdf = np.cumsum(w) / np.sum(w)
+        out.append((1.0 / -q[m, m], [int(c) for c in candidates], [float(c) for c in cdf],
+                    int(np.flatnonzero(w > 0)[-1])))
+    return out
+
+
+def _jump_chain(q: np.ndarray, tables, mode: int, horizon: float, rng) -> tuple[list[float], list[int]]:
+    """The jump loop of the module docstring (step 2): switch times and modes from sigma(0) = mode.
+
+    Same draws, same arithmetic as drawing ``rng.exponential(1 / rate)`` and ``_inverse_cdf`` per jump
+    (``bisect_right`` on the same cumulative weights is ``searchsorted(..., side="right")``)."""
+    times, modes = [0.0], [mode]
+    if q.shape[0] == 1:
+        return times, modes
+    t = 0.0
+    exponential, uniform = rng.exponential, rng.random
+    while True:
+        scale, candidates, cdf, last = tables[mode]
+        t = t + exponential(scale)
+        if t >= horizon:
+            break
+        mode = candidates[min(bisect.bisect_right(cdf, uniform()), last)]
+        times.append(t)
+        modes.append(mode)
+    return times, modes
 
 
 def sample_path_from_seed(
@@ -376,13 +406,148 @@ def sample_paths_from_seeds(
     """``[sample_path_from_seed(generator, ..., seed=s) for s in seeds]`` with the generator checked
     once (the Monte Carlo engine's paths; each is the path every other caller gets for its seed)."""
     q = validate_generator(generator)
+    tables = _jump_tables(q)
     out = []
     for seed in seeds:
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise MarkovError(f"expected seed a non-negative int, found {seed!r}")
         out.append(_sample_path_checked_q(q, horizon=horizon, initial_mode=initial_mode,
-                                          rng=np.random.default_rng(int(seed))))
+                                          rng=np.random.default_rng(int(seed)), tables=tables))
     return out
+
+
+def sample_paths_fast(
+    generator: ArrayLike,
+    *,
+    horizon: float,
+    initial_mode: int | Literal["stationary"],
+    runs: int,
+    rng: np.random.Generator,
+) -> list[MarkovPath]:
+    """``runs`` independent paths of the chain, drawn vectorised over the runs (the Monte Carlo engine's
+    ``paths="fast"``).
+
+    The law is that of :func:`sample_path` (holding time in mode m ~ Exponential(rate_m), next mode j
+    with probability Q[m, j] / rate_m, sigma(0) from ``pi`` for "stationary"), but the draws come in
+    another order: per round, one standard exponential and one uniform for every run
+    (``rng.standard_exponential(M)``, ``rng.random(M)``), so path m is NOT the path
+    :func:`sample_path_from_seed` gives for any seed; the M paths together are a pure function of the
+    state of ``rng``. Use it where only the distribution matters.
+    """
+    fp = FastPaths.sample(generator, horizon=horizon, initial_mode=initial_mode, runs=runs, rng=rng)
+    return [MarkovPath(switch_times=fp.switch_times(m), modes=fp.modes(m), horizon=fp.horizon,
+                       num_modes=fp.num_modes) for m in range(fp.runs)]
+
+
+@dataclass(frozen=True, eq=False)
+class FastPaths:
+    """M paths of :func:`sample_paths_fast` as arrays (no MarkovPath per run; the batch engine's form).
+
+    ``first`` (M,) sigma(0); ``times`` and ``next_modes`` (M, R): switch r of run m for r < count[m]
+    (``times`` is +inf beyond); ``count`` (M,) the number of switches of each run.
+    """
+
+    first: np.ndarray
+    times: np.ndarray
+    next_modes: np.ndarray
+    count: np.ndarray
+    horizon: float
+    num_modes: int
+
+    @property
+    def runs(self) -> int:
+        return int(self.first.size)
+
+    def switch_times(self, m: int) -> np.ndarray:
+        return np.concatenate([[0.0], self.times[m, :int(self.count[m])]])
+
+    def modes(self, m: int) -> np.ndarray:
+        return np.concatenate([self.first[m:m + 1], self.next_modes[m, :int(self.count[m])]])
+
+    @classmethod
+    def sample(cls, generator, *, horizon, initial_mode, runs, rng) -> "FastPaths":
+        """See :func:`sample_paths_fast`."""
+        q = validate_generator(generator)
+        ell = q.shape[0]
+        if isinstance(runs, bool) or not isinstance(runs, (int, np.integer)) or runs < 1:
+            raise MarkovError(f"expected runs an integer >= 1, found {runs!r}")
+        if not isinstance(rng, np.random.Generator):
+            raise MarkovError(f"expected rng to be a numpy.random.Generator, found {type(rng).__name__}")
+        try:
+            horizon = float(horizon)
+        except (TypeError, ValueError) as exc:
+            raise MarkovError(f"expected a finite horizon > 0 s, found {horizon!r}") from exc
+        if not (math.isfinite(horizon) and horizon > 0):
+            raise MarkovError(f"expected a finite horizon > 0 s, found {horizon!r}")
+        M = int(runs)
+        if isinstance(initial_mode, str):
+            if initial_mode != "stationary":
+                raise MarkovError(f"expected initial_mode an int in [0, {ell}) or 'stationary', "
+                                  f"found {initial_mode!r}")
+            pi = stationary_distribution(q)
+            cdf0 = np.cumsum(pi) / np.sum(pi)
+            mode = np.minimum(np.searchsorted(cdf0, rng.random(M), side="right"), int(np.flatnonzero(pi > 0)[-1]))
+        elif (isinstance(initial_mode, (int, np.integer)) and not isinstance(initial_mode, bool)
+              and 0 <= initial_mode < ell):
+            mode = np.full(M, int(initial_mode))
+        else:
+            raise MarkovError(f"expected initial_mode an int in [0, {ell}) or 'stationary', found {initial_mode!r}")
+        mode = mode.astype(np.int64)
+        first = mode.copy()
+        rounds_t, rounds_m = [], []
+        if ell > 1:
+            tables = _jump_tables(q)
+            rate = -np.diag(q)
+            cand = np.array([c for _, c, _, _ in tables], dtype=np.int64)          # (ell, ell - 1)
+            cdf = np.array([w for _, _, w, _ in tables])                           # (ell, ell - 1)
+            last = np.array([k for _, _, _, k in tables], dtype=np.int64)          # (ell,)
+            t = np.zeros(M)
+            active = np.ones(M, dtype=bool)
+            while active.any():
+                t_new = t + rng.standard_exponential(M) / rate[mode]
+                u = rng.random(M)
+                ok = active & (t_new < horizon)
+                k = np.minimum((cdf[mode] <= u[:, None]).sum(axis=1), last[mode])   # searchsorted(side="right")
+                nxt = cand[mode, k]
+                mode = np.where(ok, nxt, mode)
+                t = np.where(ok, t_new, t)
+                rounds_t.append(np.where(ok, t_new, np.inf))
+                rounds_m.append(nxt)
+                active = ok
+        if rounds_t:
+            times, next_modes = np.stack(rounds_t, 1), np.stack(rounds_m, 1)
+        else:
+            times, next_modes = np.full((M, 0), np.inf), np.zeros((M, 0), dtype=np.int64)
+        count = np.isfinite(times).sum(axis=1)
+        return cls(first=first, times=times, next_modes=next_modes, count=count, horizon=horizon, num_modes=ell)
+
+    def modes_on_grid(self, t_grid: ArrayLike) -> np.ndarray:
+        """sigma(t_k) of every run, shape (M, len(t_grid)), as :func:`modes_on_grid_batch`."""
+        t = _sorted_grid(t_grid, self.horizon)
+        valid = np.isfinite(self.times)
+        run_of, r_of = np.nonzero(valid)
+        segment = _segments_on_grid(t, run_of, self.times[valid], self.runs)
+        table = np.concatenate([self.first[:, None], self.next_modes], axis=1)
+        return np.take_along_axis(table, segment, axis=1)
+
+
+def _sorted_grid(t_grid, horizon: float) -> np.ndarray:
+    t = np.asarray(t_grid, dtype=np.float64)
+    if t.ndim != 1:
+        raise MarkovError(f"expected a 1-D time grid, found shape {t.shape}")
+    if t.size > 1 and not (np.diff(t) >= 0).all():
+        raise MarkovError("expected a non-decreasing time grid")
+    _check_times(t, horizon)
+    return t
+
+
+def _segments_on_grid(t: np.ndarray, run_of: np.ndarray, later: np.ndarray, M: int) -> np.ndarray:
+    """Per run and sample the number of switches s (after t = 0) with s <= t_k: one searchsorted of all
+    switch times into the grid (the first sample with t_k >= s), a count per run and sample, a cumsum."""
+    first_k = np.searchsorted(t, later, side="left")
+    steps = np.zeros((M, t.size + 1), dtype=np.int64)
+    np.add.at(steps, (run_of, first_k), 1)
+    return np.cumsum(steps[:, :-1], axis=1)
 
 
 def modes_on_grid(path: MarkovPath, t_grid: ArrayLike) -> np.ndarray:
@@ -395,3 +560,24 @@ def modes_on_grid(path: MarkovPath, t_grid: ArrayLike) -> np.ndarray:
     _check_times(t.ravel(), path.horizon)
     idx = np.searchsorted(path.switch_times, t, side="right") - 1
     return path.modes[idx]
+
+
+def modes_on_grid_batch(paths, t_grid: ArrayLike) -> np.ndarray:
+    """``np.stack([modes_on_grid(p, t_grid) for p in paths])`` without a Python loop over the grid.
+
+    One ``searchsorted`` of all switch times into the (sorted) grid gives, per switch ``s``, the
+    first sample with ``t_k >= s``; a cumulative count per run of those indices is the segment index
+    ``searchsorted(switch_times, t_k, side="right") - 1`` of every sample (the same comparisons,
+    so the same modes). Returns int64, shape ``(len(paths), len(t_grid))``.
+    """
+    paths = list(paths)
+    if not paths:
+        raise MarkovError("expected at least one path")
+    t = _sorted_grid(t_grid, min(p.horizon for p in paths))
+    counts = np.array([p.switch_times.size for p in paths])
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    later = np.concatenate([p.switch_times[1:] for p in paths])      # every switch after t = 0
+    run_of = np.repeat(np.arange(len(paths)), counts - 1)
+    segment = _segments_on_grid(t, run_of, later, len(paths))
+    flat_modes = np.concatenate([p.modes for p in paths])
+    return flat_modes[starts[:, None] + segment]

@@ -20,6 +20,7 @@ in numpy. ``meta['step_engine']`` says which engine ran ("compiled" or "numpy").
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -28,7 +29,7 @@ import numpy as np
 from ..network import markov
 from .agent_step import AgentStepper
 from ..design import AgentDesign, NetworkDesign
-from ..errors import ConfigError, MarkovError, SimulationError
+from ..errors import CompilationError, ConfigError, MarkovError, SimulationError
 from ..network.markov import MarkovPath
 from .reference import resolve_path, resolve_simulation, sample_times
 
@@ -157,10 +158,28 @@ def _run_compiled(compiled, names, states, stack, modes, Kg, mu, nbrs, y, xi_hat
         states = new_states
 
 
+def _load_network(design: NetworkDesign, sim):
+    """The compiled network loop (:mod:`.compiled_network`), or None (warned once) when it cannot be built
+    although the agents' steps could; CONSENSUS_STEP=compiled makes that a CompilationError."""
+    from . import compiled_network
+    from .compiled_step import step_engine, _WARNED
+    try:
+        return compiled_network.load_network(design.agents, h=sim.h, substeps=sim.substeps, r=design.r)
+    except CompilationError as exc:
+        if step_engine() == "compiled":
+            raise
+        msg = f"compiled network loop unavailable, the batch engine couples in numpy (slower): {exc}"
+        if msg not in _WARNED:
+            _WARNED.add(msg)
+            warnings.warn(msg, RuntimeWarning, stacklevel=3)
+        return None
+
+
 def simulate_batch(design: NetworkDesign, *, runs: int, seeds: Sequence[int] | None = None,
                    x0_batch: np.ndarray | Sequence[np.ndarray] | None = None, T: float | None = None,
                    h: float | None = None, substeps: int | None = None,
-                   paths: Sequence[MarkovPath] | None = None) -> BatchTrajectory:
+                   paths: Sequence[MarkovPath] | str | None = None, threads: int = 1,
+                   _network: bool = True) -> BatchTrajectory:
     """Run M = ``runs`` sampled-data closed loops at once.
 
     Parameters
@@ -176,8 +195,16 @@ def simulate_batch(design: NetworkDesign, *, runs: int, seeds: Sequence[int] | N
         Plant initial states per run (phi_i(0) stays the configured one); default the configured x0.
     T, h, substeps : optional
         As in :func:`~consensus_core.reference.simulate_reference`.
-    paths : sequence of MarkovPath, optional
-        Explicit switching signals (length M); overrides ``seeds`` (reported as -1).
+    paths : sequence of MarkovPath or "fast", optional
+        Explicit switching signals (length M); overrides ``seeds`` (reported as -1). ``"fast"``: the M
+        paths are drawn vectorised over the runs (:class:`~consensus_core.network.markov.FastPaths`,
+        the same law) from ``numpy.random.default_rng(seeds)``; run m's path is then NOT the reference's
+        path for seed m (seeds reported as -1; ``meta["paths"]`` says which kind ran).
+    threads : int
+        With the compiled network loop, split the runs over this many threads (runs are independent:
+        the result does not depend on it). Default 1.
+    _network : bool
+        Internal (tests): False runs the per-agent compiled steps with the coupling in numpy.
 
     Returns
     -------
@@ -199,12 +226,17 @@ def simulate_batch(design: NetworkDesign, *, runs: int, seeds: Sequence[int] | N
         raise ConfigError(f"the batch engine runs single-input single-output agents only; experiment "
                           f"{design.config.name!r} has MIMO agents (p = {design.p}): run it with simulate_reference",
                           key="agents")
+    if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
+        raise ConfigError(f"expected threads an integer >= 1, found {threads!r}", key="threads")
     M = int(runs)
     sim = resolve_simulation(design, T=T, h=h, substeps=substeps)
     t = sample_times(sim)
     last = sim.num_samples
 
-    if paths is not None:
+    fast = isinstance(paths, str)
+    if fast and paths != "fast":
+        raise ConfigError(f"expected paths a sequence of MarkovPath or 'fast', found {paths!r}", key="paths")
+    if paths is not None and not fast:
         paths = list(paths)
         if len(paths) != M:
             raise MarkovError(f"expected {M} paths (one per run), found {len(paths)}")
@@ -214,11 +246,24 @@ def simulate_batch(design: NetworkDesign, *, runs: int, seeds: Sequence[int] | N
         seeds_arr = (np.arange(M, dtype=np.int64) + sim.seed) if seeds is None else np.asarray(seeds, dtype=np.int64)
         if seeds_arr.shape != (M,):
             raise ConfigError(f"expected {M} seeds (one per run), found shape {seeds_arr.shape}", key="seeds")
-        # = [resolve_path(design, horizon=sim.T, seed=s) for s in seeds_arr], the generator checked once
-        paths = markov.sample_paths_from_seeds(design.generator, horizon=sim.T,
-                                               initial_mode=design.config.topology.initial_mode,
-                                               seeds=[int(s) for s in seeds_arr])
-    modes = np.stack([markov.modes_on_grid(p, t) for p in paths]).astype(np.int64)  # (M, num_samples+1)
+    if fast:
+        # all M paths from one generator seeded with the whole seed list (not the per-seed paths)
+        entropy = [int(s) for s in seeds_arr]
+        if min(entropy) < 0:
+            raise MarkovError(f"expected seed a non-negative int, found {min(entropy)}")
+        fp = markov.FastPaths.sample(design.generator, horizon=sim.T, initial_mode=design.config.topology.initial_mode,
+                                     runs=M, rng=np.random.default_rng(entropy))
+        modes = fp.modes_on_grid(t)
+        switch_times = [fp.switch_times(m).tolist() for m in range(M)]
+        seeds_arr = np.full(M, -1, dtype=np.int64)
+    else:
+        if paths is None:
+            # = [resolve_path(design, horizon=sim.T, seed=s) for s in seeds_arr], the generator checked once
+            paths = markov.sample_paths_from_seeds(design.generator, horizon=sim.T,
+                                                   initial_mode=design.config.topology.initial_mode,
+                                                   seeds=[int(s) for s in seeds_arr])
+        modes = markov.modes_on_grid_batch(paths, t)  # (M, num_samples+1), int64
+        switch_times = [p.switch_times.tolist() for p in paths]
 
     agents = [_BatchAgent(a, sim.h, sim.substeps) for a in design.agents]
     compiled = [ag.stepper._compiled for ag in agents]
@@ -232,7 +277,20 @@ def simulate_batch(design: NetworkDesign, *, runs: int, seeds: Sequence[int] | N
     y = np.zeros((M, last + 1, N, 1))
     xi_hat = np.zeros((M, last + 1, N, r))
     states = _initial_states(design, M, x0_batch)
-    if engine == "compiled":
+    network = None
+    if engine == "compiled" and _network:
+        network = _load_network(design, sim)
+    if network is not None:
+        S0 = np.concatenate([S.T for S in states], axis=1)  # (M, sum_i (n_i + q_i))
+        bad = network.run(S0, modes, stack, Kg, mu, y, xi_hat, threads=threads)
+        failed = np.flatnonzero(bad[:, 0] >= 0)
+        if failed.size:  # the first sample, then the first agent, then the first run (as the loop below)
+            m = int(failed[np.lexsort((failed, bad[failed, 1], bad[failed, 0]))[0]])
+            k, i = int(bad[m, 0]), int(bad[m, 1])
+            raise SimulationError(f"agent {agents[i].name!r}: state became non-finite in run {m} (seed "
+                                  f"{int(seeds_arr[m])}) over [{t[k]:.6g}, {t[k] + sim.h:.6g}) s "
+                                  "(a finite escape or beta -> 0)")
+    elif engine == "compiled":
         _run_compiled(compiled, [a.name for a in agents], [np.ascontiguousarray(S.T) for S in states], stack,
                       modes, Kg, mu, nbrs, y, xi_hat, t, sim.h, seeds_arr)
     for k in range(last + 1 if engine == "numpy" else 0):  # the numpy path (no compiled steps)
@@ -261,12 +319,14 @@ def simulate_batch(design: NetworkDesign, *, runs: int, seeds: Sequence[int] | N
     meta = {
         "engine": "vectorized",
         "step_engine": engine,
+        "coupling": "compiled" if network is not None else "numpy",
         "experiment": design.config.name,
         "T": sim.T,
         "h": sim.h,
         "substeps": sim.substeps,
         "num_samples": last,
-        "switch_times": [p.switch_times.tolist() for p in paths],
+        "switch_times": switch_times,
+        "paths": "fast" if fast else ("seeded" if seeds_arr.size and seeds_arr[0] >= 0 else "explicit"),
         "graph_names": list(design.graph_names),
     }
     return BatchTrajectory(t=t, y=y, xi_hat=xi_hat, mode=modes, seeds=seeds_arr,

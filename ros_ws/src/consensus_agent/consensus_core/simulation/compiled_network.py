@@ -1,0 +1,190 @@
+"""The whole Monte Carlo network sample loop as one compiled C function (issue 11, "fast Monte Carlo").
+
+:mod:`.compiled_step` compiles one agent's fused sample. This module puts the fused samples of all
+N agents of a SISO network into one C file, each agent's functions renamed with a prefix
+(``a<i>_cs_step`` ...), and adds a driver ``cs_net_run`` that runs, per Monte Carlo run and without
+returning to Python,
+
+1. xi_hat_i(t_k) and y_i(t_k) of every agent, written straight into the output arrays;
+2. the coupling v_i = -mu K sum_j a_ij (xi_hat_i - xi_hat_j) with ``a = A[mode[m, k]]``: the sum over
+   j in ascending order over the entries with a_ij != 0, as
+   :func:`~consensus_core.simulation.agent_step.cooperative_input` does, then
+   ``K xi = K_0 acc_0 + K_1 acc_1 + ...`` left to right and ``v_i = (-mu) * (K acc)``;
+3. every agent's fused sample (the same code as the agent's own library: the same bits).
+
+The product ``K acc`` is the only operation written differently from the numpy engines (numpy's
+matrix product may sum in another order or fuse multiply-adds), so a run agrees with
+:func:`~consensus_core.simulation.reference.simulate_reference` to round-off, as the per-agent
+engine did. Runs are independent, so the runs can be split over threads (``cs_net_run`` on a slice
+of runs; ctypes releases the GIL during the call) without changing a bit.
+
+The library is built and cached exactly as an agent's (:func:`.compiled_step.compile_agent`: the
+system ``cc``, the same flags, keyed by the hash of the source). A design-key link (the agents'
+design keys, this file, N and r) lets a later process skip the sympy printing.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import CompilationError
+from . import compiled_step as cs
+
+__all__ = ["CompiledNetwork", "generate_network_c", "load_network"]
+
+#: The per-agent symbols that are renamed per agent in the network file.
+_SYMBOLS = ("parts", "deriv", "cs_plant_input", "cs_step", "cs_xi_hat", "cs_output", "cs_step_batch",
+            "cs_xi_hat_batch", "cs_output_batch")
+
+
+def generate_network_c(agent_sources: list[str], dims: list[int], r: int) -> str:
+    """The C source: every agent's fused sample (renamed ``a<i>_*``) and the driver ``cs_net_run``.
+
+    ``long cs_net_run(const double *S0, const long long *MODES, const double *A, const double *K,
+    double mu, double *Y, double *XH, long M, long K1, long long *BAD)``: ``S0`` (M, sum_i dim_i) the
+    packed initial states, ``MODES`` (M, K1) the mode per sample, ``A`` (ell, N, N) the adjacencies,
+    ``K`` (r,) the gain row; writes ``Y`` (M, K1, N) and ``XH`` (M, K1, N, r); ``BAD`` (M, 2) gets, per
+    run, (sample k, agent i) of the first non-finite state or (-1, -1). Returns the number of failed runs.
+    """
+    N = len(agent_sources)
+    offs = np.concatenate([[0], np.cumsum(dims)]).astype(int)
+    D = int(offs[-1])
+    out = ["/* consensus_agent fused network sample loop (generated; do not edit) */",
+           "#include <math.h>", ""]
+    for i, src in enumerate(agent_sources):
+        out += [f"#define {s} a{i}_{s}" for s in _SYMBOLS]
+        out += [src, ""]
+        out += [f"#undef {s}" for s in _SYMBOLS]
+        out.append("")
+    out += [f"long cs_net_run(const double *S0, const long long *MODES, const double *A, const double *K, "
+            "double mu, double *Y, double *XH, long M, long K1, long long *BAD) {",
+            "    long failed = 0;",
+            "    for (long m = 0; m < M; ++m) {",
+            f"        double s[{D}], sn[{D}], xh[{N * r}], v[{N}];",
+            f"        for (int c = 0; c < {D}; ++c) s[c] = S0[m*{D} + c];",
+            "        BAD[2*m] = -1; BAD[2*m + 1] = -1;",
+            "        for (long k = 0; k < K1; ++k) {",
+            f"            double *y = Y + (m*K1 + k)*{N};",
+            f"            double *x = XH + (m*K1 + k)*{N * r};"]
+    for i in range(N):
+        out += [f"            a{i}_cs_xi_hat(s + {offs[i]}, xh + {i * r});",
+                f"            a{i}_cs_output(s + {offs[i]}, y + {i});"]
+    out += [f"            for (int c = 0; c < {N * r}; ++c) x[c] = xh[c];",
+            "            if (k == K1 - 1) break;",
+            f"            const double *a = A + MODES[m*K1 + k]*{N * N};",
+            f"            for (int i = 0; i < {N}; ++i) {{",
+            f"                double acc[{r}];",
+            f"                for (int l = 0; l < {r}; ++l) acc[l] = 0.0;",
+            f"                for (int j = 0; j < {N}; ++j) {{",
+            f"                    const double aij = a[i*{N} + j];",
+            "                    if (j == i || aij == 0.0) continue;",
+            f"                    for (int l = 0; l < {r}; ++l) acc[l] += aij * (xh[i*{r} + l] - xh[j*{r} + l]);",
+            "                }",
+            "                double kx = K[0] * acc[0];",
+            f"                for (int l = 1; l < {r}; ++l) kx += K[l] * acc[l];",
+            "                v[i] = (-mu) * kx;",
+            "            }",
+            "            int bad = -1;"]
+    for i in range(N):
+        out.append(f"            if (!a{i}_cs_step(s + {offs[i]}, v + {i}, sn + {offs[i]}) && bad < 0) bad = {i};")
+    out += ["            if (bad >= 0) { BAD[2*m] = k; BAD[2*m + 1] = bad; ++failed; break; }",
+            f"            for (int c = 0; c < {D}; ++c) s[c] = sn[c];",
+            "        }",
+            "    }",
+            "    return failed;",
+            "}", ""]
+    return "\n".join(out)
+
+
+class CompiledNetwork:
+    """The loaded network loop of N SISO agents with state dimensions ``dims`` and xi_hat length r."""
+
+    def __init__(self, lib_path: Path, *, dims: list[int], r: int, compiled_now: bool):
+        self.path = Path(lib_path)
+        self.dims, self.r, self.N = list(dims), int(r), len(dims)
+        self.compiled_now = compiled_now
+        lib = ctypes.CDLL(str(self.path))
+        fn = lib.cs_net_run
+        P = ctypes.c_void_p
+        fn.argtypes = [P, P, P, P, ctypes.c_double, P, P, ctypes.c_long, ctypes.c_long, P]
+        fn.restype = ctypes.c_long
+        self._lib, self._run = lib, fn
+
+    def run(self, S0: np.ndarray, modes: np.ndarray, A: np.ndarray, K: np.ndarray, mu: float,
+            y: np.ndarray, xi_hat: np.ndarray, *, threads: int = 1) -> np.ndarray:
+        """Fill ``y`` (M, K1, N, 1) and ``xi_hat`` (M, K1, N, r) (C-contiguous float64, written in place)
+        from ``S0`` (M, sum dims); return BAD (M, 2): per run (k, i) of the first non-finite state or -1."""
+        S0 = np.ascontiguousarray(S0, dtype=np.float64)
+        modes = np.ascontiguousarray(modes, dtype=np.int64)
+        A = np.ascontiguousarray(A, dtype=np.float64)
+        K = np.ascontiguousarray(np.ravel(K), dtype=np.float64)
+        M, K1 = modes.shape
+        if (S0.shape != (M, sum(self.dims)) or K.shape != (self.r,) or A.ndim != 3 or A.shape[1:] != (self.N, self.N)
+                or y.shape != (M, K1, self.N, 1) or xi_hat.shape != (M, K1, self.N, self.r)
+                or not (y.flags.c_contiguous and xi_hat.flags.c_contiguous)
+                or y.dtype != np.float64 or xi_hat.dtype != np.float64):
+            raise ValueError("CompiledNetwork.run: array shapes or layouts do not match the network")
+        if modes.size and (modes.min() < 0 or modes.max() >= A.shape[0]):
+            raise ValueError("CompiledNetwork.run: a mode outside the adjacency stack")
+        bad = np.empty((M, 2), dtype=np.int64)
+        D, N, r = S0.shape[1], self.N, self.r
+
+        def chunk(lo: int, hi: int) -> None:
+            if hi <= lo:
+                return
+            self._run(S0.ctypes.data + lo * D * 8, modes.ctypes.data + lo * K1 * 8, A.ctypes.data,
+                      K.ctypes.data, float(mu), y.ctypes.data + lo * K1 * N * 8,
+                      xi_hat.ctypes.data + lo * K1 * N * r * 8, hi - lo, K1, bad.ctypes.data + lo * 16)
+
+        threads = max(1, min(int(threads), M))
+        if threads == 1:
+            chunk(0, M)
+        else:
+            import threading
+            edges = np.linspace(0, M, threads + 1).astype(int)
+            workers = [threading.Thread(target=chunk, args=(int(a), int(b))) for a, b in zip(edges[:-1], edges[1:])]
+            for w in workers:
+                w.start()
+            for w in workers:
+                w.join()
+        return bad
+
+
+def _network_key(agents, h: float, substeps: int, r: int) -> str:
+    parts = [Path(__file__).read_bytes().hex(), repr(int(r))]
+    parts += [cs._design_key(a, h, substeps) for a in agents]
+    return hashlib.sha256("\0".join(parts).encode()).hexdigest()[:24]
+
+
+def load_network(agents, *, h: float, substeps: int, r: int, directory: Path | None = None) -> CompiledNetwork:
+    """Generate, compile (or find in the cache) and load the network loop of SISO ``agents``.
+
+    Raises
+    ------
+    CompilationError
+        No working C compiler, or the design cannot be printed to C.
+    """
+    directory = Path(directory) if directory is not None else cs.cache_dir()
+    cc = cs._compiler()
+    dims = [a.lin.n + a.q for a in agents]
+    link = directory / f"network_{_network_key(agents, h, substeps, r)}_{cs._cc_key(cc)}.so"
+    if cc is not None and link.exists():
+        path, now = link, False
+    else:
+        sources = [cs.generate_c(a, h=h, substeps=substeps) for a in agents]
+        path, now = cs.compile_agent(generate_network_c(sources, dims, r), directory=directory)
+        try:
+            tmp = directory / f".{link.name}.{os.getpid()}"
+            os.link(path, tmp)
+            os.replace(tmp, link)
+        except OSError:
+            pass  # the design-key shortcut is an optimisation only
+    try:
+        return CompiledNetwork(path, dims=dims, r=r, compiled_now=now)
+    except OSError as exc:
+        raise CompilationError(f"cannot load the compiled network loop {path}: {exc}") from None
