@@ -4,7 +4,10 @@
 Measured, each ``--repeat`` times (median, min, max reported):
 
 * ``reference``   centralised sampled-data reference, paper_fixed (steps/s; a step = every agent one sample)
-* ``batch``       batch engine, paper_switching, M Monte Carlo runs at once (run-steps/s, agent-samples/s)
+* ``batch``       batch engine, paper_switching, M Monte Carlo runs at once (run-steps/s, agent-samples/s
+                  per wall second and per CPU second of the process)
+* ``batch-1000``  the same with M = 1000; ``batch-2t`` M = 1000 over 2 threads; ``batch-fast`` M = 1000
+                  with paths="fast" (the vectorised Markov sampler)
 * ``*-numpy``     the same with CONSENSUS_STEP=numpy (the numpy step instead of the compiled one; shorter T)
 * ``law-*``       per-sample cost of one agent: cooperative input, input + step, and the compiled step
                   (AgentStepper.advance) of agent3 (static law) and agent1 (compensator) alone [us]
@@ -96,17 +99,20 @@ def bench_reference(T: float) -> dict:
     return {"steps_per_s": (traj.num_samples - 1) / dt}
 
 
-def bench_batch(T: float, runs: int) -> dict:
+def bench_batch(T: float, runs: int, threads: int = 1, paths=None) -> dict:
     from consensus_core.config import load_experiment
     from consensus_core.design.network_design import design_network
     from consensus_core.simulation.batch import simulate_batch
     design = design_network(load_experiment(SWITCHING, overrides={"simulation": {"T": T}}))
-    t0 = time.perf_counter()
-    b = simulate_batch(design, runs=runs)
-    dt = time.perf_counter() - t0
+    simulate_batch(design, runs=1, T=min(T, 0.1))  # build / load the compiled network loop outside the timing
+    t0, c0 = time.perf_counter(), time.process_time()
+    b = simulate_batch(design, runs=runs, threads=threads, paths=paths)
+    dt, cpu = time.perf_counter() - t0, time.process_time() - c0
     steps = b.t.shape[0] - 1
+    # per CPU second (all threads of this process): what the code costs, whatever else the machine runs
     return {"steps_per_s": steps / dt, "run_steps_per_s": runs * steps / dt,
-            "agent_samples_per_s": runs * steps * design.N / dt}
+            "agent_samples_per_s": runs * steps * design.N / dt,
+            "agent_samples_per_cpu_s": runs * steps * design.N / cpu}
 
 
 def bench_inprocess(config, T: float, executor: str) -> dict:
@@ -330,6 +336,12 @@ def run_case(name: str, args) -> dict:
             return bench_reference(min(args.T, 2.0))
     if name == "batch":
         return bench_batch(args.T, args.runs)
+    if name == "batch-1000":
+        return bench_batch(args.T, 1000)
+    if name == "batch-2t":
+        return bench_batch(args.T, 1000, threads=2)
+    if name == "batch-fast":
+        return bench_batch(args.T, 1000, paths="fast")
     if name == "batch-numpy":
         with _engine("numpy"):
             return bench_batch(min(args.T, 2.0), args.runs)
@@ -356,7 +368,7 @@ def run_case(name: str, args) -> dict:
     raise SystemExit(f"benchmark: unknown case {name!r}")
 
 
-CASES = ("reference", "reference-numpy", "batch", "batch-numpy", "inproc-single", "inproc-events", "procs", "realtime", "scale-20", "scale-50",
+CASES = ("reference", "reference-numpy", "batch", "batch-1000", "batch-2t", "batch-fast", "batch-numpy", "inproc-single", "inproc-events", "procs", "realtime", "scale-20", "scale-50",
          "law-rank1", "law-lqr", "law-rank1-numpy", "law-lqr-numpy", "candidate-c", "candidate-numba", "candidate-python")
 
 

@@ -13,9 +13,13 @@ import pytest
 
 from consensus_core.errors import MarkovError
 from consensus_core.network.markov import (
+    FastPaths,
     MarkovPath,
     Segment,
     modes_on_grid,
+    modes_on_grid_batch,
+    sample_paths_fast,
+    sample_paths_from_seeds,
     sample_path,
     sample_path_from_seed,
     stationary_distribution,
@@ -262,3 +266,131 @@ def test_markov_path_validation():
     path = MarkovPath(switch_times=[0.0], modes=[0], horizon=1.0)
     with pytest.raises(ValueError):
         path.modes[0] = 3  # read-only
+
+
+# ------------------------------------------------------------- the Monte Carlo engine's samplers
+
+
+def _docstring_sampler(q: np.ndarray, horizon: float, initial_mode, seed: int) -> tuple[list, list]:
+    """The module docstring's algorithm, transcribed directly (independent of the library's loop)."""
+    rng = np.random.default_rng(seed)
+    ell = q.shape[0]
+
+    def inverse_cdf(w, u):
+        k = int(np.searchsorted(np.cumsum(w) / np.sum(w), u, side="right"))
+        return min(k, int(np.flatnonzero(w > 0)[-1]))
+
+    mode = inverse_cdf(stationary_distribution(q), rng.random()) if initial_mode == "stationary" else initial_mode
+    times, modes, t = [0.0], [mode], 0.0
+    while ell > 1:
+        t = t + rng.exponential(1.0 / -q[mode, mode])
+        if t >= horizon:
+            break
+        cand = [j for j in range(ell) if j != mode]
+        mode = cand[inverse_cdf(q[mode, cand], rng.random())]
+        times.append(t)
+        modes.append(mode)
+    return times, modes
+
+
+@pytest.mark.parametrize("initial_mode", [1, "stationary"])
+def test_seeded_paths_follow_the_documented_draw_order(initial_mode):
+    # the topology manager, the reference and the batch engine rely on this per-seed identity
+    paths = sample_paths_from_seeds(Q3, horizon=20.0, initial_mode=initial_mode, seeds=range(20))
+    for seed, p in enumerate(paths):
+        times, modes = _docstring_sampler(Q3, 20.0, initial_mode, seed)
+        assert p.switch_times.tolist() == times and p.modes.tolist() == modes
+
+
+def test_modes_on_grid_batch_equals_per_path_lookup():
+    # switches exactly on grid points get the new mode, as in modes_on_grid
+    paths = [MarkovPath(switch_times=[0.0, 0.25, 0.5], modes=[0, 1, 2], horizon=1.0),
+             MarkovPath(switch_times=[0.0], modes=[1], horizon=1.0, num_modes=3)]
+    paths += sample_paths_from_seeds(Q3, horizon=1.0, initial_mode=0, seeds=range(20))
+    t = np.arange(41) * 0.025
+    got = modes_on_grid_batch(paths, t)
+    assert got.shape == (22, 41) and got.dtype == np.int64
+    assert np.array_equal(got, np.stack([modes_on_grid(p, t) for p in paths]))
+    with pytest.raises(MarkovError, match="non-decreasing"):
+        modes_on_grid_batch(paths, t[::-1])
+    with pytest.raises(MarkovError, match="horizon"):
+        modes_on_grid_batch(paths, [0.0, 2.0])
+
+
+@pytest.fixture(scope="module")
+def fast_q3():
+    return sample_paths_fast(Q3, horizon=200.0, initial_mode="stationary", runs=150, rng=np.random.default_rng(11))
+
+
+def _complete(paths):
+    return (np.concatenate([p.modes[:-1] for p in paths]), np.concatenate([np.diff(p.switch_times) for p in paths]),
+            np.concatenate([p.modes[1:] for p in paths]))
+
+
+def test_fast_paths_holding_times_are_exponential_with_the_rates(fast_q3):
+    # completed holds in mode m: i.i.d. Exponential(rate_m) (censoring at T = 200 s removes < 1 of
+    # ~10^4 holds per mode). Mean 1/rate (SE (1/rate)/sqrt(n)) and P(hold > 1/rate) = e^-1 (binomial SE)
+    mode, hold, _ = _complete(fast_q3)
+    for m in range(3):
+        h = hold[mode == m]
+        mean = 1.0 / -Q3[m, m]
+        assert h.size > 5000
+        assert abs(h.mean() - mean) < 5 * mean / math.sqrt(h.size)
+        p = math.exp(-1.0)
+        assert abs(np.mean(h > mean) - p) < 5 * math.sqrt(p * (1 - p) / h.size)
+
+
+def test_fast_paths_jump_chain_probabilities(fast_q3):
+    mode, _, nxt = _complete(fast_q3)
+    for m in range(3):
+        n_m = int((mode == m).sum())
+        for j in range(3):
+            if j == m:
+                continue
+            p = Q3[m, j] / -Q3[m, m]
+            freq = ((mode == m) & (nxt == j)).sum() / n_m
+            if p in (0.0, 1.0):  # q_02 = 0 is never taken, 0 -> 1 always
+                assert freq == p
+            else:
+                assert abs(freq - p) < 5 * math.sqrt(p * (1 - p) / n_m)
+
+
+def test_fast_paths_stationary_start_and_occupancy():
+    # Q = [[-a, a], [b, -b]] from pi: sigma(0) ~ Bernoulli(pi_0) and E[occupancy_0 over [0, T]] = pi_0 for
+    # every T, with Var = 2 pi_0 pi_1 / (l T) (1 - (1 - exp(-l T)) / (l T)), l = a + b (the integral of the
+    # stationary autocovariance pi_0 pi_1 exp(-l tau) over the square [0, T]^2)
+    a, b, T, M = 1.0, 4.0, 2.0, 4000
+    pi0, lam = b / (a + b), a + b
+    paths = sample_paths_fast([[-a, a], [b, -b]], horizon=T, initial_mode="stationary", runs=M,
+                              rng=np.random.default_rng(3))
+    first = np.array([p.modes[0] for p in paths])
+    assert abs(np.mean(first == 0) - pi0) < 5 * math.sqrt(pi0 * (1 - pi0) / M)
+    occ = np.array([p.occupancy()[0] for p in paths])
+    var = 2 * pi0 * (1 - pi0) / (lam * T) * (1 - (1 - math.exp(-lam * T)) / (lam * T))
+    assert abs(occ.mean() - pi0) < 5 * math.sqrt(var / M)
+    assert occ.var() == pytest.approx(var, rel=0.15)  # 4000 runs: relative SE of a variance ~ 3-5%
+
+
+def test_fast_paths_are_reproducible_arrays_and_valid_paths():
+    fp = FastPaths.sample(Q3, horizon=5.0, initial_mode=2, runs=30, rng=np.random.default_rng(8))
+    again = FastPaths.sample(Q3, horizon=5.0, initial_mode=2, runs=30, rng=np.random.default_rng(8))
+    assert np.array_equal(fp.times, again.times) and np.array_equal(fp.next_modes, again.next_modes)
+    paths = sample_paths_fast(Q3, horizon=5.0, initial_mode=2, runs=30, rng=np.random.default_rng(8))
+    assert all(p.modes[0] == 2 and p.switch_times[-1] < 5.0 for p in paths)  # MarkovPath checks the rest
+    t = np.arange(501) * 0.01
+    assert np.array_equal(fp.modes_on_grid(t), modes_on_grid_batch(paths, t))
+    one = sample_paths_fast([[0.0]], horizon=1.0, initial_mode=0, runs=3, rng=np.random.default_rng(0))
+    assert [p.modes.tolist() for p in one] == [[0]] * 3
+
+
+@pytest.mark.parametrize("kwargs, fragment", [
+    ({"runs": 0}, "runs an integer >= 1"),
+    ({"initial_mode": 3}, "initial_mode"),
+    ({"initial_mode": "uniform"}, "initial_mode"),
+    ({"horizon": float("inf")}, "horizon"),
+    ({"rng": 5}, "numpy.random.Generator"),
+])
+def test_fast_sampler_argument_errors(kwargs, fragment):
+    args = {"horizon": 1.0, "initial_mode": 0, "runs": 2, "rng": np.random.default_rng(0)} | kwargs
+    with pytest.raises(MarkovError, match=fragment):
+        sample_paths_fast(Q3, **args)

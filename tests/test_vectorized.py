@@ -26,7 +26,7 @@ from consensus_core.analysis import metrics
 from consensus_core.config import load_experiment
 from consensus_core.design.network_design import design_network
 from consensus_core.errors import ConfigError, MarkovError
-from consensus_core.network.markov import sample_path_from_seed
+from consensus_core.network.markov import MarkovPath, sample_path_from_seed
 from consensus_core.simulation.reference import simulate_reference
 from consensus_core.simulation.batch import BatchTrajectory, simulate_batch
 
@@ -89,6 +89,23 @@ def test_explicit_paths_equal_seeded_paths_and_default_seeds():
     assert b.seeds.tolist() == [1, 2] and a.seeds.tolist() == [-1, -1]
     assert np.array_equal(a.xi_hat, b.xi_hat) and np.array_equal(a.mode, b.mode)
     assert a.meta["engine"] == "vectorized"
+
+
+def test_fast_paths_run_as_explicit_paths_of_the_same_switch_times():
+    # paths="fast": other paths than the per-seed ones (same law, tests/test_markov.py), but each run is
+    # the closed loop of the switching signal reported in meta["switch_times"]
+    d = _design("paper_switching")
+    fast = simulate_batch(d, runs=3, T=2.0, h=0.05, substeps=2, paths="fast")
+    assert fast.meta["paths"] == "fast" and fast.seeds.tolist() == [-1, -1, -1]
+    # two modes alternate, so the modes follow from sigma(0) and the switch count
+    paths = [MarkovPath(switch_times=st, modes=[(int(fast.mode[m, 0]) + k) % 2 for k in range(len(st))],
+                        horizon=2.0, num_modes=2) for m, st in enumerate(fast.meta["switch_times"])]
+    explicit = simulate_batch(d, runs=3, T=2.0, h=0.05, substeps=2, paths=paths)
+    assert np.array_equal(explicit.mode, fast.mode) and np.array_equal(explicit.xi_hat, fast.xi_hat)
+    again = simulate_batch(d, runs=3, T=2.0, h=0.05, substeps=2, paths="fast")
+    assert np.array_equal(again.xi_hat, fast.xi_hat)
+    with pytest.raises(ConfigError, match="paths"):
+        simulate_batch(d, runs=2, T=1.0, paths="quick")
 
 
 def test_bad_arguments_raise_named_errors():
