@@ -18,8 +18,9 @@ matrix product may sum in another order or fuse multiply-adds), so a run agrees 
 engine did. Runs are independent, so the runs can be split over threads (``cs_net_run`` on a slice
 of runs; ctypes releases the GIL during the call) without changing a bit.
 
-The library is built and cached exactly as an agent's (:func:`.compiled_step.compile_agent`: the
-system ``cc``, the same flags, keyed by the hash of the source). A design-key link (the agents'
+The library is built and cached as an agent's (:func:`.compiled_step.compile_agent`: the system
+``cc``, keyed by the hash of the source and the flags), with ``-O3`` in place of ``-O2``
+(:data:`NETWORK_CFLAGS`; IEEE arithmetic either way). A design-key link (the agents'
 design keys, this file, N and r) lets a later process skip the sympy printing.
 """
 
@@ -35,7 +36,12 @@ import numpy as np
 from ..errors import CompilationError
 from . import compiled_step as cs
 
-__all__ = ["CompiledNetwork", "generate_network_c", "load_network"]
+__all__ = ["CompiledNetwork", "generate_network_c", "load_network", "NETWORK_CFLAGS"]
+
+#: The agent flags with -O3 instead of -O2: still IEEE arithmetic as written (no -ffast-math, no FMA
+#: contraction), so the same bits as the agents' -O2 libraries; measured about 1.25x faster here
+#: (docs/performance.md).
+NETWORK_CFLAGS = tuple("-O3" if f == "-O2" else f for f in cs.CFLAGS)
 
 #: The per-agent symbols that are renamed per agent in the network file.
 _SYMBOLS = ("parts", "deriv", "cs_plant_input", "cs_step", "cs_xi_hat", "cs_output", "cs_step_batch",
@@ -172,12 +178,12 @@ def load_network(agents, *, h: float, substeps: int, r: int, directory: Path | N
     directory = Path(directory) if directory is not None else cs.cache_dir()
     cc = cs._compiler()
     dims = [a.lin.n + a.q for a in agents]
-    link = directory / f"network_{_network_key(agents, h, substeps, r)}_{cs._cc_key(cc)}.so"
+    link = directory / f"network_{_network_key(agents, h, substeps, r)}_{cs._cc_key(cc, NETWORK_CFLAGS)}.so"
     if cc is not None and link.exists():
         path, now = link, False
     else:
         sources = [cs.generate_c(a, h=h, substeps=substeps) for a in agents]
-        path, now = cs.compile_agent(generate_network_c(sources, dims, r), directory=directory)
+        path, now = cs.compile_agent(generate_network_c(sources, dims, r), directory=directory, flags=NETWORK_CFLAGS)
         try:
             tmp = directory / f".{link.name}.{os.getpid()}"
             os.link(path, tmp)

@@ -302,9 +302,10 @@ def _compiler() -> str | None:
     return shutil.which(cc)
 
 
-def compile_agent(source: str, *, directory: Path | None = None) -> tuple[Path, bool]:
+def compile_agent(source: str, *, directory: Path | None = None, flags: tuple[str, ...] = CFLAGS) -> tuple[Path, bool]:
     """The shared library of ``source``: (path, compiled_now). Cached under the hash of the source,
-    the compiler and the flags; a concurrent build by another process is harmless (atomic rename).
+    the compiler and the flags (default :data:`CFLAGS`); a concurrent build by another process is
+    harmless (atomic rename).
 
     Raises
     ------
@@ -316,7 +317,7 @@ def compile_agent(source: str, *, directory: Path | None = None) -> tuple[Path, 
         raise CompilationError(f"no C compiler found (CC={os.environ.get('CC') or 'cc'} is not on PATH); install "
                                "one (apt-get install gcc) or set CONSENSUS_STEP=numpy")
     directory = Path(directory) if directory is not None else cache_dir()
-    key = hashlib.sha256("\0".join([source, _cc_key(cc)]).encode()).hexdigest()[:24]
+    key = hashlib.sha256("\0".join([source, _cc_key(cc, flags)]).encode()).hexdigest()[:24]
     lib = directory / f"agent_{key}.so"
     if lib.exists():
         return lib, False
@@ -329,7 +330,7 @@ def compile_agent(source: str, *, directory: Path | None = None) -> tuple[Path, 
             src = Path(tmp) / "agent.c"
             src.write_text(source)
             obj = Path(tmp) / "agent.so"
-            proc = subprocess.run([cc, *CFLAGS, "-o", str(obj), str(src), "-lm"], capture_output=True, text=True)
+            proc = subprocess.run([cc, *flags, "-o", str(obj), str(src), "-lm"], capture_output=True, text=True)
             if proc.returncode != 0 or not obj.exists():
                 raise CompilationError(f"{cc} failed (exit {proc.returncode}) on the generated agent source: "
                                        f"{proc.stderr.strip()[-2000:]}")
@@ -343,9 +344,9 @@ def compile_agent(source: str, *, directory: Path | None = None) -> tuple[Path, 
 _P = ctypes.c_void_p
 
 
-def _cc_key(cc: str | None) -> str:
+def _cc_key(cc: str | None, flags: tuple[str, ...] = CFLAGS) -> str:
     """Short hash of the compiler (resolved path), the flags and the machine."""
-    return hashlib.sha256("\0".join([os.path.realpath(cc) if cc else "-", " ".join(CFLAGS),
+    return hashlib.sha256("\0".join([os.path.realpath(cc) if cc else "-", " ".join(flags),
                                      platform.machine()]).encode()).hexdigest()[:12]
 
 
