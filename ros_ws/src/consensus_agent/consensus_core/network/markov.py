@@ -26,6 +26,10 @@ Sampling algorithm (the topology manager and the centralised reference rely on i
 (``searchsorted(cumsum(w) / sum(w), u, side="right")``). A one-state chain makes no draws. Because
 the stop test comes before the next-mode draw, the path for a horizon ``T`` is exactly the
 restriction to ``[0, T]`` of the path for any longer horizon with the same seed.
+
+The Monte Carlo engine samples many seeds with :func:`sample_paths_from_seeds` (the same paths, the
+per-mode tables computed once). :class:`FastPaths` / :func:`sample_paths_fast` draw M paths of the same
+law vectorised over the runs, in another draw order: they are not the per-seed paths.
 """
 
 from __future__ import annotations

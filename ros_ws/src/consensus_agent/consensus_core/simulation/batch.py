@@ -13,9 +13,11 @@ indexing). Per run the arithmetic is that of :class:`~consensus_core.agent_step.
 numpy may order or fuse floating-point operations differently on arrays than on scalars).
 
 When the agents' compiled fused steps are available (:mod:`.compiled_step`, the ones
-:class:`~consensus_core.agent_step.AgentStepper` runs), the states are (M, n_i + q_i) arrays and each
-agent's sample over all M runs is one compiled call (a C loop over runs); only the coupling stays
-in numpy. ``meta['step_engine']`` says which engine ran ("compiled" or "numpy").
+:class:`~consensus_core.agent_step.AgentStepper` runs), the whole sample loop (xi_hat, y, the coupling,
+every agent's fused sample) runs in C, one call for all runs (:mod:`.compiled_network`, optionally over
+``threads``). ``meta['step_engine']`` says which step ran ("compiled" or "numpy") and
+``meta['coupling']`` where the coupling ran ("compiled": the network loop; "numpy": the per-agent loop
+below). The modes of all runs on the grid come from :func:`~consensus_core.network.markov.modes_on_grid_batch`.
 """
 
 from __future__ import annotations
@@ -54,7 +56,8 @@ class BatchTrajectory:
         Markov seed of each run (-1 where the run's path was given explicitly).
     agent_names : tuple of str
     meta : dict
-        engine='vectorized', T, h, substeps, experiment, switch_times (list per run).
+        engine='vectorized', step_engine, coupling ('compiled' or 'numpy'), paths ('seeded', 'explicit'
+        or 'fast'), T, h, substeps, experiment, switch_times (list per run).
     """
 
     t: np.ndarray
