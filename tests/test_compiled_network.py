@@ -79,3 +79,23 @@ def test_second_load_is_a_cache_hit_and_bad_arrays_are_refused(tmp_path):
         second.run(np.zeros((M, D + 1)), np.zeros((M, K1), dtype=np.int64), A, d.K, d.mu, y, xh)
     with pytest.raises(ValueError, match="mode outside"):
         second.run(np.zeros((M, D)), np.full((M, K1), len(A)), A, d.K, d.mu, y, xh)
+
+
+def test_unbuildable_network_loop_falls_back_to_the_per_agent_engine(monkeypatch):
+    from consensus_core.errors import CompilationError
+    from consensus_core.simulation import compiled_step
+
+    def fail(*args, **kwargs):
+        raise CompilationError("cc failed (exit 1) on the generated agent source: test")
+
+    d = _design("paper_switching")
+    monkeypatch.setattr(compiled_network, "load_network", fail)
+    monkeypatch.setattr(compiled_step, "_WARNED", set())
+    monkeypatch.setenv("CONSENSUS_STEP", "auto")
+    with pytest.warns(RuntimeWarning, match="compiled network loop unavailable.*cc failed"):
+        b = simulate_batch(d, runs=2, T=0.5, h=0.05, substeps=2)
+    assert b.meta["coupling"] == "numpy" and b.meta["step_engine"] == "compiled"
+    assert np.array_equal(b.xi_hat, simulate_batch(d, runs=2, T=0.5, h=0.05, substeps=2, _network=False).xi_hat)
+    monkeypatch.setenv("CONSENSUS_STEP", "compiled")
+    with pytest.raises(CompilationError, match="cc failed"):
+        simulate_batch(d, runs=2, T=0.5, h=0.05, substeps=2)
