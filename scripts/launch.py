@@ -93,7 +93,13 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--sigterm-timeout", type=float, default=5.0, metavar="SECONDS",
                    help="seconds between SIGTERM and SIGKILL at shutdown (default 5)")
     g.add_argument("--executor", choices=("single", "events"), default="single",
-                   help="--inprocess: rclpy executor of the one process (default single)")
+                   help="rclpy executor of the one process (--inprocess) or of every agent process "
+                        "(events: every agent process runs consensus_agent.agent_host; default single)")
+    g.add_argument("--agents-per-process", type=int, metavar="N",
+                   help="agent nodes per OS process (consensus_agent.agent_host); default: the config's "
+                        "runtime.agents_per_process, whose 0 means 1 for up to 8 agents, else ceil(N / (2 cores))")
+    g.add_argument("--no-design-file", action="store_true",
+                   help="every node designs the network from config.yaml instead of loading <out>/design.bin")
     g.add_argument("--python", default=sys.executable, metavar="EXE",
                    help="interpreter for the nodes (default: this one)")
     g.add_argument("--agent-module", default=AGENT_MODULE, help=argparse.SUPPRESS)
@@ -124,7 +130,8 @@ def plan_from_args(args: argparse.Namespace) -> RunPlan:
         config=args.config, overrides=tuple(args.overrides), T=args.T, mode=args.mode, out=args.out,
         record=args.record is not None, bag=args.record or None, storage=args.storage, record_clock=args.record_clock,
         record_drain=args.record_drain, domain_id=args.domain_id, timeout=args.timeout, namespace=args.namespace,
-        inprocess=args.inprocess, executor=args.executor, discovery_timeout=args.discovery_timeout,
+        inprocess=args.inprocess, executor=args.executor, agents_per_process=args.agents_per_process,
+        design_file=not args.no_design_file, discovery_timeout=args.discovery_timeout,
         domain_check=args.domain_check,
         start_delay=args.start_delay, sigint_timeout=args.sigint_timeout, sigterm_timeout=args.sigterm_timeout,
         quiet=args.quiet, python=args.python, agent_module=args.agent_module,

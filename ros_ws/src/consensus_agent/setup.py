@@ -27,6 +27,7 @@ setup(
     entry_points={
         'console_scripts': [
             'agent_node = consensus_agent.agent_node:main',
+            'agent_host = consensus_agent.agent_host:main',
             'recorder_node = consensus_agent.recorder_node:main',
         ],
         # Node classes by kind (consensus_agent.registry): the in-process runner finds every node here,

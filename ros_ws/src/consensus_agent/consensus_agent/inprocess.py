@@ -34,7 +34,6 @@ from typing import Any
 
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -48,12 +47,11 @@ from .agent_node import AgentNode
 from .links import NeighbourLink
 from .monitor import RunMonitor
 from .registry import node_class
-from .spinning import spin_until_stopped
+from .spinning import EXECUTORS, make_executor, spin_until_stopped
 from .stopping import StopLatch
 
 __all__ = ["run_inprocess", "InProcessRun", "RunTimeout", "RunInterrupted", "EXECUTORS"]
 
-EXECUTORS = ("single", "events")
 MONITOR_NODE = "run_monitor"
 
 
@@ -83,15 +81,6 @@ def _load(config: str | Path | ExperimentConfig | NetworkDesign, overrides: dict
     else:
         cfg = load_experiment(Path(config), overrides=over or None)
     return design_network(cfg)
-
-
-def _make_executor(kind: str, context: Context):
-    if kind == "single":
-        return SingleThreadedExecutor(context=context)
-    if kind == "events":
-        from rclpy.experimental import EventsExecutor
-        return EventsExecutor(context=context)
-    raise ConfigError(f"expected executor one of {list(EXECUTORS)}, found {kind!r}", source="run_inprocess")
 
 
 def with_run_id(design: NetworkDesign, run_id: int | None = None) -> NetworkDesign:
@@ -133,7 +122,7 @@ class InProcessRun:
         self.agents: list[AgentNode] = []
         self._done = False
         try:
-            self.executor = _make_executor(executor, context)
+            self.executor = make_executor(executor, context)
             # topology_manager depends on this package, not the other way: its class comes from the registry
             TopologyManagerNode = node_class("topology_manager")
             self.monitor_node = Node(MONITOR_NODE, namespace=self.namespace, context=context)

@@ -70,6 +70,8 @@ class ParamSpec:
 #: Parameters of every runtime node (None: take the value from the config's runtime section).
 COMMON_PARAMETERS: dict[str, ParamSpec] = {
     "config": ParamSpec(str, None, "experiment YAML file (absolute path)"),
+    "design": ParamSpec(str, None, "precomputed design file written by the launcher (<run_dir>/design.bin), "
+                                   "checked against 'config'; not set: the node designs from 'config'"),
     "mode": ParamSpec(str, None, "lockstep | realtime (default: runtime.mode)"),
     "time_scale": ParamSpec(float, None, "real-time mode: simulated s per wall s (default: runtime.time_scale)"),
     "qos_depth": ParamSpec(int, None, "agent state QoS depth (default: runtime.qos_depth)"),
@@ -260,12 +262,23 @@ def resolve_settings(values: dict[str, Any], *, design: NetworkDesign | None = N
         p = Path(path).expanduser()
         if not p.is_absolute():
             p = Path.cwd() / p
+        if values.get("design") is not None:
+            from consensus_core.design.design_file import load_design  # noqa: PLC0415
+
+            design = load_design(Path(values["design"]).expanduser(), config_file=p)
+            return _with_overrides(design, over, values, where)
         try:
             config = load_experiment(p, overrides=over or None)
         except ConfigError as exc:
             raise _blame_parameter(exc, values, where) from None
         return RunSettings(config=config, design=design_network(config), source=str(p))
-    if not over:
+    return _with_overrides(design, over, values, where)
+
+
+def _with_overrides(design: NetworkDesign, over: dict, values: dict[str, Any], where: str) -> RunSettings:
+    """``design`` as it is when the overrides change nothing (e.g. ``mode`` equal to the config's);
+    else the overridden config, validated and designed anew."""
+    if not over or merge_overrides(design.config.raw, over) == design.config.raw:
         return RunSettings(config=design.config, design=design, source=design.config.source)
     source = f"{design.config.source} (with parameter overrides {sorted(over)})"
     try:

@@ -38,12 +38,34 @@ from rclpy.signals import SignalHandlerOptions
 
 from .stopping import StopLatch
 
-__all__ = ["SPIN_PERIOD", "spin_until_stopped", "run_node_main"]
+__all__ = ["EXECUTORS", "SPIN_PERIOD", "make_executor", "spin_until_stopped", "run_node_main"]
+
+#: executor kinds: rclpy's SingleThreadedExecutor, or rclpy.experimental.EventsExecutor
+EXECUTORS = ("single", "events")
 
 #: s: the longest spin_once wait, i.e. the worst-case delay between a signal and the start of the stop
 SPIN_PERIOD = 0.1
 
 N = TypeVar("N", bound=Node)
+
+
+def make_executor(kind: str, context: Context) -> Executor:
+    """The executor of ``kind`` (one of :data:`EXECUTORS`) on ``context``.
+
+    Raises
+    ------
+    ConfigError
+        An unknown kind.
+    """
+    if kind == "single":
+        return SingleThreadedExecutor(context=context)
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor  # noqa: PLC0415
+
+        return EventsExecutor(context=context)
+    from consensus_core.errors import ConfigError  # noqa: PLC0415
+
+    raise ConfigError(f"expected executor one of {list(EXECUTORS)}, found {kind!r}", source="executor")
 
 
 def spin_until_stopped(executor: Executor, stop: StopLatch, *, until: Callable[[], Any] = lambda: None,
@@ -62,7 +84,7 @@ def spin_until_stopped(executor: Executor, stop: StopLatch, *, until: Callable[[
 def run_node_main(prog: str, make_node: Callable[[], N], argv: Sequence[str], *,
                   failures: tuple[type[BaseException], ...] = (),
                   session: Callable[[N, Executor, StopLatch], AbstractContextManager[Any]] | None = None,
-                  failure: Callable[[N], str | None] | None = None) -> int:
+                  failure: Callable[[N], str | None] | None = None, executor: str = "single") -> int:
     """Run one node until it is stopped (see the module docstring); returns the process exit code.
 
     Parameters
@@ -83,12 +105,16 @@ def run_node_main(prog: str, make_node: Callable[[], N], argv: Sequence[str], *,
     failure
         ``failure(node)``: a reason the node wants to stop with exit 1 (None: keep spinning), polled
         between ``spin_once`` calls and once more after the session ended.
+    executor
+        One of :data:`EXECUTORS`. ``make_node`` may also return a list of nodes (the agent host:
+        several agents in one process), all spun by the one executor and destroyed at the end.
     """
     from consensus_core.errors import ConsensusError  # noqa: PLC0415
 
     from . import params  # noqa: PLC0415
 
     argv = list(argv)
+    kind = executor
     with StopLatch() as stop:
         try:
             rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
@@ -102,10 +128,14 @@ def run_node_main(prog: str, make_node: Callable[[], N], argv: Sequence[str], *,
         try:
             with contextlib.ExitStack() as stack:
                 node = make_node()
-                stack.callback(node.destroy_node)
-                executor = SingleThreadedExecutor(context=node.context)
-                stack.callback(executor.shutdown, timeout_sec=1.0)
-                executor.add_node(node)
+                nodes = list(node) if isinstance(node, (list, tuple)) else [node]
+                for n in nodes:
+                    stack.callback(n.destroy_node)
+                executor_ = make_executor(kind, nodes[0].context)
+                stack.callback(executor_.shutdown, timeout_sec=1.0)
+                for n in nodes:
+                    executor_.add_node(n)
+                executor = executor_
                 if session is not None:
                     stack.enter_context(session(node, executor, stop))
                 built = True

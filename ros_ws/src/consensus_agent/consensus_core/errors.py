@@ -13,6 +13,7 @@ __all__ = [
     "ConfigError",
     "ExpressionError",
     "OverrideError",
+    "DesignFileError",
     "LinearizationError",
     "AssumptionError",
     "GraphError",
@@ -79,6 +80,11 @@ class ExpressionError(ConfigError):
 
 class OverrideError(ConfigError):
     """A ``--set key=value`` override is malformed or names no place in the configuration."""
+
+
+class DesignFileError(ConfigError):
+    """A precomputed design file (:mod:`consensus_core.design.design_file`) is unreadable, of another
+    format, or stale: made from another configuration file or by another version of this library."""
 
 
 class LinearizationError(ConsensusError, ValueError):

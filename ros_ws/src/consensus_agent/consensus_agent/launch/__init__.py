@@ -16,9 +16,10 @@ from .console import Console, failure_report
 from .errors import LaunchError, PlanError, ProcessStartError
 from .logs import tail
 from .manager import DEFAULT_SIGINT_TIMEOUT, DEFAULT_SIGKILL_TIMEOUT, DEFAULT_SIGTERM_TIMEOUT, ProcessManager
-from .nodes import child_environment, node_specs, recorder_ros_args, reserved_domain, ros_args
+from .nodes import agent_groups, agents_per_process, child_environment, node_specs, recorder_ros_args, reserved_domain, ros_args
 from .plan import (
     AGENT_MODULE,
+    HOST_MODULE,
     EXIT_FAILED,
     EXIT_OK,
     EXIT_SIGINT,
@@ -42,6 +43,9 @@ from .spec import Ending, ProcessResult, ProcessSpec, describe_returncode
 
 __all__ = [
     "AGENT_MODULE",
+    "HOST_MODULE",
+    "agent_groups",
+    "agents_per_process",
     "MONITOR_NAME",
     "RECORDER_COMPLETE",
     "RECORDER_MODULE",

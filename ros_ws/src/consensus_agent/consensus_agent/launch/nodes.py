@@ -10,6 +10,7 @@ node (and the launcher's monitor) runs with.
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
@@ -18,7 +19,7 @@ from typing import Any
 from .plan import MONITOR_NAME, RECORDER_NAME, TOPOLOGY_NAME, RunPlan
 from .spec import ProcessSpec
 
-__all__ = ["child_environment", "node_specs", "recorder_ros_args", "report_path", "reserved_domain", "ros_args",
+__all__ = ["AUTO_SINGLE_MAX", "agent_groups", "agents_per_process", "child_environment", "group_name", "node_specs", "recorder_ros_args", "report_path", "reserved_domain", "ros_args",
            "scoped_environ"]
 
 
@@ -62,31 +63,89 @@ def recorder_ros_args(*, output: str | Path, storage: str = "mcap", config: str 
     return ros_args(params, remaps)
 
 
+#: automatic layout: up to this many agents, one process per agent (the paper's example: 5 processes)
+AUTO_SINGLE_MAX = 8
+
+
+def _cores() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def agents_per_process(plan: RunPlan, cfg) -> int:
+    """Agent nodes per OS process: ``plan.agents_per_process``, else ``runtime.agents_per_process``, else
+    (0, automatic) 1 for up to :data:`AUTO_SINGLE_MAX` agents and, above, as many as make the agent
+    processes no more than twice the cores this process may run on (ceil(N / (2 cores)); measured in
+    BENCHMARKS.md: the per-process cost of an interpreter and a DDS participant dominates for large N)."""
+    n = plan.agents_per_process or cfg.runtime.agents_per_process
+    if n:
+        return int(n)
+    N = cfg.num_agents
+    if N <= AUTO_SINGLE_MAX:
+        return 1
+    return math.ceil(N / (2 * _cores()))
+
+
+def agent_groups(plan: RunPlan, cfg) -> list[tuple[str, ...]]:
+    """The agents of each agent process, in config order: consecutive agents, at most
+    :func:`agents_per_process` per process, never two hosts (``plan.placement``) in one process."""
+    per = agents_per_process(plan, cfg)
+    place = dict(plan.placement)
+    groups: list[tuple[str, ...]] = []
+    cur: list[str] = []
+    for a in cfg.agents:
+        if cur and (len(cur) == per or place.get(a.name) != place.get(cur[0])):
+            groups.append(tuple(cur))
+            cur = []
+        cur.append(a.name)
+    if cur:
+        groups.append(tuple(cur))
+    return groups
+
+
+def group_name(agents: Sequence[str]) -> str:
+    """The process name of an agent group: the agent's name alone, or ``first..last``."""
+    return agents[0] if len(agents) == 1 else f"{agents[0]}..{agents[-1]}"
+
+
 def node_specs(plan: RunPlan, cfg, mode: str, config_path: Path, bag: Path | None, *,
-               observers: Sequence[str] = (MONITOR_NAME,)) -> list[ProcessSpec]:
-    """Recorder (if any, stopped last), topology manager, agents: in start order.
+               observers: Sequence[str] = (MONITOR_NAME,), design_path: Path | None = None) -> list[ProcessSpec]:
+    """Recorder (if any, stopped last), topology manager, agent processes: in start order.
 
     ``observers``: node names the topology manager waits for before sample 0 (their subscription on
     every topic and their readiness on ``<ns>/ready``: ``expect_ready``); with a bag, also the
     recorder (``expect_recorder``). With ``plan.namespace`` every node gets ``-r __ns:=<namespace>``.
+    ``design_path``: the precomputed design every agent and the topology manager load (``-p design:=``).
+    An agent group of one agent with the single-threaded executor is ``plan.agent_module`` (named after
+    the agent); any other group is ``plan.host_module`` (named :func:`group_name`).
     """
     py = plan.python
     node_ns = {"__ns": plan.node_namespace} if plan.node_namespace is not None else {}
+    design = {"design": str(design_path)} if design_path is not None else {}
     specs = []
     if bag is not None:
         specs.append(ProcessSpec(RECORDER_NAME, (py, "-m", plan.recorder_module, *recorder_ros_args(
             config=config_path, output=bag, storage=plan.storage, clock=plan.record_clock, remaps=node_ns)),
             stop_stage=1))
     specs.append(ProcessSpec(TOPOLOGY_NAME, (py, "-m", plan.topology_module, *ros_args(
-        {"config": str(config_path), "mode": mode, "expect_recorder": bag is not None,
+        {"config": str(config_path), **design, "mode": mode, "expect_recorder": bag is not None,
          **({"expect_ready": list(observers)} if observers else {}),
          "discovery_timeout": float(plan.discovery_timeout), "start_delay": float(plan.start_delay)},
         node_ns))))
-    for a in cfg.agents:
-        specs.append(ProcessSpec(a.name, (py, "-m", plan.agent_module, *ros_args(
-            {"config": str(config_path), "agent": a.name, "mode": mode,
-             "report": str(report_path(config_path.parent, a.name))},
-            {"__node": a.name, **node_ns}))))
+    for group in agent_groups(plan, cfg):
+        if len(group) == 1 and plan.executor == "single":
+            a = group[0]
+            specs.append(ProcessSpec(a, (py, "-m", plan.agent_module, *ros_args(
+                {"config": str(config_path), **design, "agent": a, "mode": mode,
+                 "report": str(report_path(config_path.parent, a))},
+                {"__node": a, **node_ns}))))
+        else:
+            specs.append(ProcessSpec(group_name(group), (
+                py, "-m", plan.host_module, "--agents", ",".join(group),
+                "--report-dir", str(report_path(config_path.parent, group[0]).parent), "--executor", plan.executor,
+                *ros_args({"config": str(config_path), **design, "mode": mode}, node_ns))))
     return [placed(spec, plan) for spec in specs]
 
 
@@ -99,7 +158,7 @@ def placed(spec: ProcessSpec, plan: RunPlan) -> ProcessSpec:
     """``spec`` run on the host ``plan.placement`` puts it on: its command line behind that host's command
     prefix (``plan.hosts``: e.g. ``ip netns exec <ns>`` for an emulated host, ``ssh <host>`` for a real
     one); unchanged when the node is not placed (it runs where the launcher runs)."""
-    host = dict(plan.placement).get(spec.name)
+    host = dict(plan.placement).get(spec.name.split("..", 1)[0])   # an agent group: where its agents are
     if host is None:
         return spec
     return ProcessSpec(spec.name, (*dict(plan.hosts)[host], *spec.argv), env=spec.env, cwd=spec.cwd,

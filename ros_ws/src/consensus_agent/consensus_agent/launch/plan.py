@@ -20,7 +20,7 @@ from typing import Any
 from .errors import LaunchError, PlanError
 
 __all__ = [
-    "AGENT_MODULE", "EXIT_FAILED", "EXIT_OK", "EXIT_SIGINT", "EXIT_SIGTERM", "EXIT_TIMEOUT", "EXIT_USAGE",
+    "AGENT_MODULE", "HOST_MODULE", "EXIT_FAILED", "EXIT_OK", "EXIT_SIGINT", "EXIT_SIGTERM", "EXIT_TIMEOUT", "EXIT_USAGE",
     "MODES", "MONITOR_NAME", "RECORDER_COMPLETE", "RECORDER_MODULE", "RECORDER_NAME", "STORAGES",
     "TOPOLOGY_MODULE", "TOPOLOGY_NAME", "NodeResult", "RunPlan", "RunResult", "default_run_dir",
     "effective_config", "write_effective_config",
@@ -34,6 +34,8 @@ EXIT_SIGINT = 130
 EXIT_SIGTERM = 143
 
 AGENT_MODULE = "consensus_agent.agent_node"
+#: several agent nodes in one process (RunPlan.agents_per_process)
+HOST_MODULE = "consensus_agent.agent_host"
 TOPOLOGY_MODULE = "topology_manager.topology_node"
 RECORDER_MODULE = "consensus_agent.recorder_node"
 TOPOLOGY_NAME = "topology_manager"
@@ -84,7 +86,14 @@ class RunPlan:
     inprocess
         Every node in this one process (:mod:`consensus_agent.inprocess`); no recording.
     executor
-        ``inprocess``: ``"single"`` or ``"events"``.
+        The rclpy executor of the one process (``inprocess``) or of every agent process: ``"single"``
+        or ``"events"``. With ``"events"`` every agent process runs the agent host (``host_module``).
+    agents_per_process
+        Agent nodes per OS process (the agent host); None: the config's ``runtime.agents_per_process``,
+        whose 0 means automatic (:func:`~consensus_agent.launch.nodes.agents_per_process`).
+    design_file
+        Write the network's design once into ``<out>/design.bin`` and have every node load it
+        (``-p design:=``) instead of designing from the config; False: every node designs from the config.
     discovery_timeout, start_delay
         Passed to the topology manager [s].
     domain_check
@@ -94,7 +103,7 @@ class RunPlan:
         Shutdown deadlines [s]: SIGINT -> SIGTERM -> SIGKILL.
     quiet
         No banner and no progress lines (summary and errors are still printed).
-    python, agent_module, topology_module, recorder_module
+    python, agent_module, host_module, topology_module, recorder_module
         Interpreter and modules of the node processes (tests substitute stand-ins).
     hosts
         Host name -> the command prefix that runs a command on that host (``("ip", "netns", "exec",
@@ -120,6 +129,8 @@ class RunPlan:
     namespace: str | None = None
     inprocess: bool = False
     executor: str = "single"
+    agents_per_process: int | None = None
+    design_file: bool = True
     discovery_timeout: float = 60.0
     start_delay: float = 0.5
     domain_check: float = 2.0
@@ -128,6 +139,7 @@ class RunPlan:
     quiet: bool = False
     python: str = sys.executable
     agent_module: str = AGENT_MODULE
+    host_module: str = HOST_MODULE
     topology_module: str = TOPOLOGY_MODULE
     recorder_module: str = RECORDER_MODULE
     hosts: Mapping[str, Sequence[str]] = field(default_factory=dict)
@@ -159,6 +171,9 @@ class RunPlan:
             raise PlanError(f"--storage: expected one of {list(STORAGES)}, found {self.storage!r}")
         if self.executor not in ("single", "events"):
             raise PlanError(f"--executor: expected 'single' or 'events', found {self.executor!r}")
+        if self.agents_per_process is not None and (isinstance(self.agents_per_process, bool) or not isinstance(
+                self.agents_per_process, int) or self.agents_per_process < 1):
+            raise PlanError(f"--agents-per-process: expected an integer >= 1, found {self.agents_per_process!r}")
         if self.namespace is not None:
             from consensus_core.config import is_absolute_namespace
 
@@ -208,11 +223,16 @@ class NodeResult:
     log: Path
     wall_time: float
     samples_reached: int | None = None
+    #: an agent process hosting several agents (the agent host): their names, in config order
+    agents: tuple[str, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
-        return {"name": self.name, "pid": self.pid, "returncode": self.returncode, "ending": self.ending,
-                "ok": self.ok, "reason": self.reason, "early": self.early, "log": str(self.log),
-                "wall_time": self.wall_time, "samples_reached": self.samples_reached}
+        out = {"name": self.name, "pid": self.pid, "returncode": self.returncode, "ending": self.ending,
+               "ok": self.ok, "reason": self.reason, "early": self.early, "log": str(self.log),
+               "wall_time": self.wall_time, "samples_reached": self.samples_reached}
+        if len(self.agents) > 1:
+            out["agents"] = list(self.agents)
+        return out
 
 
 @dataclass(frozen=True)

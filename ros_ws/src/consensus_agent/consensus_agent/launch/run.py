@@ -15,6 +15,7 @@ stops the run in order (exit status 130/143), a second one hurries the shutdown.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import os
 import signal
@@ -27,7 +28,7 @@ from consensus_agent.stopping import StopLatch
 from .console import Console, failure_report
 from .errors import PlanError
 from .manager import ProcessManager
-from .nodes import child_environment, node_specs, reserved_domain, scoped_environ
+from .nodes import agent_groups, child_environment, group_name, node_specs, reserved_domain, scoped_environ
 from .plan import (
     EXIT_FAILED,
     EXIT_OK,
@@ -104,6 +105,7 @@ class RunStats:
     note: str = ""
     cause: str | None = None            # the node whose failure ended the run
     monitor_rejected: dict = field(default_factory=dict)   # (sender, reason) -> count, the monitor's
+    groups: dict = field(default_factory=dict)   # agent process name -> its agents (an agent group: several)
 
 
 def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -> RunResult:
@@ -126,6 +128,14 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
     except ConsensusError as exc:
         raise PlanError(str(exc)) from None
     config_path = write_effective_config(cfg, run_dir)
+    design_path = None
+    if plan.design_file:
+        # the design the nodes would compute from config.yaml (same raw config, so the same floats): theirs
+        # to load instead of designing the whole network in every process
+        from consensus_core.design.design_file import DESIGN_FILE_NAME, write_design
+
+        as_loaded = dataclasses.replace(design, config=dataclasses.replace(cfg, source=str(config_path)))
+        design_path = write_design(as_loaded, run_dir / DESIGN_FILE_NAME, config_file=config_path)
     stats = RunStats()
     pm = ProcessManager(run_dir / "logs", sigint_timeout=plan.sigint_timeout, sigterm_timeout=plan.sigterm_timeout)
     with StopLatch(on_repeat=pm.hurry) as stop, reserved_domain(plan.domain_id) as domain_id, \
@@ -147,7 +157,8 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
                 raise PlanError(f"--domain-id {domain_id}: {len(others)} node(s) of another run are alive on this "
                                 f"domain: {', '.join(others)}; stop them or choose another domain (or leave "
                                 f"--domain-id out: the launcher then reserves a free one)")
-        specs = node_specs(plan, cfg, mode, config_path, bag, observers=[MONITOR_NAME])
+        specs = node_specs(plan, cfg, mode, config_path, bag, observers=[MONITOR_NAME], design_path=design_path)
+        stats.groups = {group_name(g): g for g in agent_groups(plan, cfg)}
         deadline = stats.wall_start + plan.timeout if plan.timeout else math.inf
         code: int | None = None
         timed_out = False
@@ -345,7 +356,8 @@ def _result(plan: RunPlan, cfg, mode: str, results: list[ProcessResult], stats: 
     run_time = (stats.done - stats.first_sample) if stats.done and stats.first_sample else None
     nodes = tuple(NodeResult(name=r.name, pid=r.pid, returncode=r.returncode, ending=r.ending, ok=r.ok,
                              reason=r.reason, early=r.early, log=r.log_path, wall_time=r.wall_time,
-                             samples_reached=stats.newest.get(r.name)) for r in results)
+                             samples_reached=_reached(stats, r.name), agents=stats.groups.get(r.name, ()))
+                  for r in results)
     return RunResult(
         exit_status=code, run_dir=run_dir, experiment=cfg.name, mode=mode, num_samples=last, domain_id=domain_id,
         config_path=config_path, bag=bag, trajectory_path=stats.trajectory_path, namespace=plan.node_namespace,
@@ -353,6 +365,15 @@ def _result(plan: RunPlan, cfg, mode: str, results: list[ProcessResult], stats: 
         discovery_time=(stats.first_sample - stats.wall_start) if stats.first_sample else None,
         samples_per_second=last / run_time if run_time else None, cause=stats.cause, note=stats.note,
         run_id=cfg.runtime.run_id, reliability=reliability or {})
+
+
+def _reached(stats: RunStats, name: str) -> int | None:
+    """The newest sample the monitor saw from the node ``name``; an agent group: the least of its agents'."""
+    agents = stats.groups.get(name)
+    if agents and len(agents) > 1:
+        seen = [stats.newest.get(a) for a in agents]
+        return None if any(k is None for k in seen) else min(seen)
+    return stats.newest.get(name)
 
 
 def print_summary(out: Console, result: RunResult) -> None:

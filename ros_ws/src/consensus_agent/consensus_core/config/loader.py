@@ -419,12 +419,13 @@ def _parse_runtime(ctx: _Ctx, raw: Any) -> tuple[RuntimeSpec, dict]:
     stale = ctx.number(d["stale_after"], "runtime.stale_after", positive=True)
     if d["stale_policy"] not in STALE_POLICIES:
         raise ctx.err(f"expected one of {list(STALE_POLICIES)}, found {d['stale_policy']!r}", "runtime.stale_policy")
+    per_process = ctx.integer(d["agents_per_process"], "runtime.agents_per_process", minimum=0)
     spec = RuntimeSpec(mode=d["mode"], namespace=ns.rstrip("/") or "/", time_scale=time_scale, qos_depth=depth,
                        lockstep_window=window, run_id=run_id, stall_timeout=stall, stale_after=stale,
-                       stale_policy=d["stale_policy"])
+                       stale_policy=d["stale_policy"], agents_per_process=per_process)
     return spec, {"mode": spec.mode, "namespace": spec.namespace, "time_scale": time_scale, "qos_depth": depth,
                   "lockstep_window": window, "run_id": run_id, "stall_timeout": stall, "stale_after": stale,
-                  "stale_policy": spec.stale_policy}
+                  "stale_policy": spec.stale_policy, "agents_per_process": per_process}
 
 
 # --------------------------------------------------------------------------------------------------

@@ -41,7 +41,7 @@ DEFAULTS: dict[str, Any] = {
     "simulation": {"T": 20.0, "h": 0.01, "substeps": 4, "seed": 0},
     "runtime": {"mode": "lockstep", "namespace": "/consensus", "time_scale": 1.0, "qos_depth": 1000,
                 "lockstep_window": 100, "run_id": 0, "stall_timeout": 10.0, "stale_after": 0.5,
-                "stale_policy": "hold"},
+                "stale_policy": "hold", "agents_per_process": 0},
 }
 
 _TOP_KEYS = {"name", "description", "agents", "design", "topology", "simulation", "runtime"}
@@ -207,6 +207,7 @@ class RuntimeSpec:
     stall_timeout: float = 10.0     # lockstep: wall s without progress before the run is ended as stalled (0: off)
     stale_after: float = 0.5        # real time: wall s of age above which a neighbour's data counts as stale
     stale_policy: str = "hold"      # real time: "hold" the stale value, or "drop" it (weights renormalised)
+    agents_per_process: int = 0     # launcher: agent nodes hosted per OS process (0: automatic, docs/launch.md)
 
 
 @dataclass(frozen=True)

@@ -14,8 +14,8 @@ matrix Pi_i = [L_{g_j} L_f^{r_il - 1} h_l]_{l,j} (p x m_i, eq. collected-eq) and
 u = Pi^T (Pi Pi^T)^{-1} (u_check - alpha_check) (eq. mimo-aff-decoupled-ctlr) is
 :func:`decoupling_input`. A SISO agent is the case p = m_i = 1 (Pi = beta).
 
-The symbolic results are turned into numpy functions here, once (the lambdify boundary); nothing
-downstream calls sympy.
+The symbolic results are turned into numpy functions here (the lambdify boundary; each is generated
+on its first call, so what a run never calls costs nothing); nothing downstream calls sympy.
 """
 
 from __future__ import annotations
@@ -110,28 +110,128 @@ class LinearizedAgent:
         return tuple(slice(int(offs[l]), int(offs[l + 1])) for l in range(len(rs)))
 
 
-def _lambdify_vector(symbols: tuple[sp.Symbol, ...], exprs: list[sp.Expr]) -> Callable[[np.ndarray], np.ndarray]:
-    fn = sp.lambdify([symbols], exprs, modules="numpy", cse=True)
+class _Lambdified:
+    """x -> [e(x) for e in exprs] as a float array: ``sympy.lambdify`` (numpy, CSE) run on the first call.
 
-    def call(x: np.ndarray) -> np.ndarray:
+    Lazy, so a design whose agents run the compiled step (:mod:`consensus_core.simulation.compiled_step`)
+    lambdifies only what it calls (beta_i, checked at every sample), and picklable (the expressions are
+    kept, the generated function is rebuilt after loading), so a design can be stored
+    (:mod:`consensus_core.design.design_file`). The generated function is the same either way.
+    """
+
+    __slots__ = ("symbols", "exprs", "_fn")
+
+    def __init__(self, symbols: tuple[sp.Symbol, ...], exprs: list[sp.Expr]) -> None:
+        self.symbols = tuple(symbols)
+        self.exprs = list(exprs)
+        self._fn = None
+
+    def __getstate__(self):
+        return self.symbols, self.exprs
+
+    def __setstate__(self, state) -> None:
+        self.symbols, self.exprs = state
+        self._fn = None
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        fn = self._fn
+        if fn is None:
+            fn = self._fn = sp.lambdify([self.symbols], self.exprs, modules="numpy", cse=True)
         x = np.asarray(x, dtype=float)
         out = fn(x)
         if x.ndim == 1:
-            return np.array(out, dtype=float).reshape(len(exprs))
+            return np.array(out, dtype=float).reshape(len(self.exprs))
         shape = (x.shape[1],) if x.ndim == 2 else ()
         return np.array([np.broadcast_to(np.asarray(o, dtype=float), shape) for o in out])
 
-    return call
+
+class _Scalar:
+    """The one entry of a one-expression :class:`_Lambdified` (a float for one state)."""
+
+    __slots__ = ("vec",)
+
+    def __init__(self, vec: _Lambdified) -> None:
+        self.vec = vec
+
+    def __getstate__(self):
+        return self.vec
+
+    def __setstate__(self, state) -> None:
+        self.vec = state
+
+    def __call__(self, x: np.ndarray):
+        out = self.vec(x)
+        return float(out[0]) if np.asarray(x).ndim == 1 else out[0]
+
+
+class _Reshaped:
+    """A :class:`_Lambdified` matrix, row-major, reshaped to ``shape`` (+ the M states of a batch)."""
+
+    __slots__ = ("vec", "shape")
+
+    def __init__(self, vec: _Lambdified, shape: tuple[int, ...]) -> None:
+        self.vec, self.shape = vec, tuple(shape)
+
+    def __getstate__(self):
+        return self.vec, self.shape
+
+    def __setstate__(self, state) -> None:
+        self.vec, self.shape = state
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        return self.vec(x).reshape(self.shape + np.shape(x)[1:])
+
+
+class _Parts:
+    """parts(x) -> (f, g, alpha, beta, xi) from one :class:`_Lambdified` of all of them."""
+
+    __slots__ = ("vec", "n", "m", "p")
+
+    def __init__(self, vec: _Lambdified, n: int, m: int, p: int) -> None:
+        self.vec, self.n, self.m, self.p = vec, n, m, p
+
+    def __getstate__(self):
+        return self.vec, self.n, self.m, self.p
+
+    def __setstate__(self, state) -> None:
+        self.vec, self.n, self.m, self.p = state
+
+    def __call__(self, x: np.ndarray):
+        n, m, p = self.n, self.m, self.p
+        out = self.vec(x)
+        if p == 1 and m == 1:
+            return out[:n], out[n:2 * n], out[2 * n], out[2 * n + 1], out[2 * n + 2:]
+        rest = out.shape[1:]
+        a = n + n * m
+        return (out[:n], out[n:a].reshape((n, m) + rest), out[a:a + p],
+                out[a + p:a + p + p * m].reshape((p, m) + rest), out[a + p + p * m:])
+
+
+class _Eta:
+    """eta_i(x): the states chosen as internal coordinates."""
+
+    __slots__ = ("idx",)
+
+    def __init__(self, idx: list[int]) -> None:
+        self.idx = list(idx)
+
+    def __getstate__(self):
+        return self.idx
+
+    def __setstate__(self, state) -> None:
+        self.idx = state
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        return x[self.idx] if x.ndim == 1 else x[self.idx, :]
+
+
+def _lambdify_vector(symbols: tuple[sp.Symbol, ...], exprs: list[sp.Expr]) -> Callable[[np.ndarray], np.ndarray]:
+    return _Lambdified(symbols, exprs)
 
 
 def _lambdify_scalar(symbols: tuple[sp.Symbol, ...], expr: sp.Expr) -> Callable[[np.ndarray], float | np.ndarray]:
-    vec = _lambdify_vector(symbols, [expr])
-
-    def call(x: np.ndarray):
-        out = vec(x)
-        return float(out[0]) if np.asarray(x).ndim == 1 else out[0]
-
-    return call
+    return _Scalar(_Lambdified(symbols, [expr]))
 
 
 def decoupling_input(alpha, Pi, u_check):
@@ -222,11 +322,7 @@ def linearize_agent(spec: AgentSpec) -> LinearizedAgent:
             )
     else:
         beta, alpha = Pi, tuple(alpha_list)
-        pi_vec = _lambdify_vector(X, list(Pi))
-
-        def beta_fn(x: np.ndarray) -> np.ndarray:
-            """Pi_i(x), (p, m) (or (p, m, M) for M states)."""
-            return pi_vec(x).reshape((p, m) + np.shape(x)[1:])
+        beta_fn = _Reshaped(_lambdify_vector(X, list(Pi)), (p, m))   # Pi_i(x), (p, m) (or (p, m, M))
 
         Pi0 = beta_fn(spec.x0)
         if not np.all(np.isfinite(Pi0)):
@@ -274,32 +370,13 @@ def linearize_agent(spec: AgentSpec) -> LinearizedAgent:
         alpha_fn = _lambdify_scalar(X, alpha)
         h_fn = _lambdify_scalar(X, spec.h)
     else:
-        g_vec = _lambdify_vector(X, G_flat)
-
-        def g_fn(x: np.ndarray) -> np.ndarray:
-            """G_i(x), (n, m) (or (n, m, M) for M states)."""
-            return g_vec(x).reshape((n, m) + np.shape(x)[1:])
+        g_fn = _Reshaped(_lambdify_vector(X, G_flat), (n, m))      # G_i(x), (n, m) (or (n, m, M))
 
         alpha_fn = _lambdify_vector(X, list(alpha))
         h_fn = _lambdify_vector(X, list(spec.outputs))
-    parts_vec = _lambdify_vector(X, list(spec.f) + G_flat + list(alpha_list) + list(Pi) + list(xi_exprs))
-    nm, pm = n * m, p * m
-
-    if siso:
-        def parts(x: np.ndarray):
-            out = parts_vec(x)
-            return out[:n], out[n:2 * n], out[2 * n], out[2 * n + 1], out[2 * n + 2:]
-    else:
-        def parts(x: np.ndarray):
-            out = parts_vec(x)
-            rest = out.shape[1:]
-            a = n + nm
-            return (out[:n], out[n:a].reshape((n, m) + rest), out[a:a + p],
-                    out[a + p:a + p + pm].reshape((p, m) + rest), out[a + p + pm:])
-
-    def eta_fn(x: np.ndarray) -> np.ndarray:
-        x = np.asarray(x, dtype=float)
-        return x[eta_idx] if x.ndim == 1 else x[eta_idx, :]
+    parts = _Parts(_lambdify_vector(X, list(spec.f) + G_flat + list(alpha_list) + list(Pi) + list(xi_exprs)),
+                   n, m, p)
+    eta_fn = _Eta(eta_idx)
 
     return LinearizedAgent(
         name=spec.name, n=n, r=r, states=spec.states, xi_exprs=xi_exprs, alpha_expr=alpha, beta_expr=beta,
