@@ -16,6 +16,13 @@ Measured, each ``--repeat`` times (median, min, max reported):
 * ``realtime``    one OS process per node, real-time mode at time_scale 1: neighbour data age p50/p99
 * ``scale-N``     N agents (the paper's five agent types repeated, ring + chords graph), in one process,
                   events executor (steps/s)
+* ``procs-N-P-E`` N agents (paper_fixed for 5, else scale-N's network) through the launcher, P agents per
+                  OS process (``auto``: the launcher's default layout), executor E (single / events),
+                  lockstep, T = --T-scale: steps/s, launch to sample 0, peak resident memory per process;
+                  ``-nodesign``: every node designs from the config instead of loading the design file
+* ``floor-N-P-E`` the lockstep floor (scripts/lockstep_floor.py): the same layout with trivial maths
+* ``startup-N``   one agent process alone, exec to its ready line, with / without (``-nodesign``) the
+                  precomputed design file
 
 Usage::
 
@@ -31,6 +38,7 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import re
 import statistics
 import sys
 import tempfile
@@ -148,6 +156,178 @@ def bench_realtime(T: float) -> dict:
     if isinstance(ages, dict):
         out.update({f"age_{k}_ms": 1e3 * float(v) for k, v in ages.items() if k in ("p50", "p95", "p99", "max")})
     return out
+
+
+# ------------------------------------------------------------------------------------------------
+# issue 11 items 2, 3, 5: start-up, process layouts, the lockstep floor, resident memory
+# ------------------------------------------------------------------------------------------------
+FLOOR = ROOT / "scripts" / "lockstep_floor.py"
+
+
+def _descendants(root: int) -> list[int]:
+    """Every live process below ``root`` (from /proc's parent links)."""
+    parent: dict[int, int] = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                parent[int(d.name)] = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                pass
+    out, todo = [], [root]
+    while todo:
+        p = todo.pop()
+        kids = [c for c, pp in parent.items() if pp == p]
+        out += kids
+        todo += kids
+    return out
+
+
+def _rss_mb(pid: int) -> float | None:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        return None
+    return None
+
+
+class _RssSampler:
+    """Peak resident memory [MB] of every Python process below this one, sampled every 0.25 s in a thread."""
+
+    def __init__(self) -> None:
+        import threading
+        self.peak: dict[int, float] = {}
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.25):
+            for pid in _descendants(os.getpid()):
+                try:
+                    if "python" not in Path(f"/proc/{pid}/comm").read_text():
+                        continue
+                except OSError:
+                    continue
+                mb = _rss_mb(pid)
+                if mb is not None:
+                    self.peak[pid] = max(self.peak.get(pid, 0.0), mb)
+
+    def __enter__(self) -> "_RssSampler":
+        self._t.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._t.join()
+
+    def summary(self) -> dict:
+        vals = sorted(self.peak.values())
+        if not vals:
+            return {}
+        return {"rss_mb_median": statistics.median(vals), "rss_mb_max": vals[-1], "rss_mb_total": sum(vals),
+                "processes": float(len(vals))}
+
+
+def _config_file(n: int, T: float, directory: Path) -> Path:
+    """paper_fixed (n = 5) or scaled_config(n), as a YAML file (the launcher takes a path)."""
+    if n == 5:
+        return FIXED
+    path = directory / f"scale_{n}.yaml"
+    path.write_text(yaml.safe_dump(scaled_config(n, T=T), sort_keys=False))
+    return path
+
+
+def bench_layout(n: int, per: str, executor: str, T: float, design_file: bool = True) -> dict:
+    """N agents through the launcher (consensus_agent.launch.run_experiment), ``per`` agents per process
+    (an integer, or "auto": the launcher's default), lockstep: steps/s after sample 0, launch to sample 0,
+    peak resident memory per process (agents, topology manager; the launcher itself is not counted)."""
+    import io
+
+    from consensus_agent.launch import Console, RunPlan, run_experiment
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "run"
+        cfg = _config_file(n, T, Path(tmp))
+        console = Console(quiet=True, stdout=io.StringIO())
+        plan = RunPlan(config=cfg, mode="lockstep", T=T, out=out, quiet=True, executor=executor,
+                       agents_per_process=None if per == "auto" else int(per), design_file=design_file,
+                       discovery_timeout=240.0, timeout=900.0)
+        with _RssSampler() as rss:
+            result = run_experiment(plan, console=console)
+        if result.exit_status != 0:
+            raise RuntimeError(f"launch failed ({result.exit_status}): cause {result.cause}; {result.note}")
+        res = {"steps_per_s": float(result.samples_per_second), "launch_to_sample0_s": float(result.discovery_time),
+               "agent_processes": float(sum(1 for nd in result.nodes if nd.name.startswith("agent")))}
+        res.update(rss.summary())
+        return res
+
+
+def bench_floor(n: int, per: int, executor: str, steps: int) -> dict:
+    """The lockstep floor (scripts/lockstep_floor.py): n agents on a ring, ``per`` per process, trivial maths."""
+    import subprocess
+
+    from consensus_agent.launch.nodes import reserved_domain
+
+    groups = [list(range(i, min(i + per, n))) for i in range(0, n, per)]
+    with reserved_domain(None) as domain, _RssSampler() as rss:
+        env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+        procs = [subprocess.Popen([sys.executable, str(FLOOR), "--n", str(n), "--agents", ",".join(map(str, g)),
+                                   "--steps", str(steps), "--executor", executor], env=env, text=True,
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE) for g in groups]
+        outs = [p.communicate(timeout=600) for p in procs]
+    if any(p.returncode != 0 for p in procs):
+        raise RuntimeError("floor failed: " + " | ".join(e[-300:] for _, e in outs))
+    first, last = [], []
+    for o, _ in outs:
+        for line in o.splitlines():
+            if line.startswith("floor: agent"):
+                parts = line.split()
+                first.append(float(parts[4]))
+                last.append(float(parts[6]))
+    res = {"steps_per_s": steps / (max(last) - max(first))}
+    res.update(rss.summary())
+    return res
+
+
+def bench_startup(n: int, design_file: bool) -> dict:
+    """One agent process (agent1 of paper_fixed / scaled_config(n)) alone: exec to its ``ready`` line [s],
+    with the launcher's precomputed design file or designing from the config."""
+    import dataclasses
+    import subprocess
+
+    from consensus_core.config import load_experiment
+    from consensus_core.design.design_file import write_design
+    from consensus_core.design.network_design import design_network
+    from consensus_agent.launch.nodes import reserved_domain
+
+    with tempfile.TemporaryDirectory() as tmp:
+        src = _config_file(n, 1.0, Path(tmp))
+        cfg = load_experiment(src)
+        path = Path(tmp) / "config.yaml"
+        path.write_text(cfg.to_yaml())
+        cfg = load_experiment(path)
+        args = ["-p", f"config:={path}", "-p", "agent:=agent1"]
+        if design_file:
+            d = design_network(cfg)
+            write_design(dataclasses.replace(d, config=cfg), Path(tmp) / "design.bin", config_file=path)
+            args += ["-p", f"design:={Path(tmp) / 'design.bin'}"]
+        with reserved_domain(None) as domain:
+            env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
+            t0 = time.perf_counter()
+            p = subprocess.Popen([sys.executable, "-m", "consensus_agent.agent_node", "--ros-args", *args,
+                                  "-r", "__node:=agent1"], env=env, stdout=subprocess.PIPE,
+                                 stderr=subprocess.STDOUT, text=True)
+            ready = None
+            for line in p.stdout:
+                if "ready:" in line:
+                    ready = time.perf_counter() - t0
+                    break
+            p.send_signal(2)
+            p.communicate(timeout=60)
+    if ready is None:
+        raise RuntimeError("the agent process never printed its ready line")
+    return {"exec_to_ready_s": ready}
 
 
 #: Thm 1's full LQR gain with Q1 = I (the rank-1 gain of Thm 2 is the LQR gain for Q1 = nu q1 nu^T)
@@ -348,6 +528,15 @@ def run_case(name: str, args) -> dict:
             return bench_law(name.split("-")[1], samples=200)
     if name.startswith("candidate-"):
         return bench_candidates(name.split("-", 1)[1])
+    m = re.fullmatch(r"procs-(\d+)-(auto|\d+)-(single|events)(-nodesign)?", name)
+    if m:
+        return bench_layout(int(m[1]), m[2], m[3], args.T_scale, design_file=m[4] is None)
+    m = re.fullmatch(r"floor-(\d+)-(\d+)-(single|events)", name)
+    if m:
+        return bench_floor(int(m[1]), int(m[2]), m[3], args.floor_steps)
+    m = re.fullmatch(r"startup-(\d+)(-nodesign)?", name)
+    if m:
+        return bench_startup(int(m[1]), design_file=m[2] is None)
     if name.startswith("scale-"):
         n = int(name.split("-", 1)[1])
         from consensus_core.config import parse_experiment
@@ -357,15 +546,32 @@ def run_case(name: str, args) -> dict:
 
 
 CASES = ("reference", "reference-numpy", "batch", "batch-numpy", "inproc-single", "inproc-events", "procs", "realtime", "scale-20", "scale-50",
-         "law-rank1", "law-lqr", "law-rank1-numpy", "law-lqr-numpy", "candidate-c", "candidate-numba", "candidate-python")
+         "law-rank1", "law-lqr", "law-rank1-numpy", "law-lqr-numpy", "candidate-c", "candidate-numba", "candidate-python",
+         "startup-5", "startup-5-nodesign", "startup-50", "startup-50-nodesign",
+         "floor-5-1-single", "procs-5-1-single", "floor-5-1-events", "procs-5-1-events",
+         "floor-5-5-events", "procs-5-5-events",
+         *(f"procs-{n}-auto-{e}" for n in (5, 10, 20, 50, 100) for e in ("single", "events")),
+         "procs-50-1-single")
+#: parametrised cases (any N, P): procs-N-P|auto-single|events[-nodesign], floor-N-P-single|events, startup-N[-nodesign]
+CASE_PATTERN = re.compile(r"(procs-\d+-(auto|\d+)-(single|events)(-nodesign)?|floor-\d+-\d+-(single|events)"
+                          r"|startup-\d+(-nodesign)?)")
+
+
+def _case(name: str) -> str:
+    if name in CASES or CASE_PATTERN.fullmatch(name):
+        return name
+    raise argparse.ArgumentTypeError(f"unknown case {name!r}")
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--only", nargs="+", choices=CASES, default=list(CASES))
+    p.add_argument("--only", nargs="+", type=_case, default=list(CASES),
+                   help=f"cases (default all): {', '.join(CASES)}; and any procs-N-P-EXECUTOR, floor-N-P-EXECUTOR, "
+                        f"startup-N")
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--T", type=float, default=10.0, help="horizon [s] of each run (h = 0.01: 100 samples/s)")
     p.add_argument("--T-scale", type=float, default=2.0, help="horizon of the scale-N runs")
+    p.add_argument("--floor-steps", type=int, default=2000, help="steps of the floor-* runs")
     p.add_argument("--runs", type=int, default=200, help="Monte Carlo runs of the batch case")
     p.add_argument("--json", type=Path, default=None, help="write raw results here")
     p.add_argument("--markdown", action="store_true")

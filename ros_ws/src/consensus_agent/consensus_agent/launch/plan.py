@@ -251,8 +251,8 @@ class RunResult:
     nodes
         One per node process (empty in process).
     wall_time
-        Launcher wall time [s]; ``run_time``: sample 0 to the last sample [s]; ``discovery_time``: start to
-        sample 0 [s]; ``samples_per_second``: num_samples / run_time.
+        Launcher wall time [s]; ``run_time``: sample 0 to the last sample [s]; ``discovery_time``: launch
+        (the call of run_experiment) to sample 0 [s]; ``samples_per_second``: num_samples / run_time.
     cause
         The node whose failure ended the run, or None.
     note

@@ -76,6 +76,7 @@ def run_experiment(plan: RunPlan, *, console: Console | None = None) -> RunResul
     LaunchError
         The launch itself failed (e.g. a node could not be started): exit status 1.
     """
+    t_start = time.monotonic()          # "launch to sample 0" counts from here (RunResult.discovery_time)
     out = console if console is not None else Console(plan.quiet)
     plan.validate()
     cfg, mode = effective_config(plan)
@@ -87,7 +88,7 @@ def run_experiment(plan: RunPlan, *, console: Console | None = None) -> RunResul
     run_dir = run_dir.resolve()
     if plan.inprocess:
         return _run_inprocess(plan, cfg, mode, run_dir, out)
-    return _run_processes(plan, cfg, mode, run_dir, out)
+    return _run_processes(plan, cfg, mode, run_dir, out, t_start)
 
 
 # ================================================================================================
@@ -108,7 +109,7 @@ class RunStats:
     groups: dict = field(default_factory=dict)   # agent process name -> its agents (an agent group: several)
 
 
-def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -> RunResult:
+def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console, t_start: float) -> RunResult:
     from consensus_core.design.network_design import design_network
     from consensus_core.errors import ConsensusError
     from consensus_core.jsonio import write_json
@@ -136,7 +137,7 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
 
         as_loaded = dataclasses.replace(design, config=dataclasses.replace(cfg, source=str(config_path)))
         design_path = write_design(as_loaded, run_dir / DESIGN_FILE_NAME, config_file=config_path)
-    stats = RunStats()
+    stats = RunStats(wall_start=t_start)
     pm = ProcessManager(run_dir / "logs", sigint_timeout=plan.sigint_timeout, sigterm_timeout=plan.sigterm_timeout)
     with StopLatch(on_repeat=pm.hurry) as stop, reserved_domain(plan.domain_id) as domain_id, \
             scoped_environ(child_environment(domain_id, run_dir)):
