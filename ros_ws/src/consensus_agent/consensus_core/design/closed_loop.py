@@ -10,7 +10,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from ..errors import AssumptionError, ConfigError
 
@@ -151,5 +150,7 @@ def zoh_matrices(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np
     r, m = A.shape[0], B.shape[1]
     M = np.zeros((r + m, r + m))
     M[:r, :r], M[:r, r:] = A * h, B * h
+    import scipy.linalg  # noqa: PLC0415 (lazy: a node loading a stored design needs no scipy)
+
     E = scipy.linalg.expm(M)
     return E[:r, :r], E[:r, r:]

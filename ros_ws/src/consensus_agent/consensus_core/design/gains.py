@@ -15,7 +15,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from ..errors import RiccatiError
 
@@ -71,6 +70,8 @@ def lqr_gain(A: np.ndarray, B: np.ndarray, Q1: np.ndarray, r_hat: float) -> Gain
     if np.linalg.eigvalsh(Q1).min() < -1e-12 * max(1.0, np.abs(Q1).max()):
         raise RiccatiError(f"expected Q1 positive semi-definite, found eigenvalue {np.linalg.eigvalsh(Q1).min():.3g}")
     try:
+        import scipy.linalg  # noqa: PLC0415 (lazy: a node loading a stored design needs no scipy)
+
         P1 = scipy.linalg.solve_continuous_are(A, B, Q1, np.array([[1.0 / r_hat]]))
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise RiccatiError(f"no stabilising solution of P A + A^T P + Q1 - r_hat P B B^T P = 0: {exc} "

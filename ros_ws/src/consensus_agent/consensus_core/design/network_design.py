@@ -22,7 +22,6 @@ import yaml
 
 from ..network import graphs, markov
 from ..theory import predictions as theory
-import scipy.linalg
 
 from .closed_loop import ClosedLoopTarget, companion_target
 from .compensator import Compensator, make_compensator
@@ -184,6 +183,8 @@ class NetworkDesign:
         v_i = -mu K sum_j a_ij (xi_hat_i - xi_hat_j)."""
         if len(self.channels) == 1:
             return self.channels[0].gain.K
+        import scipy.linalg  # noqa: PLC0415 (lazy: a node loading a stored design needs no scipy)
+
         return scipy.linalg.block_diag(*[c.gain.K for c in self.channels])
 
     def to_dict(self) -> dict:

@@ -25,7 +25,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from ..errors import AssumptionError, ConfigError
 from .closed_loop import ClosedLoopTarget, zoh_matrices
@@ -209,5 +208,7 @@ def make_observer(target: ClosedLoopTarget, *, h: float, C=None, poles=None, spe
     Md = _place(Ad, Cm, [np.exp(p * h) for p in ps], source)
     L = np.linalg.solve(Ad, Md)            # (I - L C) Ad is similar to Ad - Ad L C = Ad - Md C
     M = _place(target.A, Cm, ps, source)
+    import scipy.linalg  # noqa: PLC0415 (lazy: a node loading a stored design needs no scipy)
+
     return ObserverDesign(C=Cm, poles=ps, h=float(h), Ad=Ad, Bd=Bd, L=L, M=M,
                           C_pinv=scipy.linalg.pinv(Cm))
