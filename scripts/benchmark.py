@@ -291,8 +291,9 @@ def bench_floor(n: int, per: int, executor: str, steps: int) -> dict:
 
 
 def bench_startup(n: int, design_file: bool) -> dict:
-    """One agent process (agent1 of paper_fixed / scaled_config(n)) alone: exec to its ``ready`` line [s],
-    with the launcher's precomputed design file or designing from the config."""
+    """One agent process (agent1 of paper_fixed / scaled_config(n)) alone: exec to its ``ready`` line [s,
+    wall] and the CPU time it used until then (user + system, less sensitive to the machine's load), with
+    the launcher's precomputed design file or designing from the config."""
     import dataclasses
     import subprocess
 
@@ -318,16 +319,18 @@ def bench_startup(n: int, design_file: bool) -> dict:
             p = subprocess.Popen([sys.executable, "-m", "consensus_agent.agent_node", "--ros-args", *args,
                                   "-r", "__node:=agent1"], env=env, stdout=subprocess.PIPE,
                                  stderr=subprocess.STDOUT, text=True)
-            ready = None
+            ready = cpu = None
             for line in p.stdout:
                 if "ready:" in line:
                     ready = time.perf_counter() - t0
+                    fields = Path(f"/proc/{p.pid}/stat").read_text().rsplit(")", 1)[1].split()
+                    cpu = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")   # utime + stime
                     break
             p.send_signal(2)
             p.communicate(timeout=60)
     if ready is None:
         raise RuntimeError("the agent process never printed its ready line")
-    return {"exec_to_ready_s": ready}
+    return {"exec_to_ready_s": ready, "cpu_to_ready_s": cpu}
 
 
 #: Thm 1's full LQR gain with Q1 = I (the rank-1 gain of Thm 2 is the LQR gain for Q1 = nu q1 nu^T)
