@@ -100,7 +100,7 @@ def main(args: list[str] | None = None) -> int:
                 over = [Parameter("agent", value=name)]
                 if opts.report_dir is not None:
                     over.append(Parameter("report", value=str(Path(opts.report_dir) / f"{name}.json")))
-                nodes.append(AgentNode(node_name=name, namespace=namespace, parameter_overrides=over))
+                nodes.append(AgentNode(node_name=name, namespace=namespace, parameter_overrides=over, services=False))
         except BaseException:
             for n in nodes:
                 n.destroy_node()

@@ -103,6 +103,10 @@ class AgentNode(Node):
         then the ``config`` parameter is not read.
     link_factory
         The neighbour transport (default :class:`~consensus_agent.links.NeighbourLink`).
+    services
+        False: no parameter services and no type-description service (what the agent processes the
+        launcher starts use: ``ros2 param`` cannot reach them, and discovery has 14 endpoints less per
+        agent to match).
 
     Raises
     ------
@@ -112,11 +116,14 @@ class AgentNode(Node):
 
     def __init__(self, *, node_name: str | None = None, namespace: str | None = None, context=None,
                  parameter_overrides: list[Parameter] | None = None, design: NetworkDesign | None = None,
-                 link_factory=NeighbourLink, cli_args: list[str] | None = None) -> None:
+                 link_factory=NeighbourLink, cli_args: list[str] | None = None, services: bool = True) -> None:
         name = node_name or params.override_value(parameter_overrides, "agent") or DEFAULT_NODE_NAME
         namespace = params.node_namespace(namespace, design)
+        if not services:    # no parameter / type-description services: 14 fewer DDS endpoints to discover
+            parameter_overrides = [*(parameter_overrides or []),
+                                   Parameter("start_type_description_service", value=False)]
         super().__init__(name, namespace=namespace, context=context, parameter_overrides=parameter_overrides,
-                         cli_args=cli_args)
+                         cli_args=cli_args, start_parameter_services=services)
         try:
             values = params.declare_and_read(self, params.AGENT_PARAMETERS)
             where = params.parameters_of(self)
@@ -512,7 +519,8 @@ def main(args: list[str] | None = None) -> int:
     """Entry point (Jazzy pattern). Returns the process exit code."""
     argv = list(sys.argv if args is None else args)
     return run_node_main("agent_node", lambda: AgentNode(node_name=_node_name_from_argv(argv),
-                                                         namespace=params.config_namespace(argv)), argv,
+                                                         namespace=params.config_namespace(argv),
+                                                         services=False), argv,
                          failures=(SimulationError,))
 
 
