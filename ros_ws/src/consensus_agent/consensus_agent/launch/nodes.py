@@ -130,22 +130,22 @@ def node_specs(plan: RunPlan, cfg, mode: str, config_path: Path, bag: Path | Non
             config=config_path, output=bag, storage=plan.storage, clock=plan.record_clock, remaps=node_ns)),
             stop_stage=1))
     specs.append(ProcessSpec(TOPOLOGY_NAME, (py, "-m", plan.topology_module, *ros_args(
-        {"config": str(config_path), **design, "mode": mode, "expect_recorder": bag is not None,
+        {"config": str(config_path), "mode": mode, "expect_recorder": bag is not None,
          **({"expect_ready": list(observers)} if observers else {}),
-         "discovery_timeout": float(plan.discovery_timeout), "start_delay": float(plan.start_delay)},
+         "discovery_timeout": float(plan.discovery_timeout), "start_delay": float(plan.start_delay), **design},
         node_ns))))
     for group in agent_groups(plan, cfg):
         if len(group) == 1 and plan.executor == "single":
             a = group[0]
             specs.append(ProcessSpec(a, (py, "-m", plan.agent_module, *ros_args(
-                {"config": str(config_path), **design, "agent": a, "mode": mode,
-                 "report": str(report_path(config_path.parent, a))},
+                {"config": str(config_path), "agent": a, "mode": mode,
+                 "report": str(report_path(config_path.parent, a)), **design},
                 {"__node": a, **node_ns}))))
         else:
             specs.append(ProcessSpec(group_name(group), (
                 py, "-m", plan.host_module, "--agents", ",".join(group),
                 "--report-dir", str(report_path(config_path.parent, group[0]).parent), "--executor", plan.executor,
-                *ros_args({"config": str(config_path), **design, "mode": mode}, node_ns))))
+                *ros_args({"config": str(config_path), "mode": mode, **design}, node_ns))))
     return [placed(spec, plan) for spec in specs]
 
 
