@@ -198,6 +198,7 @@ class _RssSampler:
     def __init__(self) -> None:
         import threading
         self.peak: dict[int, float] = {}
+        self.cpu: dict[int, float] = {}       # CPU seconds used, as last seen (a lower bound at the end)
         self._stop = threading.Event()
         self._t = threading.Thread(target=self._run, daemon=True)
 
@@ -212,6 +213,11 @@ class _RssSampler:
                 mb = _rss_mb(pid)
                 if mb is not None:
                     self.peak[pid] = max(self.peak.get(pid, 0.0), mb)
+                try:
+                    f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+                    self.cpu[pid] = (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")   # utime + stime [s]
+                except (OSError, IndexError, ValueError):
+                    pass
 
     def __enter__(self) -> "_RssSampler":
         self._t.start()
@@ -226,7 +232,7 @@ class _RssSampler:
         if not vals:
             return {}
         return {"rss_mb_median": statistics.median(vals), "rss_mb_max": vals[-1], "rss_mb_total": sum(vals),
-                "processes": float(len(vals))}
+                "processes": float(len(vals)), "cpu_s_total": sum(self.cpu.values())}
 
 
 def _config_file(n: int, T: float, directory: Path) -> Path:
@@ -260,6 +266,8 @@ def bench_layout(n: int, per: str, executor: str, T: float, design_file: bool = 
         res = {"steps_per_s": float(result.samples_per_second), "launch_to_sample0_s": float(result.discovery_time),
                "agent_processes": float(sum(1 for nd in result.nodes if nd.name.startswith("agent")))}
         res.update(rss.summary())
+        if "cpu_s_total" in res:   # the nodes' CPU over the whole run (start-up included) per agent-sample
+            res["cpu_us_per_agent_sample"] = 1e6 * res["cpu_s_total"] / (n * (result.num_samples + 1))
         return res
 
 
@@ -287,6 +295,8 @@ def bench_floor(n: int, per: int, executor: str, steps: int) -> dict:
                 last.append(float(parts[6]))
     res = {"steps_per_s": steps / (max(last) - max(first))}
     res.update(rss.summary())
+    if "cpu_s_total" in res:
+        res["cpu_us_per_agent_sample"] = 1e6 * res["cpu_s_total"] / (n * steps)
     return res
 
 
