@@ -99,6 +99,7 @@ class RunStats:
     """What the monitor loop learns while a multi-process run goes on."""
 
     wall_start: float = field(default_factory=time.monotonic)
+    launch_start: float | None = None   # when run_experiment was called (discovery_time counts from here)
     first_sample: float | None = None   # monotonic time sample 0 was first seen
     done: float | None = None           # monotonic time every agent reached its last sample
     newest: dict[str, int] = field(default_factory=dict)
@@ -137,7 +138,7 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console, t
 
         as_loaded = dataclasses.replace(design, config=dataclasses.replace(cfg, source=str(config_path)))
         design_path = write_design(as_loaded, run_dir / DESIGN_FILE_NAME, config_file=config_path)
-    stats = RunStats(wall_start=t_start)
+    stats = RunStats(launch_start=t_start)
     pm = ProcessManager(run_dir / "logs", sigint_timeout=plan.sigint_timeout, sigterm_timeout=plan.sigterm_timeout)
     with StopLatch(on_repeat=pm.hurry) as stop, reserved_domain(plan.domain_id) as domain_id, \
             scoped_environ(child_environment(domain_id, run_dir)):
@@ -363,7 +364,7 @@ def _result(plan: RunPlan, cfg, mode: str, results: list[ProcessResult], stats: 
         exit_status=code, run_dir=run_dir, experiment=cfg.name, mode=mode, num_samples=last, domain_id=domain_id,
         config_path=config_path, bag=bag, trajectory_path=stats.trajectory_path, namespace=plan.node_namespace,
         nodes=nodes, wall_time=wall, run_time=run_time,
-        discovery_time=(stats.first_sample - stats.wall_start) if stats.first_sample else None,
+        discovery_time=(stats.first_sample - (stats.launch_start or stats.wall_start)) if stats.first_sample else None,
         samples_per_second=last / run_time if run_time else None, cause=stats.cause, note=stats.note,
         run_id=cfg.runtime.run_id, reliability=reliability or {})
 
