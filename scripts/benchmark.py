@@ -198,7 +198,7 @@ class _RssSampler:
     def __init__(self) -> None:
         import threading
         self.peak: dict[int, float] = {}
-        self.cpu: dict[int, float] = {}       # CPU seconds used, as last seen (a lower bound at the end)
+        self.cpu: dict[int, float] = {}       # CPU seconds used (start-up included), as last seen: a lower bound
         self._stop = threading.Event()
         self._t = threading.Thread(target=self._run, daemon=True)
 
@@ -266,8 +266,6 @@ def bench_layout(n: int, per: str, executor: str, T: float, design_file: bool = 
         res = {"steps_per_s": float(result.samples_per_second), "launch_to_sample0_s": float(result.discovery_time),
                "agent_processes": float(sum(1 for nd in result.nodes if nd.name.startswith("agent")))}
         res.update(rss.summary())
-        if "cpu_s_total" in res:   # the nodes' CPU over the whole run (start-up included) per agent-sample
-            res["cpu_us_per_agent_sample"] = 1e6 * res["cpu_s_total"] / (n * (result.num_samples + 1))
         return res
 
 
@@ -295,8 +293,6 @@ def bench_floor(n: int, per: int, executor: str, steps: int) -> dict:
                 last.append(float(parts[6]))
     res = {"steps_per_s": steps / (max(last) - max(first))}
     res.update(rss.summary())
-    if "cpu_s_total" in res:
-        res["cpu_us_per_agent_sample"] = 1e6 * res["cpu_s_total"] / (n * steps)
     return res
 
 
