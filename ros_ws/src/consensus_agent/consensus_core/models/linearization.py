@@ -114,7 +114,8 @@ class _Lambdified:
     """x -> [e(x) for e in exprs] as a float array: ``sympy.lambdify`` (numpy, CSE) run on the first call.
 
     Lazy, so a design whose agents run the compiled step (:mod:`consensus_core.simulation.compiled_step`)
-    lambdifies only what it calls (beta_i, checked at every sample), and picklable (the expressions are
+    lambdifies only what it calls (beta_i, checked at every sample; ``AgentStepper`` calls what its engine
+    needs when it is built, so no sympy call happens inside a sample), and picklable (the expressions are
     kept, the generated function is rebuilt after loading), so a design can be stored
     (:mod:`consensus_core.design.design_file`). The generated function is the same either way.
     """

@@ -170,6 +170,13 @@ class AgentStepper:
         self._compiled: CompiledAgent | None = try_load_compiled(agent, h=self.h, substeps=self.substeps,
                                                                  engine=engine)
         self.engine = "compiled" if self._compiled is not None else "numpy"
+        if self._compiled is None:
+            # the numeric functions are lambdified on first use (models.linearization): generate the ones
+            # the numpy step calls now, so that no sympy call happens inside a sample (a node's callback)
+            x0 = agent.s0[: self.n]
+            self._parts(x0)
+            agent.lin.xi(x0)
+            agent.lin.h(x0)
 
     # ---------------------------------------------------------------- state views
     def initial_state(self) -> np.ndarray:
