@@ -40,7 +40,7 @@ from rclpy.parameter import Parameter
 from consensus_core import wire
 from consensus_core.config import ExperimentConfig, load_experiment, merge_overrides, parse_experiment
 from consensus_core.design.network_design import NetworkDesign, design_network
-from consensus_core.errors import ConfigError, ConsensusError
+from consensus_core.errors import ConsensusError
 from consensus_core.simulation.trajectory import Trajectory
 
 from .agent_node import AgentNode
