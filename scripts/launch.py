@@ -92,9 +92,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seconds between SIGINT and SIGTERM at shutdown (default 10)")
     g.add_argument("--sigterm-timeout", type=float, default=5.0, metavar="SECONDS",
                    help="seconds between SIGTERM and SIGKILL at shutdown (default 5)")
-    g.add_argument("--executor", choices=("single", "events"), default="single",
+    g.add_argument("--executor", choices=("single", "events"), default=None,
                    help="rclpy executor of the one process (--inprocess) or of every agent process "
-                        "(events: every agent process runs consensus_agent.agent_host; default single)")
+                        "(events: every agent process runs consensus_agent.agent_host); default: single, "
+                        "except events in processes that host several agents")
     g.add_argument("--agents-per-process", type=int, metavar="N",
                    help="agent nodes per OS process (consensus_agent.agent_host); default: the config's "
                         "runtime.agents_per_process, whose 0 means 1 for up to 8 agents, else ceil(N / (2 cores))")

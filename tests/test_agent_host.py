@@ -1,8 +1,9 @@
 """Tests of consensus_agent.agent_host (several agent nodes in one process) and the launcher's layouts.
 
 * A lockstep run through the launcher with 3 agents per process (2 agent processes for the paper's 5
-  agents, events executor, every node loading the launcher's design file) equals the centralised
-  reference run from the run's config.yaml bit for bit, and every hosted agent wrote its report.
+  agents, the default executor of a grouped process: events; every node loading the launcher's design
+  file) equals the centralised reference run from the run's config.yaml bit for bit, and every hosted
+  agent wrote its report.
 * A hosted agent whose state escapes to infinity ends its process (all 5 agents, single-threaded
   executor) with exit 1; the launcher names that process as the cause, and its log names the agent.
 * Bad input to the host is one line naming what is wrong (an unknown agent among the hosted ones,
@@ -36,7 +37,7 @@ def test_grouped_lockstep_run_equals_the_reference_bit_for_bit(tmp_path):
     from consensus_core.simulation.trajectory import load_npz
 
     out = tmp_path / "run"
-    plan = RunPlan(config=PAPER, T=0.3, mode="lockstep", out=out, agents_per_process=3, executor="events",
+    plan = RunPlan(config=PAPER, T=0.3, mode="lockstep", out=out, agents_per_process=3,
                    timeout=240, discovery_timeout=200, quiet=True)
     result = run_experiment(plan, console=Console(quiet=True))
     assert result.exit_status == 0, (result.cause, result.note)
@@ -47,6 +48,7 @@ def test_grouped_lockstep_run_equals_the_reference_bit_for_bit(tmp_path):
     assert summary["reliability"]["missing_reports"] == []
     argv = json.loads((out / "processes.json").read_text())["processes"][1]["argv"]
     assert f"design:={out.resolve() / 'design.bin'}" in argv and "consensus_agent.agent_host" in argv
+    assert argv[argv.index("--executor") + 1] == "events"          # the default of a grouped process
     traj = load_npz(out / "trajectory.npz")
     ref = simulate_reference(design_network(load_experiment(out / "config.yaml")))
     for field in ("y", "xi_hat", "v"):
@@ -59,7 +61,8 @@ def test_a_failing_hosted_agent_is_named(tmp_path):
     # agent2's internal state x1' = x1**2 from x1 = 100 escapes within a few samples (A2 is the user's
     # responsibility, so the design accepts it): a SimulationError naming agent2 in process agent1..agent5
     out = tmp_path / "run"
-    plan = RunPlan(config=PAPER, T=0.3, out=out, agents_per_process=5, timeout=240, discovery_timeout=200,
+    plan = RunPlan(config=PAPER, T=0.3, out=out, agents_per_process=5, executor="single", timeout=240,
+                   discovery_timeout=200,
                    overrides=('agents.agent2.f=["x1**2 + x2", "x3", "0"]', "agents.agent2.x0=[100.0, -0.8, 0.2]"),
                    quiet=True)
     result = run_experiment(plan, console=Console(quiet=True))

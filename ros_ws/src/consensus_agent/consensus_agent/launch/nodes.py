@@ -119,7 +119,8 @@ def node_specs(plan: RunPlan, cfg, mode: str, config_path: Path, bag: Path | Non
     recorder (``expect_recorder``). With ``plan.namespace`` every node gets ``-r __ns:=<namespace>``.
     ``design_path``: the precomputed design every agent and the topology manager load (``-p design:=``).
     An agent group of one agent with the single-threaded executor is ``plan.agent_module`` (named after
-    the agent); any other group is ``plan.host_module`` (named :func:`group_name`).
+    the agent); any other group is ``plan.host_module`` (named :func:`group_name`), by default
+    (``plan.executor`` None) with the events executor.
     """
     py = plan.python
     node_ns = {"__ns": plan.node_namespace} if plan.node_namespace is not None else {}
@@ -135,7 +136,7 @@ def node_specs(plan: RunPlan, cfg, mode: str, config_path: Path, bag: Path | Non
          "discovery_timeout": float(plan.discovery_timeout), "start_delay": float(plan.start_delay), **design},
         node_ns))))
     for group in agent_groups(plan, cfg):
-        if len(group) == 1 and plan.executor == "single":
+        if len(group) == 1 and plan.executor in (None, "single"):
             a = group[0]
             specs.append(ProcessSpec(a, (py, "-m", plan.agent_module, *ros_args(
                 {"config": str(config_path), "agent": a, "mode": mode,
@@ -144,7 +145,7 @@ def node_specs(plan: RunPlan, cfg, mode: str, config_path: Path, bag: Path | Non
         else:
             specs.append(ProcessSpec(group_name(group), (
                 py, "-m", plan.host_module, "--agents", ",".join(group),
-                "--report-dir", str(report_path(config_path.parent, group[0]).parent), "--executor", plan.executor,
+                "--report-dir", str(report_path(config_path.parent, group[0]).parent), "--executor", plan.executor or ("single" if len(group) == 1 else "events"),
                 *ros_args({"config": str(config_path), "mode": mode, **design}, node_ns))))
     return [placed(spec, plan) for spec in specs]
 

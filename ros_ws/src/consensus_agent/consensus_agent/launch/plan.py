@@ -88,6 +88,8 @@ class RunPlan:
     executor
         The rclpy executor of the one process (``inprocess``) or of every agent process: ``"single"``
         or ``"events"``. With ``"events"`` every agent process runs the agent host (``host_module``).
+        None (default): ``"single"`` in process and in one-agent processes, ``"events"`` in processes
+        hosting several agents (measured faster there: BENCHMARKS.md).
     agents_per_process
         Agent nodes per OS process (the agent host); None: the config's ``runtime.agents_per_process``,
         whose 0 means automatic (:func:`~consensus_agent.launch.nodes.agents_per_process`).
@@ -128,7 +130,7 @@ class RunPlan:
     timeout: float | None = None
     namespace: str | None = None
     inprocess: bool = False
-    executor: str = "single"
+    executor: str | None = None
     agents_per_process: int | None = None
     design_file: bool = True
     discovery_timeout: float = 60.0
@@ -169,7 +171,7 @@ class RunPlan:
             raise PlanError(f"--mode: expected one of {list(MODES)}, found {self.mode!r}")
         if self.storage not in STORAGES:
             raise PlanError(f"--storage: expected one of {list(STORAGES)}, found {self.storage!r}")
-        if self.executor not in ("single", "events"):
+        if self.executor not in (None, "single", "events"):
             raise PlanError(f"--executor: expected 'single' or 'events', found {self.executor!r}")
         if self.agents_per_process is not None and (isinstance(self.agents_per_process, bool) or not isinstance(
                 self.agents_per_process, int) or self.agents_per_process < 1):

@@ -454,13 +454,13 @@ def _run_inprocess(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
     with StopLatch() as stop, contextlib.ExitStack() as stack:
         try:
             with reserved_domain(plan.domain_id) as domain_id, scoped_environ(child_environment(domain_id, run_dir)):
-                out.info(f"launch: {cfg.name}: {cfg.num_agents} agents in one process ({plan.executor} executor), "
+                out.info(f"launch: {cfg.name}: {cfg.num_agents} agents in one process ({plan.executor or 'single'} executor), "
                          f"mode {mode}, T = {cfg.simulation.T:g} s (samples 0..{last}), ROS_DOMAIN_ID={domain_id}")
                 out.info(f"launch: run directory {run_dir}")
                 design = design_network(cfg)
                 check_trajectory_memory(design, what="the in-process run's monitor (the run's trajectory)")
                 with _namespaced_context(plan.node_namespace, domain_id) as context, \
-                        InProcessRun(design, context=context, domain_id=domain_id, executor=plan.executor,
+                        InProcessRun(design, context=context, domain_id=domain_id, executor=plan.executor or "single",
                                      discovery_timeout=plan.discovery_timeout, start_delay=plan.start_delay) as run:
                     run_id = run.design.config.runtime.run_id
                     stack.callback(lambda: collected.update(reports=run.reports(),
