@@ -29,7 +29,7 @@ from .console import Console, failure_report
 from .errors import PlanError
 from .failures import RESTART, STOP, FailurePolicy
 from .manager import ProcessManager
-from .nodes import child_environment, node_specs, reserved_domain, scoped_environ
+from .nodes import agent_groups, child_environment, group_name, node_specs, reserved_domain, scoped_environ
 from .plan import (
     EXIT_FAILED,
     EXIT_OK,
@@ -77,6 +77,7 @@ def run_experiment(plan: RunPlan, *, console: Console | None = None) -> RunResul
     LaunchError
         The launch itself failed (e.g. a node could not be started): exit status 1.
     """
+    t_start = time.monotonic()          # "launch to sample 0" counts from here (RunResult.discovery_time)
     out = console if console is not None else Console(plan.quiet)
     plan.validate()
     cfg, mode = effective_config(plan)
@@ -88,7 +89,7 @@ def run_experiment(plan: RunPlan, *, console: Console | None = None) -> RunResul
     run_dir = run_dir.resolve()
     if plan.inprocess:
         return _run_inprocess(plan, cfg, mode, run_dir, out)
-    return _run_processes(plan, cfg, mode, run_dir, out)
+    return _run_processes(plan, cfg, mode, run_dir, out, t_start)
 
 
 # ================================================================================================
@@ -99,6 +100,7 @@ class RunStats:
     """What the monitor loop learns while a multi-process run goes on."""
 
     wall_start: float = field(default_factory=time.monotonic)
+    launch_start: float | None = None   # when run_experiment was called (discovery_time counts from here)
     first_sample: float | None = None   # monotonic time sample 0 was first seen
     done: float | None = None           # monotonic time every agent reached its last sample
     newest: dict[str, int] = field(default_factory=dict)
@@ -106,9 +108,10 @@ class RunStats:
     note: str = ""
     cause: str | None = None            # the node whose failure ended the run
     monitor_rejected: dict = field(default_factory=dict)   # (sender, reason) -> count, the monitor's
+    groups: dict = field(default_factory=dict)   # agent process name -> its agents (an agent group: several)
 
 
-def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -> RunResult:
+def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console, t_start: float) -> RunResult:
     from consensus_core.design.network_design import design_network
     from consensus_core.errors import ConsensusError
     from consensus_core.jsonio import write_json
@@ -129,7 +132,15 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
     except ConsensusError as exc:
         raise PlanError(str(exc)) from None
     config_path = write_effective_config(cfg, run_dir)
-    stats = RunStats()
+    design_path = None
+    if plan.design_file:
+        # the design the nodes would compute from config.yaml (same raw config, so the same floats): theirs
+        # to load instead of designing the whole network in every process
+        from consensus_core.design.design_file import DESIGN_FILE_NAME, write_design
+
+        as_loaded = dataclasses.replace(design, config=dataclasses.replace(cfg, source=str(config_path)))
+        design_path = write_design(as_loaded, run_dir / DESIGN_FILE_NAME, config_file=config_path)
+    stats = RunStats(launch_start=t_start)
     pm = ProcessManager(run_dir / "logs", sigint_timeout=plan.sigint_timeout, sigterm_timeout=plan.sigterm_timeout)
     with StopLatch(on_repeat=pm.hurry) as stop, reserved_domain(plan.domain_id) as domain_id, \
             scoped_environ(child_environment(domain_id, run_dir)):
@@ -150,7 +161,8 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
                 raise PlanError(f"--domain-id {domain_id}: {len(others)} node(s) of another run are alive on this "
                                 f"domain: {', '.join(others)}; stop them or choose another domain (or leave "
                                 f"--domain-id out: the launcher then reserves a free one)")
-        specs = node_specs(plan, cfg, mode, config_path, bag, observers=[MONITOR_NAME])
+        specs = node_specs(plan, cfg, mode, config_path, bag, observers=[MONITOR_NAME], design_path=design_path)
+        stats.groups = {group_name(g): g for g in agent_groups(plan, cfg)}
         deadline = stats.wall_start + plan.timeout if plan.timeout else math.inf
         code: int | None = None
         timed_out = False
@@ -377,14 +389,24 @@ def _result(plan: RunPlan, cfg, mode: str, results: list[ProcessResult], stats: 
     run_time = (stats.done - stats.first_sample) if stats.done and stats.first_sample else None
     nodes = tuple(NodeResult(name=r.name, pid=r.pid, returncode=r.returncode, ending=r.ending, ok=r.ok,
                              reason=r.reason, early=r.early, log=r.log_path, wall_time=r.wall_time,
-                             samples_reached=stats.newest.get(r.name)) for r in results)
+                             samples_reached=_reached(stats, r.name), agents=stats.groups.get(r.name, ()))
+                  for r in results)
     return RunResult(
         exit_status=code, run_dir=run_dir, experiment=cfg.name, mode=mode, num_samples=last, domain_id=domain_id,
         config_path=config_path, bag=bag, trajectory_path=stats.trajectory_path, namespace=plan.node_namespace,
         nodes=nodes, wall_time=wall, run_time=run_time,
-        discovery_time=(stats.first_sample - stats.wall_start) if stats.first_sample else None,
+        discovery_time=(stats.first_sample - (stats.launch_start or stats.wall_start)) if stats.first_sample else None,
         samples_per_second=last / run_time if run_time else None, cause=stats.cause, note=stats.note,
         run_id=cfg.runtime.run_id, reliability=reliability or {})
+
+
+def _reached(stats: RunStats, name: str) -> int | None:
+    """The newest sample the monitor saw from the node ``name``; an agent group: the least of its agents'."""
+    agents = stats.groups.get(name)
+    if agents and len(agents) > 1:
+        seen = [stats.newest.get(a) for a in agents]
+        return None if any(k is None for k in seen) else min(seen)
+    return stats.newest.get(name)
 
 
 def print_summary(out: Console, result: RunResult) -> None:
@@ -463,13 +485,13 @@ def _run_inprocess(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
     with StopLatch() as stop, contextlib.ExitStack() as stack:
         try:
             with reserved_domain(plan.domain_id) as domain_id, scoped_environ(child_environment(domain_id, run_dir)):
-                out.info(f"launch: {cfg.name}: {cfg.num_agents} agents in one process ({plan.executor} executor), "
+                out.info(f"launch: {cfg.name}: {cfg.num_agents} agents in one process ({plan.executor or 'single'} executor), "
                          f"mode {mode}, T = {cfg.simulation.T:g} s (samples 0..{last}), ROS_DOMAIN_ID={domain_id}")
                 out.info(f"launch: run directory {run_dir}")
                 design = design_network(cfg)
                 check_trajectory_memory(design, what="the in-process run's monitor (the run's trajectory)")
                 with _namespaced_context(plan.node_namespace, domain_id) as context, \
-                        InProcessRun(design, context=context, domain_id=domain_id, executor=plan.executor,
+                        InProcessRun(design, context=context, domain_id=domain_id, executor=plan.executor or "single",
                                      discovery_timeout=plan.discovery_timeout, start_delay=plan.start_delay) as run:
                     run_id = run.design.config.runtime.run_id
                     stack.callback(lambda: collected.update(reports=run.reports(),

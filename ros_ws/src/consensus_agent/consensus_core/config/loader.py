@@ -427,12 +427,15 @@ def _parse_runtime(ctx: _Ctx, raw: Any) -> tuple[RuntimeSpec, dict]:
                       f"out-neighbours wait for its samples), found {policy!r}; use runtime.mode: realtime",
                       "runtime.on_agent_failure")
     restarts = ctx.integer(d["max_restarts"], "runtime.max_restarts", minimum=0)
+    per_process = ctx.integer(d["agents_per_process"], "runtime.agents_per_process", minimum=0)
     spec = RuntimeSpec(mode=d["mode"], namespace=ns.rstrip("/") or "/", time_scale=time_scale, qos_depth=depth,
                        lockstep_window=window, run_id=run_id, stall_timeout=stall, stale_after=stale,
-                       stale_policy=d["stale_policy"], on_agent_failure=policy, max_restarts=restarts)
+                       stale_policy=d["stale_policy"], on_agent_failure=policy, max_restarts=restarts,
+                       agents_per_process=per_process)
     return spec, {"mode": spec.mode, "namespace": spec.namespace, "time_scale": time_scale, "qos_depth": depth,
                   "lockstep_window": window, "run_id": run_id, "stall_timeout": stall, "stale_after": stale,
-                  "stale_policy": spec.stale_policy, "on_agent_failure": policy, "max_restarts": restarts}
+                  "stale_policy": spec.stale_policy, "on_agent_failure": policy, "max_restarts": restarts,
+                  "agents_per_process": per_process}
 
 
 # --------------------------------------------------------------------------------------------------

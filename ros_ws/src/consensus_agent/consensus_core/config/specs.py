@@ -41,7 +41,7 @@ DEFAULTS: dict[str, Any] = {
     "simulation": {"T": 20.0, "h": 0.01, "substeps": 4, "seed": 0},
     "runtime": {"mode": "lockstep", "namespace": "/consensus", "time_scale": 1.0, "qos_depth": 1000,
                 "lockstep_window": 100, "run_id": 0, "stall_timeout": 10.0, "stale_after": 0.5,
-                "stale_policy": "hold", "on_agent_failure": "stop", "max_restarts": 3},
+                "stale_policy": "hold", "on_agent_failure": "stop", "max_restarts": 3, "agents_per_process": 0},
 }
 
 _TOP_KEYS = {"name", "description", "agents", "design", "topology", "simulation", "runtime"}
@@ -211,6 +211,7 @@ class RuntimeSpec:
     stale_policy: str = "hold"      # real time: "hold" the stale value, or "drop" it (weights renormalised)
     on_agent_failure: str = "stop"  # launcher: an agent died -> "stop" the run, "continue" without it, "restart" it
     max_restarts: int = 3           # on_agent_failure: restart -> at most this many restarts per agent, then continue
+    agents_per_process: int = 0     # launcher: agent nodes hosted per OS process (0: automatic, docs/launch.md)
 
 
 @dataclass(frozen=True)
