@@ -19,6 +19,9 @@ Measured, each ``--repeat`` times (median, min, max reported):
 * ``realtime``    one OS process per node, real-time mode at time_scale 1: neighbour data age p50/p99
 * ``scale-N``     N agents (the paper's five agent types repeated, ring + chords graph), in one process,
                   events executor (steps/s)
+* ``rt-N-R``       N agents (paper_fixed for 5, else scale-N's network) through the launcher in real time at R
+                  samples/s for ``--rt-wall`` s (60): the agents' tick periods p50 / p99 (worst agent) and the
+                  share longer than 1.5 x nominal, from their reports; whether the monitor got every sample
 * ``procs-N-P-E`` N agents (paper_fixed for 5, else scale-N's network) through the launcher, P agents per
                   OS process (``auto``: the launcher's default layout), executor E (single / events),
                   lockstep, T = --T-scale: steps/s, launch to sample 0, peak resident memory per process;
@@ -273,6 +276,32 @@ def bench_layout(n: int, per: str, executor: str, T: float, design_file: bool = 
                "agent_processes": float(sum(1 for nd in result.nodes if nd.name.startswith("agent")))}
         res.update(rss.summary())
         return res
+
+
+def bench_rt(n: int, rate: float, wall: float) -> dict:
+    """N agents in real time at ``rate`` samples/s (h = 0.01 s, time_scale = rate h) for ``wall`` s: the agents'
+    tick periods (their reports' histogram, consensus_core.periods): the worst agent's p50 and p99 [ms], the
+    share of periods longer than 1.5 x nominal (over all agents), and whether the monitor got every sample."""
+    import io
+    import json
+
+    from consensus_agent.launch import Console, RunPlan, run_experiment
+
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = _config_file(n, wall, Path(tmp))
+        out = Path(tmp) / "run"
+        scale = rate * 0.01
+        plan = RunPlan(config=cfg, mode="realtime", T=wall * scale, out=out, quiet=True,
+                       overrides=(f"runtime.time_scale={scale!r}",))
+        result = run_experiment(plan, console=Console(quiet=True, stdout=io.StringIO()))
+        periods = [json.loads(p.read_text()).get("tick_period") for p in sorted((out / "reports").glob("*.json"))]
+        periods = [p for p in periods if p and p["count"]]
+        count = sum(p["count"] for p in periods)
+        late = sum(p["late_share"] * p["count"] for p in periods) / count if count else float("nan")
+        return {"nominal_ms": 1e3 / rate, "p50_ms": 1e3 * max(p["p50_s"] for p in periods),
+                "p99_ms": 1e3 * max(p["p99_s"] for p in periods), "late_share_pct": 100.0 * late,
+                "all_samples_recorded": float(result.trajectory_path is not None),
+                "exit_status": float(result.exit_status)}
 
 
 def bench_floor(n: int, per: int, executor: str, steps: int) -> dict:
@@ -555,6 +584,9 @@ def run_case(name: str, args) -> dict:
     m = re.fullmatch(r"floor-(\d+)-(\d+)-(single|events)", name)
     if m:
         return bench_floor(int(m[1]), int(m[2]), m[3], args.floor_steps)
+    m = re.fullmatch(r"rt-(\d+)-(\d+)", name)
+    if m:
+        return bench_rt(int(m[1]), float(m[2]), args.rt_wall)
     m = re.fullmatch(r"startup-(\d+)(-nodesign)?", name)
     if m:
         return bench_startup(int(m[1]), design_file=m[2] is None)
@@ -574,7 +606,7 @@ CASES = ("reference", "reference-numpy", "batch", "batch-1000", "batch-2t", "bat
          *(f"procs-{n}-auto-{e}" for n in (5, 10, 20, 50, 100) for e in ("single", "events")),
          "procs-50-1-single")
 #: parametrised cases (any N, P): procs-N-P|auto-single|events[-nodesign], floor-N-P-single|events, startup-N[-nodesign]
-CASE_PATTERN = re.compile(r"(procs-\d+-(auto|\d+)-(single|events)(-nodesign)?|floor-\d+-\d+-(single|events)"
+CASE_PATTERN = re.compile(r"(procs-\d+-(auto|\d+)-(single|events)(-nodesign)?|floor-\d+-\d+-(single|events)|rt-\d+-\d+"
                           r"|startup-\d+(-nodesign)?)")
 
 
@@ -594,6 +626,7 @@ def main(argv=None) -> int:
     p.add_argument("--T-scale", type=float, default=2.0, help="horizon of the scale-N runs")
     p.add_argument("--floor-steps", type=int, default=2000, help="steps of the floor-* runs")
     p.add_argument("--runs", type=int, default=200, help="Monte Carlo runs of the batch case")
+    p.add_argument("--rt-wall", type=float, default=60.0, help="wall seconds of each rt-N-R case")
     p.add_argument("--json", type=Path, default=None, help="write raw results here")
     p.add_argument("--markdown", action="store_true")
     if argv is None and len(sys.argv) == 5 and sys.argv[1] == "--probe":  # internal: bench_candidates
