@@ -2,7 +2,7 @@
 parsing, and overrides.
 
 * :mod:`.specs`: :class:`ExperimentConfig` and its parts (agents, design, topology, simulation,
-  runtime) and :data:`DEFAULTS`, the one place defaults live.
+  runtime, impairments) and :data:`DEFAULTS`, the one place defaults live.
 * :mod:`.loader`: :func:`load_experiment` / :func:`parse_experiment` (every check that needs no
   symbolic design; errors name file, key and agent).
 * :mod:`.expressions`: safe parsing of f, g, h strings into sympy.
@@ -20,6 +20,8 @@ from .specs import (
     DesignSpec,
     ExperimentConfig,
     GraphSpec,
+    ImpairmentSpec,
+    LinkImpairment,
     RuntimeSpec,
     SimulationSpec,
     TopologySpec,
@@ -27,6 +29,6 @@ from .specs import (
 
 __all__ = [
     "DEFAULTS", "GAIN_KINDS", "RUNTIME_MODES", "AgentSpec", "DesignSpec", "ExperimentConfig", "GraphSpec",
-    "RuntimeSpec", "SimulationSpec", "TopologySpec", "apply_overrides", "format_overrides", "is_absolute_namespace", "load_experiment", "merge_overrides",
+    "ImpairmentSpec", "LinkImpairment", "RuntimeSpec", "SimulationSpec", "TopologySpec", "apply_overrides", "format_overrides", "is_absolute_namespace", "load_experiment", "merge_overrides",
     "parse_experiment", "parse_override",
 ]

@@ -23,9 +23,10 @@ from .expressions import make_symbols, parse_expression
 from . import yamlio
 from .overrides import merge_overrides
 from .specs import (
-    _AGENT_KEYS, _CHANNEL_KEYS, _DESIGN_KEYS, _GRAPH_KEYS, _OBSERVER_KEYS, _RUNTIME_KEYS, _SIM_KEYS, _TOP_KEYS,
-    _TOPOLOGY_KEYS, DEFAULTS, EXCHANGE_KINDS, GAIN_KINDS, RUNTIME_MODES, STALE_POLICIES, AgentSpec, DesignSpec,
-    ExperimentConfig, GraphSpec, RuntimeSpec, SimulationSpec, TopologySpec,
+    _AGENT_KEYS, _CHANNEL_KEYS, _DESIGN_KEYS, _GRAPH_KEYS, _IMPAIRMENT_KEYS, _IMPAIRMENT_LINK_KEYS, _OBSERVER_KEYS,
+    _RUNTIME_KEYS, _SIM_KEYS, _TOP_KEYS, _TOPOLOGY_KEYS, DEFAULTS, EXCHANGE_KINDS, GAIN_KINDS, IMPAIRMENT_MODELS,
+    NO_IMPAIRMENT, RUNTIME_MODES, STALE_POLICIES, AgentSpec, DesignSpec, ExperimentConfig, GraphSpec, ImpairmentSpec,
+    LinkImpairment, RuntimeSpec, SimulationSpec, TopologySpec,
 )
 
 __all__ = ["is_absolute_namespace", "load_experiment", "parse_experiment"]
@@ -427,6 +428,65 @@ def _parse_runtime(ctx: _Ctx, raw: Any) -> tuple[RuntimeSpec, dict]:
                   "stale_policy": spec.stale_policy}
 
 
+def _parse_link_impairment(ctx: _Ctx, d: dict, key: str, base: LinkImpairment) -> LinkImpairment:
+    """drop in [0, 1), delay and jitter integers >= 0 [samples]; a None entry takes ``base``'s value."""
+    drop = base.drop if d.get("drop") is None else ctx.number(d["drop"], f"{key}.drop", nonneg=True)
+    if not drop < 1.0:
+        raise ctx.err(f"expected a drop probability in [0, 1) (1 would never deliver anything), found {drop!r}",
+                      f"{key}.drop")
+    delay = base.delay if d.get("delay") is None else ctx.integer(d["delay"], f"{key}.delay", minimum=0)
+    jitter = base.jitter if d.get("jitter") is None else ctx.integer(d["jitter"], f"{key}.jitter", minimum=0)
+    return LinkImpairment(drop=float(drop), delay=int(delay), jitter=int(jitter))
+
+
+def _parse_impairments(ctx: _Ctx, raw: Any, agent_names: list[str], topology: TopologySpec,
+                       design: DesignSpec, runtime: RuntimeSpec) -> tuple[ImpairmentSpec, dict]:
+    ctx.mapping(raw, "impairments", _IMPAIRMENT_KEYS)
+    d = {**DEFAULTS["impairments"], **raw}
+    if d["model"] not in IMPAIRMENT_MODELS:
+        raise ctx.err(f"expected one of {list(IMPAIRMENT_MODELS)}, found {d['model']!r}", "impairments.model")
+    seed = ctx.integer(d["seed"], "impairments.seed", minimum=0)
+    default = _parse_link_impairment(ctx, d, "impairments", LinkImpairment())
+    links_raw = d["links"] if d["links"] is not None else []
+    if not isinstance(links_raw, (list, tuple)):
+        raise ctx.err(f"expected a list of {{from, to, drop, delay, jitter}} mappings, found {_typename(links_raw)}",
+                      "impairments.links")
+    edges = set()
+    for g in topology.graphs:
+        edges |= {(int(i), int(j)) for i, j in zip(*np.nonzero(g.adjacency))}
+    links, links_n, seen = [], [], set()
+    for k, lk in enumerate(links_raw):
+        key = f"impairments.links[{k}]"
+        ctx.mapping(lk, key, _IMPAIRMENT_LINK_KEYS)
+        idx = []
+        for end in ("from", "to"):
+            if end not in lk:
+                raise ctx.err(f"missing required key {end!r} (the link is sender 'from' -> receiver 'to')", key)
+            if lk[end] not in agent_names:
+                raise ctx.err(f"unknown agent {lk[end]!r}; agents are {agent_names}", f"{key}.{end}")
+            idx.append(agent_names.index(lk[end]))
+        j, i = idx
+        if (i, j) not in edges:
+            raise ctx.err(f"{lk['to']!r} never receives from {lk['from']!r} (no graph has the edge "
+                          f"{lk['to']} <- {lk['from']})", key)
+        if (i, j) in seen:
+            raise ctx.err(f"link {lk['from']} -> {lk['to']} appears twice", key)
+        seen.add((i, j))
+        imp = _parse_link_impairment(ctx, lk, key, default)
+        links.append((i, j, imp))
+        links_n.append({"from": lk["from"], "to": lk["to"], "drop": imp.drop, "delay": imp.delay,
+                        "jitter": imp.jitter})
+    spec = ImpairmentSpec(model=d["model"], seed=seed, default=default, links=tuple(links))
+    if spec.active and design.exchange == "observer":
+        raise ctx.err("network impairments are not implemented with design.exchange: observer (the observers "
+                      "would need the lost theta_j and v_j); use design.exchange: full", "impairments")
+    if spec.active and spec.model == "difference" and runtime.mode == "realtime":
+        raise ctx.err("impairments.model: difference is lockstep only (in real time agent i would need its own "
+                      "xi_hat at each neighbour's delivered sample); use model: neighbour", "impairments.model")
+    return spec, {"model": spec.model, "seed": seed, "drop": default.drop, "delay": default.delay,
+                  "jitter": default.jitter, "links": links_n}
+
+
 # --------------------------------------------------------------------------------------------------
 # entry points
 # --------------------------------------------------------------------------------------------------
@@ -468,8 +528,13 @@ def parse_experiment(data: Any, *, source: str = "<dict>") -> ExperimentConfig:
     runtime, run_n = _parse_runtime(ctx, data.get("runtime", {}) or {})
     raw = {"name": name, "description": description, "agents": [p[1] for p in parsed], "design": design_n,
            "topology": topo_n, "simulation": sim_n, "runtime": run_n}
+    impairments = NO_IMPAIRMENT
+    if data.get("impairments") is not None:     # absent: the ideal network, and raw stays as without the section
+        impairments, raw["impairments"] = _parse_impairments(ctx, data["impairments"], agent_names, topology,
+                                                             design, runtime)
     return ExperimentConfig(name=name, description=description, agents=agents, design=design, topology=topology,
-                            simulation=simulation, runtime=runtime, source=source, raw=raw)
+                            simulation=simulation, runtime=runtime, source=source, raw=raw,
+                            impairments=impairments)
 
 
 def load_experiment(path: str | Path, *, overrides: dict | None = None) -> ExperimentConfig:

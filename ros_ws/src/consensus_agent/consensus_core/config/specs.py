@@ -27,6 +27,10 @@ __all__ = [
     "TopologySpec",
     "SimulationSpec",
     "RuntimeSpec",
+    "LinkImpairment",
+    "ImpairmentSpec",
+    "IMPAIRMENT_MODELS",
+    "NO_IMPAIRMENT",
     "ExperimentConfig",
 ]
 
@@ -42,9 +46,11 @@ DEFAULTS: dict[str, Any] = {
     "runtime": {"mode": "lockstep", "namespace": "/consensus", "time_scale": 1.0, "qos_depth": 1000,
                 "lockstep_window": 100, "run_id": 0, "stall_timeout": 10.0, "stale_after": 0.5,
                 "stale_policy": "hold"},
+    "impairments": {"model": "neighbour", "seed": 0, "drop": 0.0, "delay": 0, "jitter": 0, "links": []},
+    "impairments.links[]": {"drop": None, "delay": None, "jitter": None},   # None: the global value
 }
 
-_TOP_KEYS = {"name", "description", "agents", "design", "topology", "simulation", "runtime"}
+_TOP_KEYS = {"name", "description", "agents", "design", "topology", "simulation", "runtime", "impairments"}
 _AGENT_KEYS = {"name", "states", "params", "f", "g", "h", "x0", "phi0", "input", "u0"}
 _DESIGN_KEYS = {"b", "poles", "mu", "q1", "r_hat", "gain", "Q1", "channels", "exchange", "observer"}
 _CHANNEL_KEYS = {"b", "poles"}
@@ -53,6 +59,9 @@ _TOPOLOGY_KEYS = {"graphs", "generator", "initial_mode"}
 _GRAPH_KEYS = {"name", "adjacency", "edges"}
 _SIM_KEYS = {"T", "h", "substeps", "seed"}
 _RUNTIME_KEYS = set(DEFAULTS["runtime"])
+_IMPAIRMENT_KEYS = set(DEFAULTS["impairments"])
+_IMPAIRMENT_LINK_KEYS = {"from", "to"} | set(DEFAULTS["impairments.links[]"])
+IMPAIRMENT_MODELS = ("neighbour", "difference")
 GAIN_KINDS = ("rank1", "lqr")
 EXCHANGE_KINDS = ("full", "observer")
 STALE_POLICIES = ("hold", "drop")
@@ -210,6 +219,69 @@ class RuntimeSpec:
 
 
 @dataclass(frozen=True)
+class LinkImpairment:
+    """What the impairment layer does to one link j -> i (the data agent i uses from agent j).
+
+    ``drop``: probability in [0, 1) that a sample never reaches the control law; ``delay``: fixed delay
+    [samples]; ``jitter``: an extra delay drawn uniformly from 0..jitter [samples] per sample (so
+    samples can overtake each other: reordering). Real time: a delay of d samples is d h / time_scale
+    wall seconds.
+    """
+
+    drop: float = 0.0
+    delay: int = 0
+    jitter: int = 0
+
+    @property
+    def ideal(self) -> bool:
+        """No drop, no delay: the link is the ideal transport."""
+        return self.drop == 0.0 and self.delay == 0 and self.jitter == 0
+
+    @property
+    def max_delay(self) -> int:
+        """The largest delay a delivered sample can have [samples]."""
+        return self.delay + self.jitter
+
+
+@dataclass(frozen=True)
+class ImpairmentSpec:
+    """The impairment layer between every agent and its in-neighbours' data (``impairments:`` section).
+
+    ``model``: ``neighbour`` (v_i uses its own current xi_hat_i and the delayed xi_hat_j) or
+    ``difference`` (the whole difference xi_hat_i - xi_hat_j at the delayed sample);
+    ``seed``: the random draws (drop, jitter) are a function of (seed, i, j, sample) only;
+    ``default``: every link's impairment unless ``links`` overrides it; ``links``: (i, j, impairment)
+    for receiver i, sender j. The default (no section) is the ideal network: nothing changes.
+    """
+
+    model: str = "neighbour"
+    seed: int = 0
+    default: LinkImpairment = LinkImpairment()
+    links: tuple[tuple[int, int, LinkImpairment], ...] = ()
+
+    def link(self, i: int, j: int) -> LinkImpairment:
+        """The impairment of link j -> i (receiver i, sender j)."""
+        for a, b, imp in self.links:
+            if a == i and b == j:
+                return imp
+        return self.default
+
+    @property
+    def active(self) -> bool:
+        """Some link is impaired (otherwise every engine runs exactly as without the section)."""
+        return not self.default.ideal or any(not imp.ideal for _, _, imp in self.links)
+
+    @property
+    def max_delay(self) -> int:
+        """The largest delay of any link [samples]."""
+        return max([self.default.max_delay, *(imp.max_delay for _, _, imp in self.links)])
+
+
+#: The ideal network (no ``impairments:`` section).
+NO_IMPAIRMENT = ImpairmentSpec()
+
+
+@dataclass(frozen=True)
 class ExperimentConfig:
     """A validated experiment. ``raw`` is the configuration as loaded with defaults filled in."""
 
@@ -222,6 +294,7 @@ class ExperimentConfig:
     runtime: RuntimeSpec
     source: str
     raw: dict = field(repr=False)
+    impairments: ImpairmentSpec = NO_IMPAIRMENT
 
     @property
     def num_agents(self) -> int:

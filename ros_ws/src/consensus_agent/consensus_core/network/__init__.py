@@ -4,4 +4,6 @@
   one place adjacency matrices are validated.
 * :mod:`.markov`: generator validation, stationary law, the seeded switching path sigma(t) and its
   segments ``[valid_from, valid_until)``.
+* :mod:`.impairments`: the impairment layer (drop, delay, jitter per link): which sample of j agent i
+  uses at sample k (lockstep, a pure function) and the real-time delivery queue.
 """

@@ -31,6 +31,7 @@ from ..models.linearization import decoupling_input
 from .compiled_step import CompiledAgent, try_load_compiled
 
 __all__ = ["AgentStepper", "NeighbourData", "cooperative_input", "drop_stale", "gather_neighbours",
+           "gather_impaired", "impaired_input",
            "BETA_WARN_FRACTION", "BETA_ERROR_FRACTION"]
 
 #: Run-time validity of the linearizing feedback u = (u_hat - alpha)/beta along a trajectory, relative to
@@ -102,6 +103,34 @@ def cooperative_input(K: np.ndarray, mu: float, a_row: np.ndarray, xi_hat_i: np.
         a = a_row[j]
         if a != 0.0:
             acc += a * (xi_hat_i - neighbours[j])
+    return -mu * (K @ acc)
+
+
+def gather_impaired(a_row: np.ndarray, candidates: Iterable[int], view, k: int,
+                    lookup_at: Callable[[int, int], np.ndarray | None]) -> NeighbourData:
+    """:func:`gather_neighbours` through the impairment layer: at sample k the xi_hat_j of sample
+    ``view.index(j, k)`` (:class:`~consensus_core.network.impairments.DelayedView`), the one call the
+    reference and the lockstep node make. ``lookup_at(j, m)``: xi_hat_j(t_m) or None if not (yet) here."""
+    return gather_neighbours(a_row, candidates, lambda j: lookup_at(j, view.index(j, k)))
+
+
+def impaired_input(K: np.ndarray, mu: float, a_row: np.ndarray, xi_hat_i: np.ndarray,
+                   neighbours: Mapping[int, np.ndarray], *, view, k: int,
+                   own_at: Callable[[int], np.ndarray]) -> np.ndarray:
+    """v_i through the impairment layer (``neighbours`` from :func:`gather_impaired`).
+
+    ``view.model == "neighbour"``: v_i = -mu K sum_j a_ij (xi_hat_i(k) - xi_hat_j(m_ij)) (own current value;
+    exactly :func:`cooperative_input`); ``"difference"``: v_i = -mu K sum_j a_ij (xi_hat_i(m_ij) -
+    xi_hat_j(m_ij)), the whole difference at the delayed sample m_ij = ``view.index(j, k)``, with
+    ``own_at(m)`` = agent i's own xi_hat(t_m). Ascending j, as :func:`cooperative_input`.
+    """
+    if view.model == "neighbour":
+        return cooperative_input(K, mu, a_row, xi_hat_i, neighbours)
+    acc = np.zeros_like(xi_hat_i, dtype=float)
+    for j in sorted(neighbours):
+        a = a_row[j]
+        if a != 0.0:
+            acc += a * (own_at(view.index(j, k)) - neighbours[j])
     return -mu * (K @ acc)
 
 

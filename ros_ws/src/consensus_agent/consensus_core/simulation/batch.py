@@ -190,6 +190,9 @@ def simulate_batch(design: NetworkDesign, *, runs: int, seeds: Sequence[int] | N
     ConfigError, MarkovError
         Bad arguments.
     """
+    if design.config.impairments.active:
+        raise ConfigError("network impairments are run by the reference (simulate_reference) and the "
+                          "distributed runtime; this engine implements the ideal network only", key="impairments")
     if design.observer is not None:
         raise ConfigError("design.exchange: observer is run by the reference (simulate_reference) and the "
                           "distributed runtime; this engine implements the full exchange only", key="design.exchange")

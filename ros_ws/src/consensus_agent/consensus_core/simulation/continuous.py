@@ -38,6 +38,9 @@ class _Network:
     """Stacked state S = [s_0; s_1; ...; s_{N-1}] and the pieces to evaluate the closed loop on it."""
 
     def __init__(self, design: NetworkDesign, steppers: list[AgentStepper]):
+        if design.config.impairments.active:
+            raise ConfigError("network impairments are run by the reference (simulate_reference) and the "
+                              "distributed runtime; this engine implements the ideal network only", key="impairments")
         if design.observer is not None:
             raise ConfigError("design.exchange: observer is run by the reference (simulate_reference) and the "
                               "distributed runtime; this engine implements the full exchange only", key="design.exchange")

@@ -16,6 +16,11 @@ in place of xi_hat_i: between steps 2 and 3 every agent's estimate is updated fr
 C xi_hat_i(t_k) and v_{k-1} (:class:`~consensus_core.simulation.estimates.EstimateBank`), the data
 sample k of agent i carries.
 
+With network impairments (``impairments:`` section, :mod:`consensus_core.network.impairments`) step 3
+uses, for each link j -> i, the xi_hat_j of the sample the layer delivers at k (``view.index(j, k)``,
+:func:`~consensus_core.simulation.agent_step.gather_impaired`, then
+:func:`~consensus_core.simulation.agent_step.impaired_input`), from the history of every xi_hat.
+
 Because steps 1-4 are the node's calls with identical arguments, a distributed run reproduces this
 trajectory to round-off (the contract in ``docs/ARCHITECTURE.md``).
 
@@ -32,11 +37,12 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from ..network import markov
-from .agent_step import AgentStepper, cooperative_input, gather_neighbours
+from .agent_step import AgentStepper, cooperative_input, gather_impaired, gather_neighbours, impaired_input
 from .estimates import EstimateBank
 from ..config import SimulationSpec
 from ..design import NetworkDesign
 from ..errors import ConfigError, MarkovError
+from ..network.impairments import DelayedView
 from ..network.markov import MarkovPath
 from .trajectory import Trajectory
 
@@ -47,6 +53,7 @@ __all__ = [
     "resolve_path",
     "sample_times",
     "make_steppers",
+    "make_views",
 ]
 
 
@@ -112,9 +119,19 @@ def make_steppers(design: NetworkDesign, sim: SimulationSpec) -> list[AgentStepp
     return [AgentStepper(a, h=sim.h, substeps=sim.substeps) for a in design.agents]
 
 
+def make_views(design: NetworkDesign) -> list[DelayedView] | None:
+    """One :class:`~consensus_core.network.impairments.DelayedView` per agent (receiver), or None when the
+    network is ideal (no ``impairments:`` section, or every link ideal)."""
+    spec = design.config.impairments
+    if not spec.active:
+        return None
+    return [DelayedView(spec, i, a.in_neighbours) for i, a in enumerate(design.agents)]
+
+
 def reference_step(design: NetworkDesign, steppers: Sequence[AgentStepper], states: Sequence[np.ndarray],
                    mode: int, t: float, *, k: int = 0, bank: EstimateBank | None = None,
-                   v_prev: Sequence[np.ndarray] | None = None
+                   v_prev: Sequence[np.ndarray] | None = None, views: Sequence[DelayedView] | None = None,
+                   history: list | None = None
                    ) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
     """One sample of the whole network: (xi_hat(t_k), v_k, s(t_{k+1})) for every agent.
 
@@ -133,6 +150,9 @@ def reference_step(design: NetworkDesign, steppers: Sequence[AgentStepper], stat
         sigma(t_k), index into ``design.adjacencies``.
     t : float
         t_k [s] (used in error messages).
+    views, history : optional
+        Network impairments: per agent its :class:`DelayedView` (:func:`make_views`) and the list of
+        every earlier sample's xi_hat (``history[m][j]``), to which this sample's is appended.
 
     Returns
     -------
@@ -148,9 +168,16 @@ def reference_step(design: NetworkDesign, steppers: Sequence[AgentStepper], stat
         obs = design.observer
         used = [bank.update(i, k, obs.output(xi_hat[i]), v_prev[i]) for i in range(len(xi_hat))]
     v = []
-    for i, agent in enumerate(design.agents):
-        nb = gather_neighbours(adjacency[i], agent.in_neighbours, used.__getitem__)
-        v.append(cooperative_input(K, mu, adjacency[i], used[i], nb.xi_hat))
+    if views is not None:
+        history.append(xi_hat)
+        for i, agent in enumerate(design.agents):
+            nb = gather_impaired(adjacency[i], agent.in_neighbours, views[i], k, lambda j, m: history[m][j])
+            v.append(impaired_input(K, mu, adjacency[i], xi_hat[i], nb.xi_hat, view=views[i], k=k,
+                                    own_at=lambda m, i=i: history[m][i]))
+    else:
+        for i, agent in enumerate(design.agents):
+            nb = gather_neighbours(adjacency[i], agent.in_neighbours, used.__getitem__)
+            v.append(cooperative_input(K, mu, adjacency[i], used[i], nb.xi_hat))
     new_states = [st.advance(s, vi, t=t) for st, s, vi in zip(steppers, states, v)]
     return xi_hat, v, new_states
 
@@ -205,6 +232,8 @@ def simulate_reference(design: NetworkDesign, *, T: float | None = None, h: floa
     states = [st.initial_state() for st in steppers]
     bank = EstimateBank(design.observer, range(N)) if design.observer is not None else None
     v_prev = [np.zeros(1) for _ in range(N)]
+    views = make_views(design)
+    history: list = []
     for k in range(last + 1):
         for i, (st, s) in enumerate(zip(steppers, states)):
             y[k, i] = st.output(s)
@@ -214,7 +243,7 @@ def simulate_reference(design: NetworkDesign, *, T: float | None = None, h: floa
             xi_hat[k] = [st.xi_hat(s) for st, s in zip(steppers, states)]
             break
         xi_k, v_k, states = reference_step(design, steppers, states, int(modes[k]), float(t[k]), k=k, bank=bank,
-                                           v_prev=v_prev)
+                                           v_prev=v_prev, views=views, history=history)
         v_prev = v_k
         xi_hat[k] = xi_k
         for i, (st, s, vi) in enumerate(zip(steppers, states, v_k)):
@@ -236,5 +265,7 @@ def simulate_reference(design: NetworkDesign, *, T: float | None = None, h: floa
         "path_modes": path.modes.tolist(),
         "graph_names": list(design.graph_names),
     }
+    if views is not None:
+        meta["impairments"] = design.config.raw["impairments"]
     return Trajectory(t=t, agent_names=tuple(a.name for a in design.agents), y=y, xi_hat=xi_hat, v=v, u=u, x=x,
                       phi=phi, mode=modes, meta=meta)
