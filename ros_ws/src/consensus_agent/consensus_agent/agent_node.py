@@ -45,6 +45,7 @@ realtime
 
 from __future__ import annotations
 
+import functools
 import math
 import sys
 import time
@@ -58,11 +59,14 @@ from consensus_core import wire
 from consensus_core.design import NetworkDesign
 from consensus_core.errors import SimulationError, StallError
 from consensus_core.jsonio import write_json
-from consensus_core.simulation.agent_step import AgentStepper, cooperative_input, drop_stale, gather_neighbours
+from consensus_core.errors import ConfigError
+from consensus_core.network.impairments import DelayedView
+from consensus_core.simulation.agent_step import (AgentStepper, cooperative_input, drop_stale, gather_impaired,
+                                                  gather_neighbours, impaired_input)
 from consensus_core.simulation.estimates import EstimateBank
 
 from . import params, qos
-from .links import NeighbourLink
+from .links import ImpairedLink, NeighbourLink
 from .throttle import LogThrottle
 from .topology_book import TopologyBook
 from .spinning import run_node_main
@@ -102,7 +106,8 @@ class AgentNode(Node):
         A precomputed :class:`~consensus_core.design.network_design.NetworkDesign` (in-process runs share one);
         then the ``config`` parameter is not read.
     link_factory
-        The neighbour transport (default :class:`~consensus_agent.links.NeighbourLink`).
+        The neighbour transport (default :class:`~consensus_agent.links.NeighbourLink`; with an active
+        ``impairments:`` section in real time, :class:`~consensus_agent.links.ImpairedLink`).
 
     Raises
     ------
@@ -168,6 +173,18 @@ class AgentNode(Node):
         self._beta_logged = False
 
         lockstep = self.mode == "lockstep"
+        imp = st.config.impairments
+        # network impairments: lockstep applies the layer here (a pure function of the sample indices, the
+        # reference's calls) over the ideal link's history; real time uses the impaired link
+        self._view = DelayedView(imp, self.index, self._in) if imp.active and lockstep else None
+        self._own: dict[int, np.ndarray] = {}       # lockstep, impairments: own xi_hat by sample (model difference)
+        if imp.active and not lockstep:
+            if imp.model == "difference":
+                self.destroy_node()
+                raise ConfigError("impairments.model: difference is lockstep only; use model: neighbour in "
+                                  "real time", key="impairments.model", agent=self.agent.name)
+            if link_factory is NeighbourLink:
+                link_factory = functools.partial(ImpairedLink, receiver=self.index, time_scale=st.time_scale)
         peers = set(self._in) | (set(self._out) if lockstep else set())
         self._topology = TopologyBook(d)
         self._types = qos.message_types()
@@ -269,9 +286,9 @@ class AgentNode(Node):
         if behind:
             return f"waits for out-neighbour(s) {', '.join(behind)} (flow control, W = {self.window})"
         row = seg.adjacency[self.index]
-        nb = gather_neighbours(row, self._in, lambda j: self.link.payload_at(j, k))
-        missing = [f"sample {k} of {self._names[j]!r} (newest received: {_sample_text(self.link.newest(j))})"
-                   for j in nb.missing]
+        nb = self._gather(row, k)
+        missing = [f"sample {k if self._view is None else self._view.index(j, k)} of {self._names[j]!r} "
+                   f"(newest received: {_sample_text(self.link.newest(j))})" for j in nb.missing]
         return f"waits for {', '.join(missing)}" if missing else "nothing missing (a bug)"
 
     def report(self) -> dict:
@@ -283,7 +300,8 @@ class AgentNode(Node):
                 "stale_after": self._stale_after, "stale_uses": dict(self.stale_uses),
                 "max_age": dict(self.max_age), "overruns": self.overruns, "max_lag": self.max_lag,
                 "failure": self.failure,
-                "beta_warning": self.stepper.beta_warning}
+                "beta_warning": self.stepper.beta_warning,
+                **({"impaired": self.link.impaired()} if hasattr(self.link, "impaired") else {})}
 
     def _write_report(self) -> None:
         path = self._report_path
@@ -346,11 +364,16 @@ class AgentNode(Node):
                 if self.link.newest(o) < k + 1 - self.window:
                     return                                       # flow control: o is too far behind
             row = seg.adjacency[self.index]
-            nb = gather_neighbours(row, self._in, lambda j: self.link.payload_at(j, k))
+            nb = self._gather(row, k)
             if not nb.complete:
                 return                                           # wait for the missing sample k
             own, used = (self._xi, nb.xi_hat) if self._bank is None else self._estimates(k, nb.xi_hat)
-            v = cooperative_input(self._K, self._mu, row, own, used)
+            if self._view is None:
+                v = cooperative_input(self._K, self._mu, row, own, used)
+            else:
+                self._own[k] = self._xi
+                v = impaired_input(self._K, self._mu, row, own, used, view=self._view, k=k,
+                                   own_at=self._own.__getitem__)
             self._v_prev = v
             self._s = self._step(v, t_k)
             self._xi = self.stepper.xi_hat(self._s)
@@ -358,9 +381,26 @@ class AgentNode(Node):
             self._progress_wall = time.monotonic()
             self._publish(self.k, v, self.stepper.plant_input(self._s, v), seg.index, nb.active,
                           (0.0,) * len(nb.active))
-            self.link.release_before(self.k)
+            self._release(self.k)
             budget -= 1
         self._finish()
+
+    def _gather(self, row: np.ndarray, k: int):
+        """Lockstep: the in-neighbours' xi_hat for sample k (through the impairment layer, if any)."""
+        if self._view is None:
+            return gather_neighbours(row, self._in, lambda j: self.link.payload_at(j, k))
+        return gather_impaired(row, self._in, self._view, k, self.link.payload_at)
+
+    def _release(self, k: int) -> None:
+        """Lockstep: free what sample k and later cannot use (with impairments: below the layer's floor)."""
+        if self._view is None:
+            self.link.release_before(k)
+            return
+        floor = min(self._view.floor(k), k)
+        self.link.release_before(floor)
+        for old in [m for m in self._own if m < floor]:
+            del self._own[old]
+        self._view.forget_before(k)
 
     def _finish(self) -> None:
         if not self.done:

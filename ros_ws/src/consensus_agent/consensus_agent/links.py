@@ -21,7 +21,12 @@ With ``design.exchange: full`` the link subscribes to the peers' ``<name>/state`
 
 :class:`NeighbourLink` is the ideal transport (DDS, what arrives is used as is). An impaired link
 (delay, loss, quantisation) is another class with the same constructor and methods, passed to the
-node as ``link_factory``; the control loop does not change.
+node as ``link_factory``; the control loop does not change. :class:`ImpairedLink` is the real-time
+impairment layer (``impairments:`` section): each accepted sample is dropped or held back for its delay
+(:class:`consensus_core.network.impairments.RealtimeDelivery`) and ``newest_sample`` returns the newest
+one released by now. The node picks it from the config in real time; in lockstep the layer is a pure
+function of the sample indices that the node applies itself (the same calls as the reference), over
+the ideal link's history.
 
 Messages are checked and decoded by :mod:`consensus_core.wire`; the received topology segments live in
 :mod:`consensus_agent.topology_book`, log throttling in :mod:`consensus_agent.throttle`.
@@ -33,17 +38,20 @@ from collections import Counter
 from collections.abc import Callable, Iterable
 from typing import NamedTuple
 
+import time
+
 import numpy as np
 from rclpy.node import Node
 
 from consensus_interfaces.msg import AgentExchange, AgentState
 from consensus_core import wire
 from consensus_core.design import NetworkDesign
+from consensus_core.network.impairments import RealtimeDelivery
 
 from . import qos
 from .throttle import LogThrottle
 
-__all__ = ["Sample", "NeighbourLink"]
+__all__ = ["Sample", "NeighbourLink", "ImpairedLink"]
 
 
 class Sample(NamedTuple):
@@ -188,8 +196,52 @@ class NeighbourLink:
         else:
             payload = (np.array(msg.theta, dtype=np.float64), np.array(msg.v, dtype=np.float64))
         self._newest[j] = k
-        self._latest[j] = Sample(k, float(msg.t), payload)
-        if j in self.buffered and self._keep_history and k >= self._floor:
-            self._buffers[j][k] = payload
+        self._deliver(j, Sample(k, float(msg.t), payload))
         if self._on_receive is not None:
             self._on_receive(j)
+
+    def _deliver(self, j: int, sample: Sample) -> None:
+        """An accepted sample becomes visible to the control loop (the ideal transport: at once)."""
+        self._latest[j] = sample
+        if j in self.buffered and self._keep_history and sample.sample >= self._floor:
+            self._buffers[j][sample.sample] = sample.payload
+
+
+class ImpairedLink(NeighbourLink):
+    """Real time through the impairment layer: :class:`NeighbourLink` (same checks, counters and
+    subscriptions) whose accepted samples are dropped or released after their delay.
+
+    Extra parameters (bound by the node): ``receiver`` (this agent's index i) and ``time_scale`` (a
+    delay of d samples is d h / time_scale wall seconds). A dropped sample is counted in
+    :meth:`impaired`, not among the rejected messages.
+    """
+
+    def __init__(self, node: Node, *, design: NetworkDesign, receiver: int, time_scale: float, **kwargs) -> None:
+        spec = design.config.impairments
+        h = design.config.simulation.h
+        self._delivery = {j: RealtimeDelivery(spec, receiver, j, h=h, time_scale=time_scale)
+                          for j in kwargs.get("buffered", ())}
+        super().__init__(node, design=design, **kwargs)
+        if self._keep_history:
+            raise ValueError("ImpairedLink is the real-time layer; in lockstep the node applies the layer itself")
+
+    def _deliver(self, j: int, sample: Sample) -> None:
+        q = self._delivery.get(j)
+        if q is None:
+            super()._deliver(j, sample)
+        else:
+            q.offer(sample.sample, time.monotonic(), sample)
+
+    def newest_sample(self, j: int) -> Sample | None:
+        """The newest sample of j the layer has released by now (held; never an older one after it)."""
+        q = self._delivery.get(j)
+        return super().newest_sample(j) if q is None else q.newest(time.monotonic())
+
+    def payload_at(self, j: int, k: int):
+        s = self.newest_sample(j)
+        return s.payload if s is not None and s.sample == k else None
+
+    def impaired(self) -> dict[str, dict[str, int]]:
+        """Per sender: samples the layer dropped and samples it released so far."""
+        return {self._names[j]: {"dropped": q.dropped, "delivered": q.delivered}
+                for j, q in sorted(self._delivery.items())}
