@@ -13,6 +13,7 @@ from consensus_core.analysis.metrics import (
     MIN_FIT_POINTS,
     DecayFit,
     disagreement,
+    envelope,
     final_value,
     fit_decay_rate,
     squared_disagreement_mean,
@@ -237,3 +238,20 @@ def test_squared_disagreement_two_agents_closed_form():
     y = np.array([[[0.0, 0.0], [3.0, 4.0]]])
     np.testing.assert_allclose(squared_disagreement_mean(y), [25.0])
     np.testing.assert_array_equal(squared_disagreement_mean(np.ones((4, 1))), np.zeros(4))
+
+
+def test_envelope_measures_the_decay_of_an_oscillating_signal():
+    # e = exp(-a t) |cos(w t)|: the log oscillates, so a direct fit is biased; the envelope over a window of
+    # half a period (pi / w) lies between exp(-a (t + W)) |...|max and exp(-a t): its fitted rate is a to
+    # within the ripple of the window edges (1e-2 relative here, where the plain fit is off by more)
+    h, a, w = 0.01, 0.8, 3.0
+    t = np.arange(0, 30, h)
+    e = np.exp(-a * t) * np.abs(np.cos(w * t))
+    n = int(np.ceil(np.pi / w / h))
+    env = envelope(e, n)
+    assert env.shape == (t.size - n + 1,)
+    fit = fit_decay_rate(t[: env.size], env)
+    assert abs(fit.rate - a) < 1e-2 * a
+    np.testing.assert_array_equal(envelope(np.exp(-a * t), 5), np.exp(-a * t)[: t.size - 4])   # monotone: itself
+    with pytest.raises(MetricError, match="window"):
+        envelope(e, 0)

@@ -27,6 +27,7 @@ __all__ = [
     "DecayFit",
     "disagreement",
     "fit_decay_rate",
+    "envelope",
     "time_to_band",
     "final_value",
     "squared_disagreement_mean",
@@ -225,6 +226,28 @@ def fit_decay_rate(
         n_points=n,
         r_squared=r2,
     )
+
+
+def envelope(e: np.ndarray, window: int) -> np.ndarray:
+    """Upper envelope of an oscillating decay: ``env_k = max(e_k, ..., e_{k+window-1})``, for the samples
+    with a full window (shape (len(e) - window + 1,)). For a pure exponential it is ``e`` itself; for
+    ``e = exp(-a t) |cos(w t + c)|`` with ``window`` h >= pi / w it follows ``exp(-a t)`` to within the factor
+    ``exp(a window h)``, so :func:`fit_decay_rate` on it measures ``a`` where the log of ``e`` oscillates.
+    NaN entries are ignored (an all-NaN window gives NaN).
+
+    Raises
+    ------
+    MetricError
+        ``window`` not an integer in 1..len(e).
+    """
+    e = np.asarray(e, dtype=float)
+    if e.ndim != 1:
+        raise MetricError(f"envelope: expected e of shape (num_samples+1,), found {e.shape}")
+    if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or not 1 <= window <= e.size:
+        raise MetricError(f"envelope: expected window an integer in 1..{e.size}, found {window!r}")
+    view = np.lib.stride_tricks.sliding_window_view(np.where(np.isfinite(e), e, -np.inf), int(window))
+    out = view.max(axis=1)
+    return np.where(np.isfinite(out), out, np.nan)
 
 
 def time_to_band(t: np.ndarray, e: np.ndarray, eps: float) -> float:
