@@ -80,14 +80,19 @@ def lockstep_point(overrides: dict, impairments: dict, T: float) -> dict:
     return measured_rate(traj.t, traj.y, cfg.simulation.h)
 
 
-def realtime_point(overrides: dict, impairments: dict, T: float, timeout: float) -> dict:
+def realtime_point(overrides: dict, impairments: dict, T: float, time_scale: float, timeout: float) -> dict:
+    """One real-time run (all nodes in this process); ``age_samples``: the median and 95th percentile age
+    of the neighbour data the agents used, in samples of simulated time (wall age x time_scale / h)."""
     from consensus_agent.inprocess import run_inprocess
     cfg = load_experiment(FIXED, overrides={**overrides, "simulation": {"T": T}, "impairments": impairments,
-                                            "runtime": {"mode": "realtime"}})
+                                            "runtime": {"mode": "realtime", "time_scale": time_scale}})
     t0 = time.monotonic()
     traj = run_inprocess(design_network(cfg), mode="realtime", timeout=timeout)
     out = measured_rate(traj.t, traj.y, cfg.simulation.h)
     out["wall_s"] = time.monotonic() - t0
+    ages = traj.meta.get("neighbor_age") or {}
+    scale = time_scale / cfg.simulation.h
+    out["age_samples"] = {q: (ages[q] * scale if ages.get(q) is not None else None) for q in ("p50", "p95", "max")}
     return out
 
 
@@ -107,7 +112,10 @@ def main(argv: list[str] | None = None) -> int:
     p = common_parser(NAME, __doc__.split("\n\n")[0])
     p.add_argument("--no-realtime", action="store_true", help="skip the real-time and distributed runs")
     p.add_argument("--T", type=float, default=30.0, help="horizon of the lockstep runs [s] (default 30)")
-    p.add_argument("--T-realtime", type=float, default=10.0, help="horizon of the real-time runs [s]")
+    p.add_argument("--T-realtime", type=float, default=8.0, help="horizon of the real-time runs [s]")
+    p.add_argument("--time-scale", type=float, default=0.25,
+                   help="real-time runs: simulated s per wall s (default 0.25: 125 ticks/s for the 5 agents "
+                        "in one process, which a loaded 2-core machine keeps up with)")
     args = p.parse_args(argv)
     T = 6.0 if args.quick else args.T
     h = load_experiment(FIXED).simulation.h
@@ -138,20 +146,27 @@ def main(argv: list[str] | None = None) -> int:
         var["drop"] = [{"drop": q, **lockstep_point(ov, {"drop": q, "seed": 1}, T)} for q in drops]
         print_table(var["drop"], ["drop", "rate", "final_error"], title=f"{label}, drop, lockstep (no prediction)")
         result["variants"][label] = var
+    args.out.mkdir(parents=True, exist_ok=True)
+    write_json(args.out / f"{NAME}.json", result)          # the lockstep part, in case a real-time run fails
     if not args.no_realtime:
         ov = VARIANTS["poles 0, -2, -3"]
         Tr = 3.0 if args.quick else args.T_realtime
         rt_delays = [0, 20] if args.quick else [0, 20, 40, 80]
         rt = []
         for d in rt_delays:
-            m = realtime_point(ov, {"delay": d}, Tr, args.timeout)
-            rt.append({"delay": d, "delay_s": d * h, **m})
-        rt_drop = [{"drop": q, **realtime_point(ov, {"drop": q, "seed": 1}, Tr, args.timeout)}
+            m = realtime_point(ov, {"delay": d}, Tr, args.time_scale, args.timeout)
+            rt.append({"delay": d, "delay_wall_s": d * h / args.time_scale,
+                       "predicted_lockstep": result["variants"]["poles 0, -2, -3"]["models"]["neighbour"]
+                       ["predicted"][d], **m})
+        rt_drop = [{"drop": q, **realtime_point(ov, {"drop": q, "seed": 1}, Tr, args.time_scale, args.timeout)}
                    for q in ([0.3] if args.quick else [0.2, 0.5])]
-        result["realtime"] = {"variant": "poles 0, -2, -3", "model": "neighbour", "T": Tr, "time_scale": 1.0,
-                              "delay": rt, "drop": rt_drop}
-        print_table(rt, ["delay", "delay_s", "rate", "final_error"], title="real time, neighbour model")
-        print_table(rt_drop, ["drop", "rate", "final_error"], title="real time, drop")
+        result["realtime"] = {"variant": "poles 0, -2, -3", "model": "neighbour", "T": Tr,
+                              "time_scale": args.time_scale, "delay": rt, "drop": rt_drop}
+        for r in rt + rt_drop:
+            r["age_p50"], r["age_p95"] = r["age_samples"]["p50"], r["age_samples"]["p95"]
+        print_table(rt, ["delay", "delay_wall_s", "predicted_lockstep", "rate", "final_error", "age_p50", "age_p95"],
+                    title="real time, neighbour model (ages of the data used, in samples)")
+        print_table(rt_drop, ["drop", "rate", "final_error", "age_p50", "age_p95"], title="real time, drop")
         result["distributed_lockstep"] = lockstep_equality(ov, {"delay": 20, "model": "difference", "drop": 0.2,
                                                                 "seed": 3}, 1.0 if args.quick else 5.0,
                                                            args.timeout)
