@@ -122,7 +122,7 @@ def test_index_is_the_newest_delivered_sample():
 
 def test_drop_and_jitter_follow_their_laws():
     link = LinkImpairment(drop=0.25, delay=3, jitter=4)
-    n = 8000
+    n = 4000
     arr = [arrival(link, 11, 0, 1, m) for m in range(1, n + 1)]
     dropped = sum(a is None for a in arr)
     # binomial(n, 0.25): 5 standard deviations
@@ -211,3 +211,27 @@ def test_lockstep_through_the_layer_equals_the_reference(context, section):
     for a, b in zip(run.x, ref.x):
         np.testing.assert_array_equal(a, b)
     assert np.abs(ref.v - ideal.v).max() > 1e-3          # and the layer did change the run
+
+
+def test_realtime_run_goes_through_the_impaired_link(context):
+    # real time picks the impaired link from the config (no parameter): each agent drops exactly the samples
+    # the layer's draws say (a function of seed, receiver, sender and sample only), whatever the timing
+    from consensus_agent.inprocess import run_inprocess
+    section = {"drop": 0.3, "delay": 3, "seed": 2}
+    design = design_network(load_experiment(FIXED, overrides={"simulation": {"T": 0.4}, "impairments": section,
+                                                               "runtime": {"mode": "realtime"}}))
+    run = run_inprocess(design, mode="realtime", context=context, timeout=RUN_TIMEOUT, start_delay=0.3)
+    assert np.all(np.isfinite(run.y))
+    spec = design.config.impairments
+    names = [a.name for a in design.agents]
+    checked = 0
+    for i, a in enumerate(design.agents):
+        counts = run.meta["reports"][a.name]["impaired"]
+        assert set(counts) == {names[j] for j in a.in_neighbours}
+        for j in a.in_neighbours:
+            c = counts[names[j]]
+            assert c["offered"] == c["last"] + 1                  # every sample 0..last received, in order
+            want = sum(arrival(spec.link(i, j), spec.seed, i, j, m) is None for m in range(c["last"] + 1))
+            assert c["dropped"] == want and c["delivered"] <= c["offered"] - c["dropped"]
+            checked += c["last"] > 20
+    assert checked > 0

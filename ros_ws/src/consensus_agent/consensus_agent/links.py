@@ -242,6 +242,7 @@ class ImpairedLink(NeighbourLink):
         return s.payload if s is not None and s.sample == k else None
 
     def impaired(self) -> dict[str, dict[str, int]]:
-        """Per sender: samples the layer dropped and samples it released so far."""
-        return {self._names[j]: {"dropped": q.dropped, "delivered": q.delivered}
+        """Per sender: samples received (``offered``, the newest ``last``), dropped by the layer, released so far."""
+        return {self._names[j]: {"offered": q.offered, "last": q.last, "dropped": q.dropped,
+                                 "delivered": q.delivered}
                 for j, q in sorted(self._delivery.items())}

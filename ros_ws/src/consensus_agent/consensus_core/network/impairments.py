@@ -125,11 +125,15 @@ class RealtimeDelivery:
         self._period = float(h) / float(time_scale)
         self._queue: list[tuple[float, int, object]] = []
         self._newest: tuple[int, object] | None = None
-        self.dropped = 0
-        self.delivered = 0
+        self.offered = 0      # samples received
+        self.last = -1        # the newest sample received
+        self.dropped = 0      # of them dropped by the layer
+        self.delivered = 0    # of them released so far
 
     def offer(self, m: int, now: float, item: object) -> bool:
         """A sample m was received at wall time ``now`` [s]; False if the layer drops it."""
+        self.offered += 1
+        self.last = max(self.last, int(m))
         a = arrival(self._link, self._seed, self._i, self._j, m)
         if a is None:
             self.dropped += 1
