@@ -111,6 +111,9 @@ def lockstep_equality(overrides: dict, impairments: dict, T: float, timeout: flo
 def main(argv: list[str] | None = None) -> int:
     p = common_parser(NAME, __doc__.split("\n\n")[0])
     p.add_argument("--no-realtime", action="store_true", help="skip the real-time and distributed runs")
+    p.add_argument("--reuse-lockstep", type=Path, default=None, metavar="JSON",
+                   help="take the predictions and lockstep results from an earlier impairment_sweep.json "
+                        "(they are deterministic) and run only the real-time and distributed part")
     p.add_argument("--T", type=float, default=30.0, help="horizon of the lockstep runs [s] (default 30)")
     p.add_argument("--T-realtime", type=float, default=8.0, help="horizon of the real-time runs [s]")
     p.add_argument("--time-scale", type=float, default=0.25,
@@ -127,7 +130,14 @@ def main(argv: list[str] | None = None) -> int:
         meas_d = {"neighbour": [0, 20], "difference": [0, 20]}
         drops = [0.0, 0.3]
     result: dict = {"config": str(FIXED.relative_to(FIXED.parents[1])), "h": h, "T": T, "variants": {}}
+    if args.reuse_lockstep is not None:
+        import json
+        result = json.loads(args.reuse_lockstep.read_text())
+        result.pop("realtime", None)
+        result.pop("distributed_lockstep", None)
     for label, ov in VARIANTS.items():
+        if args.reuse_lockstep is not None:
+            break
         design = design_network(load_experiment(FIXED, overrides=ov))
         var = {"overrides": ov, "models": {}}
         for model in ("neighbour", "difference"):
@@ -157,16 +167,20 @@ def main(argv: list[str] | None = None) -> int:
             m = realtime_point(ov, {"delay": d}, Tr, args.time_scale, args.timeout)
             rt.append({"delay": d, "delay_wall_s": d * h / args.time_scale,
                        "predicted_lockstep": result["variants"]["poles 0, -2, -3"]["models"]["neighbour"]
-                       ["predicted"][d], **m})
-        rt_drop = [{"drop": q, **realtime_point(ov, {"drop": q, "seed": 1}, Tr, args.time_scale, args.timeout)}
+                       ["predicted"][d],
+                       # the same horizon and fit window in lockstep: what the real-time run is compared with
+                       "lockstep_same_T": lockstep_point(ov, {"delay": d}, Tr)["rate"], **m})
+        rt_drop = [{"drop": q, "lockstep_same_T": lockstep_point(ov, {"drop": q, "seed": 1}, Tr)["rate"],
+                    **realtime_point(ov, {"drop": q, "seed": 1}, Tr, args.time_scale, args.timeout)}
                    for q in ([0.3] if args.quick else [0.2, 0.5])]
         result["realtime"] = {"variant": "poles 0, -2, -3", "model": "neighbour", "T": Tr,
                               "time_scale": args.time_scale, "delay": rt, "drop": rt_drop}
         for r in rt + rt_drop:
             r["age_p50"], r["age_p95"] = r["age_samples"]["p50"], r["age_samples"]["p95"]
-        print_table(rt, ["delay", "delay_wall_s", "predicted_lockstep", "rate", "final_error", "age_p50", "age_p95"],
-                    title="real time, neighbour model (ages of the data used, in samples)")
-        print_table(rt_drop, ["drop", "rate", "final_error", "age_p50", "age_p95"], title="real time, drop")
+        print_table(rt, ["delay", "delay_wall_s", "predicted_lockstep", "lockstep_same_T", "rate", "final_error",
+                         "age_p50", "age_p95"], title="real time, neighbour model (ages of the data used, in samples)")
+        print_table(rt_drop, ["drop", "lockstep_same_T", "rate", "final_error", "age_p50", "age_p95"],
+                    title="real time, drop")
         result["distributed_lockstep"] = lockstep_equality(ov, {"delay": 20, "model": "difference", "drop": 0.2,
                                                                 "seed": 3}, 1.0 if args.quick else 5.0,
                                                            args.timeout)
@@ -204,21 +218,21 @@ def _figure(result: dict):
         ax.legend(fontsize=7)
     ax = axes[1][0]
     for (label, var), mk in zip(result["variants"].items(), ("o", "^")):
-        pts = [(r["drop"], r["rate"]) for r in var["drop"] if r["rate"] is not None]
+        r0 = var["drop"][0]["rate"]
+        pts = [(r["drop"], r["rate"] / r0) for r in var["drop"] if r["rate"] is not None]
         if pts:
-            ax.plot(*zip(*pts), mk + "-", ms=5, label=f"{label}: lockstep")
-        ax.axhline(var["models"]["neighbour"]["predicted"][0], ls=":", lw=1, color="gray")
+            ax.plot(*zip(*pts), mk + "-", ms=5, label=f"{label}: lockstep (T = {result['T']:g} s)")
     rt = result.get("realtime")
     if rt is not None:
-        pts = [(r["drop"], r["rate"]) for r in rt["drop"] if r["rate"] is not None]
         d0 = next((r for r in rt["delay"] if r["delay"] == 0 and r["rate"] is not None), None)
         if d0 is not None:
-            pts = [(0.0, d0["rate"])] + pts
-        if pts:
-            ax.plot(*zip(*pts), "s", color="tab:green", ms=6, label=f"{rt['variant']}: real time")
-    ax.set_xlabel("drop probability p (no exact prediction; dotted: undelayed rates)")
-    ax.set_ylabel("disagreement decay rate [1/s]")
-    ax.set_title("loss (hold the newest delivered sample)")
+            pts = [(0.0, 1.0)] + [(r["drop"], r["rate"] / d0["rate"]) for r in rt["drop"] if r["rate"] is not None]
+            ax.plot(*zip(*pts), "s", color="tab:green", ms=6,
+                    label=f"{rt['variant']}: real time (T = {rt['T']:g} s)")
+    ax.axhline(1.0, ls=":", lw=1, color="gray")
+    ax.set_xlabel("drop probability p (no exact prediction)")
+    ax.set_ylabel("rate / rate at p = 0 (same mode)")
+    ax.set_title("loss (the newest delivered sample is held)")
     ax.legend(fontsize=7)
     ax = axes[1][1]
     for (label, var), ls in zip(result["variants"].items(), ("-", "--")):
