@@ -57,9 +57,8 @@ from rclpy.parameter import Parameter
 from consensus_interfaces.msg import AgentExchange, AgentState, Topology
 from consensus_core import wire
 from consensus_core.design import NetworkDesign
-from consensus_core.errors import SimulationError, StallError
+from consensus_core.errors import ConfigError, SimulationError, StallError
 from consensus_core.jsonio import write_json
-from consensus_core.errors import ConfigError
 from consensus_core.network.impairments import DelayedView
 from consensus_core.simulation.agent_step import (AgentStepper, cooperative_input, drop_stale, gather_impaired,
                                                   gather_neighbours, impaired_input)
