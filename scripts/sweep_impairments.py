@@ -111,6 +111,8 @@ def lockstep_equality(overrides: dict, impairments: dict, T: float, timeout: flo
 def main(argv: list[str] | None = None) -> int:
     p = common_parser(NAME, __doc__.split("\n\n")[0])
     p.add_argument("--no-realtime", action="store_true", help="skip the real-time and distributed runs")
+    p.add_argument("--replot", type=Path, default=None, metavar="JSON",
+                   help="only draw the figure from an earlier impairment_sweep.json")
     p.add_argument("--reuse-lockstep", type=Path, default=None, metavar="JSON",
                    help="take the predictions and lockstep results from an earlier impairment_sweep.json "
                         "(they are deterministic) and run only the real-time and distributed part")
@@ -120,6 +122,10 @@ def main(argv: list[str] | None = None) -> int:
                    help="real-time runs: simulated s per wall s (default 0.25: 125 ticks/s for the 5 agents "
                         "in one process, which a loaded 2-core machine keeps up with)")
     args = p.parse_args(argv)
+    if args.replot is not None:
+        import json
+        save_png(_figure(json.loads(args.replot.read_text())), args.out, NAME, publish=args.publish)
+        return 0
     T = 6.0 if args.quick else args.T
     h = load_experiment(FIXED).simulation.h
     D = {"neighbour": 100, "difference": 60}
@@ -208,10 +214,17 @@ def _figure(result: dict):
                            label=f"{model}: break point d = {mv['break_point']}")
         rt = result.get("realtime")
         if rt is not None and rt["variant"] == label:
-            pts = [(r["delay"], r["rate"]) for r in rt["delay"] if r["rate"] is not None]
-            if pts:
-                ax.plot(*zip(*pts), "s", color="tab:green", ms=6, label="neighbour: measured, real time")
+            ok = [r for r in rt["delay"] if r["rate"] is not None and r["age_samples"]["p50"] is not None]
+            if ok:     # at the median age of the data the agents used (bar: up to its 95th percentile)
+                x = np.array([r["age_samples"]["p50"] for r in ok])
+                x95 = np.array([r["age_samples"]["p95"] for r in ok])
+                ax.errorbar(x, [r["rate"] for r in ok], xerr=[np.zeros_like(x), x95 - x], fmt="s",
+                            color="tab:green", ms=6, capsize=2,
+                            label=f"neighbour: real time (T = {rt['T']:g} s), at the median age used")
+                ax.plot([r["delay"] for r in ok], [r["lockstep_same_T"] for r in ok], "x", color="tab:green",
+                        ms=7, label=f"neighbour: lockstep, same T = {rt['T']:g} s fit window")
         ax.axhline(0.0, color="k", lw=0.6)
+        ax.set_xlim(-3, max(max(mv["delays"]) for mv in var["models"].values()) + 3)   # age bars may go beyond
         ax.set_xlabel(f"delay d [samples of h = {h:g} s]")
         ax.set_ylabel("disagreement decay rate [1/s]")
         ax.set_title(label)
