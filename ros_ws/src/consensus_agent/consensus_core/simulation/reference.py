@@ -246,6 +246,9 @@ def simulate_reference(design: NetworkDesign, *, T: float | None = None, h: floa
                                            v_prev=v_prev, views=views, history=history)
         v_prev = v_k
         xi_hat[k] = xi_k
+        if views is not None:
+            for view in views:
+                view.forget_before(k)       # the cached answers for earlier samples are not asked again
         for i, (st, s, vi) in enumerate(zip(steppers, states, v_k)):
             v[k + 1, i] = vi
             u[i][k + 1] = st.plant_input(s, vi)
