@@ -296,6 +296,9 @@ def bench_rt(n: int, rate: float, wall: float) -> dict:
         result = run_experiment(plan, console=Console(quiet=True, stdout=io.StringIO()))
         periods = [json.loads(p.read_text()).get("tick_period") for p in sorted((out / "reports").glob("*.json"))]
         periods = [p for p in periods if p and p["count"]]
+        if not periods:
+            raise RuntimeError(f"rt-{n}-{rate:g}: no agent reported tick periods (exit status {result.exit_status}, "
+                               f"cause {result.cause}; {result.note})")
         count = sum(p["count"] for p in periods)
         late = sum(p["late_share"] * p["count"] for p in periods) / count if count else float("nan")
         return {"nominal_ms": 1e3 / rate, "p50_ms": 1e3 * max(p["p50_s"] for p in periods),
