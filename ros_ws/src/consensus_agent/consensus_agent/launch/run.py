@@ -293,10 +293,14 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console, t
         if code is None and signalled:  # a signal that came while the loop was not looking
             code = stop.exit_code
         if code is None:
-            if failures or stats.cause is not None or policy.exit_failed:
+            if stats.cause is not None or policy.exit_failed:
                 code = EXIT_FAILED
             elif timed_out:
+                # the deadline ended the run; a node that then did not stop cleanly (e.g. one interrupted while
+                # still starting up) is reported above, but the run's status is the deadline's
                 code = EXIT_TIMEOUT
+            elif failures:
+                code = EXIT_FAILED
             elif stats.done is not None and stats.trajectory_path is None:
                 code = EXIT_FAILED      # complete, but the monitor missed samples: the run is not recorded whole
                 out.error(f"launch: {stats.note}")
