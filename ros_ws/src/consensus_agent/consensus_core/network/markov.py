@@ -60,6 +60,17 @@ __all__ = [
 ]
 
 
+
+def _horizon(horizon) -> float:
+    """``horizon`` as a float, checked finite and > 0 [s]."""
+    try:
+        value = float(horizon)
+    except (TypeError, ValueError) as exc:
+        raise MarkovError(f"expected a finite horizon > 0 s, found {horizon!r}") from exc
+    if not (math.isfinite(value) and value > 0):
+        raise MarkovError(f"expected a finite horizon > 0 s, found {horizon!r}")
+    return value
+
 def validate_generator(generator: ArrayLike, *, name: str = "generator") -> np.ndarray:
     """Check the rate matrix of an ergodic continuous-time Markov chain; return a float64 copy.
 
@@ -318,12 +329,7 @@ def _sample_path_checked_q(q: np.ndarray, *, horizon, initial_mode, rng, tables=
             f"expected rng to be a numpy.random.Generator, found {type(rng).__name__} "
             "(use sample_path_from_seed for an integer seed)"
         )
-    try:
-        horizon = float(horizon)
-    except (TypeError, ValueError) as exc:
-        raise MarkovError(f"expected a finite horizon > 0 s, found {horizon!r}") from exc
-    if not (math.isfinite(horizon) and horizon > 0):
-        raise MarkovError(f"expected a finite horizon > 0 s, found {horizon!r}")
+    horizon = _horizon(horizon)
     if isinstance(initial_mode, str):
         if initial_mode != "stationary":
             raise MarkovError(
@@ -477,12 +483,7 @@ class FastPaths:
             raise MarkovError(f"expected runs an integer >= 1, found {runs!r}")
         if not isinstance(rng, np.random.Generator):
             raise MarkovError(f"expected rng to be a numpy.random.Generator, found {type(rng).__name__}")
-        try:
-            horizon = float(horizon)
-        except (TypeError, ValueError) as exc:
-            raise MarkovError(f"expected a finite horizon > 0 s, found {horizon!r}") from exc
-        if not (math.isfinite(horizon) and horizon > 0):
-            raise MarkovError(f"expected a finite horizon > 0 s, found {horizon!r}")
+        horizon = _horizon(horizon)
         M = int(runs)
         if isinstance(initial_mode, str):
             if initial_mode != "stationary":

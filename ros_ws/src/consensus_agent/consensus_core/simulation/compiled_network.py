@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
-import os
 from pathlib import Path
 
 import numpy as np
@@ -67,7 +66,7 @@ def generate_network_c(agent_sources: list[str], dims: list[int], r: int) -> str
         out += [src, ""]
         out += [f"#undef {s}" for s in _SYMBOLS]
         out.append("")
-    out += [f"long cs_net_run(const double *S0, const long long *MODES, const double *A, const double *K, "
+    out += ["long cs_net_run(const double *S0, const long long *MODES, const double *A, const double *K, "
             "double mu, double *Y, double *XH, long M, long K1, long long *BAD) {",
             "    long failed = 0;",
             "    for (long m = 0; m < M; ++m) {",
@@ -179,17 +178,9 @@ def load_network(agents, *, h: float, substeps: int, r: int, directory: Path | N
     cc = cs._compiler()
     dims = [a.lin.n + a.q for a in agents]
     link = directory / f"network_{_network_key(agents, h, substeps, r)}_{cs._cc_key(cc, NETWORK_CFLAGS)}.so"
-    if cc is not None and link.exists():
-        path, now = link, False
-    else:
-        sources = [cs.generate_c(a, h=h, substeps=substeps) for a in agents]
-        path, now = cs.compile_agent(generate_network_c(sources, dims, r), directory=directory, flags=NETWORK_CFLAGS)
-        try:
-            tmp = directory / f".{link.name}.{os.getpid()}"
-            os.link(path, tmp)
-            os.replace(tmp, link)
-        except OSError:
-            pass  # the design-key shortcut is an optimisation only
+    path, now = cs.cached_library(link, cc, lambda: cs.compile_agent(
+        generate_network_c([cs.generate_c(a, h=h, substeps=substeps) for a in agents], dims, r),
+        directory=directory, flags=NETWORK_CFLAGS))
     try:
         return CompiledNetwork(path, dims=dims, r=r, compiled_now=now)
     except OSError as exc:

@@ -441,6 +441,22 @@ def _design_key(agent, h: float, substeps: int) -> str:
     return hashlib.sha256("\0".join(parts).encode()).hexdigest()[:24]
 
 
+def cached_library(link: Path, cc, build) -> tuple[Path, bool]:
+    """The library at ``link`` (a design-key shortcut, skipping the C generation) when it exists, else
+    ``build()`` (-> (path, compiled now)) and ``link`` made to point at its result (atomically; an
+    optimisation only, so a failure to link is ignored). Returns (path, compiled now)."""
+    if cc is not None and link.exists():
+        return link, False
+    path, now = build()
+    try:
+        tmp = link.parent / f".{link.name}.{os.getpid()}"
+        os.link(path, tmp)
+        os.replace(tmp, link)
+    except OSError:
+        pass
+    return path, now
+
+
 def load_compiled(agent, *, h: float, substeps: int, directory: Path | None = None) -> CompiledAgent:
     """Generate, compile (or find in the cache) and load the fused step of one agent.
 
@@ -455,17 +471,8 @@ def load_compiled(agent, *, h: float, substeps: int, directory: Path | None = No
     directory = Path(directory) if directory is not None else cache_dir()
     cc = _compiler()
     link = directory / f"design_{_design_key(agent, h, substeps)}_{_cc_key(cc)}.so"
-    if cc is not None and link.exists():
-        path, now = link, False
-    else:
-        source = generate_c(agent, h=h, substeps=substeps)
-        path, now = compile_agent(source, directory=directory)
-        try:
-            tmp = directory / f".{link.name}.{os.getpid()}"
-            os.link(path, tmp)
-            os.replace(tmp, link)
-        except OSError:
-            pass  # the design-key shortcut is an optimisation only
+    path, now = cached_library(link, cc, lambda: compile_agent(generate_c(agent, h=h, substeps=substeps),
+                                                               directory=directory))
     comps = agent.comps
     try:
         return CompiledAgent(path, dim=agent.lin.n + agent.q, p=len(comps), m=agent.lin.m,
