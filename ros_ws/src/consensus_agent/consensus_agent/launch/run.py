@@ -163,6 +163,10 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console, t
                                 f"--domain-id out: the launcher then reserves a free one)")
         specs = node_specs(plan, cfg, mode, config_path, bag, observers=[MONITOR_NAME], design_path=design_path)
         stats.groups = {group_name(g): g for g in agent_groups(plan, cfg)}
+        if cfg.runtime.on_agent_failure != "stop" and any(len(g) > 1 for g in stats.groups.values()):
+            out.error(f"launch: warning: runtime.on_agent_failure: {cfg.runtime.on_agent_failure} applies to "
+                      f"processes of one agent; a process hosting several agents that fails stops the run "
+                      f"(--agents-per-process 1 to have one agent per process)")
         deadline = stats.wall_start + plan.timeout if plan.timeout else math.inf
         code: int | None = None
         timed_out = False
