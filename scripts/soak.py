@@ -13,6 +13,7 @@ Usage::
 
     source scripts/env.sh
     python scripts/soak.py --minutes 10 --json /tmp/soak.json --markdown
+    python scripts/soak.py --minutes 10 --time-scale 0.5 ...        # 50 samples/s (h = 0.01 s)
 
 Not a test: it takes minutes and measures this machine (BENCHMARKS.md says which).
 """
@@ -69,7 +70,9 @@ def trend(times: list[float], values: list[int], warmup: float) -> dict:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--config", type=Path, default=PAPER)
-    p.add_argument("--minutes", type=float, default=10.0, help="simulated = wall minutes (time_scale 1)")
+    p.add_argument("--minutes", type=float, default=10.0, help="wall minutes of the run")
+    p.add_argument("--time-scale", type=float, default=1.0,
+                   help="runtime.time_scale: simulated s per wall s (T = minutes x 60 x time_scale)")
     p.add_argument("--every", type=float, default=5.0, help="seconds between RSS samples")
     p.add_argument("--warmup", type=float, default=60.0, help="seconds after sample 0 left out of the trend")
     p.add_argument("--out", type=Path, default=None, help="run directory (default: a temporary one)")
@@ -77,9 +80,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--markdown", action="store_true")
     args = p.parse_args(argv)
     out = args.out or Path(tempfile.mkdtemp(prefix="soak-")) / "run"
-    T = args.minutes * 60.0
+    T = args.minutes * 60.0 * args.time_scale
     cmd = [sys.executable, str(ROOT / "scripts" / "launch.py"), "--config", str(args.config), "--mode", "realtime",
-           "--T", repr(T), "--out", str(out), "--quiet", "--timeout", repr(T + 600.0)]
+           "--T", repr(T), "--set", f"runtime.time_scale={args.time_scale!r}", "--out", str(out), "--quiet",
+           "--timeout", repr(args.minutes * 60.0 + 600.0)]
     print("soak:", " ".join(cmd), flush=True)
     load0 = os.getloadavg()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -109,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
     result = {
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform(),
                     "load_start": load0, "load_end": load1},
-        "command": cmd, "minutes": args.minutes, "exit_status": proc.returncode,
+        "command": cmd, "minutes": args.minutes, "time_scale": args.time_scale, "exit_status": proc.returncode,
         "trajectory_complete": bool(summary.get("trajectory")),
         "samples_per_second": summary.get("samples_per_second"),
         "overruns": rel.get("overruns", {}), "max_lag": rel.get("max_lag", {}), "stale": rel.get("stale", {}),
