@@ -22,7 +22,6 @@ below). The modes of all runs on the grid come from :func:`~consensus_core.netwo
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -33,7 +32,7 @@ from .agent_step import AgentStepper
 from ..design import AgentDesign, NetworkDesign
 from ..errors import CompilationError, ConfigError, MarkovError, SimulationError
 from ..network.markov import MarkovPath
-from .reference import resolve_path, resolve_simulation, sample_times
+from .reference import require_ideal_full_exchange, resolve_path, resolve_simulation, sample_times
 
 __all__ = ["BatchTrajectory", "simulate_batch"]
 
@@ -165,16 +164,14 @@ def _load_network(design: NetworkDesign, sim):
     """The compiled network loop (:mod:`.compiled_network`), or None (warned once) when it cannot be built
     although the agents' steps could; CONSENSUS_STEP=compiled makes that a CompilationError."""
     from . import compiled_network
-    from .compiled_step import step_engine, _WARNED
+    from .compiled_step import step_engine, warn_once
     try:
         return compiled_network.load_network(design.agents, h=sim.h, substeps=sim.substeps, r=design.r)
     except CompilationError as exc:
         if step_engine() == "compiled":
             raise
-        msg = f"compiled network loop unavailable, the batch engine couples in numpy (slower): {exc}"
-        if msg not in _WARNED:
-            _WARNED.add(msg)
-            warnings.warn(msg, RuntimeWarning, stacklevel=3)
+        warn_once(f"compiled network loop unavailable, the batch engine couples in numpy (slower): {exc}",
+                  stacklevel=4)
         return None
 
 
@@ -220,12 +217,7 @@ def simulate_batch(design: NetworkDesign, *, runs: int, seeds: Sequence[int] | N
     ConfigError, MarkovError
         Bad arguments.
     """
-    if design.config.impairments.active:
-        raise ConfigError("network impairments are run by the reference (simulate_reference) and the "
-                          "distributed runtime; this engine implements the ideal network only", key="impairments")
-    if design.observer is not None:
-        raise ConfigError("design.exchange: observer is run by the reference (simulate_reference) and the "
-                          "distributed runtime; this engine implements the full exchange only", key="design.exchange")
+    require_ideal_full_exchange(design)
     if isinstance(runs, bool) or not isinstance(runs, (int, np.integer)) or runs < 1:
         raise ConfigError(f"expected runs an integer >= 1, found {runs!r}", key="runs")
     if design.p > 1 or any(a.lin.mimo for a in design.agents):

@@ -481,6 +481,13 @@ def load_compiled(agent, *, h: float, substeps: int, directory: Path | None = No
         raise CompilationError(f"cannot load the compiled step {path}: {exc}") from None
 
 
+def warn_once(msg: str, *, stacklevel: int = 3) -> None:
+    """A RuntimeWarning with ``msg``, once per process (a fallback is said once, not at every agent or run)."""
+    if msg not in _WARNED:
+        _WARNED.add(msg)
+        warnings.warn(msg, RuntimeWarning, stacklevel=stacklevel)
+
+
 def try_load_compiled(agent, *, h: float, substeps: int, engine: str | None = None) -> CompiledAgent | None:
     """The compiled step per ``engine`` (default ``CONSENSUS_STEP``): None for numpy, or for auto when
     compiling failed (warned once per reason).
@@ -501,8 +508,5 @@ def try_load_compiled(agent, *, h: float, substeps: int, engine: str | None = No
     except CompilationError as exc:
         if engine == "compiled":
             raise
-        msg = f"compiled agent step unavailable, using the numpy step (slower): {exc}"
-        if msg not in _WARNED:
-            _WARNED.add(msg)
-            warnings.warn(msg, RuntimeWarning, stacklevel=3)
+        warn_once(f"compiled agent step unavailable, using the numpy step (slower): {exc}", stacklevel=4)
         return None

@@ -26,7 +26,7 @@ from .agent_step import AgentStepper, cooperative_input, gather_neighbours
 from ..design import NetworkDesign
 from ..errors import ConfigError, SimulationError
 from ..network.markov import MarkovPath
-from .reference import resolve_path, resolve_simulation, sample_times
+from .reference import require_ideal_full_exchange, resolve_path, resolve_simulation, sample_times
 from .trajectory import Trajectory
 
 __all__ = ["simulate_continuous", "closed_loop_rhs"]
@@ -38,12 +38,7 @@ class _Network:
     """Stacked state S = [s_0; s_1; ...; s_{N-1}] and the pieces to evaluate the closed loop on it."""
 
     def __init__(self, design: NetworkDesign, steppers: list[AgentStepper]):
-        if design.config.impairments.active:
-            raise ConfigError("network impairments are run by the reference (simulate_reference) and the "
-                              "distributed runtime; this engine implements the ideal network only", key="impairments")
-        if design.observer is not None:
-            raise ConfigError("design.exchange: observer is run by the reference (simulate_reference) and the "
-                              "distributed runtime; this engine implements the full exchange only", key="design.exchange")
+        require_ideal_full_exchange(design)
         self.design = design
         self.steppers = steppers
         sizes = [st.n + st.q for st in steppers]

@@ -84,6 +84,23 @@ def resolve_simulation(design: NetworkDesign, *, T: float | None = None, h: floa
     return SimulationSpec(T=float(T), h=float(h), substeps=int(substeps), seed=int(seed))
 
 
+def require_ideal_full_exchange(design: NetworkDesign) -> None:
+    """For the engines that implement only the ideal network with the full exchange (continuous, batch).
+
+    Raises
+    ------
+    ConfigError
+        An active ``impairments:`` section, or ``design.exchange: observer`` (both run by this reference
+        and the distributed runtime).
+    """
+    if design.config.impairments.active:
+        raise ConfigError("network impairments are run by the reference (simulate_reference) and the "
+                          "distributed runtime; this engine implements the ideal network only", key="impairments")
+    if design.observer is not None:
+        raise ConfigError("design.exchange: observer is run by the reference (simulate_reference) and the "
+                          "distributed runtime; this engine implements the full exchange only", key="design.exchange")
+
+
 def sample_times(sim: SimulationSpec) -> np.ndarray:
     """t_k = k h for k = 0..K (each computed as k*h, never by accumulation), shape (num_samples+1,)."""
     return np.arange(sim.num_samples + 1, dtype=float) * sim.h
