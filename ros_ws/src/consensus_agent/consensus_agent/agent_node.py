@@ -275,6 +275,7 @@ class AgentNode(Node):
         except SimulationError as exc:
             self.failure = str(exc)
             self.get_logger().error(self.failure)
+            self._publish_diagnostics()      # why the run ends, into the bag (before the node goes down)
             raise
         if self.stepper.beta_warning is not None and not self._beta_logged:
             self._beta_logged = True
@@ -334,6 +335,7 @@ class AgentNode(Node):
                         f"{self._waiting_for()}")
         self.get_logger().error(self.failure)
         self._write_report()
+        self._publish_diagnostics()
         raise StallError(self.failure)
 
     def _waiting_for(self) -> str:
@@ -393,10 +395,6 @@ class AgentNode(Node):
     def destroy_node(self) -> None:
         if getattr(self, "link", None) is not None:
             self._write_report()
-            try:
-                self._publish_diagnostics()          # the final counters (the recorder is stopped after the agents)
-            except Exception as exc:                 # noqa: BLE001 - a context already shut down: the file has them
-                self.get_logger().debug(f"final diagnostics not published: {exc}")
             rej = self.link.rejected()
             if rej:
                 self.get_logger().warning(f"rejected messages (sender: reason: count): {rej}")

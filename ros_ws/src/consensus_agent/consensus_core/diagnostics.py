@@ -1,7 +1,7 @@
 """An agent's counters as ROS diagnostics (``diagnostic_msgs/DiagnosticStatus`` key/values), and back. ROS-free.
 
 Every agent node publishes its report (rejected messages per sender and reason, stale-data ticks, overruns,
-the failure diagnosis, ...: :meth:`consensus_agent.agent_node.AgentNode.report`) once a second and when it
+the failure diagnosis, ...: :meth:`consensus_agent.agent_node.AgentNode.report`) once a second, when it finishes and when it fails
 ends, as one ``DiagnosticStatus`` in a ``diagnostic_msgs/DiagnosticArray`` on ``<ns>/diagnostics``
 (:data:`DIAGNOSTICS_TOPIC`). The recorder records that topic, so the counters are in the bag next to the
 messages they count; ``rqt_robot_monitor`` or Foxglove show them live.
