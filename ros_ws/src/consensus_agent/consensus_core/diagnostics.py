@@ -2,7 +2,7 @@
 
 Every agent node publishes its report (rejected messages per sender and reason, stale-data ticks, overruns,
 the failure diagnosis, ...: :meth:`consensus_agent.agent_node.AgentNode.report`) once a second, when it finishes and when it fails
-ends, as one ``DiagnosticStatus`` in a ``diagnostic_msgs/DiagnosticArray`` on ``<ns>/diagnostics``
+as one ``DiagnosticStatus`` in a ``diagnostic_msgs/DiagnosticArray`` on ``<ns>/diagnostics``
 (:data:`DIAGNOSTICS_TOPIC`). The recorder records that topic, so the counters are in the bag next to the
 messages they count; ``rqt_robot_monitor`` or Foxglove show them live.
 
