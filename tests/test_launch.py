@@ -70,6 +70,11 @@ DUMMY = textwrap.dedent('''
     elif mode == "ignore-int-term":
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    elif mode == "hang":         # a node stuck in its shutdown: deaf to SIGINT and SIGTERM, dumps stacks on SIGUSR1
+        import faulthandler
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        faulthandler.register(signal.SIGUSR1, all_threads=True)
     elif mode == "int-fails":
         def bad(signum, frame):
             print("cleanup failed", flush=True)
@@ -103,8 +108,12 @@ DUMMY = textwrap.dedent('''
             sys.exit(0)
         signal.signal(signal.SIGINT, check)
     print("ready", flush=True)
-    while True:
-        time.sleep(1)
+
+    def stuck_in_shutdown():
+        while True:
+            time.sleep(1)
+
+    stuck_in_shutdown()
 ''')
 
 
@@ -173,6 +182,23 @@ def test_escalation_sigterm_then_sigkill(manager, dummy):
     # both deadlines were honoured (lower bound implied by the escalation schedule)
     assert elapsed >= 2.0
     assert all(not pid_alive(p) for p in pids)
+
+
+def test_a_hung_process_leaves_its_stacks_in_its_log_before_sigkill(manager, dummy):
+    # the stack-dump signal goes out before SIGKILL; the dump names the function the process hung in
+    manager.start(dummy("hung", "hang", dump_signal=signal.SIGUSR1))
+    manager.start(dummy("plain", "ignore-int-term"))     # no dump_signal: nothing but SIGKILL is sent
+    wait_ready(manager, "hung")
+    wait_ready(manager, "plain")
+    results = {r.name: r for r in manager.shutdown()}
+    hung = results["hung"]
+    assert (hung.ending, hung.returncode) == (Ending.SIGKILL, -signal.SIGKILL)
+    assert f"stacks of its threads before SIGKILL are at the end of {hung.log_path}" in hung.reason
+    log = hung.log_path.read_text()
+    assert "stuck_in_shutdown" in log and "Current thread" in log
+    plain = results["plain"]
+    assert (plain.ending, plain.returncode) == (Ending.SIGKILL, -signal.SIGKILL)
+    assert "stacks" not in plain.reason and "stuck_in_shutdown" not in plain.log_path.read_text()
 
 
 def test_non_zero_exit_after_sigint_is_a_failure(manager, dummy):
@@ -275,6 +301,8 @@ def test_spec_validation():
         ProcessSpec("a", ())
     with pytest.raises(ValueError, match="env"):
         ProcessSpec("a", ("true",), env={"X": 1})  # type: ignore[dict-item]
+    with pytest.raises(ValueError, match="dump_signal"):
+        ProcessSpec("a", ("true",), dump_signal=99999)
     assert ProcessSpec("a", ["true", "x"]).argv == ("true", "x")
 
 

@@ -95,6 +95,43 @@ def test_callback_error_is_reraised(node):
 
 
 # ------------------------------------------------------------------------------------------------
+# a slow shutdown leaves the stacks in the log
+# ------------------------------------------------------------------------------------------------
+SLOW_SHUTDOWN = '''
+import sys, time
+from rclpy.node import Node
+from consensus_agent.spinning import run_node_main
+
+def slow_destroy():
+    time.sleep(1.0)
+
+class Slow(Node):
+    def __init__(self):
+        super().__init__("slow", enable_rosout=False, start_parameter_services=False)
+    def destroy_node(self):
+        slow_destroy()
+        return super().destroy_node()
+
+sys.exit(run_node_main("slow", Slow, sys.argv, failure=lambda node: "told to stop",
+                       shutdown_dump_after=float(sys.argv[1])))
+'''
+
+
+@pytest.mark.parametrize("after, dumped", [(0.2, True), (30.0, False)])
+def test_a_shutdown_slower_than_its_limit_writes_the_stacks(domain, after, dumped):
+    # the node's destroy_node takes 1 s: a limit below that writes the stacks (naming where it was), and
+    # the process still ends as it would have (the failure's exit 1, one line); a limit above it writes nothing
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    out = subprocess.run([sys.executable, "-c", SLOW_SHUTDOWN, str(after)], capture_output=True, text=True,
+                         timeout=DEADLINE, env=env)
+    assert out.returncode == 1, out.stderr
+    assert "slow: told to stop" in out.stderr
+    assert ("slow_destroy" in out.stderr) is dumped, out.stderr
+    assert ("Timeout" in out.stderr) is dumped, out.stderr
+    assert "Traceback (most recent call last)" not in out.stderr
+
+
+# ------------------------------------------------------------------------------------------------
 # node mains in subprocesses
 # ------------------------------------------------------------------------------------------------
 def _start(module: str, ros_args: list[str], domain: int, log: Path) -> subprocess.Popen:

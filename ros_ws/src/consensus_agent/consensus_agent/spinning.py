@@ -16,6 +16,12 @@ stop path.
 5. leave the session (the recorder: drain what is queued unless the signal was repeated, close the
    bag, log its summary), destroy the node, ``rclpy.try_shutdown()``.
 
+A stop that hangs leaves where it hung in the process's log (stderr): the stacks of every thread are
+written (:mod:`faulthandler`) when the shutdown after the session takes longer than
+``shutdown_dump_after`` (:data:`SHUTDOWN_DUMP_AFTER`), and whenever the process gets
+:data:`~consensus_agent.stopping.STACK_DUMP_SIGNAL` (the launcher sends it before SIGKILL). Both only
+write; the process goes on.
+
 Exit codes: 0 clean stop (signal, or the context shut down); 1 run-time failure (one of
 ``failures`` raised, ``failure(node)`` reported something, or a ConsensusError after the node was
 built, or an OSError while spinning); 2 bad input (rcl rejecting the command line, or a ConsensusError /
@@ -25,6 +31,7 @@ OSError while building the node or entering its session). Errors are printed as 
 from __future__ import annotations
 
 import contextlib
+import faulthandler
 import sys
 from collections.abc import Callable, Sequence
 from contextlib import AbstractContextManager
@@ -36,15 +43,19 @@ from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedE
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
-from .stopping import StopLatch
+from .stopping import STACK_DUMP_SIGNAL, StopLatch
 
-__all__ = ["EXECUTORS", "SPIN_PERIOD", "make_executor", "spin_until_stopped", "run_node_main"]
+__all__ = ["EXECUTORS", "SPIN_PERIOD", "SHUTDOWN_DUMP_AFTER", "make_executor", "spin_until_stopped", "run_node_main"]
 
 #: executor kinds: rclpy's SingleThreadedExecutor, or rclpy.experimental.EventsExecutor
 EXECUTORS = ("single", "events")
 
 #: s: the longest spin_once wait, i.e. the worst-case delay between a signal and the start of the stop
 SPIN_PERIOD = 0.1
+
+#: s: a shutdown (executor, nodes, rclpy) still running this long after the session ended writes every
+#: thread's stack to stderr; below the launcher's SIGINT deadline (10 s), so it comes before SIGTERM
+SHUTDOWN_DUMP_AFTER = 5.0
 
 N = TypeVar("N", bound=Node)
 
@@ -84,7 +95,8 @@ def spin_until_stopped(executor: Executor, stop: StopLatch, *, until: Callable[[
 def run_node_main(prog: str, make_node: Callable[[], N], argv: Sequence[str], *,
                   failures: tuple[type[BaseException], ...] = (),
                   session: Callable[[N, Executor, StopLatch], AbstractContextManager[Any]] | None = None,
-                  failure: Callable[[N], str | None] | None = None, executor: str = "single") -> int:
+                  failure: Callable[[N], str | None] | None = None, executor: str = "single",
+                  shutdown_dump_after: float = SHUTDOWN_DUMP_AFTER) -> int:
     """Run one node until it is stopped (see the module docstring); returns the process exit code.
 
     Parameters
@@ -108,6 +120,9 @@ def run_node_main(prog: str, make_node: Callable[[], N], argv: Sequence[str], *,
     executor
         One of :data:`EXECUTORS`. ``make_node`` may also return a list of nodes (the agent host:
         several agents in one process), all spun by the one executor and destroyed at the end.
+    shutdown_dump_after
+        Seconds the shutdown after the session may take before every thread's stack is written to
+        stderr (the process goes on).
     """
     from consensus_core.errors import ConsensusError  # noqa: PLC0415
 
@@ -115,6 +130,7 @@ def run_node_main(prog: str, make_node: Callable[[], N], argv: Sequence[str], *,
 
     argv = list(argv)
     kind = executor
+    _dump_stacks_on(STACK_DUMP_SIGNAL)
     with StopLatch() as stop:
         try:
             rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
@@ -133,6 +149,8 @@ def run_node_main(prog: str, make_node: Callable[[], N], argv: Sequence[str], *,
                     stack.callback(n.destroy_node)
                 executor_ = make_executor(kind, nodes[0].context)
                 stack.callback(executor_.shutdown, timeout_sec=1.0)
+                # runs after the session's exit, before the executor and the nodes go down
+                stack.callback(_watch_shutdown, shutdown_dump_after)
                 for n in nodes:
                     executor_.add_node(n)
                 executor = executor_
@@ -155,4 +173,21 @@ def run_node_main(prog: str, make_node: Callable[[], N], argv: Sequence[str], *,
             rc = 1 if built else 2
         finally:
             rclpy.try_shutdown()
+            faulthandler.cancel_dump_traceback_later()
         return rc
+
+
+def _dump_stacks_on(sig: int) -> None:
+    """Every thread's stack to stderr on ``sig`` (the process goes on); only from the main thread."""
+    try:
+        faulthandler.register(sig, file=sys.stderr, all_threads=True)
+    except (ValueError, RuntimeError, AttributeError, OSError):   # not the main thread, no such signal,
+        pass                                                       # or stderr is not a file (embedded use)
+
+
+def _watch_shutdown(after: float) -> None:
+    """Every thread's stack to stderr if the shutdown that starts now is not over in ``after`` s."""
+    try:
+        faulthandler.dump_traceback_later(after, repeat=False, file=sys.stderr)
+    except (ValueError, RuntimeError, OSError):   # stderr is not a file (embedded use)
+        pass

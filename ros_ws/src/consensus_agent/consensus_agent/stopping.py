@@ -24,12 +24,15 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
-__all__ = ["StopLatch", "EXIT_SIGINT", "EXIT_SIGTERM", "STOP_SIGNALS"]
+__all__ = ["StopLatch", "EXIT_SIGINT", "EXIT_SIGTERM", "STOP_SIGNALS", "STACK_DUMP_SIGNAL"]
 
 #: exit status of a process stopped by SIGINT (128 + 2) and by SIGTERM (128 + 15)
 EXIT_SIGINT = 130
 EXIT_SIGTERM = 143
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+#: makes a node write the stack of every thread to its log (stderr) and go on: faulthandler, installed by
+#: :func:`consensus_agent.spinning.run_node_main`; the launcher sends it before SIGKILL
+STACK_DUMP_SIGNAL = signal.SIGUSR1
 
 
 class StopLatch:

@@ -71,6 +71,8 @@ DEFAULT_SIGINT_TIMEOUT = 10.0
 DEFAULT_SIGTERM_TIMEOUT = 5.0
 #: seconds after SIGKILL before the launcher gives up on a process group (reports leftovers)
 DEFAULT_SIGKILL_TIMEOUT = 5.0
+#: seconds between a hung process's stack-dump signal (ProcessSpec.dump_signal) and its SIGKILL
+STACK_DUMP_WAIT = 0.5
 
 _ORDER = {None: 0, signal.SIGINT: 1, signal.SIGTERM: 2, signal.SIGKILL: 3}
 _ENDING = {None: Ending.EXITED, signal.SIGINT: Ending.SIGINT, signal.SIGTERM: Ending.SIGTERM,
@@ -92,6 +94,7 @@ class _Child:
     leftover: tuple[int, ...] = ()
     reported: bool = False
     signalled: list[tuple[int, float]] = field(default_factory=list)
+    stacks_dumped: bool = False           # spec.dump_signal was sent before SIGKILL
 
     @property
     def pid(self) -> int:
@@ -344,6 +347,8 @@ class ProcessManager:
             live = [c for c in group if not c.finished(now, True)]
             if not live:
                 return
+            if sig == signal.SIGKILL:
+                self._dump_stacks(live)
             for c in live:
                 c.send(sig, now)
             self._hurry = False
@@ -358,6 +363,19 @@ class ProcessManager:
         for c in group:
             if not c.finished(now, True):
                 c.leftover = tuple(group_members(c.pid)) or ((c.pid,) if c.returncode is None else ())
+
+    def _dump_stacks(self, live: list[_Child]) -> None:
+        """Before SIGKILL: have every hung process that can (``spec.dump_signal``) write its threads' stacks
+        to its log, and give the dumps up to :data:`STACK_DUMP_WAIT` s to be written."""
+        dumping = [c for c in live if c.spec.dump_signal is not None]
+        for c in dumping:
+            try:
+                os.killpg(c.pid, c.spec.dump_signal)
+            except (ProcessLookupError, PermissionError):
+                continue
+            c.stacks_dumped = True
+        if dumping:
+            time.sleep(STACK_DUMP_WAIT)   # faulthandler writes at once; this covers a loaded machine
 
     # ------------------------------------------------------------------ records
     def _child(self, name: str) -> _Child:
@@ -407,6 +425,8 @@ def _judge(c: _Child, rc: int | None, ending: str) -> tuple[bool, str]:
         ok = False
         reason = (f"ignored SIGINT for {_fmt(c, signal.SIGINT)} and SIGTERM for {_fmt(c, signal.SIGTERM)}; "
                   f"killed with SIGKILL")
+        if c.stacks_dumped:
+            reason += f" (the stacks of its threads before SIGKILL are at the end of {c.log_path})"
     # the leader exited, but its group needed more than the leader did
     if _ORDER[c.strongest_signal] > _ORDER[c.signal_at_exit] and _ORDER[c.strongest_signal] > 1:
         ok = False

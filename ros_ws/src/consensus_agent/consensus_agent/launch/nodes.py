@@ -10,12 +10,14 @@ node (and the launcher's monitor) runs with.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import os
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from ..stopping import STACK_DUMP_SIGNAL
 from .plan import MONITOR_NAME, RECORDER_NAME, TOPOLOGY_NAME, RunPlan
 from .spec import ProcessSpec
 
@@ -147,7 +149,8 @@ def node_specs(plan: RunPlan, cfg, mode: str, config_path: Path, bag: Path | Non
                 py, "-m", plan.host_module, "--agents", ",".join(group),
                 "--report-dir", str(report_path(config_path.parent, group[0]).parent), "--executor", plan.executor or ("single" if len(group) == 1 else "events"),
                 *ros_args({"config": str(config_path), "mode": mode, **design}, node_ns))))
-    return [placed(spec, plan) for spec in specs]
+    # every node runs spinning.run_node_main, which dumps its threads' stacks on STACK_DUMP_SIGNAL
+    return [placed(dataclasses.replace(spec, dump_signal=STACK_DUMP_SIGNAL), plan) for spec in specs]
 
 
 def report_path(run_dir: Path, agent: str) -> Path:
@@ -162,8 +165,7 @@ def placed(spec: ProcessSpec, plan: RunPlan) -> ProcessSpec:
     host = dict(plan.placement).get(spec.name.split("..", 1)[0])   # an agent group: where its agents are
     if host is None:
         return spec
-    return ProcessSpec(spec.name, (*dict(plan.hosts)[host], *spec.argv), env=spec.env, cwd=spec.cwd,
-                       stop_stage=spec.stop_stage, exit_ok=spec.exit_ok)
+    return dataclasses.replace(spec, argv=(*dict(plan.hosts)[host], *spec.argv))
 
 
 def child_environment(domain_id: int, run_dir: Path) -> dict[str, str]:

@@ -47,6 +47,12 @@ class ProcessSpec:
     exit_ok
         When True, exiting with status 0 before the launcher asks is not a failure (a one-shot
         job). Long-running nodes keep the default: any early exit is a failure.
+    dump_signal
+        A signal that makes the process write the stack of every thread to its log and go on (our
+        nodes: SIGUSR1, through :mod:`faulthandler`). The launcher sends it to a process that ignored
+        SIGINT and SIGTERM, just before SIGKILL, so a hung process leaves where it hung in its log.
+        None (the default): nothing is sent (its default action could end a process that has no
+        handler for it).
     """
 
     name: str
@@ -55,6 +61,7 @@ class ProcessSpec:
     cwd: str | None = None
     stop_stage: int = 0
     exit_ok: bool = False
+    dump_signal: int | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not _NAME_RE.match(self.name):
@@ -69,6 +76,9 @@ class ProcessSpec:
                 raise ValueError(f"ProcessSpec {self.name!r}: env must map str to str, found {k!r}: {v!r}")
         if not isinstance(self.stop_stage, int):
             raise ValueError(f"ProcessSpec {self.name!r}: stop_stage must be an int, found {self.stop_stage!r}")
+        if self.dump_signal is not None and self.dump_signal not in set(signal.Signals):
+            raise ValueError(f"ProcessSpec {self.name!r}: dump_signal must be a signal number or None, "
+                             f"found {self.dump_signal!r}")
 
 
 def describe_returncode(returncode: int | None) -> str:
