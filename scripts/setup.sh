@@ -10,6 +10,11 @@
 #   --clean            delete the venv first, then build from scratch
 #   PYTHON=...         interpreter to build the venv from (CPython 3.10-3.12)
 #   CONSENSUS_VENV=... venv location (default: <repo>/.venv)
+#   CONSENSUS_INSTALLER=auto|pip
+#                      auto (default): install requirements.txt with uv (pinned in constraints.txt,
+#                      itself installed with pip; parallel downloads and byte-compilation), falling
+#                      back to pip when uv cannot be installed or fails (e.g. no access to PyPI but
+#                      a pip.conf index: uv does not read pip.conf); pip: pip only
 set -euo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -23,7 +28,7 @@ for arg in "$@"; do
     case "$arg" in
         --force) FORCE=1 ;;
         --clean) CLEAN=1; FORCE=1 ;;
-        -h|--help) sed -n '2,12p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0 ;;
+        -h|--help) sed -n '2,17p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0 ;;
         *) echo "setup.sh: unknown argument: $arg (try --help)" >&2; exit 2 ;;
     esac
 done
@@ -201,16 +206,36 @@ pip_quiet() {  # pip with its output in $LOG; tail of the log on failure
     fi
 }
 
+install_with_uv() {  # requirements.txt with uv (same pins); fails (and says why) when pip should do it
+    [[ "${CONSENSUS_INSTALLER:-auto}" == pip ]] && return 1
+    [[ "${CONSENSUS_INSTALLER:-auto}" == auto ]] || die "CONSENSUS_INSTALLER must be auto or pip, found '$CONSENSUS_INSTALLER'"
+    printf '\n=== pip install uv\n' >>"$LOG"
+    if ! "$PY" -m pip --disable-pip-version-check --no-input install uv -c "$ROOT/constraints.txt" >>"$LOG" 2>&1; then
+        say "uv could not be installed (log: ${LOG#$ROOT/}); installing with pip"
+        return 1
+    fi
+    printf '\n=== uv pip install -r requirements.txt\n' >>"$LOG"
+    # --compile-bytecode: as pip does (a PYTHONDONTWRITEBYTECODE=1 environment would otherwise compile
+    # sympy & co. again in every process); --no-progress: a log, not a terminal
+    if ! "$VENV/bin/uv" pip install --python "$PY" --compile-bytecode --no-progress \
+            -r "$ROOT/requirements.txt" -c "$ROOT/constraints.txt" >>"$LOG" 2>&1; then
+        say "uv failed (log: ${LOG#$ROOT/}); installing with pip"
+        return 1
+    fi
+}
+
 # ---------------------------------------------------------------- stage 1: pip
 if ! stamp_ok requirements "$H_REQ"; then
     rm -f "$VENV/.stamps/"*
     : >"$LOG"
-    say "installing requirements.txt into the venv, versions pinned by constraints.txt (log: ${LOG#$ROOT/})"
+    say "installing requirements.txt into the venv (uv, else pip), versions pinned by constraints.txt (log: ${LOG#$ROOT/})"
     # constraints.txt pins every package, pip/setuptools/wheel included: the same versions on
     # every machine. (A package dropped from requirements.txt stays in an existing venv until
     # --clean; it is no longer pinned, nor used.)
     pip_quiet install --upgrade pip setuptools wheel -c "$ROOT/constraints.txt"
-    pip_quiet install -r "$ROOT/requirements.txt" -c "$ROOT/constraints.txt"
+    if ! install_with_uv; then
+        pip_quiet install -r "$ROOT/requirements.txt" -c "$ROOT/constraints.txt"
+    fi
     stamp_set requirements "$H_REQ"
 else
     say "requirements: up to date"
