@@ -99,3 +99,54 @@ def test_unbuildable_network_loop_falls_back_to_the_per_agent_engine(monkeypatch
     monkeypatch.setenv("CONSENSUS_STEP", "compiled")
     with pytest.raises(CompilationError, match="cc failed"):
         simulate_batch(d, runs=2, T=0.5, h=0.05, substeps=2)
+
+
+def _direct_run(net, d, S0, modes):
+    M, K1 = modes.shape
+    y = np.full((M, K1, d.N, 1), np.nan)
+    xi_hat = np.full((M, K1, d.N, d.r), np.nan)
+    A = np.stack([np.asarray(a, dtype=float) for a in d.adjacencies])
+    bad = net.run(S0, modes, A, np.asarray(d.K, dtype=float).ravel(), d.config.design.mu, y, xi_hat)
+    return y, xi_hat, bad
+
+
+def test_lane_blocks_give_the_scalar_drivers_bits_also_for_failed_runs(tmp_path):
+    # 11 runs = two blocks of 4 lanes + 3 runs of the scalar remainder; runs 1 (a block) and 9 (the
+    # remainder) blow up in their first sample, run 6 (a block) only after 3 samples: every lane and
+    # every run must carry exactly the scalar driver's numbers, NaN where a failed run stopped writing
+    d = _design("paper_switching")
+    assert all(compiled_network.lane_functions(cs_source) is not None for cs_source in _sources(d))
+    rng = np.random.default_rng(7)
+    x0 = np.stack([np.stack([a.x0 for a in d.agents])] * 11) + rng.normal(0, 0.3, (11, d.N, 3))
+    x0[1, 0, 0] = x0[9, 0, 0] = 1e70
+    x0[6, 1, 0] = 17.0           # agent2 (x1' = -x1 - x1^3 + x2): explicit RK4 at dt = 0.01 diverges in its 2nd sample
+    S0 = np.concatenate([np.concatenate([x0[:, i, :], np.zeros((11, a.q))], axis=1)
+                         for i, a in enumerate(d.agents)], axis=1)
+    modes = rng.integers(0, len(d.adjacencies), size=(11, 60))
+    kw = dict(h=0.02, substeps=2, r=d.r, directory=tmp_path)
+    lanes = compiled_network.load_network(d.agents, lanes=4, **kw)
+    scalar = compiled_network.load_network(d.agents, lanes=None, **kw)
+    assert lanes.path != scalar.path
+    got, want = _direct_run(lanes, d, S0, modes), _direct_run(scalar, d, S0, modes)
+    assert np.array_equal(got[2], want[2])
+    assert [int(want[2][m, 0]) >= 0 for m in range(11)] == [m in (1, 6, 9) for m in range(11)]
+    assert want[2][6, 0] > 0 and (want[2][6, 1], want[2][1, 1]) == (1, 0)
+    for a, b in zip(got[:2], want[:2]):
+        assert np.array_equal(a, b, equal_nan=True)
+        assert a.view(np.uint64).tobytes() == b.view(np.uint64).tobytes()   # the bits, signed zeros and NaNs
+
+
+def _sources(d):
+    from consensus_core.simulation import compiled_step
+    return [compiled_step.generate_c(a, h=0.02, substeps=2) for a in d.agents]
+
+
+def test_code_that_is_not_plain_arithmetic_keeps_the_scalar_driver():
+    src = _sources(_design("paper_fixed"))[0]
+    assert compiled_network.lane_functions(src) is not None
+    called = src.replace("F[1] = X[2];", "F[1] = sin(X[2]);")
+    assert called != src and compiled_network.lane_functions(called) is None
+    branch = src.replace("F[1] = X[2];", "F[1] = (X[2] > 0) ? X[2] : 0;")
+    assert compiled_network.lane_functions(branch) is None
+    c = compiled_network.generate_network_c([called] + _sources(_design("paper_fixed"))[1:], [4, 4, 3, 4, 4], 3)
+    assert "net_lanes" not in c and "vector_size" not in c

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import re
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +36,7 @@ import numpy as np
 from ..errors import CompilationError
 from . import compiled_step as cs
 
-__all__ = ["CompiledNetwork", "generate_network_c", "load_network", "NETWORK_CFLAGS"]
+__all__ = ["CompiledNetwork", "generate_network_c", "lane_functions", "load_network", "LANES", "NETWORK_CFLAGS"]
 
 #: The agent flags with -O3 instead of -O2: still IEEE arithmetic as written (no -ffast-math, no FMA
 #: contraction), so the same bits as the agents' -O2 libraries; measured about 1.25x faster here
@@ -44,10 +45,94 @@ NETWORK_CFLAGS = tuple("-O3" if f == "-O2" else f for f in cs.CFLAGS)
 
 #: The per-agent symbols that are renamed per agent in the network file.
 _SYMBOLS = ("parts", "deriv", "cs_plant_input", "cs_step", "cs_xi_hat", "cs_output", "cs_step_batch",
-            "cs_xi_hat_batch", "cs_output_batch")
+            "cs_xi_hat_batch", "cs_output_batch", "parts_v", "deriv_v", "cs_step_v")
+
+#: Runs advanced together by the lane driver: W doubles in one GCC vector (``vector_size``), one lane per
+#: run; elementwise IEEE operations, so each lane gets the bits of the scalar code.
+LANES = 4
+
+_FUNC = re.compile(r"^(static void parts|static void deriv|int cs_step)\(")
+_CALL = re.compile(r"\b(?!bc\b)[A-Za-z_]\w*\s*\(")
+_VECTOR_REF = re.compile(r"\b(X|s|s0|v|tmp|k[1-4]|F|G|AL|PI|XI|UC|U|ds|c_\d+)\b")
+_ASSIGN = re.compile(r"^(\s*)(const double (c_\d+)|[A-Za-z_]\w*\[\d+\]) = (.*);$")
 
 
-def generate_network_c(agent_sources: list[str], dims: list[int], r: int) -> str:
+def lane_functions(agent_source: str) -> str | None:
+    """``parts_v``, ``deriv_v`` and ``cs_step_v`` of one agent: its ``parts``, ``deriv`` and ``cs_step``
+    (:func:`.compiled_step.generate_c`) with every state-dependent double a vector ``vd`` of
+    :data:`LANES` runs, constants broadcast (``bc``), the same operations in the same order.
+
+    None when the agent's code is not plain arithmetic (a call such as ``pow`` or ``sin``, a
+    conditional, the MIMO feedback's loops): the network then runs the scalar driver.
+    """
+    blocks, cur = {}, None
+    for line in agent_source.splitlines():
+        m = _FUNC.match(line)
+        if m:
+            cur = m.group(1).split()[-1]
+            blocks[cur] = []
+            continue
+        if cur is not None:
+            if line == "}":
+                cur = None
+            else:
+                blocks[cur].append(line)
+    if set(blocks) != {"parts", "deriv", "cs_step"}:
+        return None
+    out = ["static inline void parts_v(const vd *X, vd *F, vd *G, vd *AL, vd *PI, vd *XI) {"]
+    for line in blocks["parts"]:
+        body = _vector_assignment(line)
+        if body is None:
+            return None
+        out.append(body)
+    out += ["}", "", "static inline void deriv_v(const vd *s, const vd *v, vd *ds) {"]
+    for line in blocks["deriv"]:
+        st = line.strip()
+        if st.startswith("double F["):
+            out.append(line.replace("double", "vd", 1))
+        elif st == "parts(s, F, G, AL, PI, XI);":
+            out.append(line.replace("parts(", "parts_v(", 1))
+        else:
+            body = _vector_assignment(line)
+            if body is None:
+                return None
+            out.append(body)
+    out += ["}", "", "static inline void cs_step_v(const vd *s0, const vd *v, vd *out) {"]
+    for line in blocks["cs_step"]:
+        st = line.strip()
+        if st.startswith("double s["):
+            out.append(line.replace("double", "vd", 1))
+        elif st.startswith("const double dt = ") or st.startswith("for (int "):
+            if "isfinite" in st:       # the finiteness check: the driver does it per lane
+                out.append(re.sub(r"\{ out\[i\] = s\[i\]; ok &= isfinite\(s\[i\]\) \? 1 : 0; \}",
+                                  "out[i] = s[i];", line))
+            else:
+                out.append(line)
+        elif st.startswith("deriv(") or st == "}":
+            out.append(line.replace("deriv(", "deriv_v(", 1))
+        elif st in ("int ok = 1;", "return ok;"):
+            continue
+        else:
+            return None
+    out += ["}", ""]
+    text = "\n".join(out)
+    return None if "?" in text or "isfinite" in text else text
+
+
+def _vector_assignment(line: str) -> str | None:
+    """One generated assignment with vector temporaries; a state-free right-hand side broadcast."""
+    m = _ASSIGN.match(line)
+    if m is None or _CALL.search(m.group(4)):
+        return None
+    indent, lhs, temp, rhs = m.groups()
+    if temp is not None:
+        lhs = f"const vd {temp}"
+    if not _VECTOR_REF.search(rhs):
+        rhs = f"bc({rhs})"
+    return f"{indent}{lhs} = {rhs};"
+
+
+def generate_network_c(agent_sources: list[str], dims: list[int], r: int, *, lanes: int | None = LANES) -> str:
     """The C source: every agent's fused sample (renamed ``a<i>_*``) and the driver ``cs_net_run``.
 
     ``long cs_net_run(const double *S0, const long long *MODES, const double *A, const double *K,
@@ -55,19 +140,48 @@ def generate_network_c(agent_sources: list[str], dims: list[int], r: int) -> str
     packed initial states, ``MODES`` (M, K1) the mode per sample, ``A`` (ell, N, N) the adjacencies,
     ``K`` (r,) the gain row; writes ``Y`` (M, K1, N) and ``XH`` (M, K1, N, r); ``BAD`` (M, 2) gets, per
     run, (sample k, agent i) of the first non-finite state or (-1, -1). Returns the number of failed runs.
+
+    With ``lanes`` (and every agent's code plain arithmetic, :func:`lane_functions`) the runs go in
+    blocks of ``lanes``: the agents' samples of a block are one vector computation, everything else
+    (xi_hat, y, the coupling, the finiteness check) per run as in the scalar driver, which runs the
+    remaining M mod ``lanes`` runs. ``lanes=None``: the scalar driver only.
     """
     N = len(agent_sources)
     offs = np.concatenate([[0], np.cumsum(dims)]).astype(int)
     D = int(offs[-1])
+    lane_src = [lane_functions(src) for src in agent_sources] if lanes else []
+    W = int(lanes) if lanes and all(x is not None for x in lane_src) else 0
     out = ["/* consensus_agent fused network sample loop (generated; do not edit) */",
            "#include <math.h>", ""]
+    if W:
+        out += [f"typedef double vd __attribute__((vector_size({8 * W})));",
+                f"static inline vd bc(double x) {{ vd r; for (int w = 0; w < {W}; ++w) r[w] = x; return r; }}", ""]
     for i, src in enumerate(agent_sources):
         out += [f"#define {s} a{i}_{s}" for s in _SYMBOLS]
         out += [src, ""]
+        if W:
+            out += [lane_src[i], ""]
         out += [f"#undef {s}" for s in _SYMBOLS]
         out.append("")
-    out += ["long cs_net_run(const double *S0, const long long *MODES, const double *A, const double *K, "
-            "double mu, double *Y, double *XH, long M, long K1, long long *BAD) {",
+
+    def coupling(indent: str, xh: str, mode: str, v: str) -> list[str]:
+        return [f"{indent}const double *a = A + {mode}*{N * N};",
+                f"{indent}for (int i = 0; i < {N}; ++i) {{",
+                f"{indent}    double acc[{r}];",
+                f"{indent}    for (int l = 0; l < {r}; ++l) acc[l] = 0.0;",
+                f"{indent}    for (int j = 0; j < {N}; ++j) {{",
+                f"{indent}        const double aij = a[i*{N} + j];",
+                f"{indent}        if (j == i || aij == 0.0) continue;",
+                f"{indent}        for (int l = 0; l < {r}; ++l) acc[l] += aij * ({xh}[i*{r} + l] - {xh}[j*{r} + l]);",
+                f"{indent}    }}",
+                f"{indent}    double kx = K[0] * acc[0];",
+                f"{indent}    for (int l = 1; l < {r}; ++l) kx += K[l] * acc[l];",
+                f"{indent}    {v} = (-mu) * kx;",
+                f"{indent}}}"]
+
+    args = ("const double *S0, const long long *MODES, const double *A, const double *K, double mu, "
+            "double *Y, double *XH, long M, long K1, long long *BAD")
+    out += [f"static long net_scalar({args}) {{",
             "    long failed = 0;",
             "    for (long m = 0; m < M; ++m) {",
             f"        double s[{D}], sn[{D}], xh[{N * r}], v[{N}];",
@@ -80,27 +194,66 @@ def generate_network_c(agent_sources: list[str], dims: list[int], r: int) -> str
         out += [f"            a{i}_cs_xi_hat(s + {offs[i]}, xh + {i * r});",
                 f"            a{i}_cs_output(s + {offs[i]}, y + {i});"]
     out += [f"            for (int c = 0; c < {N * r}; ++c) x[c] = xh[c];",
-            "            if (k == K1 - 1) break;",
-            f"            const double *a = A + MODES[m*K1 + k]*{N * N};",
-            f"            for (int i = 0; i < {N}; ++i) {{",
-            f"                double acc[{r}];",
-            f"                for (int l = 0; l < {r}; ++l) acc[l] = 0.0;",
-            f"                for (int j = 0; j < {N}; ++j) {{",
-            f"                    const double aij = a[i*{N} + j];",
-            "                    if (j == i || aij == 0.0) continue;",
-            f"                    for (int l = 0; l < {r}; ++l) acc[l] += aij * (xh[i*{r} + l] - xh[j*{r} + l]);",
-            "                }",
-            "                double kx = K[0] * acc[0];",
-            f"                for (int l = 1; l < {r}; ++l) kx += K[l] * acc[l];",
-            "                v[i] = (-mu) * kx;",
-            "            }",
-            "            int bad = -1;"]
+            "            if (k == K1 - 1) break;"]
+    out += coupling("            ", "xh", "MODES[m*K1 + k]", "v[i]")
+    out += ["            int bad = -1;"]
     for i in range(N):
         out.append(f"            if (!a{i}_cs_step(s + {offs[i]}, v + {i}, sn + {offs[i]}) && bad < 0) bad = {i};")
     out += ["            if (bad >= 0) { BAD[2*m] = k; BAD[2*m + 1] = bad; ++failed; break; }",
             f"            for (int c = 0; c < {D}; ++c) s[c] = sn[c];",
             "        }",
             "    }",
+            "    return failed;",
+            "}", ""]
+    if W:
+        # one block of W runs: lane w is run w of the block
+        out += [f"static long net_lanes({args}) {{",
+                "    (void)M;",
+                "    long failed = 0;",
+                f"    vd s[{D}], sn[{D}], vv[{N}];",
+                f"    int live[{W}], nlive = {W};",
+                f"    for (int w = 0; w < {W}; ++w) {{",
+                f"        for (int c = 0; c < {D}; ++c) s[c][w] = S0[w*{D} + c];",
+                f"        for (int i = 0; i < {N}; ++i) vv[i][w] = 0.0;",
+                "        BAD[2*w] = -1; BAD[2*w + 1] = -1; live[w] = 1;",
+                "    }",
+                "    for (long k = 0; k < K1; ++k) {",
+                f"        for (int w = 0; w < {W}; ++w) {{",
+                "            if (!live[w]) continue;",
+                f"            double sl[{D}], xh[{N * r}];",
+                f"            for (int c = 0; c < {D}; ++c) sl[c] = s[c][w];",
+                f"            double *y = Y + (w*K1 + k)*{N};",
+                f"            double *x = XH + (w*K1 + k)*{N * r};"]
+        for i in range(N):
+            out += [f"            a{i}_cs_xi_hat(sl + {offs[i]}, xh + {i * r});",
+                    f"            a{i}_cs_output(sl + {offs[i]}, y + {i});"]
+        out += [f"            for (int c = 0; c < {N * r}; ++c) x[c] = xh[c];",
+                "            if (k == K1 - 1) continue;"]
+        out += coupling("            ", "xh", "MODES[w*K1 + k]", "vv[i][w]")
+        out += ["        }",
+                "        if (k == K1 - 1) break;"]
+        for i in range(N):
+            out.append(f"        a{i}_cs_step_v(s + {offs[i]}, vv + {i}, sn + {offs[i]});")
+        out += [f"        for (int w = 0; w < {W}; ++w) {{",
+                "            if (!live[w]) continue;",
+                "            int bad = -1;"]
+        for i in range(N):
+            out.append(f"            for (int c = {offs[i]}; c < {offs[i + 1]} && bad < 0; ++c) if (!isfinite(sn[c][w])) bad = {i};")
+        out += ["            if (bad >= 0) { BAD[2*w] = k; BAD[2*w + 1] = bad; ++failed; live[w] = 0; --nlive; }",
+                "        }",
+                "        if (nlive == 0) break;",
+                f"        for (int c = 0; c < {D}; ++c) s[c] = sn[c];",
+                "    }",
+                "    return failed;",
+                "}", ""]
+    out += [f"long cs_net_run({args}) {{",
+            "    long failed = 0, m = 0;"]
+    if W:
+        out += [f"    for (; m + {W} <= M; m += {W})",
+                f"        failed += net_lanes(S0 + m*{D}, MODES + m*K1, A, K, mu, Y + m*K1*{N}, XH + m*K1*{N * r}, "
+                f"{W}, K1, BAD + 2*m);"]
+    out += [f"    failed += net_scalar(S0 + m*{D}, MODES + m*K1, A, K, mu, Y + m*K1*{N}, XH + m*K1*{N * r}, "
+            "M - m, K1, BAD + 2*m);",
             "    return failed;",
             "}", ""]
     return "\n".join(out)
@@ -160,14 +313,16 @@ class CompiledNetwork:
         return bad
 
 
-def _network_key(agents, h: float, substeps: int, r: int) -> str:
-    parts = [Path(__file__).read_bytes().hex(), repr(int(r))]
+def _network_key(agents, h: float, substeps: int, r: int, lanes: int | None) -> str:
+    parts = [Path(__file__).read_bytes().hex(), repr(int(r)), repr(lanes)]
     parts += [cs._design_key(a, h, substeps) for a in agents]
     return hashlib.sha256("\0".join(parts).encode()).hexdigest()[:24]
 
 
-def load_network(agents, *, h: float, substeps: int, r: int, directory: Path | None = None) -> CompiledNetwork:
-    """Generate, compile (or find in the cache) and load the network loop of SISO ``agents``.
+def load_network(agents, *, h: float, substeps: int, r: int, directory: Path | None = None,
+                 lanes: int | None = LANES) -> CompiledNetwork:
+    """Generate, compile (or find in the cache) and load the network loop of SISO ``agents``
+    (``lanes``: see :func:`generate_network_c`).
 
     Raises
     ------
@@ -177,9 +332,9 @@ def load_network(agents, *, h: float, substeps: int, r: int, directory: Path | N
     directory = Path(directory) if directory is not None else cs.cache_dir()
     cc = cs._compiler()
     dims = [a.lin.n + a.q for a in agents]
-    link = directory / f"network_{_network_key(agents, h, substeps, r)}_{cs._cc_key(cc, NETWORK_CFLAGS)}.so"
+    link = directory / f"network_{_network_key(agents, h, substeps, r, lanes)}_{cs._cc_key(cc, NETWORK_CFLAGS)}.so"
     path, now = cs.cached_library(link, cc, lambda: cs.compile_agent(
-        generate_network_c([cs.generate_c(a, h=h, substeps=substeps) for a in agents], dims, r),
+        generate_network_c([cs.generate_c(a, h=h, substeps=substeps) for a in agents], dims, r, lanes=lanes),
         directory=directory, flags=NETWORK_CFLAGS))
     try:
         return CompiledNetwork(path, dims=dims, r=r, compiled_now=now)
