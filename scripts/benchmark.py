@@ -8,6 +8,9 @@ Measured, each ``--repeat`` times (median, min, max reported):
                   per wall second and per CPU second of the process)
 * ``batch-1000``  the same with M = 1000; ``batch-2t`` M = 1000 over 2 threads; ``batch-fast`` M = 1000
                   with paths="fast" (the vectorised Markov sampler)
+* ``netloop-W``   the compiled Monte Carlo network loop alone (compiled_network, paper_switching, 1000 runs x
+                  T/h samples, fixed random modes), W runs per vector block (``netloop-1``: the scalar driver),
+                  one thread: agent-samples per wall and per CPU second
 * ``*-numpy``     the same with CONSENSUS_STEP=numpy (the numpy step instead of the compiled one; shorter T)
 * ``law-*``       per-sample cost of one agent: cooperative input, input + step, and the compiled step
                   (AgentStepper.advance) of agent3 (static law) and agent1 (compensator) alone [us]
@@ -124,6 +127,28 @@ def bench_batch(T: float, runs: int, threads: int = 1, paths=None) -> dict:
     return {"steps_per_s": steps / dt, "run_steps_per_s": runs * steps / dt,
             "agent_samples_per_s": runs * steps * design.N / dt,
             "agent_samples_per_cpu_s": runs * steps * design.N / cpu}
+
+
+def bench_netloop(T: float, lanes: int, runs: int = 1000) -> dict:
+    from consensus_core.config import load_experiment
+    from consensus_core.design.network_design import design_network
+    from consensus_core.simulation import compiled_network
+    d = design_network(load_experiment(SWITCHING, overrides={"simulation": {"T": T}}))
+    sim = d.config.simulation
+    net = compiled_network.load_network(d.agents, h=sim.h, substeps=sim.substeps, r=d.r,
+                                        lanes=None if lanes == 1 else lanes)
+    K1 = sim.num_samples + 1
+    S0 = np.tile(np.concatenate([np.concatenate([a.x0, a.phi0]) for a in d.agents]), (runs, 1))
+    modes = np.random.default_rng(1).integers(0, len(d.adjacencies), size=(runs, K1))
+    A = np.stack([np.asarray(a, dtype=float) for a in d.adjacencies])
+    y, xi_hat = np.empty((runs, K1, d.N, 1)), np.empty((runs, K1, d.N, d.r))
+    t0, c0 = time.perf_counter(), time.process_time()
+    bad = net.run(S0, modes, A, np.asarray(d.K, dtype=float).ravel(), d.config.design.mu, y, xi_hat)
+    dt, cpu = time.perf_counter() - t0, time.process_time() - c0
+    if (bad[:, 0] >= 0).any():
+        raise SystemExit("benchmark: netloop: a run diverged")
+    n = runs * (K1 - 1) * d.N
+    return {"agent_samples_per_s": n / dt, "agent_samples_per_cpu_s": n / cpu}
 
 
 def bench_inprocess(config, T: float, executor: str) -> dict:
@@ -563,6 +588,9 @@ def run_case(name: str, args) -> dict:
         return bench_batch(args.T, 1000, threads=2)
     if name == "batch-fast":
         return bench_batch(args.T, 1000, paths="fast")
+    m = re.fullmatch(r"netloop-(\d+)", name)
+    if m:
+        return bench_netloop(args.T, int(m[1]))
     if name == "batch-numpy":
         with _engine("numpy"):
             return bench_batch(min(args.T, 2.0), args.runs)
@@ -601,7 +629,7 @@ def run_case(name: str, args) -> dict:
     raise SystemExit(f"benchmark: unknown case {name!r}")
 
 
-CASES = ("reference", "reference-numpy", "batch", "batch-1000", "batch-2t", "batch-fast", "batch-numpy", "inproc-single", "inproc-events", "procs", "realtime", "scale-20", "scale-50",
+CASES = ("reference", "reference-numpy", "batch", "batch-1000", "batch-2t", "batch-fast", "netloop-1", "netloop-4", "batch-numpy", "inproc-single", "inproc-events", "procs", "realtime", "scale-20", "scale-50",
          "law-rank1", "law-lqr", "law-rank1-numpy", "law-lqr-numpy", "candidate-c", "candidate-numba", "candidate-python",
          "startup-5", "startup-5-nodesign", "startup-50", "startup-50-nodesign",
          "floor-5-1-single", "procs-5-1-single", "floor-5-1-events", "procs-5-1-events",
@@ -610,7 +638,7 @@ CASES = ("reference", "reference-numpy", "batch", "batch-1000", "batch-2t", "bat
          "procs-50-1-single")
 #: parametrised cases (any N, P): procs-N-P|auto-single|events[-nodesign], floor-N-P-single|events, startup-N[-nodesign]
 CASE_PATTERN = re.compile(r"(procs-\d+-(auto|\d+)-(single|events)(-nodesign)?|floor-\d+-\d+-(single|events)|rt-\d+-\d+"
-                          r"|startup-\d+(-nodesign)?)")
+                          r"|startup-\d+(-nodesign)?|netloop-\d+)")
 
 
 def _case(name: str) -> str:
