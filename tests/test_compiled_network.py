@@ -116,6 +116,9 @@ def test_lane_blocks_give_the_scalar_drivers_bits_also_for_failed_runs(tmp_path)
     # every run must carry exactly the scalar driver's numbers, NaN where a failed run stopped writing
     d = _design("paper_switching")
     assert all(compiled_network.lane_functions(cs_source) is not None for cs_source in _sources(d))
+    dims = [a.lin.n + a.q for a in d.agents]
+    assert "net_lanes(" in compiled_network.generate_network_c(_sources(d), dims, d.r, lanes=4)
+    assert "net_lanes(" not in compiled_network.generate_network_c(_sources(d), dims, d.r, lanes=None)
     rng = np.random.default_rng(7)
     x0 = np.stack([np.stack([a.x0 for a in d.agents])] * 11) + rng.normal(0, 0.3, (11, d.N, 3))
     x0[1, 0, 0] = x0[9, 0, 0] = 1e70

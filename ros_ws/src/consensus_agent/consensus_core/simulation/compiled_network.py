@@ -77,46 +77,45 @@ def lane_functions(agent_source: str) -> str | None:
                 cur = None
             else:
                 blocks[cur].append(line)
-    if set(blocks) != {"parts", "deriv", "cs_step"}:
+    if set(blocks) != set(_LANE_HEADERS):
         return None
-    out = ["static inline void parts_v(const vd *X, vd *F, vd *G, vd *AL, vd *PI, vd *XI) {"]
-    for line in blocks["parts"]:
-        body = _vector_assignment(line)
-        if body is None:
+    out = []
+    for name, header in _LANE_HEADERS.items():
+        lines = [_lane_line(name, line) for line in blocks[name]]
+        if None in lines:
             return None
-        out.append(body)
-    out += ["}", "", "static inline void deriv_v(const vd *s, const vd *v, vd *ds) {"]
-    for line in blocks["deriv"]:
-        st = line.strip()
-        if st.startswith("double F["):
-            out.append(line.replace("double", "vd", 1))
-        elif st == "parts(s, F, G, AL, PI, XI);":
-            out.append(line.replace("parts(", "parts_v(", 1))
-        else:
-            body = _vector_assignment(line)
-            if body is None:
-                return None
-            out.append(body)
-    out += ["}", "", "static inline void cs_step_v(const vd *s0, const vd *v, vd *out) {"]
-    for line in blocks["cs_step"]:
-        st = line.strip()
-        if st.startswith("double s["):
-            out.append(line.replace("double", "vd", 1))
-        elif st.startswith("const double dt = ") or st.startswith("for (int "):
-            if "isfinite" in st:       # the finiteness check: the driver does it per lane
-                out.append(re.sub(r"\{ out\[i\] = s\[i\]; ok &= isfinite\(s\[i\]\) \? 1 : 0; \}",
-                                  "out[i] = s[i];", line))
-            else:
-                out.append(line)
-        elif st.startswith("deriv(") or st == "}":
-            out.append(line.replace("deriv(", "deriv_v(", 1))
-        elif st in ("int ok = 1;", "return ok;"):
-            continue
-        else:
-            return None
-    out += ["}", ""]
+        out += [header, *(ln for ln in lines if ln), "}", ""]
     text = "\n".join(out)
     return None if "?" in text or "isfinite" in text else text
+
+
+#: the lane versions' signatures, in the order they are emitted
+_LANE_HEADERS = {
+    "parts": "static inline void parts_v(const vd *X, vd *F, vd *G, vd *AL, vd *PI, vd *XI) {",
+    "deriv": "static inline void deriv_v(const vd *s, const vd *v, vd *ds) {",
+    "cs_step": "static inline void cs_step_v(const vd *s0, const vd *v, vd *out) {",
+}
+
+
+def _lane_line(block: str, line: str) -> str | None:
+    """One line of ``block`` (parts, deriv, cs_step) in its lane version; "" drops it, None: not translatable."""
+    st = line.strip()
+    if block == "deriv" and st.startswith("double F["):
+        return line.replace("double", "vd", 1)
+    if block == "deriv" and st == "parts(s, F, G, AL, PI, XI);":
+        return line.replace("parts(", "parts_v(", 1)
+    if block != "cs_step":
+        return _vector_assignment(line)
+    if st.startswith("double s["):
+        return line.replace("double", "vd", 1)
+    if "isfinite" in st:          # the finiteness check: the lane driver does it per lane
+        new = line.replace("{ out[i] = s[i]; ok &= isfinite(s[i]) ? 1 : 0; }", "out[i] = s[i];")
+        return new if new != line else None
+    if st.startswith(("const double dt = ", "for (int ")):
+        return line
+    if st.startswith("deriv(") or st == "}":
+        return line.replace("deriv(", "deriv_v(", 1)
+    return "" if st in ("int ok = 1;", "return ok;") else None
 
 
 def _vector_assignment(line: str) -> str | None:
