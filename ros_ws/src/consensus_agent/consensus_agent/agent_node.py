@@ -55,14 +55,11 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-
 from consensus_interfaces.msg import AgentExchange, AgentState, Topology
-from consensus_core import diagnostics, wire
+from consensus_core import wire
 from consensus_core.periods import PeriodHistogram
 from consensus_core.design import NetworkDesign
 from consensus_core.errors import ConfigError, SimulationError, StallError
-from consensus_core.jsonio import write_json
 from consensus_core.network.impairments import DelayedView
 from consensus_core.simulation.agent_step import (AgentStepper, cooperative_input, drop_stale, gather_impaired,
                                                   gather_neighbours, impaired_input)
@@ -70,6 +67,7 @@ from consensus_core.simulation.estimates import EstimateBank
 from consensus_core.simulation.resume import ResumePoint, read_resume_point
 
 from . import params, qos
+from .agent_report import ReportSink
 from .links import ImpairedLink, NeighbourLink
 from .throttle import LogThrottle
 from .topology_book import TopologyBook
@@ -229,8 +227,7 @@ class AgentNode(Node):
             event_callbacks=SubscriptionEventCallbacks(liveliness=self._on_manager_liveliness))
         self.link = link_factory(self, design=d, peers=peers, buffered=self._in, depth=st.qos_depth,
                                  keep_history=lockstep, on_receive=self._on_neighbour, limit=self._sample_limit)
-        self._diag_pub = self.create_publisher(DiagnosticArray, wire.DIAGNOSTICS_TOPIC, qos.diagnostics_qos())
-        self._diag_timer = self.create_timer(diagnostics.DIAGNOSTICS_PERIOD, self._publish_diagnostics)
+        self._reports = ReportSink(self, agent=self.agent.name, path=self._report_path, report=self.report)
         self._kick = self.create_timer(0.0, self._on_kick, autostart=False)
         self._period = st.h / st.time_scale
         self._periods = PeriodHistogram(self._period)     # real time: wall periods between processed ticks
@@ -275,7 +272,7 @@ class AgentNode(Node):
         except SimulationError as exc:
             self.failure = str(exc)
             self.get_logger().error(self.failure)
-            self._publish_diagnostics()      # why the run ends, into the bag (before the node goes down)
+            self._reports.publish()      # why the run ends, into the bag (before the node goes down)
             raise
         if self.stepper.beta_warning is not None and not self._beta_logged:
             self._beta_logged = True
@@ -334,8 +331,8 @@ class AgentNode(Node):
                         f"(runtime.stall_timeout = {self._stall_timeout:g} s) at sample {self.k}: "
                         f"{self._waiting_for()}")
         self.get_logger().error(self.failure)
-        self._write_report()
-        self._publish_diagnostics()
+        self._reports.write()
+        self._reports.publish()
         raise StallError(self.failure)
 
     def _waiting_for(self) -> str:
@@ -371,30 +368,9 @@ class AgentNode(Node):
                 "beta_warning": self.stepper.beta_warning,
                 **({"impaired": self.link.impaired()} if hasattr(self.link, "impaired") else {})}
 
-    def _publish_diagnostics(self) -> None:
-        """The report as one DiagnosticStatus on ``diagnostics`` (recorded into the bag; consensus_core.diagnostics)."""
-        rep = self.report()
-        status = DiagnosticStatus(level=bytes([diagnostics.report_level(rep)]),
-                                  name=f"{self.get_namespace().rstrip('/')}/{self.agent.name}",
-                                  message=diagnostics.report_message(rep), hardware_id=self.agent.name,
-                                  values=[KeyValue(key=k, value=v) for k, v in diagnostics.report_values(rep)])
-        msg = DiagnosticArray(status=[status])
-        msg.header.stamp = self.get_clock().now().to_msg()
-        msg.header.frame_id = self.agent.name
-        self._diag_pub.publish(msg)
-
-    def _write_report(self) -> None:
-        path = self._report_path
-        if path is None:
-            return
-        try:
-            write_json(path, self.report())
-        except OSError as exc:
-            self.get_logger().warning(f"cannot write the report {path}: {exc.strerror or exc}")
-
     def destroy_node(self) -> None:
-        if getattr(self, "link", None) is not None:
-            self._write_report()
+        if getattr(self, "_reports", None) is not None:
+            self._reports.write()
             rej = self.link.rejected()
             if rej:
                 self.get_logger().warning(f"rejected messages (sender: reason: count): {rej}")
@@ -486,7 +462,7 @@ class AgentNode(Node):
         if not self.done:
             self.done = True
             self._tick.cancel()
-            self._publish_diagnostics()      # the final counters, while the agent still lives (the recorder waits)
+            self._reports.publish()      # the final counters, while the agent still lives (the recorder waits)
             self.get_logger().info(f"done: published sample {self.num_samples} (t = {self.num_samples * self.h:g} s)")
 
     # ------------------------------------------------------------------ real time
