@@ -30,6 +30,7 @@ import pytest
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.serialization import serialize_message
 
 from consensus_core import wire
 from consensus_core.errors import StallError
@@ -101,7 +102,10 @@ class Harness:
         m.valid_from, m.valid_until = valid_from, valid_until
         self.topo.publish(m)
 
-    def publish_state(self, j: int, k: int, xi_hat, *, agent_id=None, frame_id=None, run_id=None, t=None):
+    def publish_state(self, j: int, k: int, xi_hat, **kw):
+        self.pubs[j].publish(self.state_message(j, k, xi_hat, **kw))
+
+    def state_message(self, j: int, k: int, xi_hat, *, agent_id=None, frame_id=None, run_id=None, t=None):
         a = self.design.agents[j]
         m = AgentState()
         m.run_id = self.design.config.runtime.run_id if run_id is None else run_id
@@ -112,7 +116,7 @@ class Harness:
         m.y, m.v, m.u = [float(xi_hat[0])], [0.0], [0.0]
         m.x = a.x0
         m.phi = a.phi0
-        self.pubs[j].publish(m)
+        return m
 
     def samples(self) -> list[int]:
         return [m.sample for _, m in self.out]
@@ -209,12 +213,18 @@ def test_malformed_messages_are_dropped_and_counted(harness):
     h.publish_state(0, 0, good, agent_id=4)                          # another agent's id on agent1's topic
     h.publish_state(0, 0, good, agent_id=17)                         # unknown agent id
     h.publish_state(0, 0, good, frame_id="agent5")                   # frame_id does not match the topic
+    # raw bytes that are no AgentState (the link decodes the CDR itself): truncated, oversized, garbled
+    raw = serialize_message(h.state_message(0, 0, good))
+    h.pubs[0].publish(raw[:40])
+    h.pubs[0].publish(raw + bytes(16))
+    h.pubs[0].publish(b"\x00\x01\x00\x00" + b"\xff" * 60)
     h.publish_state(0, 0, good)                                      # valid
     h.publish_state(0, 0, good)                                      # duplicate
-    h.spin_until(lambda: sum(link.dropped.values()) == 6, "six rejections")
+    h.spin_until(lambda: sum(link.dropped.values()) == 9, "nine rejections")
     assert link.newest(0) == 0
     assert dict(link.dropped) == {("agent1", "length"): 1, ("agent1", "non_finite"): 1,
-                                  ("agent1", "sender"): 3, ("agent1", "duplicate"): 1}
+                                  ("agent1", "sender"): 3, ("agent1", "malformed"): 3,
+                                  ("agent1", "duplicate"): 1}
     np.testing.assert_array_equal(link.payload_at(0, 0), good)
 
     # malformed topology (wrong N; an edge from agent5, not an in-neighbour of agent3): ignored

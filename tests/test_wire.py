@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from consensus_core import wire
+from consensus_core import cdr, wire
 from consensus_core.bag import consensus_typestore
 
 from messages import agent_state_message, topology_message  # noqa: E402 (tests/)
@@ -32,7 +32,7 @@ def state(store, **kw):
 
 
 def check(msg, **kw):
-    return wire.check_state(msg, 1, "b", 3, run_id=42, h=H, last=100, **kw)
+    return wire.check_state(wire.decode_state(msg), 1, "b", 3, run_id=42, h=H, last=100, **kw)
 
 
 @pytest.mark.parametrize("fields, reason", [
@@ -47,8 +47,12 @@ def check(msg, **kw):
     ({"sample": 6}, "stamp"),
 ])
 def test_check_state_reasons(store, fields, reason):
-    problem = check(state(store, **fields))
+    msg = state(store, **fields)
+    problem = check(msg)
     assert (problem[0] if problem else None) == reason
+    # the nodes' raw path: the same check on the message's CDR bytes decoded by consensus_core.cdr
+    raw = bytes(store.serialize_cdr(msg, wire.AGENT_STATE))
+    assert wire.check_state(cdr.decode_state(raw), 1, "b", 3, run_id=42, h=H, last=100) == problem
     if reason is not None:
         assert reason in wire.REJECT_REASONS
 
@@ -57,7 +61,7 @@ def test_foreign_run_is_decided_first(store):
     # another run's message is "foreign", whatever else is wrong with it (its agents may differ)
     assert check(state(store, run_id=7, agent_id=9, xi_hat=np.zeros(1)))[0] == "foreign_run"
     # without a run id to compare with (a bag of unknown origin) the run is not checked
-    assert wire.check_state(state(store, run_id=7), 1, "b", 3) is None
+    assert wire.check_state(wire.decode_state(state(store, run_id=7)), 1, "b", 3) is None
 
 
 def test_run_id_round_trips_and_defaults_to_zero(store):

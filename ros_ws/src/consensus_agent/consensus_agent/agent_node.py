@@ -58,7 +58,7 @@ from rclpy.parameter import Parameter
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
 from consensus_interfaces.msg import AgentExchange, AgentState, Topology
-from consensus_core import diagnostics, wire
+from consensus_core import cdr, diagnostics, wire
 from consensus_core.periods import PeriodHistogram
 from consensus_core.design import NetworkDesign
 from consensus_core.errors import ConfigError, SimulationError, StallError
@@ -625,14 +625,15 @@ class AgentNode(Node):
 
     # ------------------------------------------------------------------ output
     def _publish(self, k: int, v, u, segment: int, ids, ages) -> None:
+        # the CDR bytes of the messages (consensus_core.cdr), published raw: no rclpy message objects
         s = self._s
         theta = ()
         if self._exchange_pub is not None:        # what out-neighbours use: theta and v (before the state)
             theta = self._observer.output(self._xi)
-            self._exchange_pub.publish(wire.encode_exchange(self._types, wire.ExchangeSample(
+            self._exchange_pub.publish(cdr.encode_exchange(wire.ExchangeSample(
                 agent_id=self.index, name=self.agent.name, sample=k, t=k * self.h, theta=theta, v=v,
                 run_id=self._run_id)))
-        self._pub.publish(wire.encode_state(self._types, wire.StateSample(run_id=self._run_id,
+        self._pub.publish(cdr.encode_state(wire.StateSample(run_id=self._run_id,
             agent_id=self.index, name=self.agent.name, sample=k, t=k * self.h, xi_hat=self._xi,
             y=self.stepper.output(s), v=v, u=u, x=self.stepper.plant_state(s), phi=self.stepper.compensator_state(s),
             topology_segment=int(segment),

@@ -28,8 +28,11 @@ one released by now. The node picks it from the config in real time; in lockstep
 function of the sample indices that the node applies itself (the same calls as the reference), over
 the ideal link's history.
 
-Messages are checked and decoded by :mod:`consensus_core.wire`; the received topology segments live in
-:mod:`consensus_agent.topology_book`, log throttling in :mod:`consensus_agent.throttle`.
+The subscriptions are raw (``raw=True``): each message arrives as its CDR bytes and is decoded by
+:mod:`consensus_core.cdr` (bytes that are not a message: reason ``malformed``), then checked by
+:func:`consensus_core.wire.check_state` / :func:`~consensus_core.wire.check_exchange` (the checks every
+reader of the wire shares). The received topology segments live in :mod:`consensus_agent.topology_book`,
+log throttling in :mod:`consensus_agent.throttle`.
 """
 
 from __future__ import annotations
@@ -44,7 +47,7 @@ import numpy as np
 from rclpy.node import Node
 
 from consensus_interfaces.msg import AgentExchange, AgentState
-from consensus_core import wire
+from consensus_core import cdr, wire
 from consensus_core.design import NetworkDesign
 from consensus_core.network.impairments import RealtimeDelivery
 
@@ -115,11 +118,12 @@ class NeighbourLink:
         self._throttle = LogThrottle(5.0)
         profile = qos.state_qos(depth)
         # the observer exchange: the peers' AgentExchange (theta, v) topics; never their AgentState
-        msg_type, topic = ((AgentState, wire.state_topic) if self._theta is None else
-                           (AgentExchange, wire.exchange_topic))
+        msg_type, topic, self._decode = ((AgentState, wire.state_topic, cdr.state_or_reason) if self._theta is None
+                                         else (AgentExchange, wire.exchange_topic, cdr.exchange_or_reason))
+        # raw: the CDR bytes, decoded by consensus_core.cdr (no rclpy message objects on the hot path)
         self._subs = [
-            node.create_subscription(msg_type, topic(self._names[j]), lambda msg, j=j: self._receive(j, msg),
-                                     profile)
+            node.create_subscription(msg_type, topic(self._names[j]), lambda raw, j=j: self._receive(j, raw),
+                                     profile, raw=True)
             for j in self.peers
         ]
 
@@ -159,8 +163,8 @@ class NeighbourLink:
         return out
 
     # ------------------------------------------------------------------ reception
-    def check(self, j: int, msg: AgentState | AgentExchange) -> tuple[str, str] | None:
-        """Why the message on agent j's topic is rejected (``(reason, detail)``), or None."""
+    def check(self, j: int, msg: wire.StateSample | wire.ExchangeSample) -> tuple[str, str] | None:
+        """Why the (decoded) message on agent j's topic is rejected (``(reason, detail)``), or None."""
         if self._theta is None:
             problem = wire.check_state(msg, j, self._names[j], self._r, run_id=self._run_id, h=self._h,
                                        last=self._last)
@@ -179,9 +183,11 @@ class NeighbourLink:
             return "ahead", f"sample {k}, but {self._names[j]!r} cannot be beyond sample {bound[0]} yet ({bound[1]})"
         return None
 
-    def _receive(self, j: int, msg: AgentState | AgentExchange) -> None:
+    def _receive(self, j: int, raw: bytes) -> None:
         name = self._names[j]
-        problem = self.check(j, msg)
+        msg, problem = self._decode(raw)
+        if problem is None:
+            problem = self.check(j, msg)
         if problem is not None:
             self.dropped[(name, problem[0])] += 1
             if self._throttle(name):
@@ -190,13 +196,11 @@ class NeighbourLink:
                     f"dropped a message on the topic of {name!r}: {problem[1]} [{total} dropped from {name!r} "
                     f"so far; logged at most every {self._throttle.period:g} s]")
             return
-        k = int(msg.sample)
-        if self._theta is None:
-            payload = np.array(msg.xi_hat, dtype=np.float64)
-        else:
-            payload = (np.array(msg.theta, dtype=np.float64), np.array(msg.v, dtype=np.float64))
+        k = msg.sample
+        # read-only views of the received bytes (immutable): nothing writes to a payload
+        payload = msg.xi_hat if self._theta is None else (msg.theta, msg.v)
         self._newest[j] = k
-        self._deliver(j, Sample(k, float(msg.t), payload))
+        self._deliver(j, Sample(k, msg.t, payload))
         if self._on_receive is not None:
             self._on_receive(j)
 

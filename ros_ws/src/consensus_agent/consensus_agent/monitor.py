@@ -13,6 +13,10 @@ into that margin, :meth:`RunMonitor.announce_ready_when_matched` publishes the n
 ``<ns>/ready`` once its own subscriptions (every agent's state and the topology) have matched a
 publisher; a topology manager given the node's name in ``expect_ready`` starts only after that
 (:mod:`consensus_agent.readiness`).
+
+The state subscriptions are raw: each AgentState arrives as its CDR bytes, decoded by
+:mod:`consensus_core.cdr` (bytes that are not one: reason ``malformed``) and checked by
+:func:`consensus_core.wire.check_state`, as the agents' links do.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ import numpy as np
 from rclpy.node import Node
 
 from consensus_interfaces.msg import AgentState, Topology
-from consensus_core import wire
+from consensus_core import cdr, wire
 from consensus_core.design import NetworkDesign
 from consensus_core.errors import ConsensusError
 from consensus_core.simulation.memory import check_trajectory_memory
@@ -110,7 +114,7 @@ class RunMonitor:
         profile = qos.state_qos(depth)
         self._subs = [
             node.create_subscription(AgentState, wire.state_topic(name), lambda m, i=i: self._on_state(i, m),
-                                     profile)
+                                     profile, raw=True)
             for i, name in enumerate(self.names)
         ]
         self._topo_sub = node.create_subscription(Topology, wire.TOPOLOGY_TOPIC, self._on_topology,
@@ -190,10 +194,12 @@ class RunMonitor:
             if self._throttle("topology"):
                 self.node.get_logger().warning(f"monitor: dropped topology segment {msg.segment}: {problem}")
 
-    def _on_state(self, i: int, msg: AgentState) -> None:
+    def _on_state(self, i: int, raw: bytes) -> None:
         name = self.names[i]
-        problem = wire.check_state(msg, i, name, self.design.xi_len, full=self.collect, sizes=self._sizes[i],
-                                   outputs=self.design.p, run_id=self.design.config.runtime.run_id, h=self.h)
+        msg, problem = cdr.state_or_reason(raw)
+        if problem is None:
+            problem = wire.check_state(msg, i, name, self.design.xi_len, full=self.collect, sizes=self._sizes[i],
+                                       outputs=self.design.p, run_id=self.design.config.runtime.run_id, h=self.h)
         if problem is None and not 0 <= msg.sample <= self.num_samples:
             problem = ("range", f"sample {msg.sample} outside 0..{self.num_samples}")
         if problem is not None:

@@ -317,6 +317,8 @@ def new_run_id() -> int:
 
 #: Why a received AgentState is rejected (the keys of every per-sender rejection counter).
 REJECT_REASONS = {
+    "malformed": "bytes that are not an AgentState / AgentExchange (truncated, oversized, garbled: "
+                 "consensus_core.cdr)",
     "foreign_run": "run_id of another experiment run",
     "sender": "agent_id / frame_id do not match the topic",
     "length": "a vector of the wrong length",
@@ -329,34 +331,37 @@ REJECT_REASONS = {
 }
 
 
-def _check_origin(msg: Any, j: int, name: str, run_id: int | None) -> tuple[str, str] | None:
-    """``foreign_run`` (``run_id`` given and not the message's) or ``sender`` (agent_id / frame_id)."""
-    if run_id is not None and run_id_of(msg) != run_id:
-        return "foreign_run", f"run_id {run_id_of(msg)}, this run is {run_id}"
-    if msg.agent_id != j:
-        return "sender", f"agent_id {msg.agent_id} on the topic of agent {j} ({name!r})"
-    if msg.header.frame_id != name:
-        return "sender", f"frame_id {msg.header.frame_id!r} on the topic of agent {name!r}"
+def _check_origin(s: StateSample | ExchangeSample, j: int, name: str, run_id: int | None) -> tuple[str, str] | None:
+    """``foreign_run`` (``run_id`` given and not the sample's) or ``sender`` (agent_id / frame_id)."""
+    if run_id is not None and s.run_id != run_id:
+        return "foreign_run", f"run_id {s.run_id}, this run is {run_id}"
+    if s.agent_id != j:
+        return "sender", f"agent_id {s.agent_id} on the topic of agent {j} ({name!r})"
+    if s.name != name:
+        return "sender", f"frame_id {s.name!r} on the topic of agent {name!r}"
     return None
 
 
-def _check_time(msg: Any, h: float | None, last: int | None) -> tuple[str, str] | None:
+def _check_time(s: StateSample | ExchangeSample, h: float | None, last: int | None) -> tuple[str, str] | None:
     """``ahead`` (sample > ``last``) or ``stamp`` (t is not k h)."""
-    if last is not None and msg.sample > last:
-        return "ahead", f"sample {msg.sample} beyond the last sample {last} of the run"
+    if last is not None and s.sample > last:
+        return "ahead", f"sample {s.sample} beyond the last sample {last} of the run"
     if h is not None:
-        k = int(msg.sample)
-        if msg.t != k * h:
-            return "stamp", f"t = {msg.t!r} s at sample {k}, expected k h = {k * h!r} s"
+        k = int(s.sample)
+        if s.t != k * h:
+            return "stamp", f"t = {s.t!r} s at sample {k}, expected k h = {k * h!r} s"
     return None
 
 
-def check_state(msg: Any, j: int, name: str, r: int, *, full: bool = False,
+def check_state(s: StateSample, j: int, name: str, r: int, *, full: bool = False,
                 sizes: tuple[int, int, int] | None = None, outputs: int = 1, run_id: int | None = None,
                 h: float | None = None, last: int | None = None) -> tuple[str, str] | None:
-    """Why ``msg`` (received on agent ``j``'s state topic) is malformed, or None if it is acceptable.
+    """Why the AgentState ``s`` (received on agent ``j``'s state topic) is malformed, or None if it is
+    acceptable.
 
-    Returns ``(reason, detail)``: reason is one of ``foreign_run`` (``run_id`` given and not the
+    ``s`` is a decoded message: :func:`decode_state` of a message object (rclpy, rosbags) or
+    :func:`consensus_core.cdr.decode_state` of its raw bytes (the nodes' raw subscriptions): one check for
+    both. Returns ``(reason, detail)``: reason is one of ``foreign_run`` (``run_id`` given and not the
     message's), ``sender`` (agent_id / frame_id do not match the topic), ``length``, ``non_finite``,
     ``stamp`` (with ``h``: t is not k h, the simulation time of its sample) and ``ahead`` (with
     ``last``: sample > last, beyond the horizon); detail says what was expected and found (see
@@ -364,26 +369,26 @@ def check_state(msg: Any, j: int, name: str, r: int, *, full: bool = False,
     xi_hat and t are finite; with ``full``, also y, v, u, x, phi: finite, y and v of length
     ``outputs``, u/x/phi of lengths ``sizes = (m, n, q)`` when given.
     """
-    problem = _check_origin(msg, j, name, run_id)
+    problem = _check_origin(s, j, name, run_id)
     if problem is not None:
         return problem
-    if len(msg.xi_hat) != r:
-        return "length", f"xi_hat of length {len(msg.xi_hat)}, expected r = {r}"
-    if not math.isfinite(msg.t) or not np.all(np.isfinite(msg.xi_hat)):
+    if len(s.xi_hat) != r:
+        return "length", f"xi_hat of length {len(s.xi_hat)}, expected r = {r}"
+    if not math.isfinite(s.t) or not np.isfinite(s.xi_hat).all():
         return "non_finite", "non-finite t or xi_hat"
-    problem = _check_time(msg, h, last)
+    problem = _check_time(s, h, last)
     if problem is not None:
         return problem
     if full:
         for field in ("y", "v", "u", "x", "phi"):
-            if not np.all(np.isfinite(getattr(msg, field))):
+            if not np.isfinite(getattr(s, field)).all():
                 return "non_finite", f"non-finite {field}"
-        if len(msg.y) != outputs or len(msg.v) != outputs:
-            return "length", f"y/v of length {len(msg.y)}/{len(msg.v)}, expected {outputs}"
+        if len(s.y) != outputs or len(s.v) != outputs:
+            return "length", f"y/v of length {len(s.y)}/{len(s.v)}, expected {outputs}"
         if sizes is not None:
             m, n, q = sizes
-            if (len(msg.u), len(msg.x), len(msg.phi)) != (m, n, q):
-                return "length", (f"u/x/phi of lengths {len(msg.u)}/{len(msg.x)}/{len(msg.phi)}, "
+            if (len(s.u), len(s.x), len(s.phi)) != (m, n, q):
+                return "length", (f"u/x/phi of lengths {len(s.u)}/{len(s.x)}/{len(s.phi)}, "
                                   f"expected {m}/{n}/{q}")
     return None
 
@@ -406,22 +411,24 @@ def decode_exchange(msg: Any) -> ExchangeSample:
                           v=np.asarray(msg.v, dtype=np.float64), run_id=run_id_of(msg))
 
 
-def check_exchange(msg: Any, j: int, name: str, theta: int, outputs: int = 1, *, run_id: int | None = None,
-                   h: float | None = None, last: int | None = None) -> tuple[str, str] | None:
-    """Why an ``AgentExchange`` received on agent ``j``'s exchange topic is rejected, or None.
+def check_exchange(s: ExchangeSample, j: int, name: str, theta: int, outputs: int = 1, *,
+                   run_id: int | None = None, h: float | None = None,
+                   last: int | None = None) -> tuple[str, str] | None:
+    """Why the AgentExchange ``s`` (decoded, as in :func:`check_state`) received on agent ``j``'s exchange
+    topic is rejected, or None.
 
     The reasons of :func:`check_state` (:data:`REJECT_REASONS`): ``foreign_run``, ``sender``,
     ``length`` (theta of length ``theta`` = c, v of length ``outputs``), ``non_finite`` (t, theta,
     v), ``ahead`` and ``stamp``.
     """
-    problem = _check_origin(msg, j, name, run_id)
+    problem = _check_origin(s, j, name, run_id)
     if problem is not None:
         return problem
-    if len(msg.theta) != theta or len(msg.v) != outputs:
-        return "length", f"theta/v of length {len(msg.theta)}/{len(msg.v)}, expected {theta}/{outputs}"
-    if not (math.isfinite(msg.t) and np.all(np.isfinite(msg.theta)) and np.all(np.isfinite(msg.v))):
+    if len(s.theta) != theta or len(s.v) != outputs:
+        return "length", f"theta/v of length {len(s.theta)}/{len(s.v)}, expected {theta}/{outputs}"
+    if not (math.isfinite(s.t) and np.isfinite(s.theta).all() and np.isfinite(s.v).all()):
         return "non_finite", "non-finite t, theta or v"
-    return _check_time(msg, h, last)
+    return _check_time(s, h, last)
 
 
 # ------------------------------------------------------------------------------------------------

@@ -57,7 +57,7 @@ from consensus_agent.throttle import LogThrottle
 from consensus_agent.readiness import parse_ready
 from consensus_agent.spinning import run_node_main
 from consensus_interfaces.msg import AgentState, Experiment, Topology
-from consensus_core import wire
+from consensus_core import cdr, wire
 from consensus_core.design import NetworkDesign
 from consensus_core.errors import ConfigError, ConsensusError
 from consensus_core.network.markov import Segment, sample_path_from_seed
@@ -144,7 +144,7 @@ class TopologyManagerNode(Node):
             profile = qos.state_qos(st.qos_depth)
             self._state_subs = [
                 self.create_subscription(AgentState, wire.state_topic(name),
-                                         lambda msg, i=i: self._on_state(i, msg), profile)
+                                         lambda raw, i=i: self._on_state(i, raw), profile, raw=True)
                 for i, name in enumerate(self._names)
             ]
         self._ready_sub = None
@@ -287,14 +287,18 @@ class TopologyManagerNode(Node):
             self.get_logger().info(f"segment {seg.index}: graph {d.graph_names[seg.mode]!r} on "
                                    f"[{seg.valid_from:.4f}, {seg.valid_until:.4f}) s")
 
-    def _on_state(self, i: int, msg: AgentState) -> None:
-        # only the progress matters here: the run, the sender and a sample the run can have
+    def _on_state(self, i: int, raw: bytes) -> None:
+        # only the progress matters here: the run, the sender and a sample the run can have (raw
+        # subscription: the CDR bytes, decoded by consensus_core.cdr)
         st = self.settings
+        msg, bad = cdr.state_or_reason(raw)
         problem = None
-        if wire.run_id_of(msg) != st.config.runtime.run_id:
-            problem = f"run_id {wire.run_id_of(msg)} of another run (this run is {st.config.runtime.run_id})"
-        elif msg.agent_id != i or msg.header.frame_id != self._names[i]:
-            problem = f"agent_id {msg.agent_id} / frame_id {msg.header.frame_id!r}"
+        if bad is not None:
+            problem = bad[1]
+        elif msg.run_id != st.config.runtime.run_id:
+            problem = f"run_id {msg.run_id} of another run (this run is {st.config.runtime.run_id})"
+        elif msg.agent_id != i or msg.name != self._names[i]:
+            problem = f"agent_id {msg.agent_id} / frame_id {msg.name!r}"
         elif msg.sample > st.num_samples:
             problem = f"sample {msg.sample} beyond the last sample {st.num_samples}"
         if problem is not None:

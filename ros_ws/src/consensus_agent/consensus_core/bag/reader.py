@@ -143,7 +143,7 @@ class _Admission:
             return False
         j = self._index.get(name, int(msg.agent_id))
         lengths = tuple(len(getattr(msg, f)) for f in ("xi_hat", "y", "v", "u", "x", "phi"))
-        problem = wire.check_state(msg, j, name, lengths[0], run_id=self._run_id, last=self._last)
+        problem = wire.check_state(wire.decode_state(msg), j, name, lengths[0], run_id=self._run_id, last=self._last)
         if problem is None and self._h is not None:
             kh = int(msg.sample) * self._h          # other engines' t may differ from k h in the last bits
             if not abs(float(msg.t) - kh) <= 1e-9 * max(1.0, abs(kh)):

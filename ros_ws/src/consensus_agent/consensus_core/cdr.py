@@ -1,0 +1,324 @@
+"""``AgentState`` and ``AgentExchange`` as their CDR bytes: the hot path of the distributed runtime.
+
+The agent node publishes these bytes raw and its neighbour links (and the monitor, and the topology
+manager when it tracks progress) subscribe with ``raw=True`` and decode them here, so no rclpy
+message object is built or parsed per sample. The bytes are the ones rclpy / Fast DDS would put on the
+wire for the same message (XCDR1, plain CDR): a 4-byte encapsulation header (``00 01`` little endian,
+``00 00`` big endian, two option bytes), then the fields in the order of the ``.msg`` file, each
+aligned to its size (8 at most) relative to the end of that header. A ``string`` is a uint32 length
+including the terminating NUL, then the bytes and the NUL; a ``T[]`` a uint32 count, then (when the
+count is not 0) the elements, aligned to their size. Every other ROS tool sees a normal message
+(``docs/topics.md``); the tests compare these bytes with rosbags' ``serialize_cdr`` and rclpy's
+``serialize_message``.
+
+:func:`encode_state` / :func:`encode_exchange` write little-endian CDR from a
+:class:`~consensus_core.wire.StateSample` / :class:`~consensus_core.wire.ExchangeSample` with one
+precompiled :class:`struct.Struct` per layout (the agent's name and the array lengths: constant over a
+run). :func:`decode_state` / :func:`decode_exchange` read either byte order back into a sample (arrays
+are read-only numpy views of the bytes, scalars Python ints and floats) and check every length against
+the bytes: a truncated, oversized or garbled message raises :class:`~consensus_core.errors.MessageError`
+(never an ``IndexError`` or ``struct.error``); :func:`state_or_reason` / :func:`exchange_or_reason` turn
+that into the receiver's rejection reason ``malformed`` (:data:`consensus_core.wire.REJECT_REASONS`).
+
+Trailing bytes: up to 3 after the last field are accepted and ignored (alignment padding, what rosbags'
+``deserialize_cdr`` also accepts); more make the message ``oversized`` (malformed). Raw subscriptions
+deliver the exact bytes of a message, so a well-formed publisher never sends more; rclpy's
+``serialize_message`` can return a longer buffer (``consensus_core.bag.reader``), which is therefore
+not to be published raw.
+
+This module never imports rclpy.
+"""
+
+from __future__ import annotations
+
+import struct
+from typing import Any
+
+import numpy as np
+
+from .errors import MessageError
+from .wire import ExchangeSample, StateSample
+
+__all__ = [
+    "ENCAPSULATION_LE",
+    "MAX_TRAILING",
+    "encode_state",
+    "decode_state",
+    "state_or_reason",
+    "encode_exchange",
+    "decode_exchange",
+    "exchange_or_reason",
+]
+
+#: XCDR1 (plain CDR) little endian, options 0
+ENCAPSULATION_LE = b"\x00\x01\x00\x00"
+#: bytes accepted (and ignored) after the last field: alignment padding
+MAX_TRAILING = 3
+
+# field kinds, in .msg order after the header (name, kind); kind: struct code of a scalar, or "[" + code
+_STATE_FIELDS = (("agent_id", "I"), ("sample", "Q"), ("t", "d"), ("xi_hat", "[d"), ("y", "[d"), ("v", "[d"),
+                 ("u", "[d"), ("x", "[d"), ("phi", "[d"), ("theta", "[d"), ("topology_segment", "I"),
+                 ("neighbor_ids", "[I"), ("neighbor_age", "[d"), ("run_id", "Q"))
+_EXCHANGE_FIELDS = (("agent_id", "I"), ("sample", "Q"), ("t", "d"), ("theta", "[d"), ("v", "[d"),
+                    ("run_id", "Q"))
+_SIZE = {"I": 4, "Q": 8, "d": 8}
+_STATE_ARRAYS = tuple(n for n, k in _STATE_FIELDS if k[0] == "[")
+_EXCHANGE_ARRAYS = tuple(n for n, k in _EXCHANGE_FIELDS if k[0] == "[")
+
+
+# ------------------------------------------------------------------------------------------------
+# encoding
+# ------------------------------------------------------------------------------------------------
+def _layout(fields: tuple, name_len: int, lengths: tuple[int, ...]) -> struct.Struct:
+    """The little-endian struct of one message layout: encapsulation, stamp, frame_id of ``name_len``
+    bytes (NUL included), then ``fields`` with the sequence counts ``lengths``; padding bytes are 0."""
+    fmt = ["<4siII", f"{name_len}s"]
+    pos = 12 + name_len                     # relative to the end of the encapsulation header
+    counts = iter(lengths)
+
+    def put(code: str, count: int = 1) -> None:
+        nonlocal pos
+        pad = -pos % _SIZE[code]
+        fmt.append(f"{pad}x{count}{code}" if pad else f"{count}{code}")
+        pos += pad + count * _SIZE[code]
+
+    for _, kind in fields:
+        if kind[0] == "[":
+            put("I")
+            n = next(counts)
+            if n:
+                put(kind[1], n)
+        else:
+            put(kind)
+    return struct.Struct("".join(fmt))
+
+
+_LAYOUTS: dict[tuple, struct.Struct] = {}
+
+
+def _struct(fields: tuple, name: bytes, lengths: tuple[int, ...]) -> struct.Struct:
+    key = (fields is _EXCHANGE_FIELDS, len(name), lengths)
+    s = _LAYOUTS.get(key)
+    if s is None:
+        if len(_LAYOUTS) > 4096:            # a run has a handful; never grow without bound
+            _LAYOUTS.clear()
+        s = _LAYOUTS[key] = _layout(fields, len(name), lengths)
+    return s
+
+
+def _f64(values: Any) -> np.ndarray:
+    return np.asarray(values, dtype=np.float64).ravel()
+
+
+def _stamp(what: str, t: float) -> tuple[int, int]:
+    if not 0.0 <= t < 2.0**31:                   # NaN too
+        raise MessageError(f"{what}: t = {t!r} s cannot be a header stamp (expected 0 <= t < 2^31 s)")
+    ns = round(t * 1e9)
+    if ns >= 2**31 * 1_000_000_000:
+        raise MessageError(f"{what}: t = {t!r} s cannot be a header stamp (expected 0 <= t < 2^31 s)")
+    return divmod(ns, 1_000_000_000)
+
+
+def _name(s) -> bytes:
+    name = s.name.encode("utf-8")
+    if b"\x00" in name:
+        raise MessageError(f"agent {s.name!r}: a name with a NUL byte cannot be a frame_id")
+    return name + b"\x00"
+
+
+def _pack(layout: struct.Struct, what: str, args: list) -> bytes:
+    try:
+        return layout.pack(*args)
+    except (struct.error, OverflowError, TypeError) as exc:
+        raise MessageError(f"{what}: a field out of the range of its type: {exc}") from None
+
+
+def encode_state(s: StateSample) -> bytes:
+    """The CDR bytes (XCDR1, little endian) of ``AgentState`` ``s``: header.stamp = t_k rounded to ns,
+    header.frame_id = the agent's name (what :func:`consensus_core.wire.encode_state` builds)."""
+    what = f"agent {s.name!r} sample {s.sample}: AgentState"
+    t = float(s.t)
+    sec, nsec = _stamp(what, t)
+    arrays = [_f64(getattr(s, f)) for f in _STATE_ARRAYS[:7]]
+    ids = np.asarray(s.neighbor_ids, dtype=np.int64).ravel() if len(s.neighbor_ids) else np.zeros(0, np.int64)
+    ages = _f64(s.neighbor_age)
+    if ages.size != ids.size:
+        raise MessageError(f"{what}: neighbor_age has {ages.size} entries, neighbor_ids {ids.size}")
+    arrays += [ids, ages]
+    name = _name(s)
+    layout = _struct(_STATE_FIELDS, name, tuple(a.size for a in arrays))
+    args = [ENCAPSULATION_LE, sec, nsec, len(name), name, s.agent_id, s.sample, t]
+    for a in arrays[:7]:
+        args.append(a.size)
+        args += a.tolist()
+    args.append(s.topology_segment)
+    for a in arrays[7:]:
+        args.append(a.size)
+        args += a.tolist()
+    args.append(s.run_id)
+    return _pack(layout, what, args)
+
+
+def encode_exchange(s: ExchangeSample) -> bytes:
+    """The CDR bytes (XCDR1, little endian) of ``AgentExchange`` ``s`` (stamp t_k, frame_id the name)."""
+    what = f"agent {s.name!r} sample {s.sample}: AgentExchange"
+    t = float(s.t)
+    sec, nsec = _stamp(what, t)
+    theta, v = _f64(s.theta), _f64(s.v)
+    name = _name(s)
+    layout = _struct(_EXCHANGE_FIELDS, name, (theta.size, v.size))
+    args = [ENCAPSULATION_LE, sec, nsec, len(name), name, s.agent_id, s.sample, t, theta.size]
+    args += theta.tolist()
+    args.append(v.size)
+    args += v.tolist()
+    args.append(s.run_id)
+    return _pack(layout, what, args)
+
+
+# ------------------------------------------------------------------------------------------------
+# decoding
+# ------------------------------------------------------------------------------------------------
+class _Order:
+    """The precompiled readers of one byte order."""
+
+    def __init__(self, e: str) -> None:
+        self.head = struct.Struct(e + "iII")                    # stamp.sec, stamp.nanosec, frame_id length
+        self.u32 = struct.Struct(e + "I")
+        self.u64 = struct.Struct(e + "Q")
+        self.id_sample_t = (struct.Struct(e + "I4xQd"), struct.Struct(e + "IQd"))   # agent_id at 8k, 8k + 4
+        self.f64 = np.dtype(e + "f8")
+        self.u32_array = np.dtype(e + "u4")
+
+
+_ORDERS = {1: _Order("<"), 0: _Order(">")}
+_EMPTY_F64 = np.zeros(0)
+_EMPTY_F64.flags.writeable = False
+_EMPTY_U32 = np.zeros(0, dtype=np.uint32)
+_EMPTY_U32.flags.writeable = False
+
+
+class _Reader:
+    """A cursor over one message's bytes; every read is bounds-checked (:class:`MessageError`)."""
+
+    __slots__ = ("buf", "n", "pos", "o", "what")
+
+    def __init__(self, data: Any, what: str) -> None:
+        try:
+            buf = memoryview(data)
+        except TypeError:
+            raise MessageError(f"{what}: expected CDR bytes, found {type(data).__name__}") from None
+        if buf.ndim != 1 or buf.itemsize != 1:
+            buf = buf.cast("B")
+        n = len(buf)
+        if n < 16:
+            raise MessageError(f"{what}: truncated: {n} bytes, less than an encapsulation header and a stamp")
+        if buf[0] != 0 or buf[1] not in _ORDERS:
+            raise MessageError(f"{what}: not XCDR1 (plain CDR): encapsulation {bytes(buf[:4]).hex(' ')}")
+        self.buf, self.n, self.o, self.what = buf[4:], n - 4, _ORDERS[buf[1]], what
+
+    def fail(self, detail: str):
+        raise MessageError(f"{self.what}: {detail}")
+
+    def header(self) -> tuple[int, int, str]:
+        """stamp (sec, nanosec) and frame_id; leaves the cursor after the string."""
+        sec, nsec, size = self.o.head.unpack_from(self.buf, 0)
+        end = 12 + size
+        if size == 0 or end > self.n:
+            self.fail(f"truncated or garbled: frame_id of {size} bytes at offset 12 of {self.n}")
+        if self.buf[end - 1] != 0:
+            self.fail("garbled: frame_id not NUL-terminated")
+        try:
+            name = str(self.buf[12:end - 1], "utf-8")
+        except UnicodeDecodeError as exc:
+            self.fail(f"garbled: frame_id is not UTF-8 ({exc.reason})")
+        self.pos = end
+        return sec, nsec, name
+
+    def id_sample_t(self) -> tuple[int, int, float]:
+        p = (self.pos + 3) & ~3
+        s = self.o.id_sample_t[(p >> 2) & 1]
+        if p + s.size > self.n:
+            self.fail(f"truncated: {self.n} bytes, agent_id/sample/t end at {p + s.size}")
+        self.pos = p + s.size
+        return s.unpack_from(self.buf, p)
+
+    def scalar(self, st: struct.Struct, field: str):
+        size = st.size
+        p = (self.pos + size - 1) & -size
+        if p + size > self.n:
+            self.fail(f"truncated: {self.n} bytes, {field} ends at {p + size}")
+        self.pos = p + size
+        return st.unpack_from(self.buf, p)[0]
+
+    def array(self, dtype: np.dtype, empty: np.ndarray, field: str) -> np.ndarray:
+        p = (self.pos + 3) & ~3
+        if p + 4 > self.n:
+            self.fail(f"truncated: {self.n} bytes, the length of {field} ends at {p + 4}")
+        (count,) = self.o.u32.unpack_from(self.buf, p)
+        p += 4
+        if not count:
+            self.pos = p
+            return empty
+        size = dtype.itemsize
+        p = (p + size - 1) & -size
+        end = p + count * size
+        if end > self.n:
+            self.fail(f"truncated or garbled: {field} of {count} entries ends at {end}, beyond {self.n} bytes")
+        self.pos = end
+        return np.frombuffer(self.buf, dtype, count, p)
+
+    def finish(self) -> None:
+        if self.n - self.pos > MAX_TRAILING:
+            self.fail(f"oversized: {self.n - self.pos} bytes after the last field (at most {MAX_TRAILING} "
+                      "of padding)")
+
+
+def decode_state(data: Any) -> StateSample:
+    """The :class:`~consensus_core.wire.StateSample` of the CDR bytes of an ``AgentState`` (XCDR1, either
+    byte order; no content checks: see :func:`consensus_core.wire.check_state`).
+
+    Arrays are read-only views of ``data`` (``neighbor_ids`` a uint32 array). Raises
+    :class:`~consensus_core.errors.MessageError` for bytes that are not such a message (truncated, a
+    length beyond the bytes, more than :data:`MAX_TRAILING` trailing bytes, a frame_id that is not a
+    NUL-terminated UTF-8 string, another encapsulation).
+    """
+    r = _Reader(data, "AgentState")
+    _, _, name = r.header()
+    agent_id, sample, t = r.id_sample_t()
+    f64, o = _EMPTY_F64, r.o
+    xi_hat, y, v, u, x, phi, theta = (r.array(o.f64, f64, f) for f in _STATE_ARRAYS[:7])
+    segment = r.scalar(o.u32, "topology_segment")
+    ids = r.array(o.u32_array, _EMPTY_U32, "neighbor_ids")
+    ages = r.array(o.f64, f64, "neighbor_age")
+    run_id = r.scalar(o.u64, "run_id")
+    r.finish()
+    return StateSample(agent_id, name, sample, t, xi_hat, y, v, u, x, phi, segment, ids, ages, theta, run_id)
+
+
+def decode_exchange(data: Any) -> ExchangeSample:
+    """The :class:`~consensus_core.wire.ExchangeSample` of the CDR bytes of an ``AgentExchange`` (see
+    :func:`decode_state`; checks: :func:`consensus_core.wire.check_exchange`)."""
+    r = _Reader(data, "AgentExchange")
+    _, _, name = r.header()
+    agent_id, sample, t = r.id_sample_t()
+    theta = r.array(r.o.f64, _EMPTY_F64, "theta")
+    v = r.array(r.o.f64, _EMPTY_F64, "v")
+    run_id = r.scalar(r.o.u64, "run_id")
+    r.finish()
+    return ExchangeSample(agent_id, name, sample, t, theta, v, run_id)
+
+
+def state_or_reason(data: Any) -> tuple[StateSample | None, tuple[str, str] | None]:
+    """``(sample, None)``, or ``(None, ("malformed", detail))`` for bytes :func:`decode_state` refuses."""
+    try:
+        return decode_state(data), None
+    except MessageError as exc:
+        return None, ("malformed", str(exc))
+
+
+def exchange_or_reason(data: Any) -> tuple[ExchangeSample | None, tuple[str, str] | None]:
+    """``(sample, None)``, or ``(None, ("malformed", detail))`` for bytes :func:`decode_exchange` refuses."""
+    try:
+        return decode_exchange(data), None
+    except MessageError as exc:
+        return None, ("malformed", str(exc))
