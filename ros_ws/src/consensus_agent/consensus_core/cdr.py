@@ -62,7 +62,7 @@ _STATE_FIELDS = (("agent_id", "I"), ("sample", "Q"), ("t", "d"), ("xi_hat", "[d"
 _EXCHANGE_FIELDS = (("agent_id", "I"), ("sample", "Q"), ("t", "d"), ("theta", "[d"), ("v", "[d"),
                     ("run_id", "Q"))
 _SIZE = {"I": 4, "Q": 8, "d": 8}
-_STATE_ARRAYS = tuple(n for n, k in _STATE_FIELDS if k[0] == "[")
+_STATE_ARRAYS = tuple(n for n, k in _STATE_FIELDS if k[0] == "[")    # xi_hat .. theta, neighbor_ids, neighbor_age
 _EXCHANGE_ARRAYS = tuple(n for n, k in _EXCHANGE_FIELDS if k[0] == "[")
 
 
@@ -106,17 +106,13 @@ def _struct(fields: tuple, name: bytes, lengths: tuple[int, ...]) -> struct.Stru
     return s
 
 
-def _f64(values: Any) -> np.ndarray:
-    return np.asarray(values, dtype=np.float64).ravel()
-
-
-def _stamp(what: str, t: float) -> tuple[int, int]:
-    if not 0.0 <= t < 2.0**31:                   # NaN too
-        raise MessageError(f"{what}: t = {t!r} s cannot be a header stamp (expected 0 <= t < 2^31 s)")
-    ns = round(t * 1e9)
-    if ns >= 2**31 * 1_000_000_000:
-        raise MessageError(f"{what}: t = {t!r} s cannot be a header stamp (expected 0 <= t < 2^31 s)")
-    return divmod(ns, 1_000_000_000)
+def _stamp(s, kind: str, t: float) -> tuple[int, int]:
+    if 0.0 <= t < 2.0**31:                      # not NaN
+        ns = round(t * 1e9)
+        if ns < 2**31 * 1_000_000_000:
+            return divmod(ns, 1_000_000_000)
+    raise MessageError(f"agent {s.name!r} sample {s.sample}: {kind}: t = {t!r} s cannot be a header stamp "
+                       "(expected 0 <= t < 2^31 s)")
 
 
 def _name(s) -> bytes:
@@ -126,53 +122,56 @@ def _name(s) -> bytes:
     return name + b"\x00"
 
 
-def _pack(layout: struct.Struct, what: str, args: list) -> bytes:
+def _pack(layout: struct.Struct, s, kind: str, args: list) -> bytes:
     try:
         return layout.pack(*args)
     except (struct.error, OverflowError, TypeError) as exc:
-        raise MessageError(f"{what}: a field out of the range of its type: {exc}") from None
+        raise MessageError(f"agent {s.name!r} sample {s.sample}: {kind}: a field out of the range of its "
+                           f"type: {exc}") from None
+
+
+def _floats(values: Any) -> list:
+    """``values`` as a list of Python floats (a 1-D float ndarray, the agent's own, directly)."""
+    if type(values) is np.ndarray and values.ndim == 1 and values.dtype == _F64:
+        return values.tolist()
+    return np.asarray(values, dtype=np.float64).ravel().tolist()
+
+
+_F64 = np.dtype(np.float64)
 
 
 def encode_state(s: StateSample) -> bytes:
     """The CDR bytes (XCDR1, little endian) of ``AgentState`` ``s``: header.stamp = t_k rounded to ns,
     header.frame_id = the agent's name (what :func:`consensus_core.wire.encode_state` builds)."""
-    what = f"agent {s.name!r} sample {s.sample}: AgentState"
     t = float(s.t)
-    sec, nsec = _stamp(what, t)
-    arrays = [_f64(getattr(s, f)) for f in _STATE_ARRAYS[:7]]
-    ids = np.asarray(s.neighbor_ids, dtype=np.int64).ravel() if len(s.neighbor_ids) else np.zeros(0, np.int64)
-    ages = _f64(s.neighbor_age)
-    if ages.size != ids.size:
-        raise MessageError(f"{what}: neighbor_age has {ages.size} entries, neighbor_ids {ids.size}")
-    arrays += [ids, ages]
+    sec, nsec = _stamp(s, "AgentState", t)
+    xi_hat, y, v, u, x, phi, theta = (_floats(s.xi_hat), _floats(s.y), _floats(s.v), _floats(s.u), _floats(s.x),
+                                      _floats(s.phi), _floats(s.theta))
+    ids = s.neighbor_ids
+    ids = ids.tolist() if type(ids) is np.ndarray else list(ids)
+    ages = _floats(s.neighbor_age)
+    if len(ages) != len(ids):
+        raise MessageError(f"agent {s.name!r} sample {s.sample}: AgentState: neighbor_age has {len(ages)} "
+                           f"entries, neighbor_ids {len(ids)}")
     name = _name(s)
-    layout = _struct(_STATE_FIELDS, name, tuple(a.size for a in arrays))
-    args = [ENCAPSULATION_LE, sec, nsec, len(name), name, s.agent_id, s.sample, t]
-    for a in arrays[:7]:
-        args.append(a.size)
-        args += a.tolist()
-    args.append(s.topology_segment)
-    for a in arrays[7:]:
-        args.append(a.size)
-        args += a.tolist()
-    args.append(s.run_id)
-    return _pack(layout, what, args)
+    layout = _struct(_STATE_FIELDS, name, (len(xi_hat), len(y), len(v), len(u), len(x), len(phi), len(theta),
+                                           len(ids), len(ages)))
+    args = [ENCAPSULATION_LE, sec, nsec, len(name), name, s.agent_id, s.sample, t,
+            len(xi_hat), *xi_hat, len(y), *y, len(v), *v, len(u), *u, len(x), *x, len(phi), *phi,
+            len(theta), *theta, s.topology_segment, len(ids), *ids, len(ages), *ages, s.run_id]
+    return _pack(layout, s, "AgentState", args)
 
 
 def encode_exchange(s: ExchangeSample) -> bytes:
     """The CDR bytes (XCDR1, little endian) of ``AgentExchange`` ``s`` (stamp t_k, frame_id the name)."""
-    what = f"agent {s.name!r} sample {s.sample}: AgentExchange"
     t = float(s.t)
-    sec, nsec = _stamp(what, t)
-    theta, v = _f64(s.theta), _f64(s.v)
+    sec, nsec = _stamp(s, "AgentExchange", t)
+    theta, v = _floats(s.theta), _floats(s.v)
     name = _name(s)
-    layout = _struct(_EXCHANGE_FIELDS, name, (theta.size, v.size))
-    args = [ENCAPSULATION_LE, sec, nsec, len(name), name, s.agent_id, s.sample, t, theta.size]
-    args += theta.tolist()
-    args.append(v.size)
-    args += v.tolist()
-    args.append(s.run_id)
-    return _pack(layout, what, args)
+    layout = _struct(_EXCHANGE_FIELDS, name, (len(theta), len(v)))
+    args = [ENCAPSULATION_LE, sec, nsec, len(name), name, s.agent_id, s.sample, t, len(theta), *theta,
+            len(v), *v, s.run_id]
+    return _pack(layout, s, "AgentExchange", args)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -188,6 +187,9 @@ class _Order:
         self.id_sample_t = (struct.Struct(e + "I4xQd"), struct.Struct(e + "IQd"))   # agent_id at 8k, 8k + 4
         self.f64 = np.dtype(e + "f8")
         self.u32_array = np.dtype(e + "u4")
+        self.state_1 = (self.f64,) * 7                        # xi_hat .. theta
+        self.state_2 = (self.u32_array, self.f64)              # neighbor_ids, neighbor_age
+        self.exchange = (self.f64,) * 2                       # theta, v
 
 
 _ORDERS = {1: _Order("<"), 0: _Order(">")}
@@ -250,27 +252,33 @@ class _Reader:
         self.pos = p + size
         return st.unpack_from(self.buf, p)[0]
 
-    def array(self, dtype: np.dtype, empty: np.ndarray, field: str) -> np.ndarray:
-        p = (self.pos + 3) & ~3
-        if p + 4 > self.n:
-            self.fail(f"truncated: {self.n} bytes, the length of {field} ends at {p + 4}")
-        (count,) = self.o.u32.unpack_from(self.buf, p)
-        p += 4
-        if not count:
-            self.pos = p
-            return empty
-        size = dtype.itemsize
-        p = (p + size - 1) & -size
-        end = p + count * size
-        if end > self.n:
-            self.fail(f"truncated or garbled: {field} of {count} entries ends at {end}, beyond {self.n} bytes")
-        self.pos = end
-        return np.frombuffer(self.buf, dtype, count, p)
-
     def finish(self) -> None:
         if self.n - self.pos > MAX_TRAILING:
             self.fail(f"oversized: {self.n - self.pos} bytes after the last field (at most {MAX_TRAILING} "
                       "of padding)")
+
+
+def _arrays(r: _Reader, pos: int, dtypes: tuple, names: tuple) -> tuple[list, int]:
+    """The sequences ``names`` (element types ``dtypes``) from ``pos`` on: one loop, every length checked."""
+    buf, n, u32 = r.buf, r.n, r.o.u32.unpack_from
+    out = []
+    for dtype, field in zip(dtypes, names):
+        pos = (pos + 3) & ~3
+        if pos + 4 > n:
+            r.fail(f"truncated: {n} bytes, the length of {field} ends at {pos + 4}")
+        (count,) = u32(buf, pos)
+        pos += 4
+        if not count:
+            out.append(_EMPTY_U32 if dtype.kind == "u" else _EMPTY_F64)
+            continue
+        size = dtype.itemsize
+        pos = (pos + size - 1) & -size
+        end = pos + count * size
+        if end > n:
+            r.fail(f"truncated or garbled: {field} of {count} entries ends at {end}, beyond {n} bytes")
+        out.append(np.frombuffer(buf, dtype, count, pos))
+        pos = end
+    return out, pos
 
 
 def decode_state(data: Any) -> StateSample:
@@ -285,11 +293,10 @@ def decode_state(data: Any) -> StateSample:
     r = _Reader(data, "AgentState")
     _, _, name = r.header()
     agent_id, sample, t = r.id_sample_t()
-    f64, o = _EMPTY_F64, r.o
-    xi_hat, y, v, u, x, phi, theta = (r.array(o.f64, f64, f) for f in _STATE_ARRAYS[:7])
+    o = r.o
+    (xi_hat, y, v, u, x, phi, theta), r.pos = _arrays(r, r.pos, o.state_1, _STATE_ARRAYS[:7])
     segment = r.scalar(o.u32, "topology_segment")
-    ids = r.array(o.u32_array, _EMPTY_U32, "neighbor_ids")
-    ages = r.array(o.f64, f64, "neighbor_age")
+    (ids, ages), r.pos = _arrays(r, r.pos, o.state_2, _STATE_ARRAYS[7:])
     run_id = r.scalar(o.u64, "run_id")
     r.finish()
     return StateSample(agent_id, name, sample, t, xi_hat, y, v, u, x, phi, segment, ids, ages, theta, run_id)
@@ -301,8 +308,7 @@ def decode_exchange(data: Any) -> ExchangeSample:
     r = _Reader(data, "AgentExchange")
     _, _, name = r.header()
     agent_id, sample, t = r.id_sample_t()
-    theta = r.array(r.o.f64, _EMPTY_F64, "theta")
-    v = r.array(r.o.f64, _EMPTY_F64, "v")
+    (theta, v), r.pos = _arrays(r, r.pos, r.o.exchange, _EXCHANGE_ARRAYS)
     run_id = r.scalar(r.o.u64, "run_id")
     r.finish()
     return ExchangeSample(agent_id, name, sample, t, theta, v, run_id)
