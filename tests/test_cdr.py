@@ -243,3 +243,21 @@ def test_decoded_arrays_are_read_only_views():
     assert not back.xi_hat.flags.writeable and not back.v.flags.writeable
     with pytest.raises(ValueError):
         back.xi_hat[0] = 5.0
+
+
+def test_a_layout_read_before_is_reused_only_for_the_same_counts():
+    # two messages of the same total length and frame_id length whose counts differ (xi_hat 2 + y 1 vs
+    # xi_hat 1 + y 2): after the first, the second must not be read with the first's layout
+    base = dict(agent_id=3, name="ab", sample=7, t=0.5, v=[], u=[], x=[], phi=[])
+    one = cdr.encode_state(wire.StateSample(xi_hat=[1.0, 2.0], y=[3.0], **base))
+    two = cdr.encode_state(wire.StateSample(xi_hat=[4.0], y=[5.0, 6.0], **base))
+    assert len(one) == len(two)
+    for raw, xi, y in ((one, [1.0, 2.0], [3.0]), (two, [4.0], [5.0, 6.0]), (one, [1.0, 2.0], [3.0]),
+                       (two, [4.0], [5.0, 6.0])):
+        s = cdr.decode_state(raw)
+        assert s.xi_hat.tolist() == xi and s.y.tolist() == y and s.name == "ab" and s.sample == 7
+        assert_same_state(s, cdr.decode_state(memoryview(raw)))      # memoryviews: never the cached layout
+    # a frame_id garbled after its layout was learnt is still refused by name
+    bad = one[:17] + b"\xff" + one[18:]
+    with pytest.raises(MessageError, match="UTF-8"):
+        cdr.decode_state(bad)

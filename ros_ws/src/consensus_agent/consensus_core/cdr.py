@@ -31,8 +31,10 @@ This module never imports rclpy.
 
 from __future__ import annotations
 
+import operator
 import struct
-from typing import Any
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -281,6 +283,86 @@ def _arrays(r: _Reader, pos: int, dtypes: tuple, names: tuple) -> tuple[list, in
     return out, pos
 
 
+class _Plan(NamedTuple):
+    """The layout of one message as read before (byte order, frame_id length, sequence counts, total
+    length): one struct reads every scalar, the frame_id and every count; ``check`` picks the counts, which
+    must be ``counts`` for the layout to hold; ``arrays``: (dtype, count, offset, empty) per sequence."""
+
+    st: struct.Struct
+    check: Callable[[tuple], tuple]
+    counts: tuple
+    arrays: tuple
+    scalars: Callable[[tuple], tuple]
+
+
+def _plan(fields: tuple, o: _Order, e: str, name_len: int, counts: tuple[int, ...]) -> _Plan:
+    fmt = [e, "4xiII", f"{name_len}s"]
+    pos, index = 12 + name_len, 4             # body offset; values: sec, nsec, length, name
+    count_at, scalar_at, arrays = [], [], []
+    it = iter(counts)
+
+    def put(code: str, size: int, count: int, read: bool) -> None:
+        nonlocal pos
+        pad = -pos % size
+        fmt.append(f"{pad}x" if pad else "")
+        fmt.append(f"{count}{code}" if read else f"{count * size}x")
+        pos += pad + count * size
+
+    for _, kind in fields:
+        if kind[0] == "[":
+            put("I", 4, 1, True)
+            count_at.append(index)
+            index += 1
+            c = next(it)
+            dtype = o.u32_array if kind[1] == "I" else o.f64
+            empty = _EMPTY_U32 if kind[1] == "I" else _EMPTY_F64
+            if c:
+                put("", dtype.itemsize, c, False)
+                arrays.append((dtype, c, 4 + pos - c * dtype.itemsize, empty))
+            else:
+                arrays.append((dtype, 0, 0, empty))
+        else:
+            put(kind, _SIZE[kind], 1, True)
+            scalar_at.append(index)
+            index += 1
+    return _Plan(struct.Struct("".join(fmt)), operator.itemgetter(*count_at), tuple(counts), tuple(arrays),
+                 operator.itemgetter(3, *scalar_at))
+
+
+_PLANS: dict[tuple, _Plan] = {}
+
+
+def _fast(kind: int, data: Any) -> tuple | None:
+    """``(name, scalars, arrays)`` of ``data`` when it has the layout of a message read before, else None."""
+    if type(data) is not bytes or len(data) < 16:
+        return None
+    plan = _PLANS.get((kind, len(data), data[:2], data[12:16]))
+    if plan is None:
+        return None
+    values = plan.st.unpack_from(data)
+    if plan.check(values) != plan.counts:
+        return None
+    scalars = plan.scalars(values)
+    name = scalars[0]
+    if name[-1] != 0:
+        return None                             # the full decoder says what is wrong
+    try:
+        name = str(name[:-1], "utf-8")
+    except UnicodeDecodeError:
+        return None
+    return name, scalars, [np.frombuffer(data, dtype, c, off) if c else empty for dtype, c, off, empty in plan.arrays]
+
+
+def _learn(kind: int, fields: tuple, data: Any, r: _Reader, counts: tuple) -> None:
+    if type(data) is not bytes:
+        return
+    if len(_PLANS) > 4096:                      # a run has a handful; never grow without bound
+        _PLANS.clear()
+    e = "<" if data[1] else ">"
+    (size,) = r.o.u32.unpack_from(data, 12)
+    _PLANS[(kind, len(data), data[:2], data[12:16])] = _plan(fields, r.o, e, size, counts)
+
+
 def decode_state(data: Any) -> StateSample:
     """The :class:`~consensus_core.wire.StateSample` of the CDR bytes of an ``AgentState`` (XCDR1, either
     byte order; no content checks: see :func:`consensus_core.wire.check_state`).
@@ -289,28 +371,42 @@ def decode_state(data: Any) -> StateSample:
     :class:`~consensus_core.errors.MessageError` for bytes that are not such a message (truncated, a
     length beyond the bytes, more than :data:`MAX_TRAILING` trailing bytes, a frame_id that is not a
     NUL-terminated UTF-8 string, another encapsulation).
+
+    ``bytes`` of a layout (byte order, frame_id length, array lengths, total length) read before are read
+    with that layout's one precompiled struct, after checking that their counts are the layout's.
     """
+    fast = _fast(0, data)
+    if fast is not None:
+        name, (_, agent_id, sample, t, segment, run_id), (xi_hat, y, v, u, x, phi, theta, ids, ages) = fast
+        return StateSample(agent_id, name, sample, t, xi_hat, y, v, u, x, phi, segment, ids, ages, theta, run_id)
     r = _Reader(data, "AgentState")
     _, _, name = r.header()
     agent_id, sample, t = r.id_sample_t()
     o = r.o
-    (xi_hat, y, v, u, x, phi, theta), r.pos = _arrays(r, r.pos, o.state_1, _STATE_ARRAYS[:7])
+    first, r.pos = _arrays(r, r.pos, o.state_1, _STATE_ARRAYS[:7])
     segment = r.scalar(o.u32, "topology_segment")
     (ids, ages), r.pos = _arrays(r, r.pos, o.state_2, _STATE_ARRAYS[7:])
     run_id = r.scalar(o.u64, "run_id")
     r.finish()
+    _learn(0, _STATE_FIELDS, data, r, tuple(len(a) for a in (*first, ids, ages)))
+    xi_hat, y, v, u, x, phi, theta = first
     return StateSample(agent_id, name, sample, t, xi_hat, y, v, u, x, phi, segment, ids, ages, theta, run_id)
 
 
 def decode_exchange(data: Any) -> ExchangeSample:
     """The :class:`~consensus_core.wire.ExchangeSample` of the CDR bytes of an ``AgentExchange`` (see
     :func:`decode_state`; checks: :func:`consensus_core.wire.check_exchange`)."""
+    fast = _fast(1, data)
+    if fast is not None:
+        name, (_, agent_id, sample, t, run_id), (theta, v) = fast
+        return ExchangeSample(agent_id, name, sample, t, theta, v, run_id)
     r = _Reader(data, "AgentExchange")
     _, _, name = r.header()
     agent_id, sample, t = r.id_sample_t()
     (theta, v), r.pos = _arrays(r, r.pos, r.o.exchange, _EXCHANGE_ARRAYS)
     run_id = r.scalar(r.o.u64, "run_id")
     r.finish()
+    _learn(1, _EXCHANGE_FIELDS, data, r, (len(theta), len(v)))
     return ExchangeSample(agent_id, name, sample, t, theta, v, run_id)
 
 
