@@ -36,6 +36,7 @@ from consensus_core import wire
 from consensus_core.errors import StallError
 from consensus_agent import qos
 from consensus_agent.agent_node import AgentNode
+from consensus_agent.monitor import RunMonitor
 from consensus_core.simulation.agent_step import drop_stale
 from consensus_core.simulation.agent_step import AgentStepper, cooperative_input
 from consensus_core.config import load_experiment
@@ -207,6 +208,10 @@ def test_malformed_messages_are_dropped_and_counted(harness):
     d = small_design()
     h = harness(d, "agent3")
     node, link = h.agent, h.agent.link
+    # the run monitor reads the same topics raw and refuses by the same checks (wire.check_state)
+    mon_node = Node("monitor", namespace=h.ns, context=h.driver.context)
+    mon = RunMonitor(mon_node, d, collect=False)
+    h.executor.add_node(mon_node)
     good = xi(d, 0, 0)
     h.publish_state(0, 0, good[:2])                                  # wrong length
     h.publish_state(0, 0, [math.nan, 0.0, 0.0])                      # non-finite
@@ -226,6 +231,11 @@ def test_malformed_messages_are_dropped_and_counted(harness):
                                   ("agent1", "sender"): 3, ("agent1", "malformed"): 3,
                                   ("agent1", "duplicate"): 1}
     np.testing.assert_array_equal(link.payload_at(0, 0), good)
+    h.spin_until(lambda: sum(mon.dropped.values()) == 8 and mon.received[0] == 2, "the monitor's rejections")
+    assert dict(mon.dropped) == {("agent1", "length"): 1, ("agent1", "non_finite"): 1, ("agent1", "sender"): 3,
+                                 ("agent1", "malformed"): 3}
+    h.executor.remove_node(mon_node)
+    mon_node.destroy_node()
 
     # malformed topology (wrong N; an edge from agent5, not an in-neighbour of agent3): ignored
     h.publish_topology(num_agents=4)
