@@ -5,7 +5,10 @@ Every part that talks over the wire or reads what went over it uses this module:
 topology manager, the monitor and the recorder (with rclpy message classes, through
 :mod:`consensus_agent.qos`), and the bag exporter and reader (with rosbags message classes). It never
 imports rclpy: the message classes are passed in as a :class:`MessageTypes`, and decoding only reads
-attributes, which rclpy and rosbags messages both have.
+attributes, which rclpy and rosbags messages both have. On the hot path (AgentState, AgentExchange) the
+nodes do not build message objects: :mod:`consensus_core.cdr` writes and reads the same messages as CDR
+bytes, into and from :class:`StateSample` / :class:`ExchangeSample`, and :func:`check_state` /
+:func:`check_exchange` check those decoded samples whichever way they were decoded.
 
 Topics are RELATIVE to the node namespace (``runtime.namespace`` by default, ``-r __ns:=/exp2`` or the
 launcher's ``--namespace`` to move a whole experiment):
