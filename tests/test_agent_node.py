@@ -30,11 +30,13 @@ import pytest
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.serialization import serialize_message
 
 from consensus_core import wire
 from consensus_core.errors import StallError
 from consensus_agent import qos
 from consensus_agent.agent_node import AgentNode
+from consensus_agent.monitor import RunMonitor
 from consensus_core.simulation.agent_step import drop_stale
 from consensus_core.simulation.agent_step import AgentStepper, cooperative_input
 from consensus_core.config import load_experiment
@@ -101,7 +103,10 @@ class Harness:
         m.valid_from, m.valid_until = valid_from, valid_until
         self.topo.publish(m)
 
-    def publish_state(self, j: int, k: int, xi_hat, *, agent_id=None, frame_id=None, run_id=None, t=None):
+    def publish_state(self, j: int, k: int, xi_hat, **kw):
+        self.pubs[j].publish(self.state_message(j, k, xi_hat, **kw))
+
+    def state_message(self, j: int, k: int, xi_hat, *, agent_id=None, frame_id=None, run_id=None, t=None):
         a = self.design.agents[j]
         m = AgentState()
         m.run_id = self.design.config.runtime.run_id if run_id is None else run_id
@@ -112,7 +117,7 @@ class Harness:
         m.y, m.v, m.u = [float(xi_hat[0])], [0.0], [0.0]
         m.x = a.x0
         m.phi = a.phi0
-        self.pubs[j].publish(m)
+        return m
 
     def samples(self) -> list[int]:
         return [m.sample for _, m in self.out]
@@ -203,19 +208,34 @@ def test_malformed_messages_are_dropped_and_counted(harness):
     d = small_design()
     h = harness(d, "agent3")
     node, link = h.agent, h.agent.link
+    # the run monitor reads the same topics raw and refuses by the same checks (wire.check_state)
+    mon_node = Node("monitor", namespace=h.ns, context=h.driver.context)
+    mon = RunMonitor(mon_node, d, collect=False)
+    h.executor.add_node(mon_node)
     good = xi(d, 0, 0)
     h.publish_state(0, 0, good[:2])                                  # wrong length
     h.publish_state(0, 0, [math.nan, 0.0, 0.0])                      # non-finite
     h.publish_state(0, 0, good, agent_id=4)                          # another agent's id on agent1's topic
     h.publish_state(0, 0, good, agent_id=17)                         # unknown agent id
     h.publish_state(0, 0, good, frame_id="agent5")                   # frame_id does not match the topic
+    # raw bytes that are no AgentState (the link decodes the CDR itself): truncated, oversized, garbled
+    raw = serialize_message(h.state_message(0, 0, good))
+    h.pubs[0].publish(raw[:40])
+    h.pubs[0].publish(raw + bytes(16))
+    h.pubs[0].publish(b"\x00\x01\x00\x00" + b"\xff" * 60)
     h.publish_state(0, 0, good)                                      # valid
     h.publish_state(0, 0, good)                                      # duplicate
-    h.spin_until(lambda: sum(link.dropped.values()) == 6, "six rejections")
+    h.spin_until(lambda: sum(link.dropped.values()) == 9, "nine rejections")
     assert link.newest(0) == 0
     assert dict(link.dropped) == {("agent1", "length"): 1, ("agent1", "non_finite"): 1,
-                                  ("agent1", "sender"): 3, ("agent1", "duplicate"): 1}
+                                  ("agent1", "sender"): 3, ("agent1", "malformed"): 3,
+                                  ("agent1", "duplicate"): 1}
     np.testing.assert_array_equal(link.payload_at(0, 0), good)
+    h.spin_until(lambda: sum(mon.dropped.values()) == 8 and mon.received[0] == 2, "the monitor's rejections")
+    assert dict(mon.dropped) == {("agent1", "length"): 1, ("agent1", "non_finite"): 1, ("agent1", "sender"): 3,
+                                 ("agent1", "malformed"): 3}
+    h.executor.remove_node(mon_node)
+    mon_node.destroy_node()
 
     # malformed topology (wrong N; an edge from agent5, not an in-neighbour of agent3): ignored
     h.publish_topology(num_agents=4)
