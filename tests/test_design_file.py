@@ -100,12 +100,72 @@ def test_damaged_or_foreign_files_are_refused(stored, tmp_path):
     with pytest.raises(DesignFileError, match="damaged design payload"):
         load_design(truncated, config_file=cfg_path)
     other = tmp_path / "other.bin"
-    other.write_bytes(data.replace(b"CONSENSUS-DESIGN 1", b"CONSENSUS-DESIGN 9", 1))
-    with pytest.raises(DesignFileError, match="format 'CONSENSUS-DESIGN 9', this library reads format 1"):
-        load_design(other, config_file=cfg_path)
+    assert data.startswith(b"CONSENSUS-DESIGN 2\n")
+    for version in (b"9", b"1"):    # 1: the format that pickled sympy objects
+        other.write_bytes(data.replace(b"CONSENSUS-DESIGN 2", b"CONSENSUS-DESIGN " + version, 1))
+        with pytest.raises(DesignFileError, match=f"format 'CONSENSUS-DESIGN {version.decode()}', this library "
+                                                  f"reads format 2"):
+            load_design(other, config_file=cfg_path)
     with pytest.raises(DesignFileError, match="not a design file"):
         load_design(cfg_path, config_file=cfg_path)
     with pytest.raises(DesignFileError, match="cannot read"):
         load_design(tmp_path / "missing.bin", config_file=cfg_path)
     with pytest.raises(DesignFileError, match="cannot read the configuration file"):
         load_design(path, config_file=tmp_path / "missing.yaml")
+
+
+# What an agent process does with ``-p design:=`` (consensus_agent.params.resolve_settings, then the
+# agent's stepper, a few samples, the per-sample beta check), in a fresh interpreter that also imports
+# both node modules; it prints the modules of sympy / scipy it holds and every number as float.hex.
+_NODE_PATH = r"""
+import json, sys
+import consensus_agent.agent_node, topology_manager.topology_node
+from consensus_agent import params
+from consensus_core.simulation.agent_step import AgentStepper
+cfg, design = sys.argv[1], sys.argv[2]
+st = params.resolve_settings({"config": cfg, "design": design})
+out = {}
+for a in st.design.agents:
+    stepper = AgentStepper(a, h=st.h, substeps=st.config.simulation.substeps)
+    s, rows = stepper.initial_state(), []
+    for k in range(4):
+        s = stepper.advance(s, [0.3 - 0.2 * k] * stepper.p, t=k * st.h)
+        rows.append([float(x).hex() for x in [*s, *stepper.xi_hat(s), *stepper.output(s),
+                                              *stepper.plant_input(s, [0.1] * stepper.p)]])
+    out[a.name] = [stepper.engine, stepper._singularity(s[: stepper.n]).hex(), rows]
+out["modules"] = sorted({m.split(".")[0] for m in sys.modules} & {"sympy", "scipy", "mpmath"})
+print(json.dumps(out))
+"""
+
+
+@pytest.mark.parametrize("name, engine", [("paper_fixed.yaml", "auto"), ("mimo_example.yaml", "numpy")])
+def test_a_node_loading_the_design_imports_neither_sympy_nor_scipy(tmp_path, name, engine):
+    """The node's path from a design file, in its own process, imports neither sympy nor scipy, and its
+    steps (compiled, or the numpy fallback rebuilt from the stored source) equal, bit for bit, those of
+    the design computed from the config in this process."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from consensus_core.simulation.agent_step import AgentStepper
+
+    cfg_path = _effective(tmp_path, name, 0.1)
+    computed = design_network(load_experiment(cfg_path))
+    path = write_design(computed, tmp_path / "design.bin", config_file=cfg_path, engine=engine)
+    env = dict(os.environ, CONSENSUS_STEP=engine)
+    proc = subprocess.run([sys.executable, "-c", _NODE_PATH, str(cfg_path), str(path)], env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out.pop("modules") == []
+    h, substeps = computed.config.simulation.h, computed.config.simulation.substeps
+    for a in computed.agents:
+        stepper = AgentStepper(a, h=h, substeps=substeps, engine=engine)
+        s, rows = stepper.initial_state(), []
+        for k in range(4):
+            s = stepper.advance(s, [0.3 - 0.2 * k] * stepper.p, t=k * h)
+            rows.append([float(x).hex() for x in [*s, *stepper.xi_hat(s), *stepper.output(s),
+                                                  *stepper.plant_input(s, [0.1] * stepper.p)]])
+        assert out[a.name] == [stepper.engine, stepper._singularity(s[: stepper.n]).hex(), rows], a.name
+        assert stepper.engine == ("numpy" if engine == "numpy" else "compiled")

@@ -14,12 +14,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import sympy as sp
 import yaml
 
 from ..errors import ConfigError, GraphError
+from ..lazy import lazy_module
 from ..network.graphs import validate_adjacency
-from .expressions import make_symbols, parse_expression
 from . import yamlio
 from .overrides import merge_overrides
 from .specs import (
@@ -28,6 +27,8 @@ from .specs import (
     NO_IMPAIRMENT, RUNTIME_MODES, STALE_POLICIES, AGENT_FAILURE_POLICIES, AgentSpec, DesignSpec, ExperimentConfig, GraphSpec, ImpairmentSpec,
     LinkImpairment, RuntimeSpec, SimulationSpec, TopologySpec,
 )
+
+sp = lazy_module("sympy")  # imported when a design is derived, not when a stored one is loaded
 
 __all__ = ["is_absolute_namespace", "load_experiment", "parse_experiment"]
 
@@ -101,6 +102,8 @@ def _typename(v: Any) -> str:
 # sections
 # --------------------------------------------------------------------------------------------------
 def _parse_agent(ctx: _Ctx, raw: Any, index: int) -> tuple[AgentSpec, dict]:
+    from .expressions import make_symbols, parse_expression  # noqa: PLC0415 (sympy: only when expressions are parsed)
+
     key = f"agents[{index}]"
     name_default = f"agent{index + 1}"
     agent_name = raw.get("name", name_default) if isinstance(raw, dict) else name_default
@@ -215,6 +218,8 @@ def _parse_input_matrix(ctx: _Ctx, value: Any, key: str, agent_name: str, states
                       "expressions (G(x) with m inputs), found a mix", f"{key}.g", agent_name)
 
     def parse(v: Any, k: str) -> sp.Expr:
+        from .expressions import parse_expression  # noqa: PLC0415
+
         return parse_expression(v, allowed, source=ctx.source, key=k, agent=agent_name).subs(subs)
 
     if not any(rows):

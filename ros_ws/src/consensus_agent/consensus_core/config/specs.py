@@ -11,10 +11,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import sympy as sp
 import yaml
 
 from ..errors import ConfigError
+from ..lazy import lazy_module
+
+sp = lazy_module("sympy")  # imported when a design is derived, not when a stored one is loaded
 
 __all__ = [
     "DEFAULTS",

@@ -10,11 +10,18 @@ from another configuration, or by another version of the library, is refused
 
 Format: one line ``CONSENSUS-DESIGN <version>``, one line of JSON (the header: format, code and
 config hashes, the experiment and agent names), then the pickled
-:class:`~consensus_core.design.network_design.NetworkDesign`. Pickle keeps every float exactly, so a
-loaded design gives the same numbers as the one computed from the file, bit for bit (the numeric
-functions are rebuilt with ``sympy.lambdify`` on first use from the stored expressions:
-:mod:`consensus_core.models.linearization`). Loading therefore still imports sympy (about 1 s), but
-skips the symbolic derivation (0.15-0.3 s per agent of the network in every process, all agents).
+:class:`~consensus_core.design.network_design.NetworkDesign` without sympy objects (format 2): each
+expression, symbol and matrix is stored as its text (:class:`~consensus_core.models.frozen.FrozenExpr`),
+and each numeric function the nodes call as the Python source ``sympy.lambdify`` printed for it
+(:class:`~consensus_core.models.frozen.GeneratedCode`, executed with numpy alone when loaded). Before
+storing, :func:`write_design` builds every agent's stepper once (:func:`prepare_for_nodes`), so that
+what a node calls exists: beta_i (the per-sample check), the xi map, and either the compiled step (built
+into the compiled-code cache, where the nodes find it by its design key) or, for the numpy step
+(``CONSENSUS_STEP=numpy``, or no compiler), the lambdified parts(x), xi(x), h(x). Loading a design
+therefore imports neither sympy nor scipy, and gives the same numbers as the design computed from the
+file, bit for bit (pickle keeps every float, and the numeric functions are the same code over the same
+numpy functions). Something symbolic asked of a loaded design after all (generating the C step on a
+cache miss) thaws the text back into sympy (:func:`~consensus_core.models.frozen.thaw_all`).
 
 Trust: loading a pickle runs code named in it; load only design files from run directories you
 trust (the launcher writes the file, its own nodes read it).
@@ -29,14 +36,15 @@ import pickle
 from pathlib import Path
 
 from ..errors import DesignFileError
+from ..models.frozen import FreezingPickler
 from .network_design import NetworkDesign
 
 __all__ = ["DESIGN_FILE_NAME", "FORMAT_VERSION", "code_version", "config_digest", "write_design", "load_design",
-           "read_header"]
+           "read_header", "prepare_for_nodes"]
 
 #: the name of the design file in a run directory (next to ``config.yaml``)
 DESIGN_FILE_NAME = "design.bin"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 _MAGIC = b"CONSENSUS-DESIGN"
 _CODE_VERSION: str | None = None
 
@@ -69,9 +77,36 @@ def config_digest(config_file: str | Path) -> str:
                               f"{exc.strerror or exc}", source=str(config_file)) from None
 
 
-def write_design(design: NetworkDesign, path: str | Path, *, config_file: str | Path) -> Path:
-    """Store ``design`` (computed from ``config_file``) at ``path``; written to a temporary file and
-    renamed, so a reader never sees half a file. Returns the absolute path."""
+def prepare_for_nodes(design: NetworkDesign, *, engine: str | None = None) -> None:
+    """Build every agent's stepper once (``simulation.h``, ``simulation.substeps``; ``engine`` default
+    ``CONSENSUS_STEP``, as the nodes will), so that the numeric functions a node calls are generated in
+    this process and stored with the design: beta_i, the xi map, and the compiled step (into the
+    compiled-code cache) or the numpy step's functions.
+
+    Raises
+    ------
+    CompilationError
+        ``engine`` (or ``CONSENSUS_STEP``) is ``compiled`` and an agent's step cannot be compiled.
+    """
+    from ..simulation.agent_step import AgentStepper  # noqa: PLC0415 (simulation depends on design)
+
+    sim = design.config.simulation
+    for agent in design.agents:
+        AgentStepper(agent, h=sim.h, substeps=sim.substeps, engine=engine)
+
+
+def write_design(design: NetworkDesign, path: str | Path, *, config_file: str | Path,
+                 engine: str | None = None) -> Path:
+    """Store ``design`` (computed from ``config_file``) at ``path``, without sympy objects, after
+    :func:`prepare_for_nodes` (``engine``: the nodes' step engine, default ``CONSENSUS_STEP``); written to
+    a temporary file and renamed, so a reader never sees half a file. Returns the absolute path.
+
+    Raises
+    ------
+    CompilationError
+        See :func:`prepare_for_nodes`.
+    """
+    prepare_for_nodes(design, engine=engine)
     path = Path(path)
     header = {"format": FORMAT_VERSION, "code": code_version(), "config_sha256": config_digest(config_file),
               "config": str(config_file), "experiment": design.config.name,
@@ -80,7 +115,7 @@ def write_design(design: NetworkDesign, path: str | Path, *, config_file: str | 
     with open(tmp, "wb") as fh:
         fh.write(_MAGIC + b" " + str(FORMAT_VERSION).encode() + b"\n")
         fh.write(json.dumps(header).encode() + b"\n")
-        pickle.dump(design, fh, protocol=pickle.HIGHEST_PROTOCOL)
+        FreezingPickler(fh, protocol=pickle.HIGHEST_PROTOCOL).dump(design)   # sympy objects as text
     os.replace(tmp, path)
     return path.resolve()
 

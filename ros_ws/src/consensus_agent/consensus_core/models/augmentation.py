@@ -20,11 +20,13 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-import sympy as sp
 
 from ..config.specs import AgentSpec
 from ..errors import LinearizationError
+from ..lazy import lazy_module
 from .linearization import lie_derivative
+
+sp = lazy_module("sympy")  # imported when a design is derived, not when a stored one is loaded
 
 __all__ = ["relative_degree_general", "augment"]
 

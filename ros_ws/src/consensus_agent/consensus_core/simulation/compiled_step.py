@@ -35,10 +35,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import sympy as sp
-from sympy.printing.c import C99CodePrinter
 
 from ..errors import CompilationError
+from ..lazy import lazy_module
+
+sp = lazy_module("sympy")  # only to generate a step's C source (a cache miss), never to load one
 
 __all__ = ["CompiledAgent", "generate_c", "compile_agent", "load_compiled", "step_engine", "cache_dir",
            "CFLAGS"]
@@ -75,18 +76,29 @@ def cache_dir() -> Path:
 
 
 # ---------------------------------------------------------------- code generation
-class _Printer(C99CodePrinter):
-    """C99 with small integer powers as products (x**5 -> x*x*x*x*x; pow() is a library call)."""
+_PRINTER = None
 
-    def _print_Pow(self, expr):
-        b, e = expr.as_base_exp()
-        if e.is_Integer and 2 <= int(e) <= 8:
-            base = self.parenthesize(b, 100)
-            return "(" + "*".join([base] * int(e)) + ")"
-        if e.is_Integer and -8 <= int(e) <= -1:
-            base = self.parenthesize(b, 100)
-            return "(1.0/(" + "*".join([base] * -int(e)) + "))"
-        return super()._print_Pow(expr)
+
+def _printer():
+    """C99 with small integer powers as products (x**5 -> x*x*x*x*x; pow() is a library call); the
+    class is made on first use (it imports sympy's C printer)."""
+    global _PRINTER
+    if _PRINTER is None:
+        from sympy.printing.c import C99CodePrinter  # noqa: PLC0415
+
+        class _Printer(C99CodePrinter):
+            def _print_Pow(self, expr):
+                b, e = expr.as_base_exp()
+                if e.is_Integer and 2 <= int(e) <= 8:
+                    base = self.parenthesize(b, 100)
+                    return "(" + "*".join([base] * int(e)) + ")"
+                if e.is_Integer and -8 <= int(e) <= -1:
+                    base = self.parenthesize(b, 100)
+                    return "(1.0/(" + "*".join([base] * -int(e)) + "))"
+                return super()._print_Pow(expr)
+
+        _PRINTER = _Printer
+    return _PRINTER()
 
 
 def _lit(x: float) -> str:
@@ -165,6 +177,9 @@ def generate_c(agent, *, h: float, substeps: int) -> str:
     first run with a non-finite state, or -1), ``cs_xi_hat``, ``cs_output``, ``cs_plant_input`` and
     ``cs_xi_hat_batch``, ``cs_output_batch``.
     """
+    from ..models.frozen import thaw_all  # noqa: PLC0415
+
+    agent = thaw_all(agent)   # a design loaded from a design file holds the expressions as text
     lin = agent.lin
     comps = agent.comps
     X, ex = _expressions(agent)
@@ -174,7 +189,7 @@ def generate_c(agent, *, h: float, substeps: int) -> str:
     rs = lin.rs or (lin.r,)
     L = _Layout(n=n, q=q, p=p, m=m, r=r, xi_hat_len=sum(c.r for c in comps))
     D = L.dim
-    pr = _Printer()
+    pr = _printer()
     dt = float(h) / int(substeps)
     xi_off = np.concatenate([[0], np.cumsum(rs)]).astype(int)
     phi_off = np.concatenate([[0], np.cumsum([c.order for c in comps])]).astype(int)
