@@ -149,12 +149,15 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console, t
                  f"(samples 0..{last} of h = {h:g} s), ROS_DOMAIN_ID={domain_id}"
                  + (f", namespace {plan.node_namespace}" if plan.node_namespace else ""))
         out.info(f"launch: run directory {run_dir}  (logs in {run_dir / 'logs'})")
-        # the monitor comes first; the topology manager waits for its subscriptions and its readiness
-        # (expect_ready), and for the recorder's (expect_recorder) with --record
+        # The topology manager holds sample 0 back until the monitor's subscriptions have matched and it has
+        # announced its readiness (expect_ready), and for the recorder's (expect_recorder) with --record;
+        # so the monitor may come up while the nodes start (its rclpy import and init overlap theirs). With
+        # --domain-id it comes first: it checks that no other run is alive on that domain.
         from .ros_monitor import RosMonitor
 
-        monitor = RosMonitor(design, namespace=plan.node_namespace)
+        monitor = None
         if plan.domain_id is not None:
+            monitor = RosMonitor(design, namespace=plan.node_namespace)
             others = monitor.other_nodes(plan.domain_check)
             if others:
                 monitor.close()
@@ -227,6 +230,8 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console, t
                     pm.start(spec)
             finally:
                 record_pids()
+            if monitor is None:
+                monitor = RosMonitor(design, namespace=plan.node_namespace)
             while stop_reason() is None:
                 monitor.spin(0.05)
                 now = time.monotonic()
@@ -268,14 +273,15 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console, t
                     out.progress("launch: waiting for the recorder to confirm it has every sample")
                     monitor.spin(0.05)
         finally:
-            stats.newest = dict(monitor.newest())
-            stats.monitor_rejected = dict(monitor.monitor.dropped)
+            if monitor is not None:
+                stats.newest = dict(monitor.newest())
+                stats.monitor_rejected = dict(monitor.monitor.dropped)
             out.progress(f"launch: stopping {len(pm.running())} nodes (SIGINT)", force=True)
             # From here on every signal is a repeat: it hurries the shutdown (StopLatch.on_repeat)
             signalled = stop.signum is not None
             stop.request()
             results = pm.shutdown()
-            if stats.done is not None:
+            if stats.done is not None and monitor is not None:
                 run_time = stats.done - (stats.first_sample or stats.done)
                 traj, stats.note = monitor.trajectory(meta={
                     "engine": "ros2-multiprocess", "mode": mode, "config": cfg.name,
@@ -285,7 +291,8 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console, t
                 if traj is not None:
                     stats.trajectory_path = run_dir / "trajectory.npz"
                     save_npz(traj, stats.trajectory_path)
-            monitor.close()
+            if monitor is not None:
+                monitor.close()
         tolerated = policy.tolerated_names()
         failures = sorted((r for r in results if not r.ok and r.name not in tolerated),
                           key=lambda r: r.name != stats.cause)
