@@ -53,6 +53,7 @@ def test_loaded_design_gives_the_same_numbers_bit_for_bit(tmp_path, name):
         x = np.asarray(b.spec.x0, dtype=float) + 0.1
         for fn in ("f", "xi", "alpha", "beta", "h"):
             assert np.array_equal(np.asarray(getattr(a.lin, fn)(x)), np.asarray(getattr(b.lin, fn)(x)))
+    assert loaded.to_yaml() == computed.to_yaml()     # what the topology manager publishes (Experiment)
     ref_loaded = simulate_reference(loaded)
     ref_computed = simulate_reference(computed)
     for field in ("y", "xi_hat", "v"):
@@ -133,6 +134,7 @@ for a in st.design.agents:
         rows.append([float(x).hex() for x in [*s, *stepper.xi_hat(s), *stepper.output(s),
                                               *stepper.plant_input(s, [0.1] * stepper.p)]])
     out[a.name] = [stepper.engine, stepper._singularity(s[: stepper.n]).hex(), rows]
+out["yaml"] = st.design.to_yaml()
 out["modules"] = sorted({m.split(".")[0] for m in sys.modules} & {"sympy", "scipy", "mpmath"})
 print(json.dumps(out))
 """
@@ -159,6 +161,7 @@ def test_a_node_loading_the_design_imports_neither_sympy_nor_scipy(tmp_path, nam
     assert proc.returncode == 0, proc.stderr[-2000:]
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     assert out.pop("modules") == []
+    assert out.pop("yaml") == computed.to_yaml()
     h, substeps = computed.config.simulation.h, computed.config.simulation.substeps
     for a in computed.agents:
         stepper = AgentStepper(a, h=h, substeps=substeps, engine=engine)

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["FrozenExpr", "FreezingPickler", "GeneratedCode", "freeze_reducer", "thaw", "thaw_all", "is_frozen"]
+__all__ = ["FrozenExpr", "FrozenMatrix", "FreezingPickler", "GeneratedCode", "freeze_reducer", "thaw", "thaw_all", "is_frozen"]
 
 
 class FrozenExpr:
@@ -62,6 +62,33 @@ class FrozenExpr:
         return self._thawed
 
 
+class FrozenMatrix(FrozenExpr):
+    """A sympy matrix by its text, and its entries (``tolist()``, row-major iteration and ``shape`` as a
+    sympy matrix has them)."""
+
+    __slots__ = ("rows",)
+
+    def __init__(self, srepr: str, text: str, rows: list[list[FrozenExpr]]) -> None:
+        super().__init__(srepr, text)
+        self.rows = [list(r) for r in rows]
+
+    def __reduce__(self):
+        return FrozenMatrix, (self.srepr, self.text, self.rows)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (len(self.rows), len(self.rows[0]) if self.rows else 0)
+
+    def tolist(self) -> list[list[FrozenExpr]]:
+        return [list(r) for r in self.rows]
+
+    def __iter__(self):
+        return (e for r in self.rows for e in r)
+
+    def __len__(self) -> int:
+        return sum(len(r) for r in self.rows)
+
+
 def is_frozen(obj: Any) -> bool:
     """``obj`` is a :class:`FrozenExpr`."""
     return isinstance(obj, FrozenExpr)
@@ -80,12 +107,6 @@ def thaw(obj: Any) -> Any:
 
 def _thawed(srepr: str):
     return FrozenExpr(srepr, "").thaw()
-
-
-def _thaw_reducer(obj: Any):
-    if isinstance(obj, FrozenExpr):
-        return _thawed, (obj.srepr,)
-    return NotImplemented
 
 
 def thaw_all(obj: Any) -> Any:
@@ -122,7 +143,10 @@ def freeze_reducer(obj: Any):
     sp = sys.modules.get("sympy")
     if sp is None:
         return NotImplemented
-    if isinstance(obj, (sp.Basic, sp.MatrixBase)):
+    if isinstance(obj, sp.MatrixBase):
+        rows = [[FrozenExpr(sp.srepr(e), str(e)) for e in row] for row in obj.tolist()]
+        return FrozenMatrix, (sp.srepr(obj), str(obj), rows)
+    if isinstance(obj, sp.Basic):
         return FrozenExpr, (sp.srepr(obj), str(obj))
     return NotImplemented
 
