@@ -139,7 +139,12 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console, t
         from consensus_core.design.design_file import DESIGN_FILE_NAME, write_design
 
         as_loaded = dataclasses.replace(design, config=dataclasses.replace(cfg, source=str(config_path)))
-        design_path = write_design(as_loaded, run_dir / DESIGN_FILE_NAME, config_file=config_path)
+        try:
+            # builds every agent's stepper first (the compiled steps into the cache): a CONSENSUS_STEP=compiled
+            # that cannot compile fails here, named, before any process is started
+            design_path = write_design(as_loaded, run_dir / DESIGN_FILE_NAME, config_file=config_path)
+        except ConsensusError as exc:
+            raise PlanError(str(exc)) from None
     stats = RunStats(launch_start=t_start)
     pm = ProcessManager(run_dir / "logs", sigint_timeout=plan.sigint_timeout, sigterm_timeout=plan.sigterm_timeout)
     with StopLatch(on_repeat=pm.hurry) as stop, reserved_domain(plan.domain_id) as domain_id, \
