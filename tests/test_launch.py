@@ -457,6 +457,17 @@ def test_launcher_bad_input(tmp_path):
     assert r.returncode == 2 and "--domain-id" in r.stderr
 
 
+def test_launcher_stops_before_any_node_when_the_step_cannot_be_compiled(tmp_path):
+    """The launcher builds every agent's step before writing the design file: with CONSENSUS_STEP=compiled
+    and no compiler that is one named error (exit 2), and no node is started."""
+    env = dict(os.environ, CONSENSUS_STEP="compiled", CC=str(tmp_path / "no-such-cc"))
+    r = subprocess.run([sys.executable, str(LAUNCH), "--config", str(PAPER), "--set", "simulation.T=0.1",
+                        "--out", str(tmp_path / "run")], capture_output=True, text=True, timeout=120, env=env)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "no C compiler found" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "run" / "processes.json").exists() and not (tmp_path / "run" / "design.bin").exists()
+
+
 def test_launcher_record_without_recorder(tmp_path):
     # a recorder module that is not installed (the hidden --recorder-module option names it)
     r = _run_cli("--config", str(PAPER), "--record", "--recorder-module", "consensus_agent.no_such_recorder",
