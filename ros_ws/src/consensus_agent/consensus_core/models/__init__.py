@@ -5,6 +5,8 @@
   sympy-to-numpy (lambdify) boundary.
 * :mod:`.augmentation`: general agents x' = f(x, u) (Section III.B, Thm 3): Definition 2's relative
   degree and the affine augmented agent [x; u] with input w = u'.
+* :mod:`.frozen`: the symbolic results without sympy (expressions as text, numeric functions as the
+  source lambdify printed), what a stored design holds so that loading it needs no sympy.
 """
 
 from .augmentation import augment, relative_degree_general
