@@ -172,3 +172,19 @@ def test_a_node_loading_the_design_imports_neither_sympy_nor_scipy(tmp_path, nam
                                                   *stepper.plant_input(s, [0.1] * stepper.p)]])
         assert out[a.name] == [stepper.engine, stepper._singularity(s[: stepper.n]).hex(), rows], a.name
         assert stepper.engine == ("numpy" if engine == "numpy" else "compiled")
+
+
+@pytest.mark.parametrize("name", ["mixed_general.yaml", "mimo_example.yaml"])
+def test_a_loaded_design_thaws_into_the_same_c_source(tmp_path, name):
+    """On a compiled-code cache miss a node generates its step from the loaded (frozen) design: the
+    expressions thawed from their text give the same C source as the computed design (general agents
+    augmented, MIMO decoupling)."""
+    from consensus_core.simulation.compiled_step import generate_c
+
+    cfg_path = _effective(tmp_path, name, 0.1)
+    computed = design_network(load_experiment(cfg_path))
+    path = write_design(computed, tmp_path / "design.bin", config_file=cfg_path, engine="numpy")
+    loaded = load_design(path, config_file=cfg_path)
+    h, substeps = computed.config.simulation.h, computed.config.simulation.substeps
+    for a, b in zip(loaded.agents, computed.agents):
+        assert generate_c(a, h=h, substeps=substeps) == generate_c(b, h=h, substeps=substeps), a.name
