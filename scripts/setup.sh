@@ -217,7 +217,8 @@ install_with_uv() {  # requirements.txt with uv (same pins); fails (and says why
     printf '\n=== uv pip install -r requirements.txt\n' >>"$LOG"
     # --compile-bytecode: as pip does (a PYTHONDONTWRITEBYTECODE=1 environment would otherwise compile
     # sympy & co. again in every process); --no-progress: a log, not a terminal
-    if ! "$VENV/bin/uv" pip install --python "$PY" --compile-bytecode --no-progress \
+    # --link-mode copy: files of our own, never hard links into uv's cache (stage 2 edits some of them)
+    if ! "$VENV/bin/uv" pip install --python "$PY" --compile-bytecode --no-progress --link-mode copy \
             -r "$ROOT/requirements.txt" -c "$ROOT/constraints.txt" >>"$LOG" 2>&1; then
         say "uv failed (log: ${LOG#$ROOT/}); installing with pip"
         return 1
@@ -262,8 +263,12 @@ for f in glob.glob(os.path.join(venv, "share", "*", "cmake", "*__rosidl_generato
     new = np_pat.sub(lambda m: np_inc, text)
     new = py_pat.sub(lambda m: py_inc, new)
     if new != text:
-        with open(f, "w") as fh:
+        # a new file in place of the old one: the installer may have hard-linked the old one from its
+        # cache (uv does by default), and an in-place write would change the cache for every later venv
+        tmp = f + ".consensus-tmp"
+        with open(tmp, "w") as fh:
             fh.write(new)
+        os.replace(tmp, f)
         fixed += 1
     left = re.findall(prefix + r"[^;\"\s]*", new)
     if left:

@@ -286,3 +286,24 @@ def test_type_hash_matches_rosbags(name, typestore):
             node.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
+
+
+def test_the_venvs_rosidl_exports_name_this_interpreter_and_are_its_own_files():
+    # scripts/setup.sh rewrites the build-container include paths of the rosidl_generator_py wheels;
+    # each rewritten file must name this interpreter's numpy headers (not another venv's) and be a file of
+    # this venv alone (an in-place edit of a file hard-linked from an installer's cache would change it
+    # for every venv installed from that cache)
+    import glob
+    import os
+    import re
+    import sys
+
+    exports = glob.glob(os.path.join(sys.prefix, "share", "*", "cmake", "*__rosidl_generator_pyExport.cmake"))
+    if not exports:
+        pytest.skip(f"no rosidl_generator_py exports under {sys.prefix} (not the set-up's venv)")
+    here = np.get_include()
+    for path in exports:
+        text = Path(path).read_text()
+        for inc in set(re.findall(r"[^;\"\s]*numpy[^;\"\s]*/include", text)):
+            assert inc == here, f"{path} names numpy headers {inc}, this interpreter's are {here}"
+        assert os.stat(path).st_nlink == 1, f"{path} has {os.stat(path).st_nlink} links"
