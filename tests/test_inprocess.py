@@ -158,6 +158,10 @@ def test_realtime_longer_horizon_reaches_agreement(context):
     assert e[-1] < 0.05 * e[0]
     # ... and the outputs agree near the predicted agreement value (0.625, Thm 2's w^T xi_hat(0))
     assert np.allclose(run.y[-1, :, 0], design.predictions["predicted_agreement"], atol=0.1)
+    # the manager (in this process) published its one segment at the start and lived for 8 s more, well
+    # past its 2 s liveliness lease: no agent may report it gone (Fast DDS lets the lease lapse for readers
+    # of the writer's own participant; agent_node._manager_in_this_process)
+    assert {a: r["topology_lost"] for a, r in run.meta["reports"].items()} == {a.name: None for a in design.agents}
 
 
 # ------------------------------------------------------------------------------------------------

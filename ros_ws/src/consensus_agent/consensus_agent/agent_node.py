@@ -307,6 +307,8 @@ class AgentNode(Node):
             return
         if self.done or self.topology_lost is not None or not self._manager_seen:
             return
+        if self._manager_in_this_process():
+            return
         seg = self._topology.newest()
         t_k = max(self.k, 0) * self.h
         self.topology_lost = {"t": t_k, "segment": None if seg is None else seg.index,
@@ -318,6 +320,16 @@ class AgentNode(Node):
                 "lockstep: a sample beyond it waits, and the stall watchdog ends the run")
         self.get_logger().warning(f"the topology manager is gone (no publisher on {wire.TOPOLOGY_TOPIC!r}) at "
                                   f"t = {t_k:.4f} s; the last graph received stays in force: {graph} ({then})")
+
+    def _manager_in_this_process(self) -> bool:
+        """True when the topology publisher still exists and belongs to this process's DDS participant (an
+        in-process run). Fast DDS asserts AUTOMATIC liveliness to the readers of the writer's own participant
+        only when the writer publishes, so there the lease lapses 2 s after the last segment although the
+        manager lives; a node of this process cannot die alone, and a destroyed one has no publisher left."""
+        managers = self.get_publishers_info_by_topic(self._topo_sub.topic_name)
+        mine = self.get_publishers_info_by_topic(self._pub.topic_name)
+        prefix = {bytes(i.endpoint_gid[:12]) for i in mine}     # the GUID prefix: this participant
+        return bool(managers) and bool(prefix) and all(bytes(i.endpoint_gid[:12]) in prefix for i in managers)
 
     def _on_watchdog(self) -> None:
         """Lockstep: end the run, naming who waits for whom, after stall_timeout s without progress."""
