@@ -178,6 +178,15 @@ def generate_network_c(agent_sources: list[str], dims: list[int], r: int, *, lan
                 f"{indent}    {v} = (-mu) * kx;",
                 f"{indent}}}"]
 
+    def record(indent: str, state: str, run: str) -> list[str]:
+        """xi_hat_i and y_i of every agent at sample k of run ``run`` from ``state``: into ``xh`` and Y, XH."""
+        lines = [f"{indent}double *y = Y + ({run}*K1 + k)*{N};",
+                 f"{indent}double *x = XH + ({run}*K1 + k)*{N * r};"]
+        for i in range(N):
+            lines += [f"{indent}a{i}_cs_xi_hat({state} + {offs[i]}, xh + {i * r});",
+                      f"{indent}a{i}_cs_output({state} + {offs[i]}, y + {i});"]
+        return lines + [f"{indent}for (int c = 0; c < {N * r}; ++c) x[c] = xh[c];"]
+
     args = ("const double *S0, const long long *MODES, const double *A, const double *K, double mu, "
             "double *Y, double *XH, long M, long K1, long long *BAD")
     out += [f"static long net_scalar({args}) {{",
@@ -186,14 +195,9 @@ def generate_network_c(agent_sources: list[str], dims: list[int], r: int, *, lan
             f"        double s[{D}], sn[{D}], xh[{N * r}], v[{N}];",
             f"        for (int c = 0; c < {D}; ++c) s[c] = S0[m*{D} + c];",
             "        BAD[2*m] = -1; BAD[2*m + 1] = -1;",
-            "        for (long k = 0; k < K1; ++k) {",
-            f"            double *y = Y + (m*K1 + k)*{N};",
-            f"            double *x = XH + (m*K1 + k)*{N * r};"]
-    for i in range(N):
-        out += [f"            a{i}_cs_xi_hat(s + {offs[i]}, xh + {i * r});",
-                f"            a{i}_cs_output(s + {offs[i]}, y + {i});"]
-    out += [f"            for (int c = 0; c < {N * r}; ++c) x[c] = xh[c];",
-            "            if (k == K1 - 1) break;"]
+            "        for (long k = 0; k < K1; ++k) {"]
+    out += record("            ", "s", "m")
+    out += ["            if (k == K1 - 1) break;"]
     out += coupling("            ", "xh", "MODES[m*K1 + k]", "v[i]")
     out += ["            int bad = -1;"]
     for i in range(N):
@@ -220,14 +224,9 @@ def generate_network_c(agent_sources: list[str], dims: list[int], r: int, *, lan
                 f"        for (int w = 0; w < {W}; ++w) {{",
                 "            if (!live[w]) continue;",
                 f"            double sl[{D}], xh[{N * r}];",
-                f"            for (int c = 0; c < {D}; ++c) sl[c] = s[c][w];",
-                f"            double *y = Y + (w*K1 + k)*{N};",
-                f"            double *x = XH + (w*K1 + k)*{N * r};"]
-        for i in range(N):
-            out += [f"            a{i}_cs_xi_hat(sl + {offs[i]}, xh + {i * r});",
-                    f"            a{i}_cs_output(sl + {offs[i]}, y + {i});"]
-        out += [f"            for (int c = 0; c < {N * r}; ++c) x[c] = xh[c];",
-                "            if (k == K1 - 1) continue;"]
+                f"            for (int c = 0; c < {D}; ++c) sl[c] = s[c][w];"]
+        out += record("            ", "sl", "w")
+        out += ["            if (k == K1 - 1) continue;"]
         out += coupling("            ", "xh", "MODES[w*K1 + k]", "vv[i][w]")
         out += ["        }",
                 "        if (k == K1 - 1) break;"]
