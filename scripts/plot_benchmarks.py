@@ -34,13 +34,15 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     try:
         results = json.loads(args.results.read_text())["results"]
+        if not isinstance(results, dict):
+            raise TypeError(f"expected 'results' to map case names to runs, found {type(results).__name__}")
     except (OSError, ValueError, KeyError, TypeError) as exc:
         print(f"plot_benchmarks: cannot read {args.results}: {exc}", file=sys.stderr)
         return 2
     series: dict[str, list[tuple[int, float, float | None]]] = {}
     for name, runs in results.items():
         m = re.fullmatch(r"procs-(\d+)-auto-(single|events)", name)
-        if m and isinstance(runs, list):
+        if m and isinstance(runs, list) and all(isinstance(r, dict) for r in runs):
             rate = _median(runs, "steps_per_s")
             if rate is not None:
                 series.setdefault(m[2], []).append((int(m[1]), rate, _median(runs, "launch_to_sample0_s")))
@@ -48,7 +50,8 @@ def main(argv=None) -> int:
         print(f"plot_benchmarks: no procs-N-auto-* case in {args.results}", file=sys.stderr)
         return 2
     floors = {name: _median(runs, "steps_per_s") for name, runs in results.items()
-              if re.fullmatch(r"floor-5-1-(single|events)", name) and isinstance(runs, list)}
+              if re.fullmatch(r"floor-5-1-(single|events)", name) and isinstance(runs, list)
+              and all(isinstance(r, dict) for r in runs)}
 
     import matplotlib
     matplotlib.use("Agg")
