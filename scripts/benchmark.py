@@ -22,14 +22,17 @@ Measured, each ``--repeat`` times (median, min, max reported):
 * ``realtime``    one OS process per node, real-time mode at time_scale 1: neighbour data age p50/p99
 * ``scale-N``     N agents (the paper's five agent types repeated, ring + chords graph), in one process,
                   events executor (steps/s)
-* ``rt-N-R``       N agents (paper_fixed for 5, else scale-N's network) through the launcher in real time at R
+* ``rt-N-R[-events]`` N agents (paper_fixed for 5, else scale-N's network) through the launcher in real time at R
                   samples/s for ``--rt-wall`` s (60): the agents' tick periods p50 / p99 (worst agent) and the
                   share longer than 1.5 x nominal, from their reports; whether the monitor got every sample
 * ``procs-N-P-E`` N agents (paper_fixed for 5, else scale-N's network) through the launcher, P agents per
                   OS process (``auto``: the launcher's default layout), executor E (single / events),
                   lockstep, T = --T-scale: steps/s, launch to sample 0, peak resident memory per process;
                   ``-nodesign``: every node designs from the config instead of loading the design file
-* ``floor-N-P-E`` the lockstep floor (scripts/lockstep_floor.py): the same layout with trivial maths
+* ``floor-N-P-E`` the lockstep floor (scripts/lockstep_floor.py): the same layout with trivial maths, on a
+                  ring (one delivery per agent per step)
+* ``floorcfg-N-P-E`` the same on the graph of the procs-N case's config (paper_fixed for 5: 8 deliveries
+                  per step, the data the runtime exchanges; no flow control, no monitor)
 * ``startup-N``   one agent process alone, exec to its ready line, with / without (``-nodesign``) the
                   precomputed design file
 
@@ -38,6 +41,7 @@ Usage::
     python scripts/benchmark.py                       # everything, 3 repeats
     python scripts/benchmark.py --only procs inproc-events --repeat 5
     python scripts/benchmark.py --markdown            # also print a table for BENCHMARKS.md
+    python scripts/benchmark.py --only rt-5-500 --rt-wall 20 --profile /tmp/prof   # cProfile every node
 
 Speed is never asserted in tests; this script is where it is measured.
 """
@@ -48,6 +52,7 @@ import argparse
 import os
 import platform
 import re
+import resource
 import statistics
 import sys
 import tempfile
@@ -303,7 +308,7 @@ def bench_layout(n: int, per: str, executor: str, T: float, design_file: bool = 
         return res
 
 
-def bench_rt(n: int, rate: float, wall: float) -> dict:
+def bench_rt(n: int, rate: float, wall: float, executor: str | None = None) -> dict:
     """N agents in real time at ``rate`` samples/s (h = 0.01 s, time_scale = rate h) for ``wall`` s: the agents'
     tick periods (their reports' histogram, consensus_core.periods): the worst agent's p50 and p99 [ms], the
     share of periods longer than 1.5 x nominal (over all agents), and whether the monitor got every sample."""
@@ -316,9 +321,12 @@ def bench_rt(n: int, rate: float, wall: float) -> dict:
         cfg = _config_file(n, wall, Path(tmp))
         out = Path(tmp) / "run"
         scale = rate * 0.01
-        plan = RunPlan(config=cfg, mode="realtime", T=wall * scale, out=out, quiet=True,
+        plan = RunPlan(config=cfg, mode="realtime", T=wall * scale, out=out, quiet=True, executor=executor,
                        overrides=(f"runtime.time_scale={scale!r}",))
-        result = run_experiment(plan, console=Console(quiet=True, stdout=io.StringIO()))
+        own0, wall0 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
+        with _RssSampler() as rss:
+            result = run_experiment(plan, console=Console(quiet=True, stdout=io.StringIO()))
+        own1, elapsed = resource.getrusage(resource.RUSAGE_SELF), time.monotonic() - wall0
         periods = [json.loads(p.read_text()).get("tick_period") for p in sorted((out / "reports").glob("*.json"))]
         periods = [p for p in periods if p and p["count"]]
         if not periods:
@@ -329,20 +337,48 @@ def bench_rt(n: int, rate: float, wall: float) -> dict:
         return {"nominal_ms": 1e3 / rate, "p50_ms": 1e3 * max(p["p50_s"] for p in periods),
                 "p99_ms": 1e3 * max(p["p99_s"] for p in periods), "late_share_pct": 100.0 * late,
                 "all_samples_recorded": float(result.trajectory_path is not None),
-                "exit_status": float(result.exit_status)}
+                "exit_status": float(result.exit_status), **_cpu_budget(rss, own0, own1, elapsed, n, rate, wall)}
 
 
-def bench_floor(n: int, per: int, executor: str, steps: int) -> dict:
-    """The lockstep floor (scripts/lockstep_floor.py): n agents on a ring, ``per`` per process, trivial maths."""
+def _cpu_budget(rss: "_RssSampler", own0, own1, elapsed: float, n: int, rate: float, wall: float) -> dict:
+    """Where a real-time run's CPU went: the node processes' CPU seconds (start-up included; the sampler's last
+    reading, so a lower bound) and the launcher's (its monitor decodes every sample), the machine's share
+    they used over the launch, and the CPU per agent-sample against the budget the cores allow at this rate
+    (cores / (N x rate)): a run whose cost exceeds its budget cannot keep its schedule on this machine."""
+    nodes = sum(rss.cpu.values())
+    launcher = (own1.ru_utime + own1.ru_stime) - (own0.ru_utime + own0.ru_stime)
+    cores = os.cpu_count() or 1
+    samples = n * rate * wall
+    return {"cpu_nodes_s": nodes, "cpu_launcher_s": launcher,
+            "machine_busy_pct": 100.0 * (nodes + launcher) / (elapsed * cores),
+            "cpu_per_agent_sample_us": 1e6 * (nodes + launcher) / samples,
+            "budget_per_agent_sample_us": 1e6 * cores / (n * rate)}
+
+
+def _in_lists(n: int) -> str:
+    """The in-neighbours of every agent of the procs-N case's config (the union of its graphs), in the
+    ``--in`` form of scripts/lockstep_floor.py."""
+    from consensus_core.config import load_experiment
+
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = load_experiment(_config_file(n, 1.0, Path(tmp)))
+    A = sum(g.adjacency for g in cfg.topology.graphs)
+    return ";".join(",".join(str(j) for j in np.flatnonzero(A[i] > 0)) for i in range(n))
+
+
+def bench_floor(n: int, per: int, executor: str, steps: int, same_graph: bool = False) -> dict:
+    """The lockstep floor (scripts/lockstep_floor.py): n agents, ``per`` per process, trivial maths, on a ring
+    or (``same_graph``) on the graph of the procs-N case's config (the same data deliveries per step)."""
     import subprocess
 
     from consensus_agent.launch.nodes import reserved_domain
 
     groups = [list(range(i, min(i + per, n))) for i in range(0, n, per)]
+    graph = ["--in", _in_lists(n)] if same_graph else []
     with reserved_domain(None) as domain, _RssSampler() as rss:
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
         procs = [subprocess.Popen([sys.executable, str(FLOOR), "--n", str(n), "--agents", ",".join(map(str, g)),
-                                   "--steps", str(steps), "--executor", executor], env=env, text=True,
+                                   "--steps", str(steps), "--executor", executor, *graph], env=env, text=True,
                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE) for g in groups]
         outs = [p.communicate(timeout=600) for p in procs]
     if any(p.returncode != 0 for p in procs):
@@ -612,12 +648,12 @@ def run_case(name: str, args) -> dict:
     m = re.fullmatch(r"procs-(\d+)-(auto|\d+)-(single|events)(-nodesign)?", name)
     if m:
         return bench_layout(int(m[1]), m[2], m[3], args.T_scale, design_file=m[4] is None)
-    m = re.fullmatch(r"floor-(\d+)-(\d+)-(single|events)", name)
+    m = re.fullmatch(r"floor(cfg)?-(\d+)-(\d+)-(single|events)", name)
     if m:
-        return bench_floor(int(m[1]), int(m[2]), m[3], args.floor_steps)
-    m = re.fullmatch(r"rt-(\d+)-(\d+)", name)
+        return bench_floor(int(m[2]), int(m[3]), m[4], args.floor_steps, same_graph=m[1] is not None)
+    m = re.fullmatch(r"rt-(\d+)-(\d+)(-events)?", name)
     if m:
-        return bench_rt(int(m[1]), float(m[2]), args.rt_wall)
+        return bench_rt(int(m[1]), float(m[2]), args.rt_wall, "events" if m[3] else None)
     m = re.fullmatch(r"startup-(\d+)(-nodesign)?", name)
     if m:
         return bench_startup(int(m[1]), design_file=m[2] is None)
@@ -633,11 +669,11 @@ CASES = ("reference", "reference-numpy", "batch", "batch-1000", "batch-2t", "bat
          "law-rank1", "law-lqr", "law-rank1-numpy", "law-lqr-numpy", "candidate-c", "candidate-numba", "candidate-python",
          "startup-5", "startup-5-nodesign", "startup-50", "startup-50-nodesign",
          "floor-5-1-single", "procs-5-1-single", "floor-5-1-events", "procs-5-1-events",
-         "floor-5-5-events", "procs-5-5-events",
+         "floor-5-5-events", "procs-5-5-events", "floorcfg-5-1-single", "floorcfg-5-1-events",
          *(f"procs-{n}-auto-{e}" for n in (5, 10, 20, 50, 100) for e in ("single", "events")),
          "procs-50-1-single")
 #: parametrised cases (any N, P): procs-N-P|auto-single|events[-nodesign], floor-N-P-single|events, startup-N[-nodesign]
-CASE_PATTERN = re.compile(r"(procs-\d+-(auto|\d+)-(single|events)(-nodesign)?|floor-\d+-\d+-(single|events)|rt-\d+-\d+"
+CASE_PATTERN = re.compile(r"(procs-\d+-(auto|\d+)-(single|events)(-nodesign)?|floor(cfg)?-\d+-\d+-(single|events)|rt-\d+-\d+(-events)?"
                           r"|startup-\d+(-nodesign)?|netloop-\d+)")
 
 
@@ -650,7 +686,7 @@ def _case(name: str) -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--only", nargs="+", type=_case, default=list(CASES),
-                   help=f"cases (default all): {', '.join(CASES)}; and any procs-N-P-EXECUTOR, floor-N-P-EXECUTOR, "
+                   help=f"cases (default all): {', '.join(CASES)}; and any procs-N-P-EXECUTOR, floor[cfg]-N-P-EXECUTOR, "
                         f"startup-N")
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--T", type=float, default=10.0, help="horizon [s] of each run (h = 0.01: 100 samples/s)")
@@ -660,11 +696,16 @@ def main(argv=None) -> int:
     p.add_argument("--rt-wall", type=float, default=60.0, help="wall seconds of each rt-N-R case")
     p.add_argument("--json", type=Path, default=None, help="write raw results here")
     p.add_argument("--markdown", action="store_true")
+    p.add_argument("--profile", type=Path, default=None, metavar="DIR",
+                   help="run every node process under cProfile (CONSENSUS_PROFILE): DIR/<prog>-<pid>.prof each; "
+                        "the numbers measured with it on are the profiler's, not the runtime's")
     if argv is None and len(sys.argv) == 5 and sys.argv[1] == "--probe":  # internal: bench_candidates
         import json
         print(json.dumps(_probe(*sys.argv[2:])))
         return 0
     args = p.parse_args(argv)
+    if args.profile is not None:
+        os.environ["CONSENSUS_PROFILE"] = str(args.profile.resolve())
 
     machine = {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform(),
                "processor": platform.processor() or platform.machine(),

@@ -1,17 +1,21 @@
 #!/usr/bin/env python3
 """The lockstep floor (issue 11, item 5): what the runtime would cost with trivial maths.
 
-Agents on a ring (agent i receives from agent i-1), one small message (std_msgs/Float64MultiArray
-[k, x], 16 bytes of payload) per agent per step, the agents' state QoS (reliable, transient local,
+Agents on a ring (agent i receives from agent i-1), or on any directed graph given by ``--in``, one
+small message (std_msgs/Float64MultiArray [k, x], 16 bytes of payload) per agent per step, the agents' state QoS (reliable, transient local,
 keep last ``runtime.qos_depth``: :func:`consensus_agent.qos.state_qos`), the same executors and the
-same process layouts as the real runtime: step k+1 of agent i is x_i <- (x_i + x_{i-1}) / 2 once
-sample k of agent i-1 is in. No topology manager, no monitor, no design: what is left is rclpy,
+same process layouts as the real runtime: step k+1 of agent i is x_i <- mean(x_i, x_j for its
+in-neighbours j) once sample k of every in-neighbour is in (ring: x_i <- (x_i + x_{i-1}) / 2). No topology manager, no monitor, no design: what is left is rclpy,
 the middleware and the lockstep wait. ``scripts/benchmark.py --only floor-...`` starts one process
 per group and prints the floor beside the real runtime's rate.
 
 One process hosting agents 0 and 1 of a 5-agent ring, 1000 steps::
 
     python scripts/lockstep_floor.py --n 5 --agents 0,1 --steps 1000 --executor events
+
+The same on another graph: ``--in "1;0;0,1;2,4;1,3"`` lists each agent's in-neighbours (agent 0 receives
+from 1, agent 2 from 0 and 1, ...), so the floor carries the runtime's deliveries per step for that graph
+(``scripts/benchmark.py --only floorcfg-5-1-single``: the graph of the procs-5 case's config).
 
 Prints ``floor: agent <i> first <t0> last <t1>`` (wall clock, time.time()) per hosted agent when
 done, then exits 0; exit 2 on bad options.
@@ -32,8 +36,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--executor", choices=("single", "events"), default="single")
     p.add_argument("--namespace", default="/floor")
     p.add_argument("--timeout", type=float, default=120.0)
+    p.add_argument("--in", dest="in_lists", default=None,
+                   help="each agent's in-neighbours: ';' between agents, ',' within (default: the ring i <- i-1)")
     args = p.parse_args(argv)
     hosted = [int(a) for a in args.agents.split(",")]
+    try:
+        ins = ([[(i - 1) % args.n] for i in range(args.n)] if args.in_lists is None else
+               [[int(j) for j in part.split(",") if j.strip()] for part in args.in_lists.split(";")])
+    except ValueError:
+        p.error(f"--in: expected integers, e.g. '1;0;0,1', found {args.in_lists!r}")
+    if len(ins) != args.n or any(not row or any(not 0 <= j < args.n or j == i for j in row)
+                                  for i, row in enumerate(ins)):
+        p.error(f"--in: expected {args.n} non-empty lists of other agents' indices 0..{args.n - 1}, "
+                f"found {args.in_lists!r}")
 
     import rclpy
     from rclpy.node import Node
@@ -50,15 +65,18 @@ def main(argv: list[str] | None = None) -> int:
         def __init__(self, i: int) -> None:
             super().__init__(f"floor{i}", namespace=args.namespace)
             self.i, self.k, self.x = i, 0, float(i)
-            self.inbox: dict[int, float] = {}
+            self.ins = ins[i]
+            self.inbox: dict[int, list[float]] = {}     # sample k -> the in-neighbours' x at k received so far
             self.first = self.last = None
             self.pub = self.create_publisher(Float64MultiArray, f"a{i}/state", state_qos(depth))
-            self.sub = self.create_subscription(Float64MultiArray, f"a{(i - 1) % args.n}/state", self.on_msg,
-                                                state_qos(depth))
+            self.subs = [self.create_subscription(Float64MultiArray, f"a{j}/state", self.on_msg, state_qos(depth))
+                         for j in self.ins]
+            self.readers = sum(i in row for row in ins)
             self.started = False
 
         def try_start(self) -> None:
-            if not self.started and self.sub.get_publisher_count() > 0 and self.pub.get_subscription_count() > 0:
+            if (not self.started and all(s.get_publisher_count() > 0 for s in self.subs)
+                    and self.pub.get_subscription_count() >= self.readers):
                 self.started = True
                 self.first = time.time()
                 self.publish()
@@ -68,13 +86,14 @@ def main(argv: list[str] | None = None) -> int:
             self.pub.publish(Float64MultiArray(data=[float(self.k), self.x]))
 
         def on_msg(self, msg: Float64MultiArray) -> None:
-            self.inbox[int(msg.data[0])] = msg.data[1]
+            self.inbox.setdefault(int(msg.data[0]), []).append(msg.data[1])
             if self.started:
                 self.advance()
 
         def advance(self) -> None:
-            while self.k < args.steps and self.k in self.inbox:
-                self.x = 0.5 * (self.x + self.inbox.pop(self.k))
+            while self.k < args.steps and len(self.inbox.get(self.k, ())) == len(self.ins):
+                got = self.inbox.pop(self.k)
+                self.x = (self.x + sum(got)) / (1 + len(got))
                 self.k += 1
                 self.publish()
             if self.k >= args.steps and self.last is None:

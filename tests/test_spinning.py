@@ -132,6 +132,50 @@ def test_a_shutdown_slower_than_its_limit_writes_the_stacks(domain, after, dumpe
 
 
 # ------------------------------------------------------------------------------------------------
+# CONSENSUS_PROFILE: the spin loop under cProfile
+# ------------------------------------------------------------------------------------------------
+PROFILED = '''
+import sys
+from rclpy.node import Node
+from consensus_agent.spinning import run_node_main
+
+class Busy(Node):
+    def __init__(self):
+        super().__init__("busy", enable_rosout=False, start_parameter_services=False)
+        self.calls = 0
+        self.create_timer(0.01, self.busy_callback)
+    def busy_callback(self):
+        self.calls += 1
+
+sys.exit(run_node_main("busy", Busy, sys.argv, failure=lambda node: "seven calls" if node.calls >= 7 else None))
+'''
+
+
+def test_profile_directory_gets_the_spin_loops_statistics(domain, tmp_path):
+    import json
+    import pstats
+
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), CONSENSUS_PROFILE=str(tmp_path / "prof"))
+    out = subprocess.run([sys.executable, "-c", PROFILED], capture_output=True, text=True, timeout=DEADLINE, env=env)
+    assert out.returncode == 1 and "busy: seven calls" in out.stderr, out.stderr
+    (prof,) = (tmp_path / "prof").glob("busy-*.prof")
+    calls = {func[2]: stat[1] for func, stat in pstats.Stats(str(prof)).stats.items()}
+    assert calls["busy_callback"] == 7          # the loop stops at the failure poll after the 7th call
+    cpu = json.loads(prof.with_suffix(".cpu.json").read_text())
+    assert cpu["process_cpu_s"] >= cpu["spin_thread_cpu_s"] > 0
+
+
+def test_unwritable_profile_directory_is_one_line_and_keeps_the_exit_code(domain, tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), CONSENSUS_PROFILE=str(blocker / "prof"))
+    out = subprocess.run([sys.executable, "-c", PROFILED], capture_output=True, text=True, timeout=DEADLINE, env=env)
+    assert out.returncode == 1, out.stderr
+    assert "busy: CONSENSUS_PROFILE: could not write the profile to" in out.stderr
+    assert "Traceback (most recent call last)" not in out.stderr
+
+
+# ------------------------------------------------------------------------------------------------
 # node mains in subprocesses
 # ------------------------------------------------------------------------------------------------
 def _start(module: str, ros_args: list[str], domain: int, log: Path) -> subprocess.Popen:

@@ -22,6 +22,14 @@ written (:mod:`faulthandler`) when the shutdown after the session takes longer t
 :data:`~consensus_agent.stopping.STACK_DUMP_SIGNAL` (the launcher sends it before SIGKILL). Both only
 write; the process goes on.
 
+Profiling (issue 11: where one sample's time goes, in a real process layout): with the environment
+variable ``CONSENSUS_PROFILE`` naming a directory, the spin loop runs under :mod:`cProfile` with the
+spinning thread's CPU clock (:func:`time.thread_time`, so a loaded machine's waiting is not counted) and
+its statistics are written to ``<dir>/<prog>-<pid>.prof`` when it ends (``python -m pstats`` reads them),
+beside ``<prog>-<pid>.cpu.json``: the CPU seconds of the whole process and of the spinning thread over the
+spin loop (the difference is the middleware's own threads). ``scripts/benchmark.py --profile DIR`` sets
+it for every node of a case.
+
 Exit codes: 0 clean stop (signal, or the context shut down); 1 run-time failure (one of
 ``failures`` raised, ``failure(node)`` reported something, or a ConsensusError after the node was
 built, or an OSError while spinning); 2 bad input (rcl rejecting the command line, or a ConsensusError /
@@ -32,6 +40,7 @@ from __future__ import annotations
 
 import contextlib
 import faulthandler
+import os
 import sys
 from collections.abc import Callable, Sequence
 from contextlib import AbstractContextManager
@@ -90,6 +99,35 @@ def spin_until_stopped(executor: Executor, stop: StopLatch, *, until: Callable[[
             executor.spin_once(timeout_sec=period)
     except ExternalShutdownException:
         return
+
+
+@contextlib.contextmanager
+def _profiled(prog: str):
+    """The spin loop under cProfile when ``CONSENSUS_PROFILE`` names a directory (see the module docstring)."""
+    where = os.environ.get("CONSENSUS_PROFILE")
+    if not where:
+        yield
+        return
+    import cProfile  # noqa: PLC0415
+    import json  # noqa: PLC0415
+    import time  # noqa: PLC0415
+
+    prof = cProfile.Profile(time.thread_time)
+    process0, thread0 = time.process_time(), time.thread_time()
+    prof.enable()
+    try:
+        yield
+    finally:
+        prof.disable()
+        cpu = {"process_cpu_s": time.process_time() - process0, "spin_thread_cpu_s": time.thread_time() - thread0}
+        try:
+            os.makedirs(where, exist_ok=True)
+            base = os.path.join(where, f"{prog}-{os.getpid()}")
+            prof.dump_stats(base + ".prof")
+            with open(base + ".cpu.json", "w", encoding="utf-8") as f:
+                json.dump(cpu, f)
+        except OSError as exc:
+            print(f"{prog}: CONSENSUS_PROFILE: could not write the profile to {where!r}: {exc}", file=sys.stderr)
 
 
 def run_node_main(prog: str, make_node: Callable[[], N], argv: Sequence[str], *,
@@ -157,7 +195,8 @@ def run_node_main(prog: str, make_node: Callable[[], N], argv: Sequence[str], *,
                 if session is not None:
                     stack.enter_context(session(node, executor, stop))
                 built = True
-                spin_until_stopped(executor, stop, until=(lambda: failure(node)) if failure else (lambda: None))
+                with _profiled(prog):
+                    spin_until_stopped(executor, stop, until=(lambda: failure(node)) if failure else (lambda: None))
             reason = failure(node) if failure is not None and node is not None else None
             if reason:
                 print(params.describe_error(prog, RuntimeError(reason)), file=sys.stderr)
