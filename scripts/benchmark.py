@@ -151,9 +151,9 @@ def bench_netloop(T: float, lanes: int, runs: int = 1000) -> dict:
     return {"agent_samples_per_s": n / dt, "agent_samples_per_cpu_s": n / cpu}
 
 
-def bench_inprocess(config, T: float, executor: str) -> dict:
+def bench_inprocess(config, T: float, executor: str, local: bool = True) -> dict:
     from consensus_agent.inprocess import run_inprocess
-    over = {"simulation": {"T": T}}
+    over = {"simulation": {"T": T}, "runtime": {"local_delivery": bool(local)}}
     traj = run_inprocess(config, overrides=over, executor=executor, timeout=600.0)
     return {"steps_per_s": float(traj.meta["steps_per_s"]),
             "agent_samples_per_s": float(traj.meta["agent_samples_per_s"])}
@@ -278,7 +278,7 @@ def _config_file(n: int, T: float, directory: Path) -> Path:
     return path
 
 
-def bench_layout(n: int, per: str, executor: str, T: float, design_file: bool = True) -> dict:
+def bench_layout(n: int, per: str, executor: str, T: float, design_file: bool = True, local: bool = True) -> dict:
     """N agents through the launcher (consensus_agent.launch.run_experiment), ``per`` agents per process
     (an integer, or "auto": the launcher's default), lockstep: steps/s after sample 0, launch to sample 0,
     peak resident memory per process (agents, topology manager; the launcher itself is not counted)."""
@@ -292,7 +292,8 @@ def bench_layout(n: int, per: str, executor: str, T: float, design_file: bool = 
         console = Console(quiet=True, stdout=io.StringIO())
         plan = RunPlan(config=cfg, mode="lockstep", T=T, out=out, quiet=True, executor=executor,
                        agents_per_process=None if per == "auto" else int(per), design_file=design_file,
-                       discovery_timeout=240.0, timeout=900.0)
+                       discovery_timeout=240.0, timeout=900.0,
+                       overrides=(f"runtime.local_delivery={'true' if local else 'false'}",))
         with _RssSampler() as rss:
             result = run_experiment(plan, console=console)
         if result.exit_status != 0:
@@ -595,9 +596,9 @@ def run_case(name: str, args) -> dict:
         with _engine("numpy"):
             return bench_batch(min(args.T, 2.0), args.runs)
     if name == "inproc-single":
-        return bench_inprocess(FIXED, args.T, "single")
+        return bench_inprocess(FIXED, args.T, "single", args.local_delivery)
     if name == "inproc-events":
-        return bench_inprocess(FIXED, args.T, "events")
+        return bench_inprocess(FIXED, args.T, "events", args.local_delivery)
     if name == "procs":
         return bench_procs(args.T)
     if name == "realtime":
@@ -611,7 +612,7 @@ def run_case(name: str, args) -> dict:
         return bench_candidates(name.split("-", 1)[1])
     m = re.fullmatch(r"procs-(\d+)-(auto|\d+)-(single|events)(-nodesign)?", name)
     if m:
-        return bench_layout(int(m[1]), m[2], m[3], args.T_scale, design_file=m[4] is None)
+        return bench_layout(int(m[1]), m[2], m[3], args.T_scale, design_file=m[4] is None, local=args.local_delivery)
     m = re.fullmatch(r"floor-(\d+)-(\d+)-(single|events)", name)
     if m:
         return bench_floor(int(m[1]), int(m[2]), m[3], args.floor_steps)
@@ -625,7 +626,7 @@ def run_case(name: str, args) -> dict:
         n = int(name.split("-", 1)[1])
         from consensus_core.config import parse_experiment
         cfg = parse_experiment(scaled_config(n, T=args.T_scale), source=f"<scaled {n}>")
-        return bench_inprocess(cfg, args.T_scale, "events")
+        return bench_inprocess(cfg, args.T_scale, "events", args.local_delivery)
     raise SystemExit(f"benchmark: unknown case {name!r}")
 
 
@@ -658,6 +659,9 @@ def main(argv=None) -> int:
     p.add_argument("--floor-steps", type=int, default=2000, help="steps of the floor-* runs")
     p.add_argument("--runs", type=int, default=200, help="Monte Carlo runs of the batch case")
     p.add_argument("--rt-wall", type=float, default=60.0, help="wall seconds of each rt-N-R case")
+    p.add_argument("--local-delivery", choices=("true", "false"), default="true",
+                   help="runtime.local_delivery of the in-process and launcher cases (false: co-hosted nodes "
+                        "over DDS too, the comparison)")
     p.add_argument("--json", type=Path, default=None, help="write raw results here")
     p.add_argument("--markdown", action="store_true")
     if argv is None and len(sys.argv) == 5 and sys.argv[1] == "--probe":  # internal: bench_candidates
@@ -665,10 +669,11 @@ def main(argv=None) -> int:
         print(json.dumps(_probe(*sys.argv[2:])))
         return 0
     args = p.parse_args(argv)
+    args.local_delivery = args.local_delivery == "true"
 
     machine = {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform(),
                "processor": platform.processor() or platform.machine(),
-               "load_avg_start": os.getloadavg()}
+               "load_avg_start": os.getloadavg(), "local_delivery": args.local_delivery}
     results: dict[str, list[dict]] = {}
     for name in args.only:
         results[name] = []

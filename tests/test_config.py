@@ -390,6 +390,17 @@ def test_runtime_reliability_keys_defaults_and_bounds():
             parse_experiment(paper_config(runtime=bad), source="x.yaml")
 
 
+def test_local_delivery_key():
+    # the process-local bus (consensus_agent.local_bus) is on by default; a boolean only
+    assert DEFAULTS["runtime"]["local_delivery"] is True
+    assert parse_experiment(paper_config(), source="x.yaml").runtime.local_delivery is True
+    rt = parse_experiment(paper_config(runtime={"local_delivery": False}), source="x.yaml").runtime
+    assert rt.local_delivery is False
+    for bad in ("yes", 1, None):
+        with pytest.raises(ConfigError, match=r"x.yaml.*runtime\.local_delivery.*expected true or false"):
+            parse_experiment(paper_config(runtime={"local_delivery": bad}), source="x.yaml")
+
+
 def test_agent_failure_policy_keys():
     # issue 10 item 4: going on without (or restarting) a dead agent is real time only; lockstep refuses it
     rt = parse_experiment(paper_config(), source="x.yaml").runtime

@@ -116,6 +116,37 @@ def test_lockstep_switching_uses_the_published_segments(context):
 
 
 # ------------------------------------------------------------------------------------------------
+# the process-local bus (consensus_agent.local_bus; runtime.local_delivery)
+# ------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("local", [True, False], ids=["local-bus", "dds-only"])
+def test_lockstep_with_and_without_local_delivery_equals_reference(context, local):
+    """Both transports give the reference bit for bit; with the bus no co-hosted node has a DDS
+    subscription on an agent's state topic, without it every in-/out-neighbour and the monitor has one."""
+    over = {"simulation": {"T": 1.0}, "runtime": {"local_delivery": local}}
+    design = design_network(load_experiment(FIXED, overrides=over))
+    ref = simulate_reference(design)
+    with InProcessRun(design, context=context) as live:
+        run = live.run(timeout=RUN_TIMEOUT)
+        node = live.monitor_node
+        dds = {a.name: len(node.get_subscriptions_info_by_topic(node.resolve_topic_name(f"{a.name}/state")))
+               for a in design.agents}
+        local_peers = {a.agent.name: len(a.link.local_peers) for a in live.agents}
+        # who reads whose state: agent j's link covers the peers it needs (lockstep: in- and out-neighbours)
+        readers = {a.name: sum(i in b.link.peers for b in live.agents) for i, a in enumerate(design.agents)}
+    for (name, a), (_, b) in zip(_fields(run), _fields(ref)):
+        np.testing.assert_array_equal(a, b, err_msg=name)
+    assert all(n > 0 for n in readers.values())
+    if local:
+        # nothing between co-hosted nodes goes through a DDS subscription: not the agents' links, not the
+        # monitor (a fixed topology needs no progress tracking in the manager)
+        assert dds == {a.name: 0 for a in design.agents}
+        assert sum(local_peers.values()) == sum(readers.values())
+    else:
+        assert dds == {name: n + 1 for name, n in readers.items()}      # + the monitor
+        assert local_peers == {a.name: 0 for a in design.agents}
+
+
+# ------------------------------------------------------------------------------------------------
 # real time
 # ------------------------------------------------------------------------------------------------
 def _check_realtime(run, design):

@@ -35,6 +35,7 @@ from consensus_agent import qos
 from consensus_agent.readiness import ReadinessAnnouncer
 from consensus_core.config import load_experiment, parse_experiment
 from consensus_core.design.network_design import design_network
+from consensus_core.errors import ConfigError
 from consensus_core.network.markov import sample_path_from_seed
 from consensus_interfaces.msg import AgentState, Experiment, Topology
 from topology_manager.topology_node import DiscoveryTimeout, TopologyManagerNode
@@ -140,6 +141,38 @@ def test_expected_subscribers_follow_the_union_graph(harness):
     assert m.observers == ["launch_monitor", "recorder"]
     assert m.expected_subscribers()["/consensus/agent1/state"] == (4, ["agent2", "agent3"])
     assert m.expected_subscribers()["/consensus/topology"][0] == 7
+
+
+def test_layout_leaves_co_hosted_subscribers_to_the_local_bus(harness):
+    """``layout`` (one group per process): a subscriber in the publisher's group reads through the
+    process-local bus, so the start gate does not wait for its DDS subscription; the rest is unchanged."""
+    # fixed graph as above: agent1's state is read by agent2, agent3; agent2's by agent1, agent3, agent5
+    m = harness(design_of(FIXED), agents=False, expect_ready=["launch_monitor"],
+                layout=["agent1 agent2", "agent3 agent4 agent5"]).manager
+    exp = m.expected_subscribers()
+    assert exp["/consensus/agent1/state"] == (2, ["agent3"])          # + the launcher's monitor (elsewhere)
+    assert exp["/consensus/agent2/state"] == (3, ["agent3", "agent5"])
+    assert exp["/consensus/topology"][0] == 6                          # the topology topic stays on DDS
+    # the in-process runner's one group: the manager's lockstep clock and the monitor are local too
+    sw = design_of(SWITCHING)
+    names = " ".join(a.name for a in sw.agents)
+    one = harness(sw, agents=False, expect_ready=["run_monitor"],
+                  layout=[f"run_monitor topology_manager {names}"]).manager.expected_subscribers()
+    assert {t: c for t, c in one.items() if t.endswith("/state")} == {
+        f"/consensus/agent{i}/state": (0, []) for i in range(1, 6)}
+    assert one["/consensus/topology"][0] == 6
+    # runtime.local_delivery: false -> the layout does not matter, every subscription is a DDS one
+    off = harness(design_of(FIXED, runtime={"local_delivery": False}), agents=False,
+                  layout=["agent1 agent2"]).manager.expected_subscribers()
+    assert off["/consensus/agent1/state"] == (2, ["agent2", "agent3"])
+
+
+@pytest.mark.parametrize("layout, found", [(["agent1 agent2", "agent2"], "node 'agent2' is in two process groups"),
+                                           (["agent1,agent2"], "expected node names separated by spaces")])
+def test_bad_layout_is_named(context, layout, found):
+    with pytest.raises(ConfigError, match=f"key 'layout'.*{found}"):
+        TopologyManagerNode(context=context, design=design_of(FIXED),
+                            parameter_overrides=[Parameter("layout", value=layout)])
 
 
 def _observer(h, name: str, waiting: list[str]) -> ReadinessAnnouncer:

@@ -19,6 +19,13 @@ per node. A ``-r __node:=`` remap would rename every node of the process and is 
 Exit codes as for one agent (:func:`consensus_agent.spinning.run_node_main`): 0 clean stop, 1 a
 run-time failure of any hosted agent (the error line names the agent), 2 bad input (naming the agent
 whose design or parameters are wrong). One failing agent ends the whole process, like an in-process run.
+
+Between the hosted agents the state goes through the process-local bus (:mod:`consensus_agent.local_bus`:
+the same CDR bytes, no DDS subscription, delivered from the executor), and on DDS to everyone else
+(agents of other processes, the launcher's monitor, the recorder); ``runtime.local_delivery: false``
+puts every link on DDS. A hosted agent cannot die alone (see above), so its local links need no
+liveliness. The launcher tells the topology manager the layout (parameter ``layout``) so that its start
+gate does not wait for DDS subscriptions the hosted agents do not create.
 """
 
 from __future__ import annotations
@@ -31,7 +38,7 @@ from rclpy.parameter import Parameter
 
 from consensus_core.errors import ConfigError, SimulationError
 
-from . import params
+from . import local_bus, params
 from .agent_node import AgentNode
 from .spinning import EXECUTORS, run_node_main
 
@@ -95,6 +102,8 @@ def main(args: list[str] | None = None) -> int:
 
     def make_nodes() -> list[AgentNode]:
         nodes: list[AgentNode] = []
+        # the hosted agents exchange their state through the process-local bus (runtime.local_delivery)
+        local_bus.bus_of(None).declare(opts.agents)
         try:
             for name in opts.agents:
                 over = [Parameter("agent", value=name)]

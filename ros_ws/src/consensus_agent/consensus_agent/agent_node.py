@@ -66,7 +66,7 @@ from consensus_core.simulation.agent_step import (AgentStepper, cooperative_inpu
 from consensus_core.simulation.estimates import EstimateBank
 from consensus_core.simulation.resume import ResumePoint, read_resume_point
 
-from . import params, qos
+from . import local_bus, params, qos
 from .agent_report import ReportSink
 from .links import ImpairedLink, NeighbourLink
 from .throttle import LogThrottle
@@ -219,9 +219,12 @@ class AgentNode(Node):
         peers = set(self._in) | (set(self._out) if lockstep else set())
         self._topology = TopologyBook(d)
         self._types = qos.message_types()
-        self._pub = self.create_publisher(AgentState, wire.state_topic(self.agent.name), qos.state_qos(st.qos_depth))
-        self._exchange_pub = (self.create_publisher(AgentExchange, wire.exchange_topic(self.agent.name),
-                                                    qos.state_qos(st.qos_depth)) if d.observer else None)
+        # on DDS and (to co-hosted subscribers: consensus_agent.local_bus) through the process-local bus
+        self._pub = local_bus.local_publisher(self, self.create_publisher(
+            AgentState, wire.state_topic(self.agent.name), qos.state_qos(st.qos_depth)))
+        self._exchange_pub = (local_bus.local_publisher(self, self.create_publisher(
+            AgentExchange, wire.exchange_topic(self.agent.name), qos.state_qos(st.qos_depth)))
+            if d.observer else None)
         self._topo_sub = self.create_subscription(
             Topology, wire.TOPOLOGY_TOPIC, self._on_topology, qos.topology_qos(),
             event_callbacks=SubscriptionEventCallbacks(liveliness=self._on_manager_liveliness))

@@ -4,8 +4,11 @@ in one Context, on one executor. For tests and for large N (no per-process cost)
 The nodes are the very classes the per-process launch runs (:class:`~consensus_agent.agent_node.AgentNode`,
 and the topology manager's ``TopologyManagerNode``, found by kind through :mod:`consensus_agent.registry`:
 this package never imports ``topology_manager``, which depends on it), constructed with an explicit
-Context and a shared precomputed design; messages still go through the middleware (rclpy has no
-intra-process shortcut), so the data flow is the distributed one. The monitor announces its
+Context and a shared precomputed design. rclpy has no intra-process shortcut, so the agents' state
+reaches the co-hosted agents, the monitor and the topology manager through the process-local bus
+(:mod:`consensus_agent.local_bus`: the same CDR bytes, queued and delivered from the executor) and is
+still published on DDS for subscribers in other processes; ``runtime.local_delivery: false`` sends
+everything through the middleware. Either way every node runs the code of the distributed run. The monitor announces its
 readiness on ``<ns>/ready`` like any observer (:meth:`RunMonitor.announce_ready_when_matched`) and
 the topology manager waits for it (``expect_ready=['run_monitor']``) before segment 0.
 
@@ -43,6 +46,7 @@ from consensus_core.design.network_design import NetworkDesign, design_network
 from consensus_core.errors import ConsensusError
 from consensus_core.simulation.trajectory import Trajectory
 
+from . import local_bus
 from .agent_node import AgentNode
 from .links import NeighbourLink
 from .monitor import RunMonitor
@@ -121,8 +125,13 @@ class InProcessRun:
         self.nodes: list[Node] = []
         self.agents: list[AgentNode] = []
         self._done = False
+        self.bus: local_bus.LocalBus | None = None
         try:
             self.executor = make_executor(executor, context)
+            # one process: the agents' state reaches the co-hosted agents, the monitor and the manager through
+            # the process-local bus (runtime.local_delivery), and DDS carries it only to other processes
+            agent_names = [a.name for a in design.agents]
+            self.bus = local_bus.open_bus(context, agent_names)
             # topology_manager depends on this package, not the other way: its class comes from the registry
             TopologyManagerNode = node_class("topology_manager")
             self.monitor_node = Node(MONITOR_NODE, namespace=self.namespace, context=context)
@@ -133,6 +142,8 @@ class InProcessRun:
             self.manager = TopologyManagerNode(
                 namespace=self.namespace, context=context, design=design,
                 parameter_overrides=[Parameter("expect_ready", value=observers),
+                                     Parameter("layout", value=[" ".join([MONITOR_NODE, "topology_manager",
+                                                                          *agent_names])]),
                                      Parameter("discovery_timeout", value=float(discovery_timeout)),
                                      Parameter("start_delay", value=float(start_delay))])
             self.nodes.append(self.manager)
@@ -230,6 +241,9 @@ class InProcessRun:
         for n in self.nodes:
             n.destroy_node()
         self.nodes = []
+        if getattr(self, "bus", None) is not None:
+            local_bus.close_bus(self.context, self.bus)
+            self.bus = None
         if self._own_context:
             rclpy.try_shutdown(context=self.context)
 

@@ -28,6 +28,13 @@ one released by now. The node picks it from the config in real time; in lockstep
 function of the sample indices that the node applies itself (the same calls as the reference), over
 the ideal link's history.
 
+Per peer the link decides the transport: a peer whose node lives in this process (declared on the
+process-local bus by the agent host or the in-process runner, :mod:`consensus_agent.local_bus`) is
+served by the bus, the others by a DDS subscription; ``runtime.local_delivery: false`` makes every
+peer DDS. Both hand the same CDR bytes to the same ``_receive``, so the checks, the counters and the
+impairment layer (:class:`ImpairedLink`) apply to local peers exactly as to DDS ones. A co-hosted
+peer cannot die alone (its process is this one), so a local peer needs no liveliness.
+
 The subscriptions are raw (``raw=True``): each message arrives as its CDR bytes and is decoded by
 :mod:`consensus_core.cdr` (bytes that are not a message: reason ``malformed``), then checked by
 :func:`consensus_core.wire.check_state` / :func:`~consensus_core.wire.check_exchange` (the checks every
@@ -51,7 +58,7 @@ from consensus_core import cdr, wire
 from consensus_core.design import NetworkDesign
 from consensus_core.network.impairments import RealtimeDelivery
 
-from . import qos
+from . import local_bus, qos
 from .throttle import LogThrottle
 
 __all__ = ["Sample", "NeighbourLink", "ImpairedLink"]
@@ -120,12 +127,17 @@ class NeighbourLink:
         # the observer exchange: the peers' AgentExchange (theta, v) topics; never their AgentState
         msg_type, topic, self._decode = ((AgentState, wire.state_topic, cdr.state_or_reason) if self._theta is None
                                          else (AgentExchange, wire.exchange_topic, cdr.exchange_or_reason))
-        # raw: the CDR bytes, decoded by consensus_core.cdr (no rclpy message objects on the hot path)
+        # raw: the CDR bytes, decoded by consensus_core.cdr (no rclpy message objects on the hot path); a
+        # co-hosted peer's bytes come through the process-local bus instead of DDS (same _receive)
+        local = design.config.runtime.local_delivery
         self._subs = [
-            node.create_subscription(msg_type, topic(self._names[j]), lambda raw, j=j: self._receive(j, raw),
-                                     profile, raw=True)
+            local_bus.subscribe_raw(node, msg_type, topic(self._names[j]), lambda raw, j=j: self._receive(j, raw),
+                                    profile, publisher_node=self._names[j], local=local)
             for j in self.peers
         ]
+        #: the peers served by the process-local bus (no DDS subscription)
+        self.local_peers = frozenset(j for j, sub in zip(self.peers, self._subs)
+                                     if isinstance(sub, local_bus.LocalSubscription))
 
     # ------------------------------------------------------------------ control-loop interface
     def payload_at(self, j: int, k: int):

@@ -16,7 +16,9 @@ publisher; a topology manager given the node's name in ``expect_ready`` starts o
 
 The state subscriptions are raw: each AgentState arrives as its CDR bytes, decoded by
 :mod:`consensus_core.cdr` (bytes that are not one: reason ``malformed``) and checked by
-:func:`consensus_core.wire.check_state`, as the agents' links do.
+:func:`consensus_core.wire.check_state`, as the agents' links do. Where the monitor shares the process
+with the agents (the in-process runner), the bytes come through the process-local bus
+(:mod:`consensus_agent.local_bus`; ``runtime.local_delivery``), not DDS.
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ from consensus_core.errors import ConsensusError
 from consensus_core.simulation.memory import check_trajectory_memory
 from consensus_core.simulation.trajectory import Trajectory
 
-from . import qos
+from . import local_bus, qos
 from .throttle import LogThrottle
 from .topology_book import TopologyBook
 from .readiness import ReadinessAnnouncer, announce_ready_when_matched
@@ -112,9 +114,10 @@ class RunMonitor:
             self._ages: list[np.ndarray] = []
             self._used_neighbours = np.zeros((K1, N), dtype=np.int64)
         profile = qos.state_qos(depth)
+        # a co-hosted agent (in-process run) through the process-local bus, the others over DDS
         self._subs = [
-            node.create_subscription(AgentState, wire.state_topic(name), lambda m, i=i: self._on_state(i, m),
-                                     profile, raw=True)
+            local_bus.subscribe_raw(node, AgentState, wire.state_topic(name), lambda m, i=i: self._on_state(i, m),
+                                    profile, publisher_node=name, local=cfg.runtime.local_delivery)
             for i, name in enumerate(self.names)
         ]
         self._topo_sub = node.create_subscription(Topology, wire.TOPOLOGY_TOPIC, self._on_topology,

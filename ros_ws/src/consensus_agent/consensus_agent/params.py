@@ -96,6 +96,11 @@ MANAGER_PARAMETERS: dict[str, ParamSpec] = {
                               example="['recorder', 'launch_monitor']"),
     "discovery_timeout": ParamSpec(float, 30.0, "s to wait for every endpoint to be discovered before giving up"),
     "start_delay": ParamSpec(float, 0.5, "real-time mode: wall s between segment 0 and the common start time"),
+    "layout": ParamSpec(list, None, "the node names that share one process, one space-separated group per process "
+                                    "(the launcher's agent groups): a subscriber co-hosted with a topic's "
+                                    "publisher gets it through the process-local bus, not DDS "
+                                    "(runtime.local_delivery); not set: nothing is co-hosted",
+                        example="['agent1 agent2', 'agent3 agent4']"),
 }
 #: The recorder's parameters (None: not set); checked further by recorder_node.resolve_settings.
 RECORDER_PARAMETERS: dict[str, ParamSpec] = {

@@ -19,7 +19,11 @@ their publishers (:mod:`consensus_agent.readiness`). The graph counts above are 
 side sees; DDS discovery is not symmetric, and an observer (recorder, monitor: outside the lockstep
 flow control) may match a publisher seconds after that publisher has matched it, which the
 transient-local history covers only up to ``qos_depth`` samples. Expected observers: the node names
-in ``expect_ready``, plus ``recorder`` if ``expect_recorder``. On a timeout (``discovery_timeout``)
+in ``expect_ready``, plus ``recorder`` if ``expect_recorder``. A subscriber that shares a process with
+the agent it reads (parameter ``layout``: one space-separated group of node names per process, from the
+launcher's agent groups or the in-process runner) gets the bytes through the process-local bus
+(:mod:`consensus_agent.local_bus`) and has no DDS subscription, so it is not counted (unless
+``runtime.local_delivery`` is false); without ``layout`` nothing is co-hosted. On a timeout (``discovery_timeout``)
 it logs which topic misses whom and which observer is not ready (with the subscriptions it reported
 as lacking a publisher) and exits with code 1.
 
@@ -38,7 +42,7 @@ Usage::
 
     python -m topology_manager.topology_node --ros-args -p config:=/abs/path.yaml [-p mode:=...]
         [-p expect_recorder:=false] [-p "expect_ready:=[recorder, launch_monitor]"]
-        [-p discovery_timeout:=30.0] [-p start_delay:=0.5]
+        [-p discovery_timeout:=30.0] [-p start_delay:=0.5] [-p "layout:=[agent1 agent2, agent3 agent4]"]
 
 Exit codes: 0 clean stop, 1 discovery timeout or run-time failure, 2 bad input (one line, no traceback).
 """
@@ -52,7 +56,7 @@ from rclpy.parameter import Parameter
 
 from std_msgs.msg import String
 
-from consensus_agent import params, qos
+from consensus_agent import local_bus, params, qos
 from consensus_agent.throttle import LogThrottle
 from consensus_agent.readiness import parse_ready
 from consensus_agent.spinning import run_node_main
@@ -70,6 +74,20 @@ DISCOVERY_POLL = 0.1     # s between graph checks before the start
 
 class DiscoveryTimeout(ConsensusError, TimeoutError):
     """Not every expected publisher/subscriber appeared within ``discovery_timeout``."""
+
+
+def _parse_layout(groups: list[str] | None, where: str) -> dict[str, int]:
+    """The ``layout`` parameter (one space-separated group of node names per process) as node -> group."""
+    out: dict[str, int] = {}
+    for g, text in enumerate(groups or ()):
+        for name in text.split():
+            if "/" in name or "," in name:
+                raise ConfigError(f"expected node names separated by spaces, found {name!r} in {text!r}",
+                                  source=where, key="layout")
+            if name in out:
+                raise ConfigError(f"node {name!r} is in two process groups", source=where, key="layout")
+            out[name] = g
+    return out
 
 
 class TopologyManagerNode(Node):
@@ -105,6 +123,9 @@ class TopologyManagerNode(Node):
                 if any(c in name for c in " /"):
                     raise ConfigError(f"expected node names (no spaces or slashes), found {name!r}", source=where,
                                       key="expect_ready")
+            self.layout = _parse_layout(values["layout"], where)
+            if not self.settings.config.runtime.local_delivery:
+                self.layout = {}       # runtime.local_delivery: false -> every subscription is on DDS
         except BaseException:
             self.destroy_node()
             raise
@@ -142,9 +163,11 @@ class TopologyManagerNode(Node):
         self.tracks_progress = self.mode == "lockstep" and len(self.segments) > 1
         if self.tracks_progress:
             profile = qos.state_qos(st.qos_depth)
+            # a co-hosted agent (in-process run) through the process-local bus, the others over DDS
             self._state_subs = [
-                self.create_subscription(AgentState, wire.state_topic(name),
-                                         lambda raw, i=i: self._on_state(i, raw), profile, raw=True)
+                local_bus.subscribe_raw(self, AgentState, wire.state_topic(name),
+                                        lambda raw, i=i: self._on_state(i, raw), profile, publisher_node=name,
+                                        local=cfg.runtime.local_delivery)
                 for i, name in enumerate(self._names)
             ]
         self._ready_sub = None
@@ -160,23 +183,31 @@ class TopologyManagerNode(Node):
             + (f" and the readiness of {self.observers}" if self.observers else ""))
 
     # ------------------------------------------------------------------ discovery
+    def remote(self, subscribers, publisher: str) -> list[str]:
+        """The nodes of ``subscribers`` that subscribe ``publisher``'s topics over DDS: all but those
+        co-hosted with it (same ``layout`` group), which get its bytes through the process-local bus."""
+        group = self.layout.get(publisher)
+        return [s for s in subscribers if group is None or self.layout.get(s) != group]
+
     def expected_subscribers(self) -> dict[str, tuple[int, list[str]]]:
-        """topic -> (minimum subscriber count, names of the expected agent/manager subscriber nodes);
-        the count includes one subscription per expected observer (:attr:`observers`)."""
+        """topic -> (minimum DDS subscriber count, names of the expected agent/manager subscriber nodes);
+        the count includes one subscription per expected observer (:attr:`observers`); subscribers
+        co-hosted with the agent (``layout``) use the process-local bus and are not counted."""
         d = self.design
-        rec = len(self.observers)
         out: dict[str, tuple[int, list[str]]] = {}
-        manager = [self.get_name()] if self.tracks_progress else []
         for a in d.agents:
+            rec = len(self.remote(self.observers, a.name))
+            manager = self.remote([self.get_name()] if self.tracks_progress else [], a.name)
             subs = set(a.out_neighbours) | (set(a.in_neighbours) if self.mode == "lockstep" else set())
-            peers = [self._names[j] for j in sorted(subs)]
+            peers = self.remote([self._names[j] for j in sorted(subs)], a.name)
             if d.observer is None:
                 out[self.resolve_topic_name(wire.state_topic(a.name))] = (len(peers) + len(manager) + rec,
                                                                           peers + manager)
             else:       # the observer exchange: peers read <agent>/exchange, observers still <agent>/state
                 out[self.resolve_topic_name(wire.exchange_topic(a.name))] = (len(peers), peers)
                 out[self.resolve_topic_name(wire.state_topic(a.name))] = (len(manager) + rec, manager)
-        out[self.resolve_topic_name(wire.TOPOLOGY_TOPIC)] = (d.N + rec, list(self._names))
+        # the topology topic stays on DDS for everyone (a few messages per run)
+        out[self.resolve_topic_name(wire.TOPOLOGY_TOPIC)] = (d.N + len(self.observers), list(self._names))
         return out
 
     def missing_endpoints(self) -> list[str]:
@@ -188,11 +219,14 @@ class TopologyManagerNode(Node):
         problems = []
         observed = {self.resolve_topic_name(wire.state_topic(a.name)) for a in self.design.agents} | \
             {self.resolve_topic_name(wire.TOPOLOGY_TOPIC)}
+        publisher = {self.resolve_topic_name(kind(a.name)): a.name for a in self.design.agents
+                     for kind in (wire.state_topic, wire.exchange_topic)}
         for topic, (count, names) in self.expected_subscribers().items():
             have = self.count_subscribers(topic)
             if have < count:
                 present = {i.node_name for i in self.get_subscriptions_info_by_topic(topic)}
-                missing = [n for n in [*names, *(self.observers if topic in observed else ())] if n not in present]
+                observers = (self.remote(self.observers, publisher[topic]) if topic in publisher else self.observers)
+                missing = [n for n in [*names, *(observers if topic in observed else ())] if n not in present]
                 problems.append(f"{topic}: {have}/{count} subscribers, missing {missing or '(unnamed)'}")
         kinds = (wire.state_topic,) + ((wire.exchange_topic,) if self.design.observer is not None else ())
         for a in self.design.agents:

@@ -120,6 +120,8 @@ def node_specs(plan: RunPlan, cfg, mode: str, config_path: Path, bag: Path | Non
     every topic and their readiness on ``<ns>/ready``: ``expect_ready``); with a bag, also the
     recorder (``expect_recorder``). With ``plan.namespace`` every node gets ``-r __ns:=<namespace>``.
     ``design_path``: the precomputed design every agent and the topology manager load (``-p design:=``).
+    The topology manager gets the agent groups of more than one agent as ``layout`` (its start gate
+    then does not wait for the DDS subscriptions co-hosted agents replace by the process-local bus).
     An agent group of one agent with the single-threaded executor is ``plan.agent_module`` (named after
     the agent); any other group is ``plan.host_module`` (named :func:`group_name`), by default
     (``plan.executor`` None) with the events executor.
@@ -132,12 +134,15 @@ def node_specs(plan: RunPlan, cfg, mode: str, config_path: Path, bag: Path | Non
         specs.append(ProcessSpec(RECORDER_NAME, (py, "-m", plan.recorder_module, *recorder_ros_args(
             config=config_path, output=bag, storage=plan.storage, clock=plan.record_clock, remaps=node_ns)),
             stop_stage=1))
+    groups = agent_groups(plan, cfg)
+    # the process layout: co-hosted agents exchange their state through the process-local bus, not DDS
+    layout = {"layout": [" ".join(g) for g in groups if len(g) > 1]} if any(len(g) > 1 for g in groups) else {}
     specs.append(ProcessSpec(TOPOLOGY_NAME, (py, "-m", plan.topology_module, *ros_args(
-        {"config": str(config_path), "mode": mode, "expect_recorder": bag is not None,
+        {"config": str(config_path), "mode": mode, "expect_recorder": bag is not None, **layout,
          **({"expect_ready": list(observers)} if observers else {}),
          "discovery_timeout": float(plan.discovery_timeout), "start_delay": float(plan.start_delay), **design},
         node_ns))))
-    for group in agent_groups(plan, cfg):
+    for group in groups:
         if len(group) == 1 and plan.executor in (None, "single"):
             a = group[0]
             specs.append(ProcessSpec(a, (py, "-m", plan.agent_module, *ros_args(

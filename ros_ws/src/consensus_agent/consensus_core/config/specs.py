@@ -47,7 +47,8 @@ DEFAULTS: dict[str, Any] = {
     "simulation": {"T": 20.0, "h": 0.01, "substeps": 4, "seed": 0},
     "runtime": {"mode": "lockstep", "namespace": "/consensus", "time_scale": 1.0, "qos_depth": 1000,
                 "lockstep_window": 100, "run_id": 0, "stall_timeout": 10.0, "stale_after": 0.5,
-                "stale_policy": "hold", "on_agent_failure": "stop", "max_restarts": 3, "agents_per_process": 0},
+                "stale_policy": "hold", "on_agent_failure": "stop", "max_restarts": 3, "agents_per_process": 0,
+                "local_delivery": True},
     "impairments": {"model": "neighbour", "seed": 0, "drop": 0.0, "delay": 0, "jitter": 0, "links": []},
     "impairments.links[]": {"drop": None, "delay": None, "jitter": None},   # None: the global value
 }
@@ -223,6 +224,7 @@ class RuntimeSpec:
     on_agent_failure: str = "stop"  # launcher: an agent died -> "stop" the run, "continue" without it, "restart" it
     max_restarts: int = 3           # on_agent_failure: restart -> at most this many restarts per agent, then continue
     agents_per_process: int = 0     # launcher: agent nodes hosted per OS process (0: automatic, docs/launch.md)
+    local_delivery: bool = True     # co-hosted nodes exchange the bytes through the process-local bus (not DDS)
 
 
 @dataclass(frozen=True)
