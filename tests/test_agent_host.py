@@ -49,8 +49,23 @@ def test_grouped_lockstep_run_equals_the_reference_bit_for_bit(tmp_path):
     argv = json.loads((out / "processes.json").read_text())["processes"][1]["argv"]
     assert f"design:={out.resolve() / 'design.bin'}" in argv and "consensus_agent.agent_host" in argv
     assert argv[argv.index("--executor") + 1] == "events"          # the default of a grouped process
+    # the layout reaches the topology manager; the hosted agents read each other through the process-local
+    # bus and everyone else over DDS (fixed graph: agent1 <-> agent2, agent3 <- agent1, agent2, agent4 <- agent3,
+    # agent5, agent5 <- agent2, agent4)
+    manager = json.loads((out / "processes.json").read_text())["processes"][0]["argv"]
+    assert "layout:=[agent1 agent2 agent3, agent4 agent5]" in manager
+    ref_design = design_network(load_experiment(out / "config.yaml"))
+    group = {"agent1": 0, "agent2": 0, "agent3": 0, "agent4": 1, "agent5": 1}
+    for a in ref_design.agents:
+        report = json.loads((out / "reports" / f"{a.name}.json").read_text())
+        def hosted(js, a=a):
+            return {ref_design.agents[j].name for j in js} & {n for n, g in group.items() if g == group[a.name]}
+        # every co-hosted in-neighbour (whose xi_hat v_i needs) comes through the bus, and nothing from elsewhere
+        assert hosted(a.in_neighbours) <= set(report["local_peers"]) <= hosted((*a.in_neighbours, *a.out_neighbours))
+        assert hosted(a.in_neighbours), a.name      # in this graph every agent has a co-hosted in-neighbour
+        assert report["rejected"] == {}
     traj = load_npz(out / "trajectory.npz")
-    ref = simulate_reference(design_network(load_experiment(out / "config.yaml")))
+    ref = simulate_reference(ref_design)
     for field in ("y", "xi_hat", "v"):
         assert np.array_equal(getattr(traj, field), getattr(ref, field)), field
     for i in range(5):

@@ -381,6 +381,8 @@ class AgentNode(Node):
                 "failure": self.failure, "rejoined": self.rejoined, "topology_lost": self.topology_lost,
                 "tick_period": self._periods.summary() if self.mode == "realtime" else None,
                 "beta_warning": self.stepper.beta_warning,
+                # the peers whose messages come through the process-local bus (co-hosted), not DDS
+                "local_peers": [self._names[j] for j in sorted(getattr(self.link, "local_peers", ()))],
                 **({"impaired": self.link.impaired()} if hasattr(self.link, "impaired") else {})}
 
     def destroy_node(self) -> None:
