@@ -211,7 +211,8 @@ def test_distributed_lockstep_with_only_theta_and_v_on_the_wire_equals_the_refer
     design = design_network(load_experiment(OBSERVER, overrides={"simulation": {"T": 1.0}}))
     with InProcessRun(design, context=context) as inproc:
         for node in inproc.agents:
-            topics = {sub.topic_name for sub in node.subscriptions}
+            # the node's DDS subscriptions and its link's (co-hosted peers: through the process-local bus)
+            topics = {sub.topic_name for sub in [*node.subscriptions, *node.link.subscriptions]}
             peers = {design.agents[j].name for j in node.link.peers}
             assert topics == {f"/consensus/{p}/exchange" for p in peers} | {"/consensus/topology"}
         run = inproc.run(timeout=200.0)

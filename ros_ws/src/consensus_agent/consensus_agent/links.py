@@ -139,6 +139,11 @@ class NeighbourLink:
         self.local_peers = frozenset(j for j, sub in zip(self.peers, self._subs)
                                      if isinstance(sub, local_bus.LocalSubscription))
 
+    @property
+    def subscriptions(self) -> list:
+        """One subscription per peer (in :attr:`peers` order): DDS, or the bus's for a co-hosted peer."""
+        return list(self._subs)
+
     # ------------------------------------------------------------------ control-loop interface
     def payload_at(self, j: int, k: int):
         """What agent j sent for v at sample k (xi_hat, or (theta, v)), if received (and not released)."""
