@@ -160,6 +160,9 @@ def _check_realtime(run, design):
     # of slack for clock rounding), and bounded by the run's wall time
     assert ages["min"] >= -1e-3
     assert ages["max"] <= run.meta["wall_time_s"]
+    # one process: every in-neighbour's state came through the process-local bus (runtime.local_delivery)
+    assert {name: r["local_peers"] for name, r in run.meta["reports"].items()} == {
+        a.name: sorted(design.agents[j].name for j in a.in_neighbours) for a in design.agents}
 
 
 def test_realtime_reaches_consensus(context):
