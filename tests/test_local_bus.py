@@ -1,5 +1,6 @@
 """consensus_agent.local_bus: the process-local bus's queue without ROS (FIFO, trampoline, bounded
-drain, no re-entrancy) and the bus's routing with a stand-in node (the config switch
+drain, no re-entrancy), the bus's routing with a stand-in node and its refusal of a multi-threaded
+executor (the config switch
 runtime.local_delivery: test_config.py).
 
 The in-process runs with and without the bus (bit for bit against the reference, no DDS subscription
@@ -162,3 +163,24 @@ def test_a_late_local_subscription_is_refused():
     bus.publisher(FakePublisher("/ns/agent1/state")).publish(b"k0")
     with pytest.raises(RuntimeError, match="after its first publication"):
         bus.subscribe(FakeNode(), "/ns/agent1/state", lambda raw: None)
+
+
+def test_a_multithreaded_executor_is_refused(context):
+    """The queue is not locked: draining under rclpy's MultiThreadedExecutor is a named error."""
+    from rclpy.executors import MultiThreadedExecutor
+
+    from consensus_core.errors import ConfigError
+
+    bus = LocalBus()
+    node = FakeNode()
+    node.executor = MultiThreadedExecutor(context=context)
+    try:
+        bus.subscribe(node, "/ns/agent1/state", lambda raw: None)
+        bus.publisher(FakePublisher("/ns/agent1/state")).publish(b"k0")
+        with pytest.raises(ConfigError, match="runtime.local_delivery.*single-threaded executor"):
+            node.timers[0].callback()
+    finally:
+        node.executor.shutdown()
+
+
+from rosfixtures import context, domain  # noqa: E402,F401  (pytest fixtures)
