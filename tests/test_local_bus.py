@@ -1,7 +1,6 @@
 """consensus_agent.local_bus: the process-local bus's queue without ROS (FIFO, trampoline, bounded
 drain, no re-entrancy), the bus's routing with a stand-in node and its refusal of a multi-threaded
-executor (the config switch
-runtime.local_delivery: test_config.py).
+executor (the config switch runtime.local_delivery: test_config.py).
 
 The in-process runs with and without the bus (bit for bit against the reference, no DDS subscription
 between co-hosted agents) are in test_inprocess.py; the agent-host layout through the launcher in
