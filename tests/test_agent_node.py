@@ -3,7 +3,10 @@ the topology manager (private Context, unique domain id), and the node's command
 
 * lockstep: nothing before the topology; sample 0 = the initial state; sample k+1 only once the
   sample-k xi_hat of every active in-neighbour is here, and equal bit for bit to the library calls;
-  flow control holds the agent within W samples of its out-neighbours;
+  flow control holds the agent within W samples of its out-neighbours' reported progress (their
+  ``<o>/progress``; the agent subscribes to their state no more) and it reports its own by the rule of
+  consensus_core.progress; malformed or foreign progress reports are refused by name and a stall on
+  flow control names the newest progress reported;
 * malformed messages (wrong length, non-finite, wrong sender, stale, bad topology) are dropped and
   counted per sender; the node carries on;
 * real time: a neighbour never heard from is left out of v (logged once) and the run does not stall;
@@ -41,7 +44,7 @@ from consensus_core.simulation.agent_step import drop_stale
 from consensus_core.simulation.agent_step import AgentStepper, cooperative_input
 from consensus_core.config import load_experiment
 from consensus_core.design.network_design import design_network
-from consensus_interfaces.msg import AgentState, Topology
+from consensus_interfaces.msg import AgentProgress, AgentState, Topology
 
 from rosfixtures import context, domain  # noqa: E402,F401  (pytest fixtures)
 
@@ -71,9 +74,16 @@ class Harness:
                                                            qos.state_qos(depth))
                      for a in design.agents if a.name != agent}
         self.topo = self.driver.create_publisher(Topology, wire.resolve(self.ns, wire.TOPOLOGY_TOPIC), qos.topology_qos())
+        self.progress_pubs = {a.index: self.driver.create_publisher(
+            AgentProgress, wire.resolve(self.ns, wire.progress_topic(a.name)), qos.progress_qos())
+            for a in design.agents if a.name != agent}
         self.out: list[tuple[float, AgentState]] = []
         self.driver.create_subscription(AgentState, wire.resolve(self.ns, wire.state_topic(agent)),
                                         lambda m: self.out.append((time.time(), m)), qos.state_qos(depth))
+        self.reports: list[int] = []          # the agent's own progress reports
+        if design.config.runtime.mode == "lockstep":
+            self.driver.create_subscription(AgentProgress, wire.resolve(self.ns, wire.progress_topic(agent)),
+                                            lambda m: self.reports.append(m.sample), qos.state_qos(depth))
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.agent)
         self.executor.add_node(self.driver)
@@ -122,6 +132,17 @@ class Harness:
     def samples(self) -> list[int]:
         return [m.sample for _, m in self.out]
 
+    def publish_progress(self, j: int, k: int, *, run_id=None, agent_id=None, frame_id=None):
+        a = self.design.agents[j]
+        m = AgentProgress()
+        m.header.frame_id = a.name if frame_id is None else frame_id
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(wire.progress_stamp_ns(k, self.design.config.simulation.h),
+                                                            1_000_000_000)
+        m.agent_id = j if agent_id is None else agent_id
+        m.sample = k
+        m.run_id = self.design.config.runtime.run_id if run_id is None else run_id
+        self.progress_pubs[j].publish(m)
+
 
 @pytest.fixture
 def harness(context):
@@ -152,6 +173,10 @@ def test_lockstep_gating_and_flow_control(harness):
     assert (node.index, node.agent.in_neighbours, node.agent.out_neighbours) == (2, (0, 1), (3,))
     K = node.num_samples
     assert K == 5 and node.window == 2
+    # lockstep reads the in-neighbours' state and the out-neighbour's progress, never its state
+    ns = h.ns
+    assert {sub.topic_name for sub in node.subscriptions} == {
+        f"{ns}/agent1/state", f"{ns}/agent2/state", f"{ns}/agent4/progress", f"{ns}/topology"}
 
     # no topology yet: a neighbour's sample arrives (barrier), the agent publishes nothing
     h.publish_state(0, 0, xi(d, 0, 0))
@@ -168,9 +193,9 @@ def test_lockstep_gating_and_flow_control(harness):
     np.testing.assert_array_equal(m0.xi_hat, a3.xi_hat0)
     assert list(m0.v) == [0.0] and list(m0.u) == [0.0] and list(m0.neighbor_ids) == []
 
-    # agent2's sample 0 is missing: an out-neighbour's message (barrier) does not make it advance
-    h.publish_state(3, 0, xi(d, 3, 0))
-    h.spin_until(lambda: link.newest(3) == 0, "agent4 sample 0 at the agent")
+    # agent2's sample 0 is missing: an out-neighbour's progress report (barrier) does not make it advance
+    h.publish_progress(3, 0)
+    h.spin_until(lambda: node._progress.newest(3) == 0, "agent4's progress 0 at the agent")
     assert node.k == 0
 
     # agent2's sample 0 arrives: sample 1 = exactly the library's result
@@ -188,18 +213,19 @@ def test_lockstep_gating_and_flow_control(harness):
     assert list(m1.neighbor_ids) == [0, 1] and list(m1.neighbor_age) == [0.0, 0.0]
     assert m1.topology_segment == 0
 
-    # flow control, W = 2: with agent4 at sample 0 the agent may compute up to sample 2, not 3
+    # flow control, W = 2: with agent4's progress at sample 0 the agent may compute up to sample 2, not 3
     for k in (1, 2, 3, 4):
         h.publish_state(0, k, xi(d, 0, k))
         h.publish_state(1, k, xi(d, 1, k))
     h.spin_until(lambda: link.newest(0) == 4 and link.newest(1) == 4, "neighbour samples 1..4")
     assert node.k == 2 and h.samples()[-1] <= 2
-    h.publish_state(3, 1, xi(d, 3, 1))
-    h.spin_until(lambda: node.k == 3, "sample 3 once agent4 reached sample 1")
-    h.publish_state(3, 2, xi(d, 3, 2))
-    h.publish_state(3, 3, xi(d, 3, 3))
+    h.publish_progress(3, 1)
+    h.spin_until(lambda: node.k == 3, "sample 3 once agent4 reported sample 1")
+    h.publish_progress(3, 3)
     h.spin_until(lambda: node.done, "sample K")
     h.spin_until(lambda: h.samples() == list(range(K + 1)), "every sample at the driver")
+    # W = 2: stride S = 1, so every sample is reported (each once), after its state
+    h.spin_until(lambda: h.reports == list(range(K + 1)), "every progress report at the driver")
     # buffers keep only what is still needed (nothing once done)
     assert link.buffered_count() <= 2
 
@@ -276,6 +302,33 @@ def test_foreign_forged_and_impossible_samples_never_reach_the_control_law(harne
     report = node.report()
     assert report["rejected"] == {"agent1": {"ahead": 2, "foreign_run": 1, "stamp": 1}}
     assert report["topology_foreign"] == 1
+
+
+def test_bad_progress_reports_are_refused_by_name_and_a_flow_control_stall_names_the_progress(harness):
+    # agent4 (agent3's out-neighbour) sends only reports that must be refused: another run's, another
+    # agent's, a wrong frame_id, bytes that are no AgentProgress. None counts, so with W = 2 agent3 computes
+    # sample 1 (needs agent4 >= -1) and is then held (sample 2 needs >= 0) until the watchdog names it.
+    d = small_design(run_id=7, stall_timeout=0.5)
+    h = harness(d, "agent3")
+    node = h.agent
+    bad = (lambda: h.publish_progress(3, 0, run_id=8), lambda: h.publish_progress(3, 0, agent_id=1),
+           lambda: h.publish_progress(3, 0, frame_id="agent2"),
+           lambda: h.progress_pubs[3].publish(b"\x00\x01\x00\x00" + b"\xff" * 30),
+           lambda: h.progress_pubs[3].publish(b"\x00\x01"))
+    for n, send in enumerate(bad):        # one at a time: keep last 1 delivers only the newest of a burst
+        send()
+        h.spin_until(lambda: sum(node._progress.dropped.values()) == n + 1, f"refused report {n}")
+    assert node.report()["rejected"] == {"agent4": {"progress_foreign_run": 1, "progress_malformed": 2,
+                                                    "progress_sender": 2}}
+    assert node._progress.newest(3) == -1
+    h.publish_topology()
+    for k in (0, 1, 2):
+        h.publish_state(0, k, xi(d, 0, k))
+        h.publish_state(1, k, xi(d, 1, k))
+    with pytest.raises(StallError, match=r"at sample 1: waits for out-neighbour\(s\) 'agent4' \(newest progress "
+                                         r"reported: none, needs >= 0\) \(flow control, W = 2"):
+        h.spin_until(lambda: False, "the watchdog", timeout=WAIT)
+    assert h.samples() == [0, 1]
 
 
 def test_lockstep_stall_watchdog_names_who_waits_for_whom(harness, tmp_path):

@@ -37,7 +37,7 @@ from consensus_core.bag import (
 from consensus_core.bag.writer import _sigint_deferred
 from consensus_core.errors import BagError, ConsensusError
 from consensus_core.simulation.trajectory import Trajectory
-from consensus_core.wire import AGENT_EXCHANGE, AGENT_STATE, EXPERIMENT, TOPOLOGY
+from consensus_core.wire import AGENT_EXCHANGE, AGENT_PROGRESS, AGENT_STATE, EXPERIMENT, TOPOLOGY
 
 from messages import agent_state_message, experiment_message, topology_message  # noqa: E402 (tests/)
 
@@ -677,7 +677,7 @@ def test_sidecar_is_used_when_experiment_topic_absent(tmp_path):
 
 def test_message_definitions_are_the_source_files():
     texts = message_definitions()
-    assert set(texts) == {AGENT_STATE, TOPOLOGY, EXPERIMENT, AGENT_EXCHANGE}
+    assert set(texts) == {AGENT_STATE, TOPOLOGY, EXPERIMENT, AGENT_EXCHANGE, AGENT_PROGRESS}
     assert "float64[] neighbor_age" in texts[AGENT_STATE]
 
 

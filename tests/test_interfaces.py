@@ -27,13 +27,14 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.base import Nodetype
 
-from consensus_interfaces.msg import AgentExchange, AgentState, Experiment, Topology
+from consensus_interfaces.msg import AgentExchange, AgentProgress, AgentState, Experiment, Topology
 
 REPO = Path(__file__).resolve().parents[1]
 MSG_DIR = REPO / "ros_ws" / "src" / "consensus_interfaces" / "msg"
 PKG = "consensus_interfaces"
-NAMES = ("AgentState", "Topology", "Experiment", "AgentExchange")
-CLASSES = {"AgentState": AgentState, "Topology": Topology, "Experiment": Experiment, "AgentExchange": AgentExchange}
+NAMES = ("AgentState", "Topology", "Experiment", "AgentExchange", "AgentProgress")
+CLASSES = {"AgentState": AgentState, "Topology": Topology, "Experiment": Experiment, "AgentExchange": AgentExchange,
+           "AgentProgress": AgentProgress}
 
 
 def ros2_name(name: str) -> str:
@@ -109,8 +110,19 @@ def sample_agent_exchange() -> AgentExchange:
     return m
 
 
+def sample_agent_progress() -> AgentProgress:
+    m = AgentProgress()
+    m.header.stamp.sec = 7
+    m.header.stamp.nanosec = 990_000_000
+    m.header.frame_id = "agent_5"
+    m.agent_id = 4
+    m.sample = 2**63 + 5
+    m.run_id = 2**64 - 1
+    return m
+
+
 SAMPLES = {"AgentState": sample_agent_state, "Topology": sample_topology, "Experiment": sample_experiment,
-           "AgentExchange": sample_agent_exchange}
+           "AgentExchange": sample_agent_exchange, "AgentProgress": sample_agent_progress}
 
 
 # ----------------------------------------------------------------------------- helpers

@@ -212,8 +212,10 @@ def test_distributed_lockstep_with_only_theta_and_v_on_the_wire_equals_the_refer
     with InProcessRun(design, context=context) as inproc:
         for node in inproc.agents:
             topics = {sub.topic_name for sub in node.subscriptions}
-            peers = {design.agents[j].name for j in node.link.peers}
-            assert topics == {f"/consensus/{p}/exchange" for p in peers} | {"/consensus/topology"}
+            peers = {design.agents[j].name for j in node.agent.in_neighbours}
+            flow = {design.agents[o].name for o in node.agent.out_neighbours}   # lockstep flow control
+            assert topics == ({f"/consensus/{p}/exchange" for p in peers} | {"/consensus/topology"}
+                              | {f"/consensus/{o}/progress" for o in flow})
         run = inproc.run(timeout=200.0)
     assert all(not dropped for dropped in run.meta["link_dropped"].values())
     ref = simulate_reference(design)

@@ -1,14 +1,16 @@
 """topology_manager.topology_node: the manager in a private Context, with a driver node that plays
 the agents (their publishers and the subscriptions discovery waits for).
 
-* the expected endpoints follow the union graph (peers), the manager's own clock and a recorder;
+* the expected endpoints follow the union graph: a state topic is read by the agent's out-neighbours
+  (and observers), a progress topic (lockstep) by its in-neighbours and the manager's own clock;
 * segment 0 waits for discovery; a missing endpoint is named on timeout (in process, and via the
   CLI: exit 1, one line);
 * segment 0 also waits for the readiness of every expected observer (``expect_ready``) on
   <ns>/ready; one that never becomes ready is named, with the subscriptions it lacks;
-* lockstep: segment s is released exactly when the slowest agent has published the sample at which
-  it is needed, and the segments are those of consensus_core.network.markov.sample_path_from_seed (the
-  reference's path);
+* lockstep: segment s is released exactly when the slowest agent has reported (``<agent>/progress``)
+  the sample at which it is needed, and the segments are those of
+  consensus_core.network.markov.sample_path_from_seed (the reference's path); refused progress
+  reports (another run, a forged sender, garbage bytes) count for nothing;
 * real time: segment 0 carries the common start time, segment s is published no earlier than
   t0 + valid_from / time_scale;
 * the experiment description is published once (transient local) and parses back.
@@ -36,7 +38,7 @@ from consensus_agent.readiness import ReadinessAnnouncer
 from consensus_core.config import load_experiment, parse_experiment
 from consensus_core.design.network_design import design_network
 from consensus_core.network.markov import sample_path_from_seed
-from consensus_interfaces.msg import AgentState, Experiment, Topology
+from consensus_interfaces.msg import AgentProgress, AgentState, Experiment, Topology
 from topology_manager.topology_node import DiscoveryTimeout, TopologyManagerNode
 
 from rosfixtures import context, domain  # noqa: E402,F401  (pytest fixtures)
@@ -69,9 +71,14 @@ class Harness:
             own = 1 if self.manager.tracks_progress else 0
             for a in design.agents:
                 topic = wire.resolve(ns, wire.state_topic(a.name))
-                self.pubs[a.index] = self.driver.create_publisher(AgentState, topic, qos.state_qos(depth))
-                for _ in range(expected[topic][0] - own):
+                self.driver.create_publisher(AgentState, topic, qos.state_qos(depth))
+                for _ in range(expected[topic][0]):
                     self.driver.create_subscription(AgentState, topic, lambda m: None, qos.state_qos(depth))
+                topic = wire.resolve(ns, wire.progress_topic(a.name))
+                if topic in expected:
+                    self.pubs[a.index] = self.driver.create_publisher(AgentProgress, topic, qos.progress_qos())
+                    for _ in range(expected[topic][0] - own):
+                        self.driver.create_subscription(AgentProgress, topic, lambda m: None, qos.progress_qos())
             self.driver.create_subscription(Topology, wire.resolve(ns, wire.TOPOLOGY_TOPIC),
                                             lambda m: self.received.append((time.time(), m)), qos.topology_qos())
             for _ in range(design.N - 1):
@@ -98,11 +105,14 @@ class Harness:
                 raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
             self.executor.spin_once(timeout_sec=0.05)
 
-    def publish_sample(self, i: int, k: int):
+    def publish_sample(self, i: int, k: int, *, run_id=None, agent_id=None):
+        """Agent i's progress report of sample k."""
         a = self.design.agents[i]
-        m = AgentState()
-        m.header.frame_id, m.agent_id, m.sample = a.name, i, k
-        m.t = k * self.design.config.simulation.h
+        m = AgentProgress()
+        m.header.frame_id, m.agent_id, m.sample = a.name, i if agent_id is None else agent_id, k
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(wire.progress_stamp_ns(k, self.design.config.simulation.h),
+                                                            1_000_000_000)
+        m.run_id = self.design.config.runtime.run_id if run_id is None else run_id
         self.pubs[i].publish(m)
 
 
@@ -123,17 +133,22 @@ def harness(context):
 def test_expected_subscribers_follow_the_union_graph(harness):
     fixed = harness(design_of(FIXED), agents=False).manager.expected_subscribers()
     # fixed graph: agent1 <- agent2; agent2 <- agent1; agent3 <- agent1, agent2; ...: agent1's state is
-    # read by agent2 (in and out) and agent3 (out); no manager clock for a single segment
+    # read by its out-neighbours agent2 and agent3 (their v); its progress by its in-neighbour agent2
+    # (flow control); no manager clock for a single segment
     assert fixed["/consensus/agent1/state"] == (2, ["agent2", "agent3"])
     assert fixed["/consensus/agent2/state"] == (3, ["agent1", "agent3", "agent5"])
+    assert fixed["/consensus/agent1/progress"] == (1, ["agent2"])
+    assert fixed["/consensus/agent3/progress"] == (2, ["agent1", "agent2"])
     assert fixed["/consensus/topology"] == (5, ["agent1", "agent2", "agent3", "agent4", "agent5"])
     sw = harness(design_of(SWITCHING), agents=False, expect_recorder=True).manager.expected_subscribers()
-    # union ring agent1 -> agent2 -> ... -> agent5 -> agent1: out- and in-neighbour, the manager's
-    # lockstep clock, and one recorder
-    assert sw["/consensus/agent1/state"] == (4, ["agent2", "agent5", "topology_manager"])
+    # union ring agent1 -> agent2 -> ... -> agent5 -> agent1: the state read by the out-neighbour and one
+    # recorder; the progress by the in-neighbour and the manager's lockstep clock
+    assert sw["/consensus/agent1/state"] == (2, ["agent2"])
+    assert sw["/consensus/agent1/progress"] == (2, ["agent5", "topology_manager"])
     assert sw["/consensus/topology"][0] == 6
     rt = harness(design_of(SWITCHING), agents=False, mode="realtime").manager.expected_subscribers()
     assert rt["/consensus/agent1/state"] == (1, ["agent2"])     # real time: readers of v only
+    assert not any(t.endswith("/progress") for t in rt)         # and no progress
     # every observer is one more subscriber; expect_recorder adds 'recorder' to expect_ready
     m = harness(design_of(FIXED), agents=False, expect_recorder=True,
                 expect_ready=["launch_monitor", "recorder"]).manager
@@ -200,19 +215,28 @@ def test_lockstep_releases_each_segment_when_the_slowest_agent_needs_it(harness)
     h.spin_until(lambda: len(h.received) == 1, "segment 0 after discovery")
     for i in range(d.N):
         h.publish_sample(i, 0)
-    h.spin_until(lambda: min(m._newest) == 0, "every sample 0 at the manager")
+    h.spin_until(lambda: m.progress.slowest() == 0, "every sample 0 at the manager")
     assert m.released == 1
     hstep = d.config.simulation.h
     for s in (1, 2):
         k_s = next(k for k in range(10_000) if k * hstep >= segments[s].valid_from)   # first sample in segment s
         for i in range(d.N):
             h.publish_sample(i, k_s - 1)
-        h.spin_until(lambda: min(m._newest) == k_s - 1, f"samples {k_s - 1}")
+        h.spin_until(lambda: m.progress.slowest() == k_s - 1, f"samples {k_s - 1}")
         assert m.released == s                       # nobody needs segment s yet
         for i in range(d.N - 1):
             h.publish_sample(i, k_s)
-        h.spin_until(lambda: m._newest[: d.N - 1] == [k_s] * (d.N - 1), f"samples {k_s} of all but one")
+        h.spin_until(lambda: [m.progress.newest(i) for i in range(d.N - 1)] == [k_s] * (d.N - 1),
+                     f"samples {k_s} of all but one")
         assert m.released == s                       # the slowest agent does not need it yet
+        # refused reports of the slowest agent's sample k_s (another run, another agent's id, garbage) do
+        # not count (one at a time: keep last 1 delivers only the newest of a burst)
+        for n, bad in enumerate((lambda: h.publish_sample(d.N - 1, k_s, run_id=d.config.runtime.run_id + 1),
+                                 lambda: h.publish_sample(d.N - 1, k_s, agent_id=0),
+                                 lambda: h.pubs[d.N - 1].publish(b"\x00\x01\x00\x00garbage"))):
+            bad()
+            h.spin_until(lambda: sum(m.progress.dropped.values()) == 3 * (s - 1) + n + 1, f"refused report {n}")
+        assert m.released == s and m.progress.newest(d.N - 1) == k_s - 1
         h.publish_sample(d.N - 1, k_s)
         h.spin_until(lambda: len(h.received) == s + 1, f"segment {s}")
     # the published segments are the sampled path's, with the configured graphs
@@ -221,6 +245,7 @@ def test_lockstep_releases_each_segment_when_the_slowest_agent_needs_it(harness)
                                                                             seg.valid_until)
         assert msg.graph_name == d.graph_names[seg.mode] and msg.num_agents == d.N
         np.testing.assert_array_equal(np.reshape(msg.adjacency, (d.N, d.N)), d.adjacencies[seg.mode])
+    assert m.progress.rejected() == {"agent5": {"foreign_run": 2, "malformed": 2, "sender": 2}}
 
 
 def test_fixed_topology_is_one_open_segment(harness):

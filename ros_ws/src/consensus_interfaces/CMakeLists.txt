@@ -14,6 +14,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Topology.msg"
   "msg/Experiment.msg"
   "msg/AgentExchange.msg"
+  "msg/AgentProgress.msg"
   DEPENDENCIES std_msgs
 )
 

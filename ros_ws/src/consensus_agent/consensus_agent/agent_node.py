@@ -13,8 +13,10 @@ Usage (the CLI contract the launch script relies on)::
         [-p mode:=lockstep|realtime] [-r __ns:=/consensus] [-r __node:=agent1]
 
 Topics are relative to the node namespace (:mod:`consensus_core.wire`): the node publishes
-``<agent>/state`` and subscribes to its peers' ``<peer>/state`` and to ``topology``. The namespace is
-the config's ``runtime.namespace`` unless ``-r __ns:=...`` moves the node (and so its experiment).
+``<agent>/state`` and subscribes to its in-neighbours' ``<peer>/state`` and to ``topology``; in lockstep
+it also publishes ``<agent>/progress`` (sparsely) and subscribes to its out-neighbours' progress (flow
+control, :mod:`consensus_core.progress`), never to their state. The namespace is the config's
+``runtime.namespace`` unless ``-r __ns:=...`` moves the node (and so its experiment).
 
 Optional parameters: ``time_scale``, ``qos_depth``, ``lockstep_window`` (override the config's
 ``runtime`` section) and ``overrides`` (YAML merged over the config, e.g. ``'{simulation: {T: 3.0}}'``).
@@ -33,8 +35,11 @@ lockstep
     Sample k is computed only once the agent holds the topology segment valid at t_k and the
     sample-k xi_hat of every active in-neighbour (a_ij(t_k) > 0). Event-driven: every received
     message calls :meth:`AgentNode._advance`. Flow control: the agent does not compute sample k+1
-    while an out-neighbour's newest sample is < k + 1 - W (W = runtime.lockstep_window), so no agent
-    runs away and buffers stay bounded. Deterministic; no central clock.
+    while an out-neighbour's newest reported progress (``<o>/progress``) is < k + 1 - W (W =
+    runtime.lockstep_window), so no agent runs away and buffers stay bounded. It reports its own
+    progress at every multiple of S = max(1, W // 2), at the last sample and when it waits for a
+    topology segment (:mod:`consensus_core.progress`: why this cannot deadlock). Deterministic; no
+    central clock.
 realtime
     Sample k is due at wall time t0 + k h / time_scale (t0 = the stamp of topology segment 0). At
     tick k the agent publishes sample k (the state it reached over the previous period) and computes
@@ -55,8 +60,8 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from consensus_interfaces.msg import AgentExchange, AgentState, Topology
-from consensus_core import cdr, wire
+from consensus_interfaces.msg import AgentExchange, AgentProgress, AgentState, Topology
+from consensus_core import cdr, progress, wire
 from consensus_core.periods import PeriodHistogram
 from consensus_core.design import NetworkDesign
 from consensus_core.errors import ConfigError, SimulationError, StallError
@@ -216,7 +221,9 @@ class AgentNode(Node):
                                   "real time", key="impairments.model", agent=self.agent.name)
             if link_factory is NeighbourLink:
                 link_factory = functools.partial(ImpairedLink, receiver=self.index, time_scale=st.time_scale)
-        peers = set(self._in) | (set(self._out) if lockstep else set())
+        # lockstep flow control reads the out-neighbours' sparse progress reports (<o>/progress), not their
+        # state: the link subscribes to the in-neighbours only, in both modes (issue 11)
+        peers = set(self._in)
         self._topology = TopologyBook(d)
         self._types = qos.message_types()
         self._pub = self.create_publisher(AgentState, wire.state_topic(self.agent.name), qos.state_qos(st.qos_depth))
@@ -227,6 +234,20 @@ class AgentNode(Node):
             event_callbacks=SubscriptionEventCallbacks(liveliness=self._on_manager_liveliness))
         self.link = link_factory(self, design=d, peers=peers, buffered=self._in, depth=st.qos_depth,
                                  keep_history=lockstep, on_receive=self._on_neighbour, limit=self._sample_limit)
+        # lockstep: own progress out (sparse, consensus_core.progress), the out-neighbours' in (raw bytes)
+        self._stride = progress.progress_stride(self.window)
+        self._reported = -1                           # the newest progress this agent has published
+        self._progress_pub = None
+        self._progress = progress.ProgressBook(self._names, self._out if lockstep else (), run_id=self._run_id,
+                                               h=self.h, last=self.num_samples)
+        self._progress_subs = []
+        if lockstep:
+            self._progress_pub = self.create_publisher(AgentProgress, wire.progress_topic(self.agent.name),
+                                                       qos.progress_qos())
+            self._progress_subs = [
+                self.create_subscription(AgentProgress, wire.progress_topic(self._names[o]),
+                                         lambda raw, o=o: self._on_progress(o, raw), qos.progress_qos(), raw=True)
+                for o in self._out]
         self._reports = ReportSink(self, agent=self.agent.name, path=self._report_path, report=self.report)
         self._kick = self.create_timer(0.0, self._on_kick, autostart=False)
         self._period = st.h / st.time_scale
@@ -356,11 +377,12 @@ class AgentNode(Node):
             gone = (f"; the topology manager is gone since t = {self.topology_lost['t']:.4f} s"
                     if self.topology_lost is not None else "")
             return f"waits for the topology segment covering t = {t_k:.4f} s (from the topology manager{gone})"
-        behind = [f"{self._names[o]!r} (newest received: {_sample_text(self.link.newest(o))}, "
+        behind = [f"{self._names[o]!r} (newest progress reported: {_sample_text(self._progress.newest(o))}, "
                   f"needs >= {k + 1 - self.window})"
-                  for o in self._out if self.link.newest(o) < k + 1 - self.window]
+                  for o in progress.held_by(k, self._out, self._progress.newest, self.window)]
         if behind:
-            return f"waits for out-neighbour(s) {', '.join(behind)} (flow control, W = {self.window})"
+            return (f"waits for out-neighbour(s) {', '.join(behind)} (flow control, W = {self.window}; progress "
+                    f"is reported every {self._stride} samples)")
         row = seg.adjacency[self.index]
         nb = self._gather(row, k)
         missing = [f"sample {k if self._view is None else self._view.index(j, k)} of {self._names[j]!r} "
@@ -371,7 +393,7 @@ class AgentNode(Node):
         """The node's counters: rejected messages per sender and reason, foreign/malformed topology, real-time
         staleness and overruns, and the failure diagnosis (if any)."""
         return {"agent": self.agent.name, "run_id": self._run_id, "mode": self.mode, "sample": self.k,
-                "done": self.done, "rejected": self.link.rejected(),
+                "done": self.done, "rejected": self.rejected(),
                 "topology_rejected": self.topology_dropped, "topology_foreign": self._topology.foreign,
                 "stale_after": self._stale_after, "stale_uses": dict(self.stale_uses),
                 "max_age": dict(self.max_age), "overruns": self.overruns, "max_lag": self.max_lag,
@@ -380,13 +402,33 @@ class AgentNode(Node):
                 "beta_warning": self.stepper.beta_warning,
                 **({"impaired": self.link.impaired()} if hasattr(self.link, "impaired") else {})}
 
+    def rejected(self) -> dict[str, dict[str, int]]:
+        """Rejected messages, sender -> reason -> count: the link's (state / exchange,
+        :data:`consensus_core.wire.REJECT_REASONS`) and the progress reports' (``progress_<reason>``,
+        :data:`consensus_core.wire.PROGRESS_REJECT_REASONS`)."""
+        out = self.link.rejected()
+        for who, by in self._progress.rejected(prefix="progress_").items():
+            out.setdefault(who, {}).update(by)
+        return {who: dict(sorted(by.items())) for who, by in sorted(out.items())}
+
     def destroy_node(self) -> None:
         if getattr(self, "_reports", None) is not None:
             self._reports.write()
-            rej = self.link.rejected()
+            rej = self.rejected()
             if rej:
                 self.get_logger().warning(f"rejected messages (sender: reason: count): {rej}")
         super().destroy_node()
+
+    def _on_progress(self, o: int, raw: bytes) -> None:
+        """Lockstep: a progress report of out-neighbour o (raw bytes; checked by the progress book)."""
+        problem = self._progress.receive(o, raw)
+        if problem is not None:
+            name = self._names[o]
+            if self._throttle(f"progress {name}"):
+                self.get_logger().warning(f"dropped a progress report on the topic of {name!r}: {problem[1]} "
+                                          f"[{problem[0]}; logged at most every {self._throttle.period:g} s]")
+            return
+        self._advance()
 
     def _on_neighbour(self, j: int) -> None:
         if self.mode == "lockstep":
@@ -413,6 +455,18 @@ class AgentNode(Node):
         self._progress_wall = time.monotonic()
         self.k = 0
         self._publish(0, np.zeros(self._p), np.zeros(self._m), 0, (), ())
+        self._report_progress(0)
+
+    def _report_progress(self, k: int, *, waiting: bool = False) -> None:
+        """Lockstep: publish progress k (its state is out) if the rule of :mod:`consensus_core.progress` says
+        so (a multiple of the stride, the last sample, or waiting for a segment), each k at most once."""
+        if k <= self._reported or not progress.reports_progress(k, stride=self._stride, last=self.num_samples,
+                                                                  waiting=waiting):
+            return
+        self._reported = k
+        self._progress_pub.publish(cdr.encode_progress(wire.ProgressSample(
+            agent_id=self.index, name=self.agent.name, sample=k, stamp_ns=wire.progress_stamp_ns(k, self.h),
+            run_id=self._run_id)))
 
     def _advance(self) -> None:
         """Compute every sample whose inputs are here (at most MAX_SAMPLES_PER_CALLBACK per call)."""
@@ -427,10 +481,11 @@ class AgentNode(Node):
             t_k = k * self.h
             seg = self._topology.covering(t_k)
             if seg is None:
-                return                                           # the manager has not released it yet
-            for o in self._out:
-                if self.link.newest(o) < k + 1 - self.window:
-                    return                                       # flow control: o is too far behind
+                # the manager has not released it yet: it does once the slowest agent reports its start
+                self._report_progress(k, waiting=True)
+                return
+            if progress.held_by(k, self._out, self._progress.newest, self.window):
+                return                                           # flow control: an out-neighbour is too far behind
             row = seg.adjacency[self.index]
             nb = self._gather(row, k)
             if not nb.complete:
@@ -449,6 +504,7 @@ class AgentNode(Node):
             self._progress_wall = time.monotonic()
             self._publish(self.k, v, self.stepper.plant_input(self._s, v), seg.index, nb.active,
                           (0.0,) * len(nb.active))
+            self._report_progress(self.k)
             self._release(self.k)
             budget -= 1
         self._finish()

@@ -75,7 +75,8 @@ class NeighbourLink:
     design
         The network design (agent names, r).
     peers
-        Agent indices to subscribe to (lockstep: in- and out-neighbours; real time: in-neighbours).
+        Agent indices to subscribe to (the agent node: its in-neighbours, in both modes; lockstep flow
+        control reads the out-neighbours' progress topics, :mod:`consensus_core.progress`).
     buffered
         The subset whose xi_hat is kept per sample (in-neighbours); for the others only the newest
         sample index is tracked (flow control needs no more).

@@ -16,7 +16,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProf
 
 from consensus_core import wire
 
-__all__ = ["profile", "state_qos", "topology_qos", "experiment_qos", "ready_qos", "diagnostics_qos", "message_types"]
+__all__ = ["profile", "state_qos", "progress_qos", "topology_qos", "experiment_qos", "ready_qos", "diagnostics_qos", "message_types"]
 
 
 def profile(spec: wire.QosSpec) -> QoSProfile:
@@ -37,6 +37,11 @@ def profile(spec: wire.QosSpec) -> QoSProfile:
 def state_qos(depth: int) -> QoSProfile:
     """``<agent>/state``: :func:`consensus_core.wire.state_qos` (reliable, transient local, keep last depth)."""
     return profile(wire.state_qos(depth))
+
+
+def progress_qos() -> QoSProfile:
+    """``<agent>/progress`` (lockstep): :data:`consensus_core.wire.PROGRESS_QOS` (reliable, transient local, keep last 1)."""
+    return profile(wire.PROGRESS_QOS)
 
 
 def topology_qos() -> QoSProfile:
@@ -65,7 +70,7 @@ def message_types() -> wire.MessageTypes:
     from builtin_interfaces.msg import Time
     from std_msgs.msg import Header
 
-    from consensus_interfaces.msg import AgentExchange, AgentState, Experiment, Topology
+    from consensus_interfaces.msg import AgentExchange, AgentProgress, AgentState, Experiment, Topology
 
     return wire.MessageTypes(AgentState=AgentState, Topology=Topology, Experiment=Experiment,
-                             AgentExchange=AgentExchange, Header=Header, Time=Time)
+                             AgentExchange=AgentExchange, AgentProgress=AgentProgress, Header=Header, Time=Time)

@@ -1,4 +1,5 @@
-"""``AgentState`` and ``AgentExchange`` as their CDR bytes: the hot path of the distributed runtime.
+"""``AgentState`` and ``AgentExchange`` as their CDR bytes: the hot path of the distributed runtime
+(and the small ``AgentProgress``, read from raw subscriptions too, so that no garbage is parsed by rclpy).
 
 The agent node publishes these bytes raw and its neighbour links (and the monitor, and the topology
 manager when it tracks progress) subscribe with ``raw=True`` and decode them here, so no rclpy
@@ -39,7 +40,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from .errors import MessageError
-from .wire import ExchangeSample, StateSample
+from .wire import ExchangeSample, ProgressSample, StateSample
 
 __all__ = [
     "ENCAPSULATION_LE",
@@ -50,6 +51,9 @@ __all__ = [
     "encode_exchange",
     "decode_exchange",
     "exchange_or_reason",
+    "encode_progress",
+    "decode_progress",
+    "progress_or_reason",
 ]
 
 #: XCDR1 (plain CDR) little endian, options 0
@@ -174,6 +178,24 @@ def encode_exchange(s: ExchangeSample) -> bytes:
     args = [ENCAPSULATION_LE, sec, nsec, len(name), name, s.agent_id, s.sample, t, len(theta), *theta,
             len(v), *v, s.run_id]
     return _pack(layout, s, "AgentExchange", args)
+
+
+def encode_progress(s: ProgressSample) -> bytes:
+    """The CDR bytes (XCDR1, little endian) of ``AgentProgress`` ``s`` (stamp ``s.stamp_ns``, frame_id the
+    name): header, then agent_id (uint32), sample and run_id (uint64, aligned to 8)."""
+    ns = int(s.stamp_ns)
+    if not 0 <= ns < 2**31 * 1_000_000_000:
+        raise MessageError(f"agent {s.name!r} sample {s.sample}: AgentProgress: stamp {ns} ns cannot be a header "
+                           "stamp (expected 0 <= t < 2^31 s)")
+    sec, nsec = divmod(ns, 1_000_000_000)
+    name = _name(s)
+    pos = 12 + len(name)                     # relative to the end of the encapsulation header
+    pad_id = -pos % 4
+    pos += pad_id + 4
+    pad_sample = -pos % 8
+    layout = struct.Struct(f"<4siII{len(name)}s{pad_id}xI{pad_sample}xQQ")
+    return _pack(layout, s, "AgentProgress", [ENCAPSULATION_LE, sec, nsec, len(name), name, s.agent_id, s.sample,
+                                              s.run_id])
 
 
 # ------------------------------------------------------------------------------------------------
@@ -410,6 +432,19 @@ def decode_exchange(data: Any) -> ExchangeSample:
     return ExchangeSample(agent_id, name, sample, t, theta, v, run_id)
 
 
+def decode_progress(data: Any) -> ProgressSample:
+    """The :class:`~consensus_core.wire.ProgressSample` of the CDR bytes of an ``AgentProgress`` (either byte
+    order; :class:`~consensus_core.errors.MessageError` as :func:`decode_state`; checks:
+    :func:`consensus_core.wire.check_progress`)."""
+    r = _Reader(data, "AgentProgress")
+    sec, nsec, name = r.header()
+    agent_id = r.scalar(r.o.u32, "agent_id")
+    sample = r.scalar(r.o.u64, "sample")
+    run_id = r.scalar(r.o.u64, "run_id")
+    r.finish()
+    return ProgressSample(agent_id, name, sample, sec * 1_000_000_000 + nsec, run_id)
+
+
 def state_or_reason(data: Any) -> tuple[StateSample | None, tuple[str, str] | None]:
     """``(sample, None)``, or ``(None, ("malformed", detail))`` for bytes :func:`decode_state` refuses."""
     try:
@@ -422,5 +457,13 @@ def exchange_or_reason(data: Any) -> tuple[ExchangeSample | None, tuple[str, str
     """``(sample, None)``, or ``(None, ("malformed", detail))`` for bytes :func:`decode_exchange` refuses."""
     try:
         return decode_exchange(data), None
+    except MessageError as exc:
+        return None, ("malformed", str(exc))
+
+
+def progress_or_reason(data: Any) -> tuple[ProgressSample | None, tuple[str, str] | None]:
+    """``(sample, None)``, or ``(None, ("malformed", detail))`` for bytes :func:`decode_progress` refuses."""
+    try:
+        return decode_progress(data), None
     except MessageError as exc:
         return None, ("malformed", str(exc))

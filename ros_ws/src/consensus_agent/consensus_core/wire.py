@@ -18,6 +18,8 @@ topic                        type                                 QoS (:class:`Q
 ===========================  ===================================  ==========================================
 ``<agent_name>/state``       ``consensus_interfaces/msg/AgentState``  reliable, transient local, keep last
                                                                   ``runtime.qos_depth`` (:func:`state_qos`)
+``<agent_name>/progress``    ``consensus_interfaces/msg/AgentProgress``  reliable, transient local, keep last 1
+                                                                  (lockstep only; :data:`PROGRESS_QOS`)
 ``topology``                 ``consensus_interfaces/msg/Topology``    reliable, transient local, keep last 100,
                                                                   automatic liveliness, lease 2 s
 ``experiment``               ``consensus_interfaces/msg/Experiment``  reliable, transient local, keep last 1
@@ -47,12 +49,14 @@ __all__ = [
     "TOPOLOGY",
     "EXPERIMENT",
     "AGENT_EXCHANGE",
+    "AGENT_PROGRESS",
     "READY",
     "TOPOLOGY_TOPIC",
     "EXPERIMENT_TOPIC",
     "READY_TOPIC",
     "state_topic",
     "exchange_topic",
+    "progress_topic",
     "resolve",
     "state_topic_agent",
     "QosSpec",
@@ -61,9 +65,11 @@ __all__ = [
     "TOPOLOGY_LIVELINESS_LEASE",
     "EXPERIMENT_QOS",
     "READY_QOS",
+    "PROGRESS_QOS",
     "MessageTypes",
     "StateSample",
     "ExchangeSample",
+    "ProgressSample",
     "TopologySegment",
     "ExperimentInfo",
     "encode_state",
@@ -72,6 +78,10 @@ __all__ = [
     "encode_exchange",
     "decode_exchange",
     "check_exchange",
+    "encode_progress",
+    "decode_progress",
+    "check_progress",
+    "progress_stamp_ns",
     "encode_topology",
     "decode_topology",
     "encode_experiment",
@@ -80,6 +90,7 @@ __all__ = [
     "new_run_id",
     "run_id_of",
     "REJECT_REASONS",
+    "PROGRESS_REJECT_REASONS",
 ]
 
 # ------------------------------------------------------------------------------------------------
@@ -90,6 +101,7 @@ AGENT_STATE = f"{PACKAGE}/msg/AgentState"
 TOPOLOGY = f"{PACKAGE}/msg/Topology"
 EXPERIMENT = f"{PACKAGE}/msg/Experiment"
 AGENT_EXCHANGE = f"{PACKAGE}/msg/AgentExchange"
+AGENT_PROGRESS = f"{PACKAGE}/msg/AgentProgress"
 READY = "std_msgs/msg/String"
 DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
 
@@ -103,6 +115,7 @@ READY_TOPIC = "ready"
 DIAGNOSTICS_TOPIC = "diagnostics"
 _STATE_SUFFIX = "/state"
 _EXCHANGE_SUFFIX = "/exchange"
+_PROGRESS_SUFFIX = "/progress"
 
 
 def state_topic(agent_name: str) -> str:
@@ -114,6 +127,12 @@ def exchange_topic(agent_name: str) -> str:
     """``<agent_name>/exchange`` (relative): agent ``agent_name``'s AgentExchange topic (theta and v,
     ``design.exchange: observer``)."""
     return f"{agent_name}{_EXCHANGE_SUFFIX}"
+
+
+def progress_topic(agent_name: str) -> str:
+    """``<agent_name>/progress`` (relative): agent ``agent_name``'s AgentProgress topic (lockstep: its newest
+    sample, published sparsely; read by its in-neighbours' flow control and the topology manager)."""
+    return f"{agent_name}{_PROGRESS_SUFFIX}"
 
 
 def resolve(namespace: str, topic: str) -> str:
@@ -164,6 +183,9 @@ EXPERIMENT_QOS = QosSpec(True, True, 1)
 READY_QOS = QosSpec(True, True, 50)
 #: one latched status per agent (a late subscriber gets each agent's newest)
 DIAGNOSTICS_QOS = QosSpec(True, True, 1)
+#: ``<agent>/progress``: only the newest report matters (progress only grows), latched for a late reader;
+#: reliable, so the newest report is always delivered (an overwritten older one is never needed)
+PROGRESS_QOS = QosSpec(True, True, 1)
 
 # ------------------------------------------------------------------------------------------------
 # records
@@ -187,6 +209,7 @@ class MessageTypes:
     Header: type
     Time: type
     AgentExchange: type | None = None
+    AgentProgress: type | None = None
     uint32_array: Callable[[Any], Any] = lambda values: [int(v) for v in values]
 
 
@@ -227,6 +250,17 @@ class ExchangeSample(NamedTuple):
     t: float
     theta: np.ndarray
     v: np.ndarray
+    run_id: int = 0
+
+
+class ProgressSample(NamedTuple):
+    """One ``AgentProgress``: agent ``agent_id`` (``name``) has published its AgentState of sample ``sample``
+    (lockstep). ``stamp_ns``: the header stamp, t_k in ns (simulation time)."""
+
+    agent_id: int
+    name: str
+    sample: int
+    stamp_ns: int
     run_id: int = 0
 
 
@@ -334,7 +368,7 @@ REJECT_REASONS = {
 }
 
 
-def _check_origin(s: StateSample | ExchangeSample, j: int, name: str, run_id: int | None) -> tuple[str, str] | None:
+def _check_origin(s: StateSample | ExchangeSample | ProgressSample, j: int, name: str, run_id: int | None) -> tuple[str, str] | None:
     """``foreign_run`` (``run_id`` given and not the sample's) or ``sender`` (agent_id / frame_id)."""
     if run_id is not None and s.run_id != run_id:
         return "foreign_run", f"run_id {s.run_id}, this run is {run_id}"
@@ -432,6 +466,59 @@ def check_exchange(s: ExchangeSample, j: int, name: str, theta: int, outputs: in
     if not (math.isfinite(s.t) and np.isfinite(s.theta).all() and np.isfinite(s.v).all()):
         return "non_finite", "non-finite t, theta or v"
     return _check_time(s, h, last)
+
+
+# ------------------------------------------------------------------------------------------------
+# AgentProgress
+# ------------------------------------------------------------------------------------------------
+def progress_stamp_ns(sample: int, h: float) -> int:
+    """The header stamp of a progress report of ``sample``: t_k = k h rounded to ns (as AgentState's)."""
+    return round(float(int(sample) * h) * 1e9)
+
+
+def encode_progress(types: MessageTypes, s: ProgressSample) -> Any:
+    """The ``AgentProgress`` message of ``s`` (stamp ``s.stamp_ns``, frame_id the agent's name)."""
+    return types.AgentProgress(header=types.Header(stamp=_time(types, s.stamp_ns), frame_id=s.name),
+                               agent_id=int(s.agent_id), sample=int(s.sample), run_id=int(s.run_id))
+
+
+def decode_progress(msg: Any) -> ProgressSample:
+    """An ``AgentProgress`` message as a :class:`ProgressSample` (no checks: see :func:`check_progress`)."""
+    return ProgressSample(agent_id=int(msg.agent_id), name=str(msg.header.frame_id), sample=int(msg.sample),
+                          stamp_ns=stamp_ns(msg.header.stamp), run_id=run_id_of(msg))
+
+
+#: Why a received AgentProgress is rejected (an agent's report counts them as ``progress_<reason>`` per
+#: sender, next to its state rejections, :data:`REJECT_REASONS`).
+PROGRESS_REJECT_REASONS = {
+    "malformed": "bytes that are not an AgentProgress (truncated, oversized, garbled: consensus_core.cdr)",
+    "foreign_run": "run_id of another experiment run",
+    "sender": "agent_id / frame_id do not match the topic",
+    "stamp": "the header stamp is not t_k = k h of its sample k",
+    "ahead": "a sample beyond the last one of the run",
+    "duplicate": "the sample of the newest report again",
+    "stale": "older than the newest report received (out of order)",
+}
+
+
+def check_progress(s: ProgressSample, j: int, name: str, *, run_id: int | None = None, h: float | None = None,
+                   last: int | None = None) -> tuple[str, str] | None:
+    """Why the AgentProgress ``s`` (decoded; received on agent ``j``'s progress topic) is rejected, or None.
+
+    Reasons (:data:`PROGRESS_REJECT_REASONS`): ``foreign_run`` (``run_id`` given and not the message's),
+    ``sender`` (agent_id / frame_id), ``ahead`` (with ``last``: a sample beyond the run's last one) and
+    ``stamp`` (with ``h``: the header stamp is not k h rounded to ns). ``duplicate`` and ``stale`` are
+    the receiver's (it knows the newest report).
+    """
+    problem = _check_origin(s, j, name, run_id)
+    if problem is not None:
+        return problem
+    if last is not None and s.sample > last:
+        return "ahead", f"sample {s.sample} beyond the last sample {last} of the run"
+    if h is not None and s.stamp_ns != progress_stamp_ns(s.sample, h):
+        return "stamp", (f"stamp {s.stamp_ns} ns at sample {s.sample}, expected k h = "
+                         f"{progress_stamp_ns(s.sample, h)} ns")
+    return None
 
 
 # ------------------------------------------------------------------------------------------------

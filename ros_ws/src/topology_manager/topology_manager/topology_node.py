@@ -9,11 +9,12 @@ topology is the one-segment case (valid_until = +inf). It also publishes the exp
 description once on ``<ns>/experiment`` (transient local) so a recording is self-contained.
 
 Start: segment 0 is published only once the ROS graph is connected -- every agent state topic has
-a publisher and its expected subscribers (its in- and out-neighbours in lockstep mode, its
-out-neighbours in real-time mode; this manager when it runs the lockstep clock of a switching
-topology; every expected observer; with ``design.exchange: observer`` the agents' subscriptions are on
-``<agent>/exchange`` instead, the observers' on ``<agent>/state``), the topology topic has N + (number
-of observers) subscribers,
+a publisher and its expected subscribers (its out-neighbours, the readers of its xi_hat; every
+expected observer; with ``design.exchange: observer`` the agents' subscriptions are on
+``<agent>/exchange`` instead, the observers' on ``<agent>/state``), in lockstep every agent progress
+topic has a publisher and its expected subscribers (its in-neighbours, whose flow control reads it;
+this manager when it runs the lockstep clock of a switching topology), the topology topic has N +
+(number of observers) subscribers,
 and every expected observer has announced on ``<ns>/ready`` that ITS OWN subscriptions have matched
 their publishers (:mod:`consensus_agent.readiness`). The graph counts above are what the publishers'
 side sees; DDS discovery is not symmetric, and an observer (recorder, monitor: outside the lockstep
@@ -27,9 +28,11 @@ Clock:
 
 lockstep
     (Only with more than one segment; a fixed topology needs no clock.) Segment s is released once every agent has published the sample at which it is needed, i.e.
-    when valid_from(s) <= tau = min_i t_{k_i}, k_i the newest sample of agent i (the earliest time any
-    agent still needs a graph for). An agent therefore always knows which graph holds at t_k before
-    it computes sample k, and no agent learns a switch before the slowest one reaches it.
+    when valid_from(s) <= tau = min_i t_{k_i}, k_i the newest progress agent i reported on
+    ``<agent>/progress`` (sparse: every S samples, and when the agent waits for a segment, so the
+    slowest agent's report reaches the start of the segment it waits for; :mod:`consensus_core.progress`).
+    An agent therefore always knows which graph holds at t_k before it computes sample k, and no agent
+    learns a switch before the slowest one reaches it.
 realtime
     Segment 0 is stamped with the common wall start time t0 = now + start_delay; segment s is
     published at wall time t0 + valid_from(s) / time_scale.
@@ -56,11 +59,12 @@ from consensus_agent import params, qos
 from consensus_agent.throttle import LogThrottle
 from consensus_agent.readiness import parse_ready
 from consensus_agent.spinning import run_node_main
-from consensus_interfaces.msg import AgentState, Experiment, Topology
-from consensus_core import cdr, wire
+from consensus_interfaces.msg import AgentProgress, Experiment, Topology
+from consensus_core import wire
 from consensus_core.design import NetworkDesign
 from consensus_core.errors import ConfigError, ConsensusError
 from consensus_core.network.markov import Segment, sample_path_from_seed
+from consensus_core.progress import ProgressBook
 
 __all__ = ["TopologyManagerNode", "DiscoveryTimeout", "NODE_NAME", "main"]
 
@@ -128,7 +132,6 @@ class TopologyManagerNode(Node):
         self.started = False
         self.t0_ns: int | None = None
         self._names = [a.name for a in d.agents]
-        self._newest = [-1] * d.N
         self._all_done_logged = False
         self._deadline_ns: int | None = None
         self._throttle = LogThrottle(5.0)
@@ -137,14 +140,17 @@ class TopologyManagerNode(Node):
 
         self._topo_pub = self.create_publisher(Topology, wire.TOPOLOGY_TOPIC, qos.topology_qos())
         self._exp_pub = self.create_publisher(Experiment, wire.EXPERIMENT_TOPIC, qos.experiment_qos())
-        self._state_subs = []
-        # The lockstep clock needs the agents' progress only when there is a switch to release.
+        self._progress_subs = []
+        # The lockstep clock needs the agents' progress only when there is a switch to release: from their
+        # sparse progress reports (raw bytes, checked by the book), not their state streams (issue 11).
         self.tracks_progress = self.mode == "lockstep" and len(self.segments) > 1
+        #: every agent's newest reported progress; rejected reports counted per sender and reason
+        self.progress = ProgressBook(self._names, range(d.N) if self.tracks_progress else (),
+                                     run_id=cfg.runtime.run_id, h=st.h, last=st.num_samples)
         if self.tracks_progress:
-            profile = qos.state_qos(st.qos_depth)
-            self._state_subs = [
-                self.create_subscription(AgentState, wire.state_topic(name),
-                                         lambda raw, i=i: self._on_state(i, raw), profile, raw=True)
+            self._progress_subs = [
+                self.create_subscription(AgentProgress, wire.progress_topic(name),
+                                         lambda raw, i=i: self._on_progress(i, raw), qos.progress_qos(), raw=True)
                 for i, name in enumerate(self._names)
             ]
         self._ready_sub = None
@@ -168,14 +174,17 @@ class TopologyManagerNode(Node):
         out: dict[str, tuple[int, list[str]]] = {}
         manager = [self.get_name()] if self.tracks_progress else []
         for a in d.agents:
-            subs = set(a.out_neighbours) | (set(a.in_neighbours) if self.mode == "lockstep" else set())
-            peers = [self._names[j] for j in sorted(subs)]
+            # the readers of its xi_hat (theta, v): its out-neighbours, in both modes
+            peers = [self._names[j] for j in a.out_neighbours]
             if d.observer is None:
-                out[self.resolve_topic_name(wire.state_topic(a.name))] = (len(peers) + len(manager) + rec,
-                                                                          peers + manager)
+                out[self.resolve_topic_name(wire.state_topic(a.name))] = (len(peers) + rec, peers)
             else:       # the observer exchange: peers read <agent>/exchange, observers still <agent>/state
                 out[self.resolve_topic_name(wire.exchange_topic(a.name))] = (len(peers), peers)
-                out[self.resolve_topic_name(wire.state_topic(a.name))] = (len(manager) + rec, manager)
+                out[self.resolve_topic_name(wire.state_topic(a.name))] = (rec, [])
+            if self.mode == "lockstep":     # its progress: its in-neighbours' flow control, the manager's clock
+                flow = [self._names[j] for j in a.in_neighbours]
+                out[self.resolve_topic_name(wire.progress_topic(a.name))] = (len(flow) + len(manager),
+                                                                             flow + manager)
         out[self.resolve_topic_name(wire.TOPOLOGY_TOPIC)] = (d.N + rec, list(self._names))
         return out
 
@@ -194,7 +203,8 @@ class TopologyManagerNode(Node):
                 present = {i.node_name for i in self.get_subscriptions_info_by_topic(topic)}
                 missing = [n for n in [*names, *(self.observers if topic in observed else ())] if n not in present]
                 problems.append(f"{topic}: {have}/{count} subscribers, missing {missing or '(unnamed)'}")
-        kinds = (wire.state_topic,) + ((wire.exchange_topic,) if self.design.observer is not None else ())
+        kinds = ((wire.state_topic,) + ((wire.exchange_topic,) if self.design.observer is not None else ())
+                 + ((wire.progress_topic,) if self.mode == "lockstep" else ()))
         for a in self.design.agents:
             for kind in kinds:
                 topic = self.resolve_topic_name(kind(a.name))
@@ -287,32 +297,27 @@ class TopologyManagerNode(Node):
             self.get_logger().info(f"segment {seg.index}: graph {d.graph_names[seg.mode]!r} on "
                                    f"[{seg.valid_from:.4f}, {seg.valid_until:.4f}) s")
 
-    def _on_state(self, i: int, raw: bytes) -> None:
-        # only the progress matters here: the run, the sender and a sample the run can have (raw
-        # subscription: the CDR bytes, decoded by consensus_core.cdr)
-        st = self.settings
-        msg, bad = cdr.state_or_reason(raw)
-        problem = None
-        if bad is not None:
-            problem = bad[1]
-        elif msg.run_id != st.config.runtime.run_id:
-            problem = f"run_id {msg.run_id} of another run (this run is {st.config.runtime.run_id})"
-        elif msg.agent_id != i or msg.name != self._names[i]:
-            problem = f"agent_id {msg.agent_id} / frame_id {msg.name!r}"
-        elif msg.sample > st.num_samples:
-            problem = f"sample {msg.sample} beyond the last sample {st.num_samples}"
+    def _on_progress(self, i: int, raw: bytes) -> None:
+        # the run, the sender, the stamp and a sample the run can have (raw subscription: the CDR bytes,
+        # decoded by consensus_core.cdr and checked by wire.check_progress, in the progress book)
+        problem = self.progress.receive(i, raw)
         if problem is not None:
             if self._throttle(i):
-                self.get_logger().warning(f"ignored a state on the topic of {self._names[i]!r}: {problem}")
+                self.get_logger().warning(f"ignored a progress report on the topic of {self._names[i]!r}: "
+                                          f"{problem[1]} [{problem[0]}; {self.progress.rejected()}]")
             return
-        if msg.sample > self._newest[i]:
-            self._newest[i] = int(msg.sample)
-            self._release_lockstep()
+        self._release_lockstep()
+
+    def destroy_node(self) -> None:
+        book = getattr(self, "progress", None)
+        if book is not None and book.dropped:
+            self.get_logger().warning(f"rejected progress reports (sender: reason: count): {book.rejected()}")
+        super().destroy_node()
 
     def _release_lockstep(self) -> None:
-        if not self.started:
+        if not self.started or not self.tracks_progress:
             return
-        k_min = min(self._newest)
+        k_min = self.progress.slowest()
         if k_min < 0:
             return
         tau = k_min * self.settings.h           # the earliest time some agent still needs a graph for

@@ -15,7 +15,7 @@ from rosbags.typesys.store import Typestore
 
 from .. import wire
 from ..errors import BagError
-from ..wire import AGENT_EXCHANGE, AGENT_STATE, EXPERIMENT, PACKAGE, TOPOLOGY
+from ..wire import AGENT_EXCHANGE, AGENT_PROGRESS, AGENT_STATE, EXPERIMENT, PACKAGE, TOPOLOGY
 
 __all__ = [
     "PACKAGE",
@@ -32,7 +32,7 @@ __all__ = [
 
 _SEPARATOR = "=" * 80 + "\n"
 
-MESSAGE_NAMES = ("AgentState", "Topology", "Experiment", "AgentExchange")
+MESSAGE_NAMES = ("AgentState", "Topology", "Experiment", "AgentExchange", "AgentProgress")
 
 # ros_ws/src/consensus_agent/consensus_core/bag/typestore.py -> ros_ws/src/consensus_interfaces/msg
 _SOURCE_MSG_DIR = Path(__file__).resolve().parents[3] / PACKAGE / "msg"
@@ -140,6 +140,7 @@ def message_types(store: Typestore) -> wire.MessageTypes:
     """The rosbags message classes of ``store`` for :func:`consensus_core.wire.encode_state` and friends."""
     return wire.MessageTypes(AgentState=store.types[AGENT_STATE], Topology=store.types[TOPOLOGY],
                              Experiment=store.types[EXPERIMENT], AgentExchange=store.types[AGENT_EXCHANGE],
+                             AgentProgress=store.types[AGENT_PROGRESS],
                              Header=store.types["std_msgs/msg/Header"],
                              Time=store.types["builtin_interfaces/msg/Time"],
                              uint32_array=lambda values: np.asarray(values, dtype=np.uint32).ravel())

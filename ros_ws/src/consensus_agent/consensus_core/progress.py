@@ -1,0 +1,135 @@
+"""Lockstep flow control from sparse progress reports (issue 11: fewer deliveries per sample).
+
+A lockstep agent i computes sample k_i + 1 only when
+
+(a) it holds the topology segment covering t_{k_i} (released by the topology manager),
+(b) it holds sample k_i of every active in-neighbour (their AgentState / AgentExchange), and
+(c) flow control: every out-neighbour o (an agent that reads i's state, in any graph of the set) is
+    known to have reached at least sample k_i + 1 - W (W = ``runtime.lockstep_window``),
+    :func:`held_by`.
+
+What i knows of o's progress is the newest ``AgentProgress`` o published (``<o>/progress``), not o's
+state stream: i does not subscribe to its out-neighbours' states at all. An agent reports its progress
+k (:func:`reports_progress`) when k is a multiple of the stride S (:func:`progress_stride`), at the
+run's last sample, and when it starts waiting at k for a topology segment it does not hold (once per
+k). A report of k is sent after the state of sample k, so known progress <= true progress; and since
+multiples of S are never skipped, the newest report of o is >= floor(k_o / S) S >= k_o - S + 1.
+
+Why this cannot deadlock (S <= W), and keeps the window
+-------------------------------------------------------
+*Window.* i advances to k_i + 1 only when P_i(o) >= k_i + 1 - W, and P_i(o) <= k_o, so k_i <= k_o + W
+for every out-neighbour o at all times (k_o never decreases): the bound of the state history
+(``runtime.qos_depth`` > W) is the one it was when i read o's states.
+
+*No deadlock.* Suppose the run is not finished and every report sent has been delivered (reliable
+QoS; keep last 1 still delivers the newest), and let m be an agent with the smallest sample k_m (<
+the last). (c): for each out-neighbour o of m, P_m(o) >= k_o - S + 1 >= k_m - S + 1 >= k_m + 1 - W
+because S <= W: m is not held by flow control. (b): each in-neighbour j has k_j >= k_m, so its
+sample k_m is published (and, j being at most W ahead of m, still in its history). (a): if m lacks
+its segment, let s be the first segment not released and k* the first sample with t_{k*} >=
+valid_from(s); every sample < k* has its segment, so k_m >= k*, and no agent can be past k* (it
+would have held s), so every agent is at k* and waits there for s; each has then reported k* (the
+waiting rule), so the manager's slowest known agent is at t_{k*} >= valid_from(s) and it releases s.
+So in every such state the slowest agent can move: the run cannot stall. With S = W + 1 it can: two
+agents reading each other stop at k = W, each knowing only the other's report 0 < W + 1 - W.
+
+S = max(1, W // 2) is the choice (:func:`progress_stride`): an agent can always run W - S + 1
+samples ahead of what it knows (half the window) while sending one report per S samples instead of
+one state to each out-neighbour per sample.
+
+This module is ROS-free: the agent node and the topology manager feed :class:`ProgressBook` with the
+raw bytes of their ``<agent>/progress`` subscriptions; ``tests/test_progress.py`` runs the same
+decision functions on simulated networks.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Callable, Iterable, Sequence
+
+from . import cdr, wire
+
+__all__ = ["progress_stride", "reports_progress", "held_by", "ProgressBook"]
+
+
+def progress_stride(window: int) -> int:
+    """The progress stride S for the lockstep window W: max(1, W // 2) (deadlock-free for any S <= W)."""
+    if isinstance(window, bool) or not isinstance(window, int) or window < 1:
+        raise ValueError(f"expected a lockstep window W >= 1, found {window!r}")
+    return max(1, window // 2)
+
+
+def reports_progress(k: int, *, stride: int, last: int, waiting: bool = False) -> bool:
+    """Whether an agent that has published sample ``k`` reports it: k a multiple of ``stride``, k the last
+    sample, or (``waiting``) it waits at k for a topology segment it does not hold. The caller sends each
+    k once."""
+    return k % stride == 0 or k >= last or waiting
+
+
+def held_by(k: int, out: Iterable[int], known: Callable[[int], int], window: int) -> list[int]:
+    """The out-neighbours that hold sample k + 1 back: those whose known progress ``known(o)`` (-1: none)
+    is below k + 1 - W."""
+    need = k + 1 - window
+    return [o for o in out if known(o) < need]
+
+
+class ProgressBook:
+    """The newest progress reported by each of some agents, from the raw bytes of their progress topics.
+
+    Every message is decoded (:func:`consensus_core.cdr.progress_or_reason`) and checked
+    (:func:`consensus_core.wire.check_progress`: run id, sender, stamp, a sample within the run) before
+    it counts; a report not newer than the newest is a ``duplicate`` / ``stale``. Rejections are counted
+    per (sender, reason) in :attr:`dropped` (reasons: :data:`consensus_core.wire.PROGRESS_REJECT_REASONS`).
+
+    Parameters
+    ----------
+    names
+        Every agent's name, by index.
+    agents
+        The indices whose progress is tracked.
+    run_id, h, last
+        The run's id, sample period [s] and last sample.
+    """
+
+    def __init__(self, names: Sequence[str], agents: Iterable[int], *, run_id: int, h: float, last: int) -> None:
+        self._names = list(names)
+        self._run_id, self._h, self._last = int(run_id), float(h), int(last)
+        self._newest = {int(j): -1 for j in agents}
+        self.dropped: Counter = Counter()
+
+    @property
+    def agents(self) -> tuple[int, ...]:
+        return tuple(sorted(self._newest))
+
+    def newest(self, j: int) -> int:
+        """The newest sample agent j reported; -1 before its first report."""
+        return self._newest[j]
+
+    def slowest(self) -> int:
+        """The smallest newest report over the tracked agents (-1 while one has reported nothing)."""
+        return min(self._newest.values(), default=-1)
+
+    def receive(self, j: int, raw) -> tuple[str, str] | None:
+        """Take the bytes received on agent j's progress topic; None if accepted (the newest is updated),
+        else ``(reason, detail)`` (counted in :attr:`dropped`)."""
+        msg, problem = cdr.progress_or_reason(raw)
+        if problem is None:
+            problem = wire.check_progress(msg, j, self._names[j], run_id=self._run_id, h=self._h, last=self._last)
+        if problem is None:
+            newest = self._newest[j]
+            if msg.sample == newest:
+                problem = "duplicate", f"progress {msg.sample} reported twice"
+            elif msg.sample < newest:
+                problem = "stale", f"progress {msg.sample} older than the newest reported, {newest} (out of order)"
+        if problem is not None:
+            self.dropped[(self._names[j], problem[0])] += 1
+            return problem
+        self._newest[j] = int(msg.sample)
+        return None
+
+    def rejected(self, prefix: str = "") -> dict[str, dict[str, int]]:
+        """Rejected reports: sender -> ``prefix + reason`` -> count."""
+        out: dict[str, dict[str, int]] = {}
+        for (who, reason), n in sorted(self.dropped.items()):
+            out.setdefault(who, {})[prefix + reason] = n
+        return out

@@ -1,0 +1,255 @@
+"""consensus_core.progress: lockstep flow control from sparse progress reports (no ROS).
+
+* the stride S = max(1, W // 2) and the reporting rule (multiples of S, the last sample, a wait for a
+  topology segment);
+* simulated networks (random directed graphs with 2-cycles, random agent speeds, random delivery order
+  of the reports, Markov segments released by the manager's rule from the reports) driven by the
+  decision functions the agent node uses never deadlock and never let an agent run more than W samples
+  ahead of an out-neighbour, for S in {1, W // 2, W}; S = W + 1 deadlocks (the bound of the proof is
+  tight), so the simulation can see a deadlock;
+* ProgressBook refuses malformed, foreign, forged, stamped-wrong, impossible, repeated and out-of-order
+  reports by name and counts them per sender; the CDR bytes are rosbags' bytes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from consensus_core import cdr, wire
+from consensus_core.bag import consensus_typestore, message_types
+from consensus_core.progress import ProgressBook, held_by, progress_stride, reports_progress
+
+
+def test_stride_is_half_the_window_and_at_least_one():
+    assert [progress_stride(w) for w in (1, 2, 3, 4, 5, 100, 101)] == [1, 1, 1, 2, 2, 50, 50]
+    for bad in (0, -3, 2.0, True, None):
+        with pytest.raises(ValueError, match="lockstep window"):
+            progress_stride(bad)
+
+
+def test_reporting_rule():
+    got = [k for k in range(0, 24) if reports_progress(k, stride=5, last=23)]
+    assert got == [0, 5, 10, 15, 20, 23]
+    assert reports_progress(7, stride=5, last=23, waiting=True)
+    assert held_by(9, [3, 4, 5], {3: 7, 4: 8, 5: -1}.get, window=2) == [3, 5]    # needs >= 9 + 1 - 2 = 8
+
+
+# ------------------------------------------------------------------------------------------------
+# a simulated lockstep network running the node's decision functions
+# ------------------------------------------------------------------------------------------------
+class Network:
+    """Agents at samples k_i; an agent advances (the order of AgentNode._advance: segment, flow control,
+    in-neighbours' sample k) only when allowed and reports progress by the node's rule. Reports and
+    segments are delivered one at a time in random order; per (writer, reader) only the newest pending
+    report is kept (reliable, keep last 1)."""
+
+    def __init__(self, adj: np.ndarray, *, window: int, stride: int, last: int, starts: list[int], rng):
+        n = adj.shape[0]
+        self.n, self.W, self.S, self.last, self.rng = n, window, stride, last, rng
+        self.inn = [list(np.flatnonzero(adj[i])) for i in range(n)]          # i receives from j
+        self.out = [list(np.flatnonzero(adj[:, i])) for i in range(n)]       # j receives from i
+        self.starts = [0, *starts]                  # first sample of each segment
+        self.k = [0] * n
+        self.reported = [-1] * n
+        self.known = [dict.fromkeys(self.out[i], -1) for i in range(n)]
+        self.manager = [-1] * n
+        self.released = 1
+        self.held = [1] * n                         # segments each agent holds
+        self.pending: dict[tuple, int] = {}         # (reader, writer) -> newest report; reader "M": the manager
+        self.seg_pending: dict[int, int] = {}
+        self.speed = rng.uniform(0.05, 1.0, size=n)
+        self.max_lead = 0
+        self.flow_holds = 0
+        for i in range(n):
+            self._report(i, 0)
+
+    def _segment(self, k: int) -> int:
+        return int(np.searchsorted(self.starts, k, side="right")) - 1
+
+    def _report(self, i: int, k: int, waiting: bool = False) -> None:
+        if k <= self.reported[i] or not reports_progress(k, stride=self.S, last=self.last, waiting=waiting):
+            return
+        self.reported[i] = k
+        for j in self.inn[i]:
+            self.pending[(j, i)] = k
+        self.pending[("M", i)] = k
+
+    def blocked(self, i: int) -> str | None:
+        k = self.k[i]
+        if k >= self.last:
+            return "done"
+        if self._segment(k) >= self.held[i]:
+            return "segment"
+        if held_by(k, self.out[i], self.known[i].__getitem__, self.W):
+            return "flow"
+        if any(self.k[j] < k for j in self.inn[i]):
+            return "data"
+        return None
+
+    def advance(self, i: int, budget: int) -> None:
+        for _ in range(budget):
+            why = self.blocked(i)
+            if why == "segment":
+                self._report(i, self.k[i], waiting=True)
+            if why is not None:
+                self.flow_holds += why == "flow"
+                return
+            self.k[i] += 1
+            for o in self.out[i]:
+                self.max_lead = max(self.max_lead, self.k[i] - self.k[o])
+            self._report(i, self.k[i])
+        why = self.blocked(i)                       # the node's loop checks the next sample at once
+        if why == "segment":
+            self._report(i, self.k[i], waiting=True)
+
+    def deliver(self, key) -> None:
+        reader, writer = key
+        k = self.pending.pop(key)
+        if reader == "M":
+            self.manager[writer] = k
+            tau = min(self.manager)                 # the manager's rule: slowest known progress
+            while self.released < len(self.starts) and tau >= 0 and self.starts[self.released] <= tau:
+                self.released += 1
+                for a in range(self.n):
+                    self.seg_pending[a] = self.released
+        else:
+            assert k > self.known[reader][writer]   # per writer and reader in order, newest only
+            self.known[reader][writer] = k
+
+    def run(self, max_events: int = 200_000) -> bool:
+        """True when every agent reached the last sample; False on a deadlock."""
+        for _ in range(max_events):
+            if min(self.k) >= self.last:
+                return True
+            movable = [i for i in range(self.n) if self.blocked(i) is None]
+            msgs = list(self.pending)
+            segs = list(self.seg_pending)
+            if not (movable or msgs or segs):
+                return False
+            weights = np.concatenate([self.speed[movable], np.full(len(msgs) + len(segs), 0.5)])
+            c = self.rng.choice(len(weights), p=weights / weights.sum())
+            if c < len(movable):
+                self.advance(movable[c], int(self.rng.integers(1, 4)))
+            elif c < len(movable) + len(msgs):
+                self.deliver(msgs[c - len(movable)])
+            else:
+                a = segs[c - len(movable) - len(msgs)]
+                self.held[a] = self.seg_pending.pop(a)
+                self.advance(a, 1)
+        raise AssertionError("no end within the event budget")
+
+
+def random_graph(rng, n: int) -> np.ndarray:
+    """Random directed graphs: with 2-cycles and rings (every agent reads and is read), or chains with
+    forward chords (a leader whose followers lag: there only flow control bounds the lead)."""
+    adj = (rng.random((n, n)) < 0.35).astype(float)
+    if rng.random() < 0.5:
+        for i in range(n):
+            adj[(i + 1) % n, i] = 1.0               # a ring
+    else:
+        adj = np.tril(adj, -1)                      # i receives from j < i only: a DAG ...
+        for i in range(1, n):
+            adj[i, i - 1] = 1.0                     # ... along the chain 0 -> 1 -> ... -> n-1
+    np.fill_diagonal(adj, 0.0)
+    return adj
+
+
+@pytest.mark.parametrize("window", [1, 2, 3, 5, 8])
+def test_no_deadlock_and_the_window_holds_for_every_stride_up_to_w(window):
+    rng = np.random.default_rng(window)
+    for stride in sorted({1, max(1, window // 2), window}):
+        holds = 0
+        for trial in range(6):
+            n = int(rng.integers(2, 7))
+            last = int(rng.integers(10, 40))
+            starts = sorted(set(int(s) for s in rng.integers(1, last, size=int(rng.integers(0, 4)))))
+            net = Network(random_graph(rng, n), window=window, stride=stride, last=last, starts=starts, rng=rng)
+            assert net.run(), (window, stride, trial, net.k, net.reported)
+            assert net.max_lead <= window, (window, stride, trial)
+            assert net.released == len(net.starts)
+            holds += net.flow_holds
+        assert holds > 0, (window, stride)          # the window did bind: the property was exercised
+
+
+def test_a_stride_beyond_the_window_deadlocks():
+    # two agents reading each other, W = 2, S = 3: both reach k = 2 knowing only the other's report 0,
+    # and sample 3 needs >= 3 - 2 = 1; the next report would be 3
+    adj = np.array([[0.0, 1.0], [1.0, 0.0]])
+    rng = np.random.default_rng(0)
+    net = Network(adj, window=2, stride=3, last=20, starts=[], rng=rng)
+    assert not net.run()
+    assert net.k == [2, 2] and net.reported == [0, 0]
+    assert [net.blocked(i) for i in range(2)] == ["flow", "flow"]
+    ok = Network(adj, window=2, stride=2, last=20, starts=[], rng=rng)
+    assert ok.run()
+
+
+def test_switching_waits_report_the_segment_start():
+    # with a stride longer than the run, only the waits (and sample 0, the last) tell the manager where
+    # the agents are: each segment is released exactly when every agent waits at its first sample
+    adj = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+    net = Network(adj, window=50, stride=50, last=30, starts=[7, 19], rng=np.random.default_rng(3))
+    assert net.run() and net.released == 3
+    assert net.reported == [30, 30, 30]
+
+
+# ------------------------------------------------------------------------------------------------
+# the book: what a receiver refuses
+# ------------------------------------------------------------------------------------------------
+H = 0.01
+NAMES = ["agent1", "agent2", "agent3"]
+
+
+def report(j: int = 1, k: int = 4, **kw) -> bytes:
+    fields = dict(agent_id=j, name=NAMES[j], sample=k, stamp_ns=wire.progress_stamp_ns(k, H), run_id=7)
+    fields.update(kw)
+    return cdr.encode_progress(wire.ProgressSample(**fields))
+
+
+def test_book_refuses_by_name_and_counts_per_sender():
+    book = ProgressBook(NAMES, [1, 2], run_id=7, h=H, last=50)
+    assert book.newest(1) == -1 and book.slowest() == -1
+    good = report(1, 4)
+    cases = [
+        (good[:-9], "malformed"),                                   # truncated
+        (good + bytes(8), "malformed"),                             # oversized
+        (b"\x00\x01\x00\x00" + b"\xff" * 40, "malformed"),         # garbled
+        (b"", "malformed"),
+        (report(1, 4, run_id=8), "foreign_run"),
+        (report(1, 4, agent_id=2), "sender"),
+        (report(1, 4, name="agent3"), "sender"),
+        (report(1, 4, stamp_ns=wire.progress_stamp_ns(5, H)), "stamp"),
+        (report(1, 51), "ahead"),
+        (report(1, 2**64 - 1, stamp_ns=0), "ahead"),
+    ]
+    for raw, reason in cases:
+        problem = book.receive(1, raw)
+        assert problem is not None and problem[0] == reason, (raw, problem)
+        assert problem[0] in wire.PROGRESS_REJECT_REASONS
+    assert book.newest(1) == -1                                     # nothing counted as progress
+    assert book.receive(1, good) is None and book.newest(1) == 4
+    assert book.receive(1, good)[0] == "duplicate"
+    assert book.receive(1, report(1, 3))[0] == "stale"
+    assert book.receive(2, report(2, 6)) is None
+    assert book.slowest() == 4
+    assert book.rejected(prefix="progress_") == {"agent2": {
+        "progress_ahead": 2, "progress_duplicate": 1, "progress_foreign_run": 1, "progress_malformed": 4,
+        "progress_sender": 2, "progress_stale": 1, "progress_stamp": 1}}
+
+
+def test_progress_bytes_are_rosbags_bytes_and_decode_back():
+    store = consensus_typestore()
+    types = message_types(store)
+    rng = np.random.default_rng(5)
+    for i in range(40):
+        name = "".join(rng.choice(list("ab_01"), size=i % 9)) + ("é" if i % 5 == 2 else "")
+        s = wire.ProgressSample(agent_id=int(rng.integers(0, 2**32)), name=name, sample=int(rng.integers(0, 2**63)),
+                                stamp_ns=int(rng.integers(0, 2**40)), run_id=int(rng.integers(0, 2**63)))
+        raw = cdr.encode_progress(s)
+        msg = wire.encode_progress(types, s)
+        assert raw == bytes(store.serialize_cdr(msg, wire.AGENT_PROGRESS)), i
+        assert cdr.decode_progress(raw) == s
+        assert wire.decode_progress(store.deserialize_cdr(raw, wire.AGENT_PROGRESS)) == s
+        big = bytes(store.serialize_cdr(msg, wire.AGENT_PROGRESS, little_endian=False))
+        assert cdr.decode_progress(big) == s
