@@ -7,6 +7,10 @@ monitor) in one process, on the paper's example.
   executors, and for the MIMO example (Section IV: p = 2 output channels, v, y in R^2, u in R^{m_i});
 * real-time mode reaches consensus (decreasing disagreement), publishes the age of the neighbour data
   it used, and a longer horizon at a faster time scale gets much closer to agreement;
+* lockstep flow control reads the out-neighbours' sparse progress reports: no agent subscribes to an
+  out-neighbour's state, and on a chain with W = 2 (the leader has no in-neighbour: only the window
+  holds it) the window binds, is never exceeded by the agents' true samples, and the run still equals
+  the reference bit for bit;
 * a run that cannot complete raises a named error that lists every agent's progress;
 * a SIGINT while the runner waits (main thread) ends the wait cleanly: RunInterrupted (a
   KeyboardInterrupt naming the progress), raised at a safe point, then every node closes; a SIGTERM
@@ -96,6 +100,48 @@ def test_lockstep_equals_reference(context, path, executor):
     assert e[0] == pytest.approx(2.8)
     assert e[-1] < 0.5 * e[0]
     assert np.all(np.diff(e[-100:]) < 0)
+
+
+def test_lockstep_flow_control_from_progress_reports_on_a_chain(context, monkeypatch):
+    from consensus_core import progress
+
+    chain = [[f"agent{i + 1}", f"agent{i}", 1.0] for i in range(1, 5)]     # agent_{i+1} <- agent_i
+    design = design_network(load_experiment(FIXED, overrides={
+        "simulation": {"T": 0.5}, "topology": {"graphs": [{"name": "chain", "edges": chain}]},
+        "runtime": {"lockstep_window": 2, "qos_depth": 10}}))
+    W = design.config.runtime.lockstep_window
+    assert progress.progress_stride(W) == 1
+    with InProcessRun(design, context=context) as inproc:
+        agents = {a.index: a for a in inproc.agents}
+        held, leads = [], []
+        real = progress.held_by
+
+        def watched(k, out, known, window):
+            out = tuple(out)
+            who = real(k, out, known, window)
+            me = next(a for a in agents.values() if a.k == k and tuple(a.agent.out_neighbours) == out)
+            if who:
+                held.append(me.agent.name)
+            else:       # the agent computes k + 1: by the TRUE samples of its out-neighbours, within W
+                leads.append(max((k + 1 - agents[o].k for o in out), default=0))
+            return who
+
+        monkeypatch.setattr(progress, "held_by", watched)
+        run = inproc.run(timeout=RUN_TIMEOUT)
+        ns = inproc.namespace
+        probe = inproc.monitor_node
+        for a in design.agents:
+            readers = [i.node_name for i in probe.get_subscriptions_info_by_topic(f"{ns}/{a.name}/state")]
+            # the readers of xi_hat (the out-neighbours) and the run's monitor; never an in-neighbour
+            assert sorted(readers) == sorted([design.agents[o].name for o in a.out_neighbours] + ["run_monitor"])
+            flow = [i.node_name for i in probe.get_subscriptions_info_by_topic(f"{ns}/{a.name}/progress")]
+            assert sorted(flow) == [design.agents[j].name for j in a.in_neighbours], a.name
+    assert "agent1" in held                    # the leader waited for agent2's reports: the window binds
+    assert leads and max(leads) <= W
+    ref = simulate_reference(design)
+    for (name, a), (_, b) in zip(_fields(run), _fields(ref)):
+        np.testing.assert_array_equal(a, b, err_msg=name)
+    assert run.meta["dropped"] == {} and all(d == {} for d in run.meta["link_dropped"].values())
 
 
 def test_lockstep_switching_uses_the_published_segments(context):
