@@ -2,7 +2,8 @@
 
 The layer sits between an agent and its in-neighbours' data (``impairments:`` section,
 :class:`~consensus_core.config.specs.ImpairmentSpec`). The transport is untouched (every message still
-arrives, is checked and drives the lockstep flow control); the layer decides what the control law sees.
+arrives and is checked; the lockstep flow control reads the progress reports, which the layer does not
+touch); the layer decides what the control law sees.
 
 Lockstep (a pure function, so the agent node and the centralised reference get identical numbers
 whatever order they ask in): message m (sample index) on link j -> i
