@@ -44,6 +44,7 @@ decision functions on simulated networks.
 
 from __future__ import annotations
 
+import numbers
 from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 
@@ -54,9 +55,9 @@ __all__ = ["progress_stride", "reports_progress", "held_by", "ProgressBook"]
 
 def progress_stride(window: int) -> int:
     """The progress stride S for the lockstep window W: max(1, W // 2) (deadlock-free for any S <= W)."""
-    if isinstance(window, bool) or not isinstance(window, int) or window < 1:
+    if isinstance(window, bool) or not isinstance(window, numbers.Integral) or window < 1:
         raise ValueError(f"expected a lockstep window W >= 1, found {window!r}")
-    return max(1, window // 2)
+    return max(1, int(window) // 2)
 
 
 def reports_progress(k: int, *, stride: int, last: int, waiting: bool = False) -> bool:
