@@ -135,7 +135,7 @@ def test_lockstep_flow_control_from_progress_reports_on_a_chain(context, monkeyp
             # the readers of xi_hat (the out-neighbours) and the run's monitor; never an in-neighbour
             assert sorted(readers) == sorted([design.agents[o].name for o in a.out_neighbours] + ["run_monitor"])
             flow = [i.node_name for i in probe.get_subscriptions_info_by_topic(f"{ns}/{a.name}/progress")]
-            assert sorted(flow) == [design.agents[j].name for j in a.in_neighbours], a.name
+            assert sorted(flow) == [design.agents[j].name for j in a.in_neighbours], a.name   # a chain: no 2-cycle
     assert "agent1" in held                    # the leader waited for agent2's reports: the window binds
     assert leads and max(leads) <= W
     ref = simulate_reference(design)

@@ -213,7 +213,8 @@ def test_distributed_lockstep_with_only_theta_and_v_on_the_wire_equals_the_refer
         for node in inproc.agents:
             topics = {sub.topic_name for sub in node.subscriptions}
             peers = {design.agents[j].name for j in node.agent.in_neighbours}
-            flow = {design.agents[o].name for o in node.agent.out_neighbours}   # lockstep flow control
+            # lockstep flow control: the progress of the out-neighbours whose exchange it does not read
+            flow = {design.agents[o].name for o in node.agent.out_neighbours if o not in node.agent.in_neighbours}
             assert topics == ({f"/consensus/{p}/exchange" for p in peers} | {"/consensus/topology"}
                               | {f"/consensus/{o}/progress" for o in flow})
         run = inproc.run(timeout=200.0)

@@ -42,7 +42,9 @@ class Network:
     """Agents at samples k_i; an agent advances (the order of AgentNode._advance: segment, flow control,
     in-neighbours' sample k) only when allowed and reports progress by the node's rule. Reports and
     segments are delivered one at a time in random order; per (writer, reader) only the newest pending
-    report is kept (reliable, keep last 1)."""
+    report is kept (reliable, keep last 1). As in the node, an out-neighbour that is also an in-neighbour
+    is known by its states (here: its true sample, states are delivered at once), the others by their
+    reports."""
 
     def __init__(self, adj: np.ndarray, *, window: int, stride: int, last: int, starts: list[int], rng):
         n = adj.shape[0]
@@ -52,7 +54,7 @@ class Network:
         self.starts = [0, *starts]                  # first sample of each segment
         self.k = [0] * n
         self.reported = [-1] * n
-        self.known = [dict.fromkeys(self.out[i], -1) for i in range(n)]
+        self.known = [{o: -1 for o in self.out[i] if o not in self.inn[i]} for i in range(n)]
         self.manager = [-1] * n
         self.released = 1
         self.held = [1] * n                         # segments each agent holds
@@ -72,7 +74,8 @@ class Network:
             return
         self.reported[i] = k
         for j in self.inn[i]:
-            self.pending[(j, i)] = k
+            if j not in self.out[i]:                # j reads i's state anyway
+                self.pending[(j, i)] = k
         self.pending[("M", i)] = k
 
     def blocked(self, i: int) -> str | None:
@@ -81,7 +84,8 @@ class Network:
             return "done"
         if self._segment(k) >= self.held[i]:
             return "segment"
-        if held_by(k, self.out[i], self.known[i].__getitem__, self.W):
+        known = lambda o: self.known[i][o] if o in self.known[i] else self.k[o]  # noqa: E731
+        if held_by(k, self.out[i], known, self.W):
             return "flow"
         if any(self.k[j] < k for j in self.inn[i]):
             return "data"
@@ -144,7 +148,7 @@ def random_graph(rng, n: int) -> np.ndarray:
     """Random directed graphs: with 2-cycles and rings (every agent reads and is read), or chains with
     forward chords (a leader whose followers lag: there only flow control bounds the lead)."""
     adj = (rng.random((n, n)) < 0.35).astype(float)
-    if rng.random() < 0.5:
+    if rng.random() < 0.4:
         for i in range(n):
             adj[(i + 1) % n, i] = 1.0               # a ring
     else:
@@ -162,7 +166,7 @@ def test_no_deadlock_and_the_window_holds_for_every_stride_up_to_w(window):
         holds = 0
         for trial in range(6):
             n = int(rng.integers(2, 7))
-            last = int(rng.integers(10, 40))
+            last = int(rng.integers(2 * window + 10, 2 * window + 40))
             starts = sorted(set(int(s) for s in rng.integers(1, last, size=int(rng.integers(0, 4)))))
             net = Network(random_graph(rng, n), window=window, stride=stride, last=last, starts=starts, rng=rng)
             assert net.run(), (window, stride, trial, net.k, net.reported)
@@ -173,14 +177,15 @@ def test_no_deadlock_and_the_window_holds_for_every_stride_up_to_w(window):
 
 
 def test_a_stride_beyond_the_window_deadlocks():
-    # two agents reading each other, W = 2, S = 3: both reach k = 2 knowing only the other's report 0,
-    # and sample 3 needs >= 3 - 2 = 1; the next report would be 3
-    adj = np.array([[0.0, 1.0], [1.0, 0.0]])
+    # a ring of three (each reads the one before it; its out-neighbour is known by reports only), W = 2,
+    # S = 3: every agent reaches k = 2 knowing only its out-neighbour's report 0, and sample 3 needs
+    # >= 3 - 2 = 1; the next report would be 3
+    adj = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
     rng = np.random.default_rng(0)
     net = Network(adj, window=2, stride=3, last=20, starts=[], rng=rng)
     assert not net.run()
-    assert net.k == [2, 2] and net.reported == [0, 0]
-    assert [net.blocked(i) for i in range(2)] == ["flow", "flow"]
+    assert net.k == [2, 2, 2] and net.reported == [0, 0, 0]
+    assert [net.blocked(i) for i in range(3)] == ["flow", "flow", "flow"]
     ok = Network(adj, window=2, stride=2, last=20, starts=[], rng=rng)
     assert ok.run()
 

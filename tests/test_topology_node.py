@@ -133,11 +133,12 @@ def harness(context):
 def test_expected_subscribers_follow_the_union_graph(harness):
     fixed = harness(design_of(FIXED), agents=False).manager.expected_subscribers()
     # fixed graph: agent1 <- agent2; agent2 <- agent1; agent3 <- agent1, agent2; ...: agent1's state is
-    # read by its out-neighbours agent2 and agent3 (their v); its progress by its in-neighbour agent2
-    # (flow control); no manager clock for a single segment
+    # read by its out-neighbours agent2 and agent3 (their v); its progress by the in-neighbours that do
+    # not read its state (flow control): none for agent1 (agent2 reads its state), agent1 and agent2 for
+    # agent3; no manager clock for a single segment
     assert fixed["/consensus/agent1/state"] == (2, ["agent2", "agent3"])
     assert fixed["/consensus/agent2/state"] == (3, ["agent1", "agent3", "agent5"])
-    assert fixed["/consensus/agent1/progress"] == (1, ["agent2"])
+    assert fixed["/consensus/agent1/progress"] == (0, [])
     assert fixed["/consensus/agent3/progress"] == (2, ["agent1", "agent2"])
     assert fixed["/consensus/topology"] == (5, ["agent1", "agent2", "agent3", "agent4", "agent5"])
     sw = harness(design_of(SWITCHING), agents=False, expect_recorder=True).manager.expected_subscribers()

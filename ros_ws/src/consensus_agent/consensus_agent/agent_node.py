@@ -14,8 +14,9 @@ Usage (the CLI contract the launch script relies on)::
 
 Topics are relative to the node namespace (:mod:`consensus_core.wire`): the node publishes
 ``<agent>/state`` and subscribes to its in-neighbours' ``<peer>/state`` and to ``topology``; in lockstep
-it also publishes ``<agent>/progress`` (sparsely) and subscribes to its out-neighbours' progress (flow
-control, :mod:`consensus_core.progress`), never to their state. The namespace is the config's
+it also publishes ``<agent>/progress`` (sparsely) and subscribes to the progress of its out-neighbours
+that are not also in-neighbours (flow control, :mod:`consensus_core.progress`; the others' states it
+reads anyway), never to an out-neighbour's state for flow control alone. The namespace is the config's
 ``runtime.namespace`` unless ``-r __ns:=...`` moves the node (and so its experiment).
 
 Optional parameters: ``time_scale``, ``qos_depth``, ``lockstep_window`` (override the config's
@@ -35,8 +36,8 @@ lockstep
     Sample k is computed only once the agent holds the topology segment valid at t_k and the
     sample-k xi_hat of every active in-neighbour (a_ij(t_k) > 0). Event-driven: every received
     message calls :meth:`AgentNode._advance`. Flow control: the agent does not compute sample k+1
-    while an out-neighbour's newest reported progress (``<o>/progress``) is < k + 1 - W (W =
-    runtime.lockstep_window), so no agent runs away and buffers stay bounded. It reports its own
+    while an out-neighbour's known progress (its newest ``<o>/progress`` report; for an out-neighbour
+    that is also an in-neighbour, its newest state received) is < k + 1 - W (W = runtime.lockstep_window), so no agent runs away and buffers stay bounded. It reports its own
     progress at every multiple of S = max(1, W // 2), at the last sample and when it waits for a
     topology segment (:mod:`consensus_core.progress`: why this cannot deadlock). Deterministic; no
     central clock.
@@ -168,6 +169,7 @@ class AgentNode(Node):
         self._K, self._mu = d.K, d.mu
         self._p, self._m = d.p, self.agent.lin.m   # v_i in R^p, u_i in R^{m_i} (row 0 of both is zero)
         self._in = self.agent.in_neighbours
+        self._in_set = frozenset(self._in)
         self._out = self.agent.out_neighbours
         self._names = [a.name for a in d.agents]
         # run state: sample k published, state s at t_k
@@ -234,11 +236,13 @@ class AgentNode(Node):
             event_callbacks=SubscriptionEventCallbacks(liveliness=self._on_manager_liveliness))
         self.link = link_factory(self, design=d, peers=peers, buffered=self._in, depth=st.qos_depth,
                                  keep_history=lockstep, on_receive=self._on_neighbour, limit=self._sample_limit)
-        # lockstep: own progress out (sparse, consensus_core.progress), the out-neighbours' in (raw bytes)
+        # lockstep: own progress out (sparse, consensus_core.progress); the out-neighbours' progress in (raw
+        # bytes), from their reports, or from their states for those that are in-neighbours too (read anyway)
         self._stride = progress.progress_stride(self.window)
         self._reported = -1                           # the newest progress this agent has published
         self._progress_pub = None
-        self._progress = progress.ProgressBook(self._names, self._out if lockstep else (), run_id=self._run_id,
+        self._flow = tuple(o for o in self._out if o not in self._in)   # out-neighbours known by their reports
+        self._progress = progress.ProgressBook(self._names, self._flow if lockstep else (), run_id=self._run_id,
                                                h=self.h, last=self.num_samples)
         self._progress_subs = []
         if lockstep:
@@ -247,7 +251,7 @@ class AgentNode(Node):
             self._progress_subs = [
                 self.create_subscription(AgentProgress, wire.progress_topic(self._names[o]),
                                          lambda raw, o=o: self._on_progress(o, raw), qos.progress_qos(), raw=True)
-                for o in self._out]
+                for o in self._flow]
         self._reports = ReportSink(self, agent=self.agent.name, path=self._report_path, report=self.report)
         self._kick = self.create_timer(0.0, self._on_kick, autostart=False)
         self._period = st.h / st.time_scale
@@ -377,9 +381,9 @@ class AgentNode(Node):
             gone = (f"; the topology manager is gone since t = {self.topology_lost['t']:.4f} s"
                     if self.topology_lost is not None else "")
             return f"waits for the topology segment covering t = {t_k:.4f} s (from the topology manager{gone})"
-        behind = [f"{self._names[o]!r} (newest progress reported: {_sample_text(self._progress.newest(o))}, "
-                  f"needs >= {k + 1 - self.window})"
-                  for o in progress.held_by(k, self._out, self._progress.newest, self.window)]
+        behind = [f"{self._names[o]!r} (newest {'received' if o in self._in_set else 'progress reported'}: "
+                  f"{_sample_text(self._known(o))}, needs >= {k + 1 - self.window})"
+                  for o in progress.held_by(k, self._out, self._known, self.window)]
         if behind:
             return (f"waits for out-neighbour(s) {', '.join(behind)} (flow control, W = {self.window}; progress "
                     f"is reported every {self._stride} samples)")
@@ -484,7 +488,7 @@ class AgentNode(Node):
                 # the manager has not released it yet: it does once the slowest agent reports its start
                 self._report_progress(k, waiting=True)
                 return
-            if progress.held_by(k, self._out, self._progress.newest, self.window):
+            if progress.held_by(k, self._out, self._known, self.window):
                 return                                           # flow control: an out-neighbour is too far behind
             row = seg.adjacency[self.index]
             nb = self._gather(row, k)
@@ -508,6 +512,11 @@ class AgentNode(Node):
             self._release(self.k)
             budget -= 1
         self._finish()
+
+    def _known(self, o: int) -> int:
+        """Lockstep: what this agent knows of out-neighbour o's progress (-1: nothing): its newest state
+        received when o is an in-neighbour too, else its newest progress report."""
+        return self.link.newest(o) if o in self._in_set else self._progress.newest(o)
 
     def _gather(self, row: np.ndarray, k: int):
         """Lockstep: the in-neighbours' xi_hat for sample k (through the impairment layer, if any)."""

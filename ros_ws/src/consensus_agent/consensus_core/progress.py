@@ -9,7 +9,9 @@ A lockstep agent i computes sample k_i + 1 only when
     :func:`held_by`.
 
 What i knows of o's progress is the newest ``AgentProgress`` o published (``<o>/progress``), not o's
-state stream: i does not subscribe to its out-neighbours' states at all. An agent reports its progress
+state stream: i does not subscribe to an out-neighbour's state for flow control. (An out-neighbour that
+is also an in-neighbour, a 2-cycle, is known by its newest state received, which i reads for v anyway:
+that knowledge is exact, so every bound below holds for it too.) An agent reports its progress
 k (:func:`reports_progress`) when k is a multiple of the stride S (:func:`progress_stride`), at the
 run's last sample, and when it starts waiting at k for a topology segment it does not hold (once per
 k). A report of k is sent after the state of sample k, so known progress <= true progress; and since

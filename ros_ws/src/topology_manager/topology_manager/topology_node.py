@@ -12,8 +12,9 @@ Start: segment 0 is published only once the ROS graph is connected -- every agen
 a publisher and its expected subscribers (its out-neighbours, the readers of its xi_hat; every
 expected observer; with ``design.exchange: observer`` the agents' subscriptions are on
 ``<agent>/exchange`` instead, the observers' on ``<agent>/state``), in lockstep every agent progress
-topic has a publisher and its expected subscribers (its in-neighbours, whose flow control reads it;
-this manager when it runs the lockstep clock of a switching topology), the topology topic has N +
+topic has a publisher and its expected subscribers (its in-neighbours that are not out-neighbours: their
+flow control reads it, the others read its state; this manager when it runs the lockstep clock of a
+switching topology), the topology topic has N +
 (number of observers) subscribers,
 and every expected observer has announced on ``<ns>/ready`` that ITS OWN subscriptions have matched
 their publishers (:mod:`consensus_agent.readiness`). The graph counts above are what the publishers'
@@ -181,8 +182,9 @@ class TopologyManagerNode(Node):
             else:       # the observer exchange: peers read <agent>/exchange, observers still <agent>/state
                 out[self.resolve_topic_name(wire.exchange_topic(a.name))] = (len(peers), peers)
                 out[self.resolve_topic_name(wire.state_topic(a.name))] = (rec, [])
-            if self.mode == "lockstep":     # its progress: its in-neighbours' flow control, the manager's clock
-                flow = [self._names[j] for j in a.in_neighbours]
+            if self.mode == "lockstep":     # its progress: the flow control of the in-neighbours that do not
+                # read its state (an out-neighbour's state tells its progress), the manager's clock
+                flow = [self._names[j] for j in a.in_neighbours if j not in a.out_neighbours]
                 out[self.resolve_topic_name(wire.progress_topic(a.name))] = (len(flow) + len(manager),
                                                                              flow + manager)
         out[self.resolve_topic_name(wire.TOPOLOGY_TOPIC)] = (d.N + rec, list(self._names))
