@@ -10,8 +10,9 @@ environment loads the modules from the install, not from the venv's editable ins
 Two sources of an install tree:
 * ``CONSENSUS_COLCON_INSTALL`` (set by scripts/test.sh after scripts/colcon_check.sh built the whole
   workspace): all three packages are checked, consensus_interfaces included; no build here.
-* otherwise a colcon build of the two ament_python packages into a temporary prefix (about 15 s;
-  consensus_interfaces comes from the venv underlay): marked slow.
+* otherwise a colcon build of the two ament_python packages into a temporary prefix (about 7 s;
+  consensus_interfaces comes from the venv underlay).
+One test, either source: the whole suite (scripts/test.sh, CI) checks the first, a partial run the second.
 """
 
 from __future__ import annotations
@@ -92,16 +93,16 @@ print(json.dumps({{"found": found, "mods": mods, "prefixes": {{p: get_package_pr
         assert Path(file).resolve().is_relative_to(install.resolve()), f"{mod} imported from {file}, not from {install}"
 
 
-def test_ci_install_layout():
-    install = os.environ.get("CONSENSUS_COLCON_INSTALL")
-    if not install:
-        pytest.skip("CONSENSUS_COLCON_INSTALL not set (scripts/test.sh sets it after scripts/colcon_check.sh)")
-    check_layout(Path(install), ("consensus_interfaces", *PY_PACKAGES))
-
-
-@pytest.mark.slow
 @pytest.mark.timeout(180)
-def test_fresh_colcon_build_layout(tmp_path):
+def test_colcon_install_layout(tmp_path):
+    """The install tree scripts/colcon_check.sh built (CONSENSUS_COLCON_INSTALL, all three packages), or,
+    without one, a fresh colcon build of the two ament_python packages. (With one, building the same
+    sources again with the same colcon into a temporary prefix, as this test once did besides checking the
+    CI install, ran the identical build a second time: 6-7 s of the suite.)"""
+    install = os.environ.get("CONSENSUS_COLCON_INSTALL")
+    if install:
+        check_layout(Path(install), ("consensus_interfaces", *PY_PACKAGES))
+        return
     colcon = shutil.which("colcon") or str(Path(sys.executable).with_name("colcon"))
     if not Path(colcon).is_file():
         pytest.fail("colcon is not installed in the venv (requirements.txt: colcon-common-extensions)")

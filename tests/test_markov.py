@@ -192,8 +192,11 @@ def test_transition_frequencies_within_five_standard_errors():
 def test_stationary_initial_mode_follows_pi():
     # sigma(0) over 4000 seeds is Bernoulli(pi_0) with pi_0 = 0.8 for Q = [[-1, 1], [4, -4]]
     q = [[-1.0, 1.0], [4.0, -4.0]]
-    first = [sample_path_from_seed(q, horizon=1e-3, initial_mode="stationary", seed=s).modes[0]
-             for s in range(4000)]
+    # sample_paths_from_seeds: each path is sample_path_from_seed's for its seed (that function is this one
+    # with one seed; test_seeded_paths_follow_the_documented_draw_order checks the per-seed draws), the
+    # generator validated once instead of 4000 times (5 s of the suite)
+    first = [p.modes[0] for p in sample_paths_from_seeds(q, horizon=1e-3, initial_mode="stationary",
+                                                         seeds=range(4000))]
     frac0 = np.mean(np.array(first) == 0)
     assert abs(frac0 - 0.8) < 5 * math.sqrt(0.8 * 0.2 / 4000)
 
