@@ -9,8 +9,10 @@
    its log tail, SIGINT/SIGTERM of the launcher give 130/143 and stop every node, --namespace reaches
    every node; consensus_agent.launch.run_experiment called in process returns the same facts as
    summary.json.
-3. One end-to-end run of the real nodes (5 agents + topology manager, 6 processes, lockstep) on the
-   paper example, compared with the centralised reference.
+3. --inprocess on the paper example, compared with the centralised reference. (The end-to-end run of
+   the real nodes in one process each, 5 agents + topology manager + recorder, compared with the
+   reference, and the recorder's place in the start and stop order: tests/test_recorder.py, section 6,
+   on one shared run.)
 """
 
 from __future__ import annotations
@@ -645,54 +647,11 @@ def test_run_plan_validation_names_the_option(tmp_path):
 
 
 # ------------------------------------------------------------------------------------------------
-# 3. end to end: 6 processes, lockstep, paper example
+# 3. end to end: the real nodes, paper example
 # ------------------------------------------------------------------------------------------------
-
-
-@pytest.mark.slow
-@pytest.mark.timeout(900)
-def test_end_to_end_paper_fixed_lockstep(tmp_path):
-    out = tmp_path / "run"
-    # generous: 6 Python processes with DDS discovery on a loaded 2-core CI machine
-    r = _run_cli("--config", str(PAPER), "--set", "simulation.T=2.0", "--mode", "lockstep", "--out", str(out),
-                 "--timeout", "600", "--discovery-timeout", "240", timeout=800)
-    assert r.returncode == 0, r.stdout + r.stderr
-    summary = json.loads((out / "summary.json").read_text())
-    assert len(summary["nodes"]) == 6 and all(n["ok"] for n in summary["nodes"])
-    assert all(n["samples_reached"] == 200 for n in summary["nodes"] if n["name"].startswith("agent"))
-    # issue 10: the run's own id (in the effective config) and every agent's report, with nothing rejected
-    import yaml
-    run_id = yaml.safe_load((out / "config.yaml").read_text())["runtime"]["run_id"]
-    assert summary["run_id"] == run_id and run_id > 0
-    rel = summary["reliability"]
-    assert rel["missing_reports"] == [] and rel["rejected"] == {} and rel["monitor_rejected"] == {}
-    assert rel["failures"] == {} and rel["stale"] == {}
-    from consensus_core.simulation.trajectory import load_npz
-
-    traj = load_npz(out / "trajectory.npz")
-    assert traj.t.shape == (201,) and traj.y.shape == (201, 5, 1)
-    np.testing.assert_allclose(traj.t, 0.01 * np.arange(201), rtol=0, atol=1e-12)
-    from consensus_core.analysis.metrics import disagreement
-    e = disagreement(traj.y)
-    # the outputs start spread over [-1.2, 1.6] and contract (speed 1.5 s^-1, Thm 2): after 2 s the
-    # disagreement is well below its initial value and decreasing over the last second
-    assert e[0] == pytest.approx(2.8)
-    assert e[-1] < 0.5 * e[0]
-    assert np.all(np.diff(e[100:]) < 0)
-    try:
-        from consensus_core.design.network_design import design_network
-        from consensus_core.simulation.reference import simulate_reference
-        from consensus_core.config import load_experiment
-    except ImportError:
-        return
-    ref = simulate_reference(design_network(load_experiment(out / "config.yaml")))
-    # the nodes and the reference run the same AgentStepper in the same order: equal to rounding
-    np.testing.assert_allclose(traj.y, ref.y, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(traj.xi_hat, ref.xi_hat, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(traj.v, ref.v, rtol=0, atol=1e-9)
-    for i in range(5):
-        np.testing.assert_allclose(traj.x[i], ref.x[i], rtol=0, atol=1e-9)
-        np.testing.assert_allclose(traj.phi[i], ref.phi[i], rtol=0, atol=1e-9)
+# The 6-process lockstep run compared with the reference and the recorder's place in the start and stop
+# order are checked on the one recorded run of tests/test_recorder.py (test_end_to_end_paper_fixed_lockstep,
+# test_recorder_started_first_and_stopped_last, test_launch_record_round_trip_equals_reference).
 
 
 @pytest.mark.slow
@@ -714,67 +673,3 @@ def test_inprocess_mode(tmp_path):
     from consensus_core.simulation.reference import simulate_reference
     ref = simulate_reference(design_network(load_experiment(out / "config.yaml")))
     np.testing.assert_allclose(traj.y, ref.y, rtol=0, atol=1e-9)
-
-
-FAKE_RECORDER = textwrap.dedent('''
-    """Stand-in recorder: an rclpy node on every state topic; at SIGINT writes the samples it got.
-    Like any recorder given to --record, it announces its readiness (the topology manager waits)."""
-    import json, sys
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
-    from consensus_interfaces.msg import AgentState, Topology
-    from consensus_agent import qos
-    from consensus_agent.readiness import announce_ready_when_matched
-    from consensus_core import wire
-    from consensus_core.config import load_experiment
-
-    param = {a.split(":=", 1)[0]: a.split(":=", 1)[1] for a in sys.argv if ":=" in a}
-    cfg = load_experiment(param["config"])
-    ns = cfg.runtime.namespace
-    rclpy.init(args=sys.argv)
-    node = rclpy.create_node("recorder", namespace=ns)
-    seen = {a.name: set() for a in cfg.agents}
-    subs = [node.create_subscription(AgentState, wire.resolve(ns, wire.state_topic(a.name)),
-                                     lambda m, n=a.name: seen[n].add(int(m.sample)), qos.state_qos(cfg.runtime.qos_depth))
-            for a in cfg.agents]
-    topo = node.create_subscription(Topology, wire.resolve(ns, wire.TOPOLOGY_TOPIC), lambda m: None, qos.topology_qos())
-    announcer = announce_ready_when_matched(node, [*subs, topo])
-    K = cfg.simulation.num_samples
-
-    def check():
-        if all(len(s) == K + 1 for s in seen.values()):
-            print("recorder: complete", flush=True)
-            timer.cancel()
-
-    timer = node.create_timer(0.05, check)
-    print("ready", flush=True)
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    with open(param["output"], "w") as fh:
-        json.dump({n: sorted(s) for n, s in seen.items()}, fh)
-    node.destroy_node()
-    rclpy.try_shutdown()
-''')
-
-
-@pytest.mark.slow
-@pytest.mark.timeout(900)
-def test_recorder_started_first_and_stopped_last(tmp_path):
-    """--record: the recorder starts first; the agents stay up until it has every sample; it stops last."""
-    (tmp_path / "fake_recorder.py").write_text(FAKE_RECORDER)
-    out, bag = tmp_path / "run", tmp_path / "bag.json"
-    env = dict(os.environ, PYTHONPATH=str(tmp_path) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    r = subprocess.run([sys.executable, str(LAUNCH), "--config", str(PAPER), "--set", "simulation.T=0.5",
-                        "--out", str(out), "--record", str(bag), "--recorder-module", "fake_recorder",
-                        "--timeout", "600", "--discovery-timeout", "240", "--quiet"],
-                       env=env, capture_output=True, text=True, timeout=800)
-    assert r.returncode == 0, r.stdout + r.stderr
-    got = json.loads(bag.read_text())
-    assert got == {f"agent{i}": list(range(51)) for i in range(1, 6)}
-    nodes = [n["name"] for n in json.loads((out / "summary.json").read_text())["nodes"]]
-    assert nodes[0] == "recorder"  # started first
-    log = (out / "logs" / "topology_manager.log").read_text()
-    assert "-p expect_recorder:=true" in log and "expect_ready:=[launch_monitor]" in log
-    assert "observers ready: ['launch_monitor', 'recorder']; started" in log

@@ -13,8 +13,10 @@
 4. Subprocesses: bad input gives one line and exit 2; scripts/record.py stopped by SIGINT or SIGTERM
    closes a complete bag and exits 0.
 5. scripts/analyse.py on a bag exported from the reference: report.json equals analyse_run, figures.
-6. The round trip of the brief: scripts/launch.py --record on the paper example (T = 2 s): the bag
-   equals the centralised reference to 1e-9 and its metrics equal those of the reference.
+6. The round trip of the brief: scripts/launch.py --record on the paper example (T = 2 s, one run shared
+   by three tests): the bag equals the centralised reference to 1e-9 and its metrics equal those of the
+   reference; the launcher's summary and trajectory.npz equal the reference too; the recorder is
+   started first and stopped last, with every sample.
 
 Every wait is a condition with a deadline (generous: a loaded 2-core machine); no timing is asserted.
 """
@@ -421,11 +423,26 @@ def test_topic_that_never_appears_fails_after_the_deadline(tmp_path, ctx):
 # ------------------------------------------------------------------------------------------------
 # 4. subprocesses
 # ------------------------------------------------------------------------------------------------
-def _recorder(*params: str, timeout: float = 120) -> subprocess.CompletedProcess:
-    args = [sys.executable, "-m", "consensus_agent.recorder_node", "--ros-args"]
-    for p in params:
-        args += ["-p", p]
-    return subprocess.run(args, capture_output=True, text=True, timeout=timeout)
+def _recorders(param_sets: list[tuple[str, ...]], timeout: float = 120) -> list[subprocess.CompletedProcess]:
+    """`python -m consensus_agent.recorder_node --ros-args -p ...` for each parameter set, the processes
+    running side by side; their results in the given order."""
+    procs = []
+    try:
+        for params in param_sets:
+            args = [sys.executable, "-m", "consensus_agent.recorder_node", "--ros-args"]
+            for p in params:
+                args += ["-p", p]
+            procs.append((args, subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)))
+        results = []
+        for args, proc in procs:
+            stdout, stderr = proc.communicate(timeout=timeout)
+            results.append(subprocess.CompletedProcess(args, proc.returncode, stdout, stderr))
+        return results
+    finally:
+        for _, proc in procs:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
 
 
 @pytest.mark.timeout(240)
@@ -442,8 +459,8 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path):
         ((f"config:={PAPER}",), "parameter 'output' is required"),
         ((f"output:={tmp_path / 'b5'}", "topics:=/a", "flush_every:=-1"), "flush_every"),
     ]
-    for params, expected in cases:
-        r = _recorder(*params)
+    # the cases are independent processes (each an interpreter start-up, ~1.3 s of CPU): started together
+    for (params, expected), r in zip(cases, _recorders([params for params, _ in cases])):
         assert r.returncode == 2, (params, r.stdout, r.stderr)
         lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
         assert len(lines) == 1 and lines[0].startswith("recorder: error: "), (params, r.stderr)
@@ -546,20 +563,40 @@ def test_analyse_script_writes_report_and_figures(tmp_path):
 # ------------------------------------------------------------------------------------------------
 # 6. the round trip through the launcher
 # ------------------------------------------------------------------------------------------------
-@pytest.mark.slow
-@pytest.mark.timeout(600)
-def test_launch_record_round_trip_equals_reference(tmp_path):
-    """launch.py --record, paper example, T = 2 s: bag == reference to 1e-9, metrics equal."""
-    out = tmp_path / "run"
+# ONE run of scripts/launch.py --record on the paper example (T = 2 s, lockstep, recorder + topology
+# manager + 5 agents, one process each), shared by the three tests below (each names what it checks):
+# the bag against the reference, the launcher's own record of the run (summary.json, trajectory.npz)
+# against the reference, and the recorder's place in the start and stop order. (They were three
+# identical-but-for-the-recorder runs of 10-14 s each.)
+@pytest.fixture(scope="module")
+def recorded_launch(tmp_path_factory):
+    """(run directory, the launcher's CompletedProcess) of the one shared launch.py --record run."""
+    out = tmp_path_factory.mktemp("recorded_launch") / "run"
     r = subprocess.run([sys.executable, str(LAUNCH), "--config", str(PAPER), "--set", "simulation.T=2",
-                        "--out", str(out), "--record", "--timeout", "400", "--discovery-timeout", "200", "--quiet"],
-                       capture_output=True, text=True, timeout=500)
+                        "--mode", "lockstep", "--out", str(out), "--record", "--timeout", "600",
+                        "--discovery-timeout", "240", "--quiet"],
+                       capture_output=True, text=True, timeout=800)
+    return out, r
+
+
+@pytest.fixture(scope="module")
+def recorded_reference(recorded_launch):
+    """The centralised reference of the shared run's effective config (config.yaml in its run directory)."""
+    out, _ = recorded_launch
+    cfg = load_experiment(out / "config.yaml")
+    return cfg, simulate_reference(design_network(cfg))
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_launch_record_round_trip_equals_reference(recorded_launch, recorded_reference, tmp_path):
+    """launch.py --record, paper example, T = 2 s: bag == reference to 1e-9, metrics equal."""
+    out, r = recorded_launch
     assert r.returncode == 0, r.stdout + r.stderr
     rec_log = (out / "logs" / "recorder.log").read_text()
     assert COMPLETE_MARKER in rec_log, rec_log
     bag = out / "bag"
-    cfg = load_experiment(out / "config.yaml")
-    ref = simulate_reference(design_network(cfg))
+    cfg, ref = recorded_reference
     run = read_run(bag)
     tr = run.trajectory
     K = cfg.simulation.num_samples
@@ -592,3 +629,61 @@ def test_launch_record_round_trip_equals_reference(tmp_path):
     assert sorted(run.diagnostics) == [a.name for a in cfg.agents]
     for name, rep in run.diagnostics.items():
         assert (rep["sample"], rep["done"], rep["rejected"], rep["run_id"]) == (K, True, {}, cfg.runtime.run_id), name
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_end_to_end_paper_fixed_lockstep(recorded_launch, recorded_reference):
+    """The launcher's own record of the shared run (summary.json, trajectory.npz) = the reference."""
+    out, r = recorded_launch
+    assert r.returncode == 0, r.stdout + r.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    # 5 agents + topology manager + recorder
+    assert len(summary["nodes"]) == 7 and all(n["ok"] for n in summary["nodes"]), summary["nodes"]
+    assert all(n["samples_reached"] == 200 for n in summary["nodes"] if n["name"].startswith("agent"))
+    # issue 10: the run's own id (in the effective config) and every agent's report, with nothing rejected
+    run_id = yaml.safe_load((out / "config.yaml").read_text())["runtime"]["run_id"]
+    assert summary["run_id"] == run_id and run_id > 0
+    rel = summary["reliability"]
+    assert rel["missing_reports"] == [] and rel["rejected"] == {} and rel["monitor_rejected"] == {}
+    assert rel["failures"] == {} and rel["stale"] == {}
+    from consensus_core.analysis.metrics import disagreement
+    from consensus_core.simulation.trajectory import load_npz
+
+    traj = load_npz(out / "trajectory.npz")
+    assert traj.t.shape == (201,) and traj.y.shape == (201, 5, 1)
+    np.testing.assert_allclose(traj.t, 0.01 * np.arange(201), rtol=0, atol=1e-12)
+    e = disagreement(traj.y)
+    # the outputs start spread over [-1.2, 1.6] and contract (speed 1.5 s^-1, Thm 2): after 2 s the
+    # disagreement is well below its initial value and decreasing over the last second
+    assert e[0] == pytest.approx(2.8)
+    assert e[-1] < 0.5 * e[0]
+    assert np.all(np.diff(e[100:]) < 0)
+    _, ref = recorded_reference
+    # the nodes and the reference run the same AgentStepper in the same order: equal to rounding
+    np.testing.assert_allclose(traj.y, ref.y, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(traj.xi_hat, ref.xi_hat, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(traj.v, ref.v, rtol=0, atol=1e-9)
+    for i in range(5):
+        np.testing.assert_allclose(traj.x[i], ref.x[i], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(traj.phi[i], ref.phi[i], rtol=0, atol=1e-9)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_recorder_started_first_and_stopped_last(recorded_launch):
+    """--record: the recorder starts first; the agents stay up until it has every sample; it stops last."""
+    out, r = recorded_launch
+    assert r.returncode == 0, r.stdout + r.stderr
+    nodes = json.loads((out / "summary.json").read_text())["nodes"]
+    assert nodes[0]["name"] == "recorder"  # started first
+    log = (out / "logs" / "topology_manager.log").read_text()
+    assert "-p expect_recorder:=true" in log and "expect_ready:=[launch_monitor]" in log
+    assert "observers ready: ['launch_monitor', 'recorder']; started" in log
+    # the agents stayed up until the recorder had every sample of every agent (its completion line), and
+    # it was stopped (SIGINT, after the agents: stop stage 1) with the bag complete
+    rec = nodes[0]
+    assert rec["ok"] and rec["ending"] == "sigint", rec
+    assert COMPLETE_MARKER in (out / "logs" / "recorder.log").read_text()
+    run = read_run(out / "bag")
+    assert {c.agent_name: c.message_count for c in run.comm} == {f"agent{i}": 201 for i in range(1, 6)}
