@@ -73,9 +73,12 @@ def test_a_failing_hosted_agent_is_named(tmp_path):
     assert "agent_host: " in log and "agent 'agent2': state became non-finite" in log
 
 
+def _host_argv(*args: str) -> list[str]:
+    return [sys.executable, "-m", "consensus_agent.agent_host", *args]
+
+
 def _host(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "consensus_agent.agent_host", *args], capture_output=True,
-                          text=True, timeout=120)
+    return subprocess.run(_host_argv(*args), capture_output=True, text=True, timeout=120)
 
 
 def test_host_bad_input_is_named(tmp_path):
@@ -85,13 +88,22 @@ def test_host_bad_input_is_named(tmp_path):
 
     cfg = tmp_path / "config.yaml"
     cfg.write_text(load_experiment(PAPER).to_yaml())
-    r = _host("--agents", "agent1,nosuch", "--ros-args", "-p", f"config:={cfg}")
-    last = r.stderr.strip().splitlines()[-1]
-    assert r.returncode == 2 and last.startswith("agent_host: ") and "Traceback" not in r.stderr, r.stderr
+    # the design file is written (sympy, in this process) while the first host process runs
+    stale = tmp_path / "stale.yaml"
+    stale.write_text(cfg.read_text())
+    with subprocess.Popen(_host_argv("--agents", "agent1,nosuch", "--ros-args", "-p", f"config:={cfg}"),
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) as first:
+        try:
+            design = write_design(design_network(load_experiment(stale)), tmp_path / "design.bin", config_file=stale)
+            stale.write_text(stale.read_text() + "# edited\n")
+            r = _host("--agents", "agent1,agent2", "--ros-args", "-p", f"config:={stale}", "-p", f"design:={design}")
+            _, stderr = first.communicate(timeout=120)
+        finally:
+            if first.poll() is None:
+                first.kill()
+    last = stderr.strip().splitlines()[-1]
+    assert first.returncode == 2 and last.startswith("agent_host: ") and "Traceback" not in stderr, stderr
     assert "agent 'nosuch' not found" in last
-    design = write_design(design_network(load_experiment(cfg)), tmp_path / "design.bin", config_file=cfg)
-    cfg.write_text(cfg.read_text() + "# edited\n")
-    r = _host("--agents", "agent1,agent2", "--ros-args", "-p", f"config:={cfg}", "-p", f"design:={design}")
     last = r.stderr.strip().splitlines()[-1]
     assert r.returncode == 2 and last.startswith(f"agent_host: {design}: ") and "stale design" in last, r.stderr
     from consensus_agent.agent_host import parse_host_args

@@ -42,6 +42,7 @@ from consensus_agent.launch import (
 )
 
 from rosfixtures import context, domain  # noqa: E402,F401  (pytest fixtures)
+from sidebyside import run_side_by_side  # noqa: E402
 from waiting import wait_for  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -477,14 +478,13 @@ def _run_cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
 
 
 def test_launcher_bad_input(tmp_path):
-    r = _run_cli("--config", str(PAPER), "--set", "design.mu", "--out", str(tmp_path / "a"))
-    assert r.returncode == 2 and "expected KEY=VALUE" in r.stderr
-    r = _run_cli("--config", str(PAPER), "--set", "design.nope=1", "--out", str(tmp_path / "b"))
-    assert r.returncode == 2 and "nope" in r.stderr
-    r = _run_cli("--config", str(tmp_path / "missing.yaml"))
-    assert r.returncode == 2 and "cannot read" in r.stderr
-    r = _run_cli("--config", str(PAPER), "--domain-id", "500")
-    assert r.returncode == 2 and "--domain-id" in r.stderr
+    cases = [(("--config", str(PAPER), "--set", "design.mu", "--out", str(tmp_path / "a")), "expected KEY=VALUE"),
+             (("--config", str(PAPER), "--set", "design.nope=1", "--out", str(tmp_path / "b")), "nope"),
+             (("--config", str(tmp_path / "missing.yaml")), "cannot read"),
+             (("--config", str(PAPER), "--domain-id", "500"), "--domain-id")]
+    results = run_side_by_side([[sys.executable, str(LAUNCH), *args] for args, _ in cases])
+    for (args, expected), r in zip(cases, results):
+        assert r.returncode == 2 and expected in r.stderr, (args, r.stderr)
 
 
 def test_launcher_stops_before_any_node_when_the_step_cannot_be_compiled(tmp_path):

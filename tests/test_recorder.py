@@ -67,6 +67,7 @@ from consensus_core.errors import ConfigError  # noqa: E402
 from consensus_core.wire import AGENT_STATE  # noqa: E402
 
 from messages import agent_state_message  # noqa: E402 (tests/)
+from sidebyside import run_side_by_side  # noqa: E402 (tests/)
 from consensus_core.design.network_design import design_network  # noqa: E402
 from consensus_core.simulation.reference import simulate_reference  # noqa: E402
 
@@ -423,26 +424,11 @@ def test_topic_that_never_appears_fails_after_the_deadline(tmp_path, ctx):
 # ------------------------------------------------------------------------------------------------
 # 4. subprocesses
 # ------------------------------------------------------------------------------------------------
-def _recorders(param_sets: list[tuple[str, ...]], timeout: float = 120) -> list[subprocess.CompletedProcess]:
-    """`python -m consensus_agent.recorder_node --ros-args -p ...` for each parameter set, the processes
-    running side by side; their results in the given order."""
-    procs = []
-    try:
-        for params in param_sets:
-            args = [sys.executable, "-m", "consensus_agent.recorder_node", "--ros-args"]
-            for p in params:
-                args += ["-p", p]
-            procs.append((args, subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)))
-        results = []
-        for args, proc in procs:
-            stdout, stderr = proc.communicate(timeout=timeout)
-            results.append(subprocess.CompletedProcess(args, proc.returncode, stdout, stderr))
-        return results
-    finally:
-        for _, proc in procs:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
+def _recorder_argv(*params: str) -> list[str]:
+    args = [sys.executable, "-m", "consensus_agent.recorder_node", "--ros-args"]
+    for p in params:
+        args += ["-p", p]
+    return args
 
 
 @pytest.mark.timeout(240)
@@ -459,8 +445,9 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path):
         ((f"config:={PAPER}",), "parameter 'output' is required"),
         ((f"output:={tmp_path / 'b5'}", "topics:=/a", "flush_every:=-1"), "flush_every"),
     ]
-    # the cases are independent processes (each an interpreter start-up, ~1.3 s of CPU): started together
-    for (params, expected), r in zip(cases, _recorders([params for params, _ in cases])):
+    record_py = [sys.executable, str(RECORD), "--output", str(tmp_path / "b6")]
+    *results, r_record = run_side_by_side([*(_recorder_argv(*params) for params, _ in cases), record_py])
+    for (params, expected), r in zip(cases, results):
         assert r.returncode == 2, (params, r.stdout, r.stderr)
         lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
         assert len(lines) == 1 and lines[0].startswith("recorder: error: "), (params, r.stderr)
@@ -468,9 +455,7 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path):
         assert "Traceback" not in r.stdout + r.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.yaml", "exists"]  # no bag was created
 
-    r = subprocess.run([sys.executable, str(RECORD), "--output", str(tmp_path / "b6")], capture_output=True,
-                       text=True, timeout=120)
-    assert r.returncode == 2 and "--config FILE and/or --topics" in r.stderr
+    assert r_record.returncode == 2 and "--config FILE and/or --topics" in r_record.stderr
 
 
 @pytest.mark.timeout(240)
