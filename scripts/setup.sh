@@ -209,17 +209,17 @@ pip_quiet() {  # pip with its output in $LOG; tail of the log on failure
 install_with_uv() {  # requirements.txt with uv (same pins); fails (and says why) when pip should do it
     [[ "${CONSENSUS_INSTALLER:-auto}" == pip ]] && return 1
     [[ "${CONSENSUS_INSTALLER:-auto}" == auto ]] || die "CONSENSUS_INSTALLER must be auto or pip, found '$CONSENSUS_INSTALLER'"
-    printf '\n=== pip install uv\n' >>"$LOG"
+    printf '\n=== pip install uv (the venv'"'"'s own pip)\n' >>"$LOG"
     if ! "$PY" -m pip --disable-pip-version-check --no-input install uv -c "$ROOT/constraints.txt" >>"$LOG" 2>&1; then
         say "uv could not be installed (log: ${LOG#$ROOT/}); installing with pip"
         return 1
     fi
-    printf '\n=== uv pip install -r requirements.txt\n' >>"$LOG"
+    printf '\n=== uv pip install pip setuptools wheel -r requirements.txt\n' >>"$LOG"
     # --compile-bytecode: as pip does (a PYTHONDONTWRITEBYTECODE=1 environment would otherwise compile
     # sympy & co. again in every process); --no-progress: a log, not a terminal
     # --link-mode copy: files of our own, never hard links into uv's cache (stage 2 edits some of them)
     if ! "$VENV/bin/uv" pip install --python "$PY" --compile-bytecode --no-progress --link-mode copy \
-            -r "$ROOT/requirements.txt" -c "$ROOT/constraints.txt" >>"$LOG" 2>&1; then
+            pip setuptools wheel -r "$ROOT/requirements.txt" -c "$ROOT/constraints.txt" >>"$LOG" 2>&1; then
         say "uv failed (log: ${LOG#$ROOT/}); installing with pip"
         return 1
     fi
@@ -233,8 +233,10 @@ if ! stamp_ok requirements "$H_REQ"; then
     # constraints.txt pins every package, pip/setuptools/wheel included: the same versions on
     # every machine. (A package dropped from requirements.txt stays in an existing venv until
     # --clean; it is no longer pinned, nor used.)
-    pip_quiet install --upgrade pip setuptools wheel -c "$ROOT/constraints.txt"
+    # With uv, pip/setuptools/wheel come with the rest (uv installs them in well under a second; the venv's
+    # own pip upgrading itself first took 8-18 s of the fresh set-up); only the pip path upgrades pip first.
     if ! install_with_uv; then
+        pip_quiet install --upgrade pip setuptools wheel -c "$ROOT/constraints.txt"
         pip_quiet install -r "$ROOT/requirements.txt" -c "$ROOT/constraints.txt"
     fi
     stamp_set requirements "$H_REQ"

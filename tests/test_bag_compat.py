@@ -29,6 +29,7 @@ from consensus_core.errors import BagError
 from consensus_core.wire import AGENT_STATE, EXPERIMENT, TOPOLOGY
 
 from messages import agent_state_message, experiment_message, topology_message  # noqa: E402 (tests/)
+from sidebyside import run_side_by_side  # noqa: E402 (tests/)
 
 mcap_reader = pytest.importorskip("mcap.reader")  # requirements.txt: a missing mcap fails the other tests
 
@@ -369,12 +370,17 @@ _OURS = ["consensus_core", "consensus_agent", "topology_manager", "consensus_int
 
 
 def _read_alone(script: str, bag: Path, blocked: list[str]) -> dict:
-    proc = subprocess.run(
-        [sys.executable, "-c", _BLOCKER + script, str(bag), ",".join(blocked)],
-        capture_output=True, text=True, timeout=120,
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    (out,) = _read_alone_side_by_side([(script, bag, blocked)])
+    return out
+
+
+def _read_alone_side_by_side(jobs: list[tuple[str, Path, list[str]]]) -> list[dict]:
+    """_read_alone for each (script, bag, blocked), the reader processes running side by side."""
+    procs = run_side_by_side([[sys.executable, "-c", _BLOCKER + script, str(bag), ",".join(blocked)]
+                              for script, bag, blocked in jobs])
+    for (script, _, blocked), proc in zip(jobs, procs):
+        assert proc.returncode == 0, (blocked, proc.stderr[-3000:])
+    return [json.loads(proc.stdout.strip().splitlines()[-1]) for proc in procs]
 
 
 def _assert_decoded(out: dict) -> None:

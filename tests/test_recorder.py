@@ -523,11 +523,20 @@ def _reference_bag(tmp_path: Path, cfg, name: str = "ref_bag") -> Path:
 
 @pytest.mark.timeout(240)
 def test_analyse_script_writes_report_and_figures(tmp_path):
-    cfg = load_experiment(PAPER, overrides={"simulation": {"T": 8.0}})
-    bag = _reference_bag(tmp_path, cfg)
-    out = tmp_path / "analysis"
-    r = subprocess.run([sys.executable, str(ANALYSE), str(bag), "--out", str(out), "--eps", "0.05"],
-                       capture_output=True, text=True, timeout=200)
+    # the missing-bag case (its own process) runs while the bag is made and analysed
+    missing = subprocess.Popen([sys.executable, str(ANALYSE), str(tmp_path / "missing")], stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+    try:
+        cfg = load_experiment(PAPER, overrides={"simulation": {"T": 8.0}})
+        bag = _reference_bag(tmp_path, cfg)
+        out = tmp_path / "analysis"
+        r = subprocess.run([sys.executable, str(ANALYSE), str(bag), "--out", str(out), "--eps", "0.05"],
+                           capture_output=True, text=True, timeout=200)
+        _, missing_err = missing.communicate(timeout=200)
+    finally:
+        if missing.poll() is None:
+            missing.kill()
+            missing.wait()
     assert r.returncode == 0, r.stdout + r.stderr
     assert "consensus speed: measured" in r.stdout and "predicted" in r.stdout
     assert "reading ref_bag" in r.stderr and "100%" in r.stderr   # the progress bar
@@ -540,9 +549,7 @@ def test_analyse_script_writes_report_and_figures(tmp_path):
     assert report["time_to_band"] == pytest.approx(expected.time_to_band, rel=1e-12)
     assert report["bag"]["storage"] == "mcap" and report["bag"]["num_samples"] == cfg.simulation.num_samples + 1
 
-    r = subprocess.run([sys.executable, str(ANALYSE), str(tmp_path / "missing")], capture_output=True, text=True,
-                       timeout=200)
-    assert r.returncode == 2 and "no such bag" in r.stderr and "Traceback" not in r.stderr
+    assert missing.returncode == 2 and "no such bag" in missing_err and "Traceback" not in missing_err
 
 
 # ------------------------------------------------------------------------------------------------

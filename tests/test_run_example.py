@@ -73,11 +73,11 @@ def test_distributed_engine_records_a_bag_equal_to_the_reference(tmp_path):
     # decoding with mcap + mcap-ros2-support alone and with rosbags alone (tests/test_bag_compat.py)
     import yaml
 
-    from test_bag_compat import _OURS, _READ_WITH_MCAP, _READ_WITH_ROSBAGS, _read_alone, check_rosbag2_metadata
+    from test_bag_compat import _OURS, _READ_WITH_MCAP, _READ_WITH_ROSBAGS, _read_alone_side_by_side, check_rosbag2_metadata
 
     check_rosbag2_metadata(yaml.safe_load((d / "bag" / "metadata.yaml").read_text()))
-    for script, blocked in ((_READ_WITH_MCAP, ["rosbags", *_OURS]), (_READ_WITH_ROSBAGS, ["mcap", "mcap_ros2", *_OURS])):
-        out = _read_alone(script, d / "bag", blocked)
+    for out in _read_alone_side_by_side([(_READ_WITH_MCAP, d / "bag", ["rosbags", *_OURS]),
+                                         (_READ_WITH_ROSBAGS, d / "bag", ["mcap", "mcap_ros2", *_OURS])]):
         states = {t: v for t, v in out.items() if t.endswith("/state")}
         assert len(states) == 5 and all(len(v) == 201 for v in states.values()), {t: len(v) for t, v in out.items()}
         # the agents' diagnostics decode with stock tools too, every agent's counters among them
