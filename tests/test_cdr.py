@@ -261,3 +261,25 @@ def test_a_layout_read_before_is_reused_only_for_the_same_counts():
     bad = one[:17] + b"\xff" + one[18:]
     with pytest.raises(MessageError, match="UTF-8"):
         cdr.decode_state(bad)
+
+
+def test_one_bytes_object_handed_to_several_receivers_decodes_as_every_copy_of_it(store):
+    # the process-local bus hands the same bytes object to each co-hosted receiver in a row; whatever
+    # the decoder keeps between calls, every result must be the message rosbags reads from those bytes,
+    # in any order of objects (repeats, alternation, copies, memoryviews, layouts of equal length)
+    rng = np.random.default_rng(11)
+    base = [random_state(rng, i) for i in range(3)]
+    # pairs of one layout (same length, same counts), different contents
+    samples = [s for b in base for s in (b, b._replace(sample=b.sample ^ 1, xi_hat=_floats(rng, len(b.xi_hat)),
+                                                         y=_floats(rng, len(b.y))))]
+    states = [cdr.encode_state(s) for s in samples]
+    exchanges = [cdr.encode_exchange(wire.ExchangeSample(s.agent_id, s.name, s.sample, s.t, s.theta, s.xi_hat,
+                                                         s.run_id)) for s in samples]
+    assert len(states[0]) == len(states[1]) and states[0] != states[1]
+    for k in [0, 0, 0, 1, 0, 1, 1, 2, 3, 2, 4, 5, 5, 0]:
+        want_s = wire.decode_state(store.deserialize_cdr(states[k], wire.AGENT_STATE))
+        want_x = wire.decode_exchange(store.deserialize_cdr(exchanges[k], wire.AGENT_EXCHANGE))
+        for raw in (states[k], bytes(bytearray(states[k])), memoryview(states[k]), states[k]):
+            assert_same_state(cdr.decode_state(raw), want_s)
+        for raw in (exchanges[k], bytes(bytearray(exchanges[k])), memoryview(exchanges[k]), exchanges[k]):
+            assert_same_exchange(cdr.decode_exchange(raw), want_x)

@@ -385,6 +385,13 @@ def _learn(kind: int, fields: tuple, data: Any, r: _Reader, counts: tuple) -> No
     _PLANS[(kind, len(data), data[:2], data[12:16])] = _plan(fields, r.o, e, size, counts)
 
 
+#: the newest bytes decoded per kind and their sample: the process-local bus
+#: (consensus_agent.local_bus) hands one ``bytes`` object to every co-hosted subscriber in a row,
+#: so each is decoded once per process, not once per receiver (bytes are immutable and the
+#: sample's arrays are read-only views of them, so sharing the result is safe)
+_LAST: list[tuple[Any, Any]] = [(None, None), (None, None)]
+
+
 def decode_state(data: Any) -> StateSample:
     """The :class:`~consensus_core.wire.StateSample` of the CDR bytes of an ``AgentState`` (XCDR1, either
     byte order; no content checks: see :func:`consensus_core.wire.check_state`).
@@ -397,10 +404,16 @@ def decode_state(data: Any) -> StateSample:
     ``bytes`` of a layout (byte order, frame_id length, array lengths, total length) read before are read
     with that layout's one precompiled struct, after checking that their counts are the layout's.
     """
+    last = _LAST[0]
+    if data is last[0]:
+        return last[1]
     fast = _fast(0, data)
     if fast is not None:
         name, (_, agent_id, sample, t, segment, run_id), (xi_hat, y, v, u, x, phi, theta, ids, ages) = fast
-        return StateSample(agent_id, name, sample, t, xi_hat, y, v, u, x, phi, segment, ids, ages, theta, run_id)
+        out = StateSample(agent_id, name, sample, t, xi_hat, y, v, u, x, phi, segment, ids, ages, theta, run_id)
+        if type(data) is bytes:
+            _LAST[0] = (data, out)
+        return out
     r = _Reader(data, "AgentState")
     _, _, name = r.header()
     agent_id, sample, t = r.id_sample_t()
@@ -418,10 +431,16 @@ def decode_state(data: Any) -> StateSample:
 def decode_exchange(data: Any) -> ExchangeSample:
     """The :class:`~consensus_core.wire.ExchangeSample` of the CDR bytes of an ``AgentExchange`` (see
     :func:`decode_state`; checks: :func:`consensus_core.wire.check_exchange`)."""
+    last = _LAST[1]
+    if data is last[0]:
+        return last[1]
     fast = _fast(1, data)
     if fast is not None:
         name, (_, agent_id, sample, t, run_id), (theta, v) = fast
-        return ExchangeSample(agent_id, name, sample, t, theta, v, run_id)
+        out = ExchangeSample(agent_id, name, sample, t, theta, v, run_id)
+        if type(data) is bytes:
+            _LAST[1] = (data, out)
+        return out
     r = _Reader(data, "AgentExchange")
     _, _, name = r.header()
     agent_id, sample, t = r.id_sample_t()
