@@ -24,9 +24,9 @@ transient-local history covers only up to ``qos_depth`` samples. Expected observ
 in ``expect_ready``, plus ``recorder`` if ``expect_recorder``. A subscriber that shares a process with
 the agent it reads (parameter ``layout``: one space-separated group of node names per process, from the
 launcher's agent groups or the in-process runner) gets the state (exchange) bytes through the process-local
-bus (:mod:`consensus_agent.local_bus`) and has no DDS subscription, so it is not counted (progress reports
-always travel over DDS) (unless
-``runtime.local_delivery`` is false); without ``layout`` nothing is co-hosted. On a timeout (``discovery_timeout``)
+bus (:mod:`consensus_agent.local_bus`) and has no DDS subscription, so it is not counted, unless
+``runtime.local_delivery`` is false; progress reports always travel over DDS. Without ``layout``
+nothing is co-hosted. On a timeout (``discovery_timeout``)
 it logs which topic misses whom and which observer is not ready (with the subscriptions it reported
 as lacking a publisher) and exits with code 1.
 
