@@ -5,9 +5,10 @@ The nodes are the very classes the per-process launch runs (:class:`~consensus_a
 and the topology manager's ``TopologyManagerNode``, found by kind through :mod:`consensus_agent.registry`:
 this package never imports ``topology_manager``, which depends on it), constructed with an explicit
 Context and a shared precomputed design. rclpy has no intra-process shortcut, so the agents' state
-reaches the co-hosted agents, the monitor and the topology manager through the process-local bus
+reaches the co-hosted agents and the monitor through the process-local bus
 (:mod:`consensus_agent.local_bus`: the same CDR bytes, queued and delivered from the executor) and is
-still published on DDS for subscribers in other processes; ``runtime.local_delivery: false`` sends
+still published on DDS for subscribers in other processes (the sparse progress reports, which the
+topology manager reads, go over DDS); ``runtime.local_delivery: false`` sends
 everything through the middleware. Either way every node runs the code of the distributed run. The monitor announces its
 readiness on ``<ns>/ready`` like any observer (:meth:`RunMonitor.announce_ready_when_matched`) and
 the topology manager waits for it (``expect_ready=['run_monitor']``) before segment 0.
@@ -128,8 +129,8 @@ class InProcessRun:
         self.bus: local_bus.LocalBus | None = None
         try:
             self.executor = make_executor(executor, context)
-            # one process: the agents' state reaches the co-hosted agents, the monitor and the manager through
-            # the process-local bus (runtime.local_delivery), and DDS carries it only to other processes
+            # one process: the agents' state reaches the co-hosted agents and the monitor through the
+            # process-local bus (runtime.local_delivery), and DDS carries it only to other processes
             agent_names = [a.name for a in design.agents]
             self.bus = local_bus.open_bus(context, agent_names)
             # topology_manager depends on this package, not the other way: its class comes from the registry
