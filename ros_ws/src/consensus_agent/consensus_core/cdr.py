@@ -392,6 +392,13 @@ def _learn(kind: int, fields: tuple, data: Any, r: _Reader, counts: tuple) -> No
 _LAST: list[tuple[Any, Any]] = [(None, None), (None, None)]
 
 
+def _remember(kind: int, data: Any, sample: Any) -> Any:
+    """``sample``, kept as kind ``kind``'s newest decode when ``data`` is ``bytes`` (immutable)."""
+    if type(data) is bytes:
+        _LAST[kind] = (data, sample)
+    return sample
+
+
 def decode_state(data: Any) -> StateSample:
     """The :class:`~consensus_core.wire.StateSample` of the CDR bytes of an ``AgentState`` (XCDR1, either
     byte order; no content checks: see :func:`consensus_core.wire.check_state`).
@@ -404,16 +411,13 @@ def decode_state(data: Any) -> StateSample:
     ``bytes`` of a layout (byte order, frame_id length, array lengths, total length) read before are read
     with that layout's one precompiled struct, after checking that their counts are the layout's.
     """
-    last = _LAST[0]
-    if data is last[0]:
-        return last[1]
+    if data is _LAST[0][0]:
+        return _LAST[0][1]
     fast = _fast(0, data)
     if fast is not None:
         name, (_, agent_id, sample, t, segment, run_id), (xi_hat, y, v, u, x, phi, theta, ids, ages) = fast
-        out = StateSample(agent_id, name, sample, t, xi_hat, y, v, u, x, phi, segment, ids, ages, theta, run_id)
-        if type(data) is bytes:
-            _LAST[0] = (data, out)
-        return out
+        return _remember(0, data, StateSample(agent_id, name, sample, t, xi_hat, y, v, u, x, phi, segment, ids,
+                                              ages, theta, run_id))
     r = _Reader(data, "AgentState")
     _, _, name = r.header()
     agent_id, sample, t = r.id_sample_t()
@@ -431,16 +435,12 @@ def decode_state(data: Any) -> StateSample:
 def decode_exchange(data: Any) -> ExchangeSample:
     """The :class:`~consensus_core.wire.ExchangeSample` of the CDR bytes of an ``AgentExchange`` (see
     :func:`decode_state`; checks: :func:`consensus_core.wire.check_exchange`)."""
-    last = _LAST[1]
-    if data is last[0]:
-        return last[1]
+    if data is _LAST[1][0]:
+        return _LAST[1][1]
     fast = _fast(1, data)
     if fast is not None:
         name, (_, agent_id, sample, t, run_id), (theta, v) = fast
-        out = ExchangeSample(agent_id, name, sample, t, theta, v, run_id)
-        if type(data) is bytes:
-            _LAST[1] = (data, out)
-        return out
+        return _remember(1, data, ExchangeSample(agent_id, name, sample, t, theta, v, run_id))
     r = _Reader(data, "AgentExchange")
     _, _, name = r.header()
     agent_id, sample, t = r.id_sample_t()
@@ -464,25 +464,23 @@ def decode_progress(data: Any) -> ProgressSample:
     return ProgressSample(agent_id, name, sample, sec * 1_000_000_000 + nsec, run_id)
 
 
-def state_or_reason(data: Any) -> tuple[StateSample | None, tuple[str, str] | None]:
-    """``(sample, None)``, or ``(None, ("malformed", detail))`` for bytes :func:`decode_state` refuses."""
+def _or_reason(decode: Callable[[Any], Any], data: Any) -> tuple[Any, tuple[str, str] | None]:
     try:
-        return decode_state(data), None
+        return decode(data), None
     except MessageError as exc:
         return None, ("malformed", str(exc))
+
+
+def state_or_reason(data: Any) -> tuple[StateSample | None, tuple[str, str] | None]:
+    """``(sample, None)``, or ``(None, ("malformed", detail))`` for bytes :func:`decode_state` refuses."""
+    return _or_reason(decode_state, data)
 
 
 def exchange_or_reason(data: Any) -> tuple[ExchangeSample | None, tuple[str, str] | None]:
     """``(sample, None)``, or ``(None, ("malformed", detail))`` for bytes :func:`decode_exchange` refuses."""
-    try:
-        return decode_exchange(data), None
-    except MessageError as exc:
-        return None, ("malformed", str(exc))
+    return _or_reason(decode_exchange, data)
 
 
 def progress_or_reason(data: Any) -> tuple[ProgressSample | None, tuple[str, str] | None]:
     """``(sample, None)``, or ``(None, ("malformed", detail))`` for bytes :func:`decode_progress` refuses."""
-    try:
-        return decode_progress(data), None
-    except MessageError as exc:
-        return None, ("malformed", str(exc))
+    return _or_reason(decode_progress, data)
