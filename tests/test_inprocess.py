@@ -113,17 +113,22 @@ def test_lockstep_flow_control_from_progress_reports_on_a_chain(context, monkeyp
     assert progress.progress_stride(W) == 1
     with InProcessRun(design, context=context) as inproc:
         agents = {a.index: a for a in inproc.agents}
-        held, leads = [], []
+        held, leads, observer_leads = [], [], []
         real = progress.held_by
+        N = design.N
 
         def watched(k, out, known, window):
             out = tuple(out)
             who = real(k, out, known, window)
-            me = next(a for a in agents.values() if a.k == k and tuple(a.agent.out_neighbours) == out)
+            peers = tuple(o for o in out if o < N)
+            assert out[len(peers):] == (N,)         # then the one observer, the monitor (index N)
+            me = next(a for a in agents.values() if a.k == k and tuple(a.agent.out_neighbours) == peers)
             if who:
                 held.append(me.agent.name)
             else:       # the agent computes k + 1: by the TRUE samples of its out-neighbours, within W
-                leads.append(max((k + 1 - agents[o].k for o in out), default=0))
+                leads.append(max((k + 1 - agents[o].k for o in peers), default=0))
+                # ... and of what the monitor holds of it
+                observer_leads.append(k + 1 - inproc.monitor.observer.holds(me.index))
             return who
 
         monkeypatch.setattr(progress, "held_by", watched)
@@ -138,8 +143,12 @@ def test_lockstep_flow_control_from_progress_reports_on_a_chain(context, monkeyp
             assert sorted(readers) == sorted(design.agents[o].name for o in a.out_neighbours), a.name
             flow = [i.node_name for i in probe.get_subscriptions_info_by_topic(f"{ns}/{a.name}/progress")]
             assert sorted(flow) == [design.agents[j].name for j in a.in_neighbours], a.name   # a chain: no 2-cycle
+        # every agent reads the monitor's progress (an observer that must see every sample)
+        readers = [i.node_name for i in probe.get_subscriptions_info_by_topic(f"{ns}/{probe.get_name()}/progress")]
+        assert sorted(readers) == sorted(a.name for a in design.agents)
     assert "agent1" in held                    # the leader waited for agent2's reports: the window binds
     assert leads and max(leads) <= W
+    assert observer_leads and max(observer_leads) <= W
     ref = simulate_reference(design)
     for (name, a), (_, b) in zip(_fields(run), _fields(ref)):
         np.testing.assert_array_equal(a, b, err_msg=name)

@@ -50,7 +50,6 @@ from consensus_agent.recorder_node import (  # noqa: E402
     FLUSH_MARKER,
     RecorderNode,
     open_bag,
-    state_sample,
     to_bag_qos,
 )
 from consensus_core.analysis.run_report import analyse_run  # noqa: E402
@@ -117,24 +116,6 @@ def _small_config(tmp_path: Path, T: float, namespace: str = "/consensus") -> Pa
 # ------------------------------------------------------------------------------------------------
 # 1. wire helpers
 # ------------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("name", ["a", "agent1", "abc", "agent_with_a_long_name", ""])
-@pytest.mark.parametrize("little", [True, False])
-def test_state_sample_reads_what_rosbags_serializes(name, little):
-    """Every frame_id length (all paddings mod 4 and mod 8) and both byte orders."""
-    store = consensus_typestore()
-    msg = agent_state_message(store, agent_id=7, name=name, sample=2**40 + 3, t=1.25, xi_hat=[1.0, 2.0],
-                              y=[1.0], v=[0.5], u=[0.1], x=[1.0, 2.0, 3.0])
-    raw = bytes(store.serialize_cdr(msg, AGENT_STATE, little_endian=little))
-    assert state_sample(raw) == (7, 2**40 + 3)
-
-
-def test_state_sample_rejects_malformed_bytes():
-    assert state_sample(b"") is None
-    assert state_sample(b"\x00\x01\x00\x00" + b"\x00" * 8) is None            # too short
-    assert state_sample(b"\x00\x07\x00\x00" + b"\x00" * 40) is None           # not XCDR1 (encapsulation 7)
-    assert state_sample(b"\x00\x01\x00\x00" + b"\x00" * 8 + b"\xff\xff\x00\x00" + b"\x00" * 20) is None
-
-
 def test_bag_qos_of_our_profiles():
     q = to_bag_qos(qos.state_qos(1000))
     assert (q.history.name, q.depth, q.reliability.name, q.durability.name) == (

@@ -146,6 +146,11 @@ class AgentNode(Node):
             self.destroy_node()
             raise
         self._report_path = values["report"]
+        try:
+            self._observer_names = params.observer_names(values["observers"], self.settings.design, where=where)
+        except BaseException:
+            self.destroy_node()
+            raise
         st = self.settings
         self._resume: ResumePoint | None = None
         if values["resume"] is not None:
@@ -245,16 +250,22 @@ class AgentNode(Node):
         self._reported = -1                           # the newest progress this agent has published
         self._progress_pub = None
         self._flow = tuple(o for o in self._out if o not in self._in)   # out-neighbours known by their reports
+        observers = self._observer_names if lockstep else ()
         self._progress = progress.ProgressBook(self._names, self._flow if lockstep else (), run_id=self._run_id,
-                                               h=self.h, last=self.num_samples)
+                                               h=self.h, last=self.num_samples, observers=observers)
+        # observers that must see every sample (recorder, collecting monitor) are out-neighbours of every agent
+        # for the window, as indices N, N + 1, ... (consensus_core.progress, "Observers in the window")
+        self._observers = tuple(range(d.N, d.N + len(observers)))
+        self._holders = (*self._out, *self._observers)
         self._progress_subs = []
         if lockstep:
             self._progress_pub = self.create_publisher(AgentProgress, wire.progress_topic(self.agent.name),
                                                        qos.progress_qos())
+            reporters = [(o, self._names[o]) for o in self._flow] + list(zip(self._observers, observers))
             self._progress_subs = [
-                self.create_subscription(AgentProgress, wire.progress_topic(self._names[o]),
+                self.create_subscription(AgentProgress, wire.progress_topic(name),
                                          lambda raw, o=o: self._on_progress(o, raw), qos.progress_qos(), raw=True)
-                for o in self._flow]
+                for o, name in reporters]
         self._reports = ReportSink(self, agent=self.agent.name, path=self._report_path, report=self.report)
         self._kick = self.create_timer(0.0, self._on_kick, autostart=False)
         self._period = st.h / st.time_scale
@@ -384,11 +395,16 @@ class AgentNode(Node):
             gone = (f"; the topology manager is gone since t = {self.topology_lost['t']:.4f} s"
                     if self.topology_lost is not None else "")
             return f"waits for the topology segment covering t = {t_k:.4f} s (from the topology manager{gone})"
-        behind = [f"{self._names[o]!r} (newest {'received' if o in self._in_set else 'progress reported'}: "
-                  f"{_sample_text(self._known(o))}, needs >= {k + 1 - self.window})"
-                  for o in progress.held_by(k, self._out, self._known, self.window)]
+        held = progress.held_by(k, self._holders, self._known, self.window)
+        behind = [f"{self._name_of(o)!r} (newest {'received' if o in self._in_set else 'progress reported'}: "
+                  f"{_sample_text(self._known(o))}, needs >= {k + 1 - self.window})" for o in held]
+        agents = [b for o, b in zip(held, behind) if o < len(self._names)]
+        observers = [b for o, b in zip(held, behind) if o >= len(self._names)]
         if behind:
-            return (f"waits for out-neighbour(s) {', '.join(behind)} (flow control, W = {self.window}; progress "
+            what = ([f"out-neighbour(s) {', '.join(agents)}"] if agents else []) + (
+                [f"observer(s) {', '.join(observers)} (they must record every sample: stalled or too slow?)"]
+                if observers else [])
+            return (f"waits for {' and '.join(what)} (flow control, W = {self.window}; progress "
                     f"is reported every {self._stride} samples)")
         row = seg.adjacency[self.index]
         nb = self._gather(row, k)
@@ -429,10 +445,10 @@ class AgentNode(Node):
         super().destroy_node()
 
     def _on_progress(self, o: int, raw: bytes) -> None:
-        """Lockstep: a progress report of out-neighbour o (raw bytes; checked by the progress book)."""
+        """Lockstep: a progress report of out-neighbour (or observer) o (raw bytes; checked by the progress book)."""
         problem = self._progress.receive(o, raw)
         if problem is not None:
-            name = self._names[o]
+            name = self._name_of(o)
             if self._throttle(f"progress {name}"):
                 self.get_logger().warning(f"dropped a progress report on the topic of {name!r}: {problem[1]} "
                                           f"[{problem[0]}; logged at most every {self._throttle.period:g} s]")
@@ -493,8 +509,8 @@ class AgentNode(Node):
                 # the manager has not released it yet: it does once the slowest agent reports its start
                 self._report_progress(k, waiting=True)
                 return
-            if progress.held_by(k, self._out, self._known, self.window):
-                return                                           # flow control: an out-neighbour is too far behind
+            if progress.held_by(k, self._holders, self._known, self.window):
+                return                              # flow control: an out-neighbour or an observer is too far behind
             row = seg.adjacency[self.index]
             nb = self._gather(row, k)
             if not nb.complete:
@@ -519,9 +535,13 @@ class AgentNode(Node):
         self._finish()
 
     def _known(self, o: int) -> int:
-        """Lockstep: what this agent knows of out-neighbour o's progress (-1: nothing): its newest state
-        received when o is an in-neighbour too, else its newest progress report."""
+        """Lockstep: what this agent knows of out-neighbour (or observer, o >= N) o's progress (-1: nothing):
+        its newest state received when o is an in-neighbour too, else its newest progress report."""
         return self.link.newest(o) if o in self._in_set else self._progress.newest(o)
+
+    def _name_of(self, o: int) -> str:
+        """The agent's or (o >= N) the observer's name."""
+        return self._names[o] if o < len(self._names) else self._observer_names[o - len(self._names)]
 
     def _gather(self, row: np.ndarray, k: int):
         """Lockstep: the in-neighbours' xi_hat for sample k (through the impairment layer, if any)."""

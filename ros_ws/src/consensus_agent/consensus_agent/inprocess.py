@@ -137,8 +137,9 @@ class InProcessRun:
             TopologyManagerNode = node_class("topology_manager")
             self.monitor_node = Node(MONITOR_NODE, namespace=self.namespace, context=context)
             self.nodes.append(self.monitor_node)
-            self.monitor = RunMonitor(self.monitor_node, design, on_done=self._set_done)
+            self.monitor = RunMonitor(self.monitor_node, design, on_done=self._set_done, report_progress=True)
             self.monitor.announce_ready_when_matched()
+            # the monitor (and the recorder) must see every sample: in lockstep the agents wait for them
             observers = [MONITOR_NODE] + (["recorder"] if expect_recorder else [])
             self.manager = TopologyManagerNode(
                 namespace=self.namespace, context=context, design=design,
@@ -150,7 +151,9 @@ class InProcessRun:
             self.nodes.append(self.manager)
             for a in design.agents:
                 node = AgentNode(namespace=self.namespace, context=context, design=design,
-                                 parameter_overrides=[Parameter("agent", value=a.name)], link_factory=link_factory)
+                                 parameter_overrides=[Parameter("agent", value=a.name),
+                                                      Parameter("observers", value=observers)],
+                                 link_factory=link_factory)
                 self.agents.append(node)
                 self.nodes.append(node)
             for n in self.nodes:

@@ -6,10 +6,13 @@ agent has published its last sample, and (``collect=True``) gathers the messages
 :class:`consensus_core.simulation.trajectory.Trajectory`. It holds no control math. The in-process runner and
 the multi-process launch script both use it.
 
-The monitor is not part of the lockstep flow control: it must lag behind the fastest agent by fewer
-than ``qos_depth`` samples (transient local history). It never hides a gap: :meth:`trajectory`
-raises :class:`IncompleteRun` naming the samples it did not receive. So that discovery does not eat
-into that margin, :meth:`RunMonitor.announce_ready_when_matched` publishes the node's name on
+A collecting monitor of a lockstep run with ``report_progress`` takes part in the flow control as an
+observer (:class:`consensus_core.progress.ObserverProgress`): it reports on ``<node>/progress`` how far
+it holds every agent's samples, and agents started with its name in their ``observers`` parameter stay
+within the lockstep window of it, so it cannot fall out of the ``qos_depth`` history whatever its speed.
+Otherwise (real time, or an agent that does not count it) it must keep up by itself. It never hides a
+gap: :meth:`trajectory` raises :class:`IncompleteRun` naming the samples it did not receive. So that
+discovery does not eat into the history, :meth:`RunMonitor.announce_ready_when_matched` publishes the node's name on
 ``<ns>/ready`` once its own subscriptions (every agent's state and the topology) have matched a
 publisher; a topology manager given the node's name in ``expect_ready`` starts only after that
 (:mod:`consensus_agent.readiness`).
@@ -30,8 +33,8 @@ from collections.abc import Callable
 import numpy as np
 from rclpy.node import Node
 
-from consensus_interfaces.msg import AgentState, Topology
-from consensus_core import cdr, wire
+from consensus_interfaces.msg import AgentProgress, AgentState, Topology
+from consensus_core import cdr, progress, wire
 from consensus_core.design import NetworkDesign
 from consensus_core.errors import ConsensusError
 from consensus_core.simulation.memory import check_trajectory_memory
@@ -75,10 +78,13 @@ class RunMonitor:
         Keep every sample for :meth:`trajectory` (False: progress only).
     on_done
         Called once when every agent has published its last sample.
+    report_progress
+        Lockstep, ``collect``: publish this observer's progress on ``<node name>/progress`` (the agents
+        that name the node in their ``observers`` parameter then wait for it).
     """
 
     def __init__(self, node: Node, design: NetworkDesign, *, qos_depth: int | None = None, collect: bool = True,
-                 on_done: Callable[[], None] | None = None) -> None:
+                 on_done: Callable[[], None] | None = None, report_progress: bool = False) -> None:
         cfg = design.config
         self.node = node
         self.design = design
@@ -122,6 +128,14 @@ class RunMonitor:
         ]
         self._topo_sub = node.create_subscription(Topology, wire.TOPOLOGY_TOPIC, self._on_topology,
                                                   qos.topology_qos())
+        #: lockstep observer progress (None: this monitor is not counted in the agents' window)
+        self.observer: progress.ObserverProgress | None = None
+        self._progress_pub = None
+        if report_progress and collect and cfg.runtime.mode == "lockstep":
+            self.observer = progress.ObserverProgress(
+                design.N, stride=progress.progress_stride(cfg.runtime.lockstep_window), last=self.num_samples)
+            self._progress_pub = node.create_publisher(AgentProgress, wire.progress_topic(node.get_name()),
+                                                       qos.progress_qos())
 
     # ------------------------------------------------------------------ readiness
     @property
@@ -211,6 +225,10 @@ class RunMonitor:
                 self.node.get_logger().warning(f"monitor: dropped a message from {name!r}: {problem[1]}")
             return
         k = int(msg.sample)
+        if self.collect and self._have[k, i]:
+            # the first copy stays (a second with other values would be a forgery: the bag check names it)
+            self.dropped[(name, "duplicate")] += 1
+            return
         if self.first_wall is None:
             self.first_wall = time.monotonic()
         self.received[i] += 1
@@ -230,6 +248,13 @@ class RunMonitor:
             self._used_neighbours[k, i] = len(msg.neighbor_ids)
             if len(msg.neighbor_age):
                 self._ages.append(np.array(msg.neighbor_age))
+            if self.observer is not None:
+                report = self.observer.receive(i, k)
+                if report is not None:
+                    self._progress_pub.publish(cdr.encode_progress(wire.ProgressSample(
+                        agent_id=progress.observer_agent_id(self.design.N), name=self.node.get_name(),
+                        sample=report, stamp_ns=wire.progress_stamp_ns(report, self.h),
+                        run_id=self.design.config.runtime.run_id)))
         if not self._done and self.all_done():
             self._done = True
             self.done_wall = time.monotonic()

@@ -53,6 +53,7 @@ __all__ = [
     "config_namespace",
     "namespace_of_config",
     "node_namespace",
+    "observer_names",
 ]
 
 
@@ -86,6 +87,10 @@ AGENT_PARAMETERS: dict[str, ParamSpec] = {
     "resume": ParamSpec(str, None, "real time: JSON file with this agent's last published sample (written by the "
                                    "launcher when it restarts a dead agent); the agent resumes from it at the "
                                    "current tick"),
+    "observers": ParamSpec(list, None, "lockstep: node names of the observers that must see every sample (the "
+                                       "recorder, a monitor that collects the trajectory); their progress reports "
+                                       "<observer>/progress hold this agent within the window W, as an "
+                                       "out-neighbour's do", example="['recorder', 'launch_monitor']"),
 }
 MANAGER_PARAMETERS: dict[str, ParamSpec] = {
     **COMMON_PARAMETERS,
@@ -378,3 +383,19 @@ def node_namespace(namespace: str | None, design: NetworkDesign | None) -> str:
     if namespace is not None:
         return namespace
     return design.config.runtime.namespace if design is not None else "/"
+
+
+def observer_names(value: list | None, design: NetworkDesign, *, where: str) -> tuple[str, ...]:
+    """The ``observers`` parameter checked: distinct ROS node names, none an agent's (an observer's progress
+    topic ``<name>/progress`` must not be an agent's)."""
+    names = tuple(str(v) for v in (value or ()))
+    agents = {a.name for a in design.agents}
+    for name in names:
+        if not name.isidentifier():
+            raise ConfigError(f"expected node names, found {name!r}", source=where, key="observers")
+        if name in agents:
+            raise ConfigError(f"{name!r} is an agent of the experiment, not an observer", source=where,
+                              key="observers")
+    if len(set(names)) != len(names):
+        raise ConfigError(f"expected distinct names, found {list(names)}", source=where, key="observers")
+    return names

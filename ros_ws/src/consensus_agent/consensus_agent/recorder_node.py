@@ -26,8 +26,9 @@ How
     Raw subscriptions (``raw=True``): the CDR bytes the middleware delivered go straight into
     :class:`consensus_core.bag.BagRecorder` (these equal rosbags' serialization exactly; rclpy's
     ``serialize_message`` would not); the bag timestamp is the receive time (wall clock, ns since the
-    epoch, from the middleware's ``received_timestamp``). Nothing is decoded except the
-    ``(agent_id, sample)`` prefix of AgentState (for progress and the completion line).
+    epoch, from the middleware's ``received_timestamp``). Each AgentState is also decoded
+    (:mod:`consensus_core.cdr`) to know which samples of this run (its ``run_id``) the bag holds: the
+    completion line, the missing samples, and (lockstep) the recorder's own progress report.
 
 Durability (facts in :mod:`consensus_core.bag.writer`)
     The bag is flushed every ``flush_every`` messages and every ``flush_interval`` s (0 disables a
@@ -71,7 +72,6 @@ from __future__ import annotations
 import contextlib
 import importlib
 import math
-import struct
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -87,7 +87,7 @@ from rclpy.serialization import deserialize_message
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
-from consensus_core import wire
+from consensus_core import cdr, progress, wire
 from consensus_core.bag import STORAGES, BagRecorder, message_types
 from consensus_core.config import ExperimentConfig, load_experiment
 from consensus_core.design.network_design import design_network
@@ -107,7 +107,6 @@ __all__ = [
     "TopicPlan",
     "RecorderNode",
     "open_bag",
-    "state_sample",
     "to_bag_qos",
     "recording",
     "main",
@@ -245,33 +244,6 @@ def open_bag(settings: RecorderSettings) -> BagRecorder:
 # ================================================================================================
 # wire helpers
 # ================================================================================================
-_U32 = {"<": struct.Struct("<I"), ">": struct.Struct(">I")}
-_U64 = {"<": struct.Struct("<Q"), ">": struct.Struct(">Q")}
-
-
-def state_sample(raw: bytes) -> tuple[int, int] | None:
-    """``(agent_id, sample)`` of a CDR-serialized AgentState, read without decoding the rest.
-
-    Layout (XCDR1, offsets after the 4-byte encapsulation header, aligned to the field size):
-    ``header.stamp`` (2 x 4 bytes), ``header.frame_id`` (uint32 length incl. NUL, bytes), pad to 4,
-    ``agent_id`` uint32, pad to 8, ``sample`` uint64. Returns None for anything malformed.
-    """
-    if len(raw) < 16 or raw[0] != 0 or raw[1] not in (0, 1):
-        return None
-    e = "<" if raw[1] == 1 else ">"
-    (n,) = _U32[e].unpack_from(raw, 4 + 8)
-    pos = 12 + n
-    pos = (pos + 3) & ~3
-    if 4 + pos + 4 > len(raw):
-        return None
-    (agent_id,) = _U32[e].unpack_from(raw, 4 + pos)
-    pos = (pos + 4 + 7) & ~7
-    if 4 + pos + 8 > len(raw):
-        return None
-    (sample,) = _U64[e].unpack_from(raw, 4 + pos)
-    return int(agent_id), int(sample)
-
-
 def _qos_time(duration: Any) -> QosTime:
     ns = int(getattr(duration, "nanoseconds", 0))
     return QosTime(*divmod(ns, 1_000_000_000))
@@ -369,7 +341,8 @@ class RecorderNode(Node):
         self.bag: BagRecorder | None = None
         self.failure: str | None = None
         self.complete = False
-        self.unparsed = 0                      # AgentState messages whose (agent_id, sample) could not be read
+        self.unparsed = 0                      # AgentState messages that could not be decoded
+        self.not_ours = 0                      # AgentState messages of another run id or sender
         self._subs: dict[str, Any] = {}
         self._received: dict[str, int] = {}    # messages received per topic (the bag may hold more: our Experiment)
         self._pending = list(st.requested)     # topics of unknown type
@@ -378,6 +351,19 @@ class RecorderNode(Node):
         self._seen = {a: np.zeros(last + 1, dtype=bool) for a in self._agent_of_topic.values()} if last is not None else {}
         self._seen_count = dict.fromkeys(self._seen, 0)
         self._newest = dict.fromkeys(self._seen, -1)
+        self._agent_index = {a.name: i for i, a in enumerate(st.config.agents)} if st.config is not None else {}
+        #: lockstep, with a config: this observer's progress (the agents that name it in ``observers`` wait
+        #: for it; consensus_core.progress, "Observers in the window")
+        self.observer: progress.ObserverProgress | None = None
+        self._progress_pub = None
+        if st.config is not None and st.config.runtime.mode == "lockstep" and self._seen:
+            from consensus_interfaces.msg import AgentProgress
+
+            self.observer = progress.ObserverProgress(
+                st.config.num_agents, stride=progress.progress_stride(st.config.runtime.lockstep_window),
+                last=last)
+            self._progress_pub = self.create_publisher(AgentProgress, wire.progress_topic(self.get_name()),
+                                                       qos.progress_qos())
         self._diag_agents: set[str] = set()    # agents whose diagnostics were recorded
         self._diag_done: set[str] = set()      # ... and whose final ("done") diagnostics were
         self._clock_sample = -1                # newest sample written to /clock
@@ -510,18 +496,33 @@ class RecorderNode(Node):
         seen = self._seen.get(agent)
         if seen is None:
             return
-        parsed = state_sample(raw)
-        if parsed is None:
+        msg, problem = cdr.state_or_reason(raw)
+        if problem is not None:
             self.unparsed += 1
             return
-        k = parsed[1]
+        cfg = self.settings.config
+        if (msg.run_id != cfg.runtime.run_id or msg.agent_id != self._agent_index[agent] or msg.name != agent):
+            self.not_ours += 1          # another run's, or not this agent's: recorded, but no sample of this run
+            return
+        k = int(msg.sample)
         if self.settings.clock and k > self._clock_sample and k < seen.size:
             self._write_clock(k, info or {})
         if k < seen.size and not seen[k]:
             seen[k] = True
             self._seen_count[agent] += 1
             self._newest[agent] = max(self._newest[agent], k)
+            if self.observer is not None:
+                self._report_progress(self.observer.receive(self._agent_index[agent], k))
             self._check_complete()
+
+    def _report_progress(self, k: int | None) -> None:
+        """Lockstep: publish that every agent's samples 0..k are in the bag (written, flushed later)."""
+        if k is None:
+            return
+        cfg = self.settings.config
+        self._progress_pub.publish(cdr.encode_progress(wire.ProgressSample(
+            agent_id=progress.observer_agent_id(cfg.num_agents), name=self.get_name(), sample=k,
+            stamp_ns=wire.progress_stamp_ns(k, cfg.simulation.h), run_id=cfg.runtime.run_id)))
 
     def _note_diagnostics(self, raw: bytes, cls) -> None:
         """An agent's diagnostics: which agents publish them, and which have said they are done."""
@@ -645,7 +646,9 @@ class RecorderNode(Node):
             lines.append(f"recorder: incomplete: samples recorded per agent {self.samples_recorded()} of "
                          f"{self.settings.num_samples + 1}; first missing {self.missing_samples()}")
         if self.unparsed:
-            lines.append(f"recorder: {self.unparsed} AgentState messages had an unreadable (agent_id, sample)")
+            lines.append(f"recorder: {self.unparsed} AgentState messages could not be decoded")
+        if self.not_ours:
+            lines.append(f"recorder: {self.not_ours} AgentState messages of another run id or sender")
         for line in lines:
             self.get_logger().info(line)
 

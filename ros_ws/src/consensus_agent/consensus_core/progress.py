@@ -1,4 +1,5 @@
-"""Lockstep flow control from sparse progress reports (issue 11: fewer deliveries per sample).
+"""Lockstep flow control from sparse progress reports, for agents and for the observers that must see
+every sample (the recorder, a monitor that collects the trajectory).
 
 A lockstep agent i computes sample k_i + 1 only when
 
@@ -39,6 +40,28 @@ S = max(1, W // 2) is the choice (:func:`progress_stride`): an agent can always 
 samples ahead of what it knows (half the window) while sending one report per S samples instead of
 one state to each out-neighbour per sample.
 
+Observers in the window
+-----------------------
+An observer that must see every sample (the recorder, a monitor that collects the trajectory) is an
+out-neighbour of every agent with no out-neighbours of its own and no segment to wait for: its
+sample k_o is the newest k such that it holds samples 0..k of every agent (:class:`ObserverProgress`),
+and it reports k_o on ``<observer>/progress`` whenever floor(k_o / S) grows and at the last sample.
+k_o may jump over several multiples of S at once (the slowest agent's samples arrive), so the report
+sent is k_o itself; the newest report is still >= floor(k_o / S) S >= k_o - S + 1. Every agent counts
+the observers named by the launcher in (c), exactly as an out-neighbour known by its reports.
+
+*Window.* P_i(o) <= k_o <= c_i(o), the samples of i the observer holds, so k_i <= c_i(o) + W: at most W
+samples of agent i are on their way to the observer at any time, which the state history
+(``runtime.qos_depth`` > W) holds, whatever the observer's speed. A slow observer slows the run; it
+cannot lose a sample.
+
+*No deadlock.* Take the smallest of all samples, agents' and observers'. If it is an observer's, k_o <
+k_i for every agent i, so sample k_o + 1 of every agent is published and within the history: the
+observer can move. If it is an agent m's, (c) holds for each observer as for an out-neighbour
+(P_m(o) >= k_o - S + 1 >= k_m - S + 1 >= k_m + 1 - W), and (a), (b) hold as above. Either way the
+slowest can move. A stalled or dead observer is what holds the run then: the agents' stall watchdog
+names it, with its newest report.
+
 This module is ROS-free: the agent node and the topology manager feed :class:`ProgressBook` with the
 raw bytes of their ``<agent>/progress`` subscriptions; ``tests/test_progress.py`` runs the same
 decision functions on simulated networks.
@@ -52,7 +75,8 @@ from collections.abc import Callable, Iterable, Sequence
 
 from . import cdr, wire
 
-__all__ = ["progress_stride", "reports_progress", "held_by", "ProgressBook"]
+__all__ = ["progress_stride", "reports_progress", "held_by", "ProgressBook", "ObserverProgress",
+           "observer_agent_id"]
 
 
 def progress_stride(window: int) -> int:
@@ -92,12 +116,18 @@ class ProgressBook:
         The indices whose progress is tracked.
     run_id, h, last
         The run's id, sample period [s] and last sample.
+    observers
+        Observer node names whose progress is tracked too, as indices N, N + 1, ... (N = ``len(names)``);
+        their reports carry ``agent_id`` N (:func:`observer_agent_id`) and their node name.
     """
 
-    def __init__(self, names: Sequence[str], agents: Iterable[int], *, run_id: int, h: float, last: int) -> None:
-        self._names = list(names)
+    def __init__(self, names: Sequence[str], agents: Iterable[int], *, run_id: int, h: float, last: int,
+                 observers: Sequence[str] = ()) -> None:
+        self._agents = len(names)
+        self._names = [*names, *observers]
         self._run_id, self._h, self._last = int(run_id), float(h), int(last)
         self._newest = {int(j): -1 for j in agents}
+        self._newest.update({self._agents + m: -1 for m in range(len(observers))})
         self.dropped: Counter = Counter()
 
     @property
@@ -117,7 +147,8 @@ class ProgressBook:
         else ``(reason, detail)`` (counted in :attr:`dropped`)."""
         msg, problem = cdr.progress_or_reason(raw)
         if problem is None:
-            problem = wire.check_progress(msg, j, self._names[j], run_id=self._run_id, h=self._h, last=self._last)
+            problem = wire.check_progress(msg, min(j, self._agents), self._names[j], run_id=self._run_id, h=self._h,
+                                          last=self._last)
         if problem is None:
             newest = self._newest[j]
             if msg.sample == newest:
@@ -136,3 +167,70 @@ class ProgressBook:
         for (who, reason), n in sorted(self.dropped.items()):
             out.setdefault(who, {})[prefix + reason] = n
         return out
+
+
+def observer_agent_id(num_agents: int) -> int:
+    """The ``agent_id`` of an observer's progress report: N, the first index that is no agent's (the
+    sender is named by ``header.frame_id``, the observer's node name)."""
+    return int(num_agents)
+
+
+class ObserverProgress:
+    """What an observer that must see every sample reports: the newest k such that it holds samples
+    0..k of every agent, and when to report it (see "Observers in the window" above).
+
+    Feed :meth:`receive` each sample taken (agent index, sample); it returns the sample to report now,
+    or None. Samples may come in any order and more than once; memory is bounded by what is held beyond
+    each agent's contiguous prefix.
+
+    Parameters
+    ----------
+    num_agents
+        N.
+    stride
+        The progress stride S (:func:`progress_stride` of the lockstep window).
+    last
+        The run's last sample.
+    """
+
+    def __init__(self, num_agents: int, *, stride: int, last: int) -> None:
+        if num_agents < 1:
+            raise ValueError(f"expected at least one agent, found {num_agents!r}")
+        self._next = [0] * int(num_agents)          # per agent: the first sample not held (contiguous prefix)
+        self._ahead: list[set[int]] = [set() for _ in range(int(num_agents))]
+        self._stride, self._last = int(stride), int(last)
+        self._complete = -1
+        self.reported = -1
+
+    @property
+    def complete(self) -> int:
+        """The newest k with samples 0..k of every agent held (-1: not sample 0 of all yet)."""
+        return self._complete
+
+    def holds(self, i: int) -> int:
+        """Agent i's samples held without a gap: 0..holds(i) (-1: none)."""
+        return self._next[i] - 1
+
+    def receive(self, i: int, k: int) -> int | None:
+        """Sample k of agent i is held; the sample to report now, or None."""
+        k = int(k)
+        nxt = self._next[i]
+        if k < nxt or k > self._last:
+            return None
+        if k > nxt:
+            self._ahead[i].add(k)
+            return None
+        ahead = self._ahead[i]
+        nxt += 1
+        while nxt in ahead:
+            ahead.discard(nxt)
+            nxt += 1
+        self._next[i] = nxt
+        complete = min(self._next) - 1
+        if complete <= self._complete:
+            return None
+        self._complete = complete
+        if complete // self._stride > self.reported // self._stride or complete >= self._last:
+            self.reported = complete
+            return complete
+        return None

@@ -118,7 +118,8 @@ def node_specs(plan: RunPlan, cfg, mode: str, config_path: Path, bag: Path | Non
 
     ``observers``: node names the topology manager waits for before sample 0 (their subscription on
     every topic and their readiness on ``<ns>/ready``: ``expect_ready``); with a bag, also the
-    recorder (``expect_recorder``). With ``plan.namespace`` every node gets ``-r __ns:=<namespace>``.
+    recorder (``expect_recorder``). Each of them, and the recorder, must see every sample: the agents
+    get them as ``observers`` and (lockstep) stay within the window of their progress reports. With ``plan.namespace`` every node gets ``-r __ns:=<namespace>``.
     ``design_path``: the precomputed design every agent and the topology manager load (``-p design:=``).
     The topology manager gets the agent groups of more than one agent as ``layout`` (its start gate
     then does not wait for the DDS subscriptions co-hosted agents replace by the process-local bus).
@@ -135,6 +136,9 @@ def node_specs(plan: RunPlan, cfg, mode: str, config_path: Path, bag: Path | Non
             config=config_path, output=bag, storage=plan.storage, clock=plan.record_clock, remaps=node_ns)),
             stop_stage=1))
     groups = agent_groups(plan, cfg)
+    # the observers that must see every sample hold the agents within the lockstep window (their progress)
+    watched = [*([RECORDER_NAME] if bag is not None else []), *observers]
+    flow = {"observers": list(dict.fromkeys(watched))} if watched else {}
     # the process layout: co-hosted agents exchange their state through the process-local bus, not DDS
     layout = {"layout": [" ".join(g) for g in groups if len(g) > 1]} if any(len(g) > 1 for g in groups) else {}
     specs.append(ProcessSpec(TOPOLOGY_NAME, (py, "-m", plan.topology_module, *ros_args(
@@ -147,13 +151,13 @@ def node_specs(plan: RunPlan, cfg, mode: str, config_path: Path, bag: Path | Non
             a = group[0]
             specs.append(ProcessSpec(a, (py, "-m", plan.agent_module, *ros_args(
                 {"config": str(config_path), "agent": a, "mode": mode,
-                 "report": str(report_path(config_path.parent, a)), **design},
+                 "report": str(report_path(config_path.parent, a)), **flow, **design},
                 {"__node": a, **node_ns}))))
         else:
             specs.append(ProcessSpec(group_name(group), (
                 py, "-m", plan.host_module, "--agents", ",".join(group),
                 "--report-dir", str(report_path(config_path.parent, group[0]).parent), "--executor", plan.executor or ("single" if len(group) == 1 else "events"),
-                *ros_args({"config": str(config_path), "mode": mode, **design}, node_ns))))
+                *ros_args({"config": str(config_path), "mode": mode, **flow, **design}, node_ns))))
     # every node runs spinning.run_node_main, which dumps its threads' stacks on STACK_DUMP_SIGNAL
     return [placed(dataclasses.replace(spec, dump_signal=STACK_DUMP_SIGNAL), plan) for spec in specs]
 

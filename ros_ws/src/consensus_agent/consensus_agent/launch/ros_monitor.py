@@ -60,7 +60,8 @@ class RosMonitor:
             self.node = rclpy.create_node(MONITOR_NAME, namespace=ns, context=self.context)
             self.executor = SingleThreadedExecutor(context=self.context)
             self.executor.add_node(self.node)
-            self.monitor = RunMonitor(self.node, design)
+            # an observer of the flow control: the agents get this node's name in their ``observers``
+            self.monitor = RunMonitor(self.node, design, report_progress=True)
             self.monitor.announce_ready_when_matched()
             self.ready: set[str] = set()
 
