@@ -6,7 +6,12 @@
   of the reports, Markov segments released by the manager's rule from the reports) driven by the
   decision functions the agent node uses never deadlock and never let an agent run more than W samples
   ahead of an out-neighbour, for S in {1, W // 2, W}; S = W + 1 deadlocks (the bound of the proof is
-  tight), so the simulation can see a deadlock;
+  tight), so the simulation can see a deadlock; with observers (recorder, monitor: they take every
+  agent's samples one at a time at their own speed, report by ObserverProgress and hold every agent)
+  the same holds, and no agent is ever more than W samples ahead of what an observer holds (the
+  history bound: a slow observer loses nothing);
+* ObserverProgress: the newest complete sample over agents, reported whenever floor(k / S) grows and at
+  the last sample, from samples in any order and repeated;
 * ProgressBook refuses malformed, foreign, forged, stamped-wrong, impossible, repeated and out-of-order
   reports by name and counts them per sender; the CDR bytes are rosbags' bytes.
 """
@@ -18,7 +23,8 @@ import pytest
 
 from consensus_core import cdr, wire
 from consensus_core.bag import consensus_typestore, message_types
-from consensus_core.progress import ProgressBook, held_by, progress_stride, reports_progress
+from consensus_core.progress import (ObserverProgress, ProgressBook, held_by, observer_agent_id, progress_stride,
+                                     reports_progress)
 
 
 def test_stride_is_half_the_window_and_at_least_one():
@@ -46,7 +52,8 @@ class Network:
     is known by its states (here: its true sample, states are delivered at once), the others by their
     reports."""
 
-    def __init__(self, adj: np.ndarray, *, window: int, stride: int, last: int, starts: list[int], rng):
+    def __init__(self, adj: np.ndarray, *, window: int, stride: int, last: int, starts: list[int], rng,
+                 observers: int = 0):
         n = adj.shape[0]
         self.n, self.W, self.S, self.last, self.rng = n, window, stride, last, rng
         self.inn = [list(np.flatnonzero(adj[i])) for i in range(n)]          # i receives from j
@@ -63,6 +70,15 @@ class Network:
         self.speed = rng.uniform(0.05, 1.0, size=n)
         self.max_lead = 0
         self.flow_holds = 0
+        # observers: ("O", m) is an out-neighbour of every agent, known by its reports; it takes each agent's
+        # samples in order (one per event, at its own speed) into an ObserverProgress
+        self.obs = [("O", m) for m in range(observers)]
+        self.taken = {o: [-1] * n for o in self.obs}
+        self.tracker = {o: ObserverProgress(n, stride=stride, last=last) for o in self.obs}
+        self.obs_speed = {o: float(rng.uniform(0.02, 1.0)) for o in self.obs}
+        self.max_observer_lead = 0
+        for i in range(n):
+            self.known[i].update({o: -1 for o in self.obs})
         for i in range(n):
             self._report(i, 0)
 
@@ -85,7 +101,7 @@ class Network:
         if self._segment(k) >= self.held[i]:
             return "segment"
         known = lambda o: self.known[i][o] if o in self.known[i] else self.k[o]  # noqa: E731
-        if held_by(k, self.out[i], known, self.W):
+        if held_by(k, [*self.out[i], *self.obs], known, self.W):
             return "flow"
         if any(self.k[j] < k for j in self.inn[i]):
             return "data"
@@ -102,6 +118,8 @@ class Network:
             self.k[i] += 1
             for o in self.out[i]:
                 self.max_lead = max(self.max_lead, self.k[i] - self.k[o])
+            for o in self.obs:              # samples of i published and not yet held by the observer
+                self.max_observer_lead = max(self.max_observer_lead, self.k[i] - self.taken[o][i])
             self._report(i, self.k[i])
         why = self.blocked(i)                       # the node's loop checks the next sample at once
         if why == "segment":
@@ -121,26 +139,43 @@ class Network:
             assert k > self.known[reader][writer]   # per writer and reader in order, newest only
             self.known[reader][writer] = k
 
+    def take(self, o) -> None:
+        """Observer o takes the next sample of one agent whose samples it does not hold yet."""
+        behind = [i for i in range(self.n) if self.taken[o][i] < self.k[i]]
+        i = behind[int(self.rng.integers(len(behind)))]
+        self.taken[o][i] += 1
+        k = self.tracker[o].receive(i, self.taken[o][i])
+        if k is not None:
+            for a in range(self.n):
+                self.pending[(a, o)] = k
+
+    def observers_done(self) -> bool:
+        return all(min(t) >= self.last for t in self.taken.values())
+
     def run(self, max_events: int = 200_000) -> bool:
-        """True when every agent reached the last sample; False on a deadlock."""
+        """True when every agent reached the last sample (and every observer holds it); False on a deadlock."""
         for _ in range(max_events):
-            if min(self.k) >= self.last:
+            if min(self.k) >= self.last and self.observers_done():
                 return True
             movable = [i for i in range(self.n) if self.blocked(i) is None]
             msgs = list(self.pending)
             segs = list(self.seg_pending)
-            if not (movable or msgs or segs):
+            takers = [o for o in self.obs if any(t < k for t, k in zip(self.taken[o], self.k))]
+            if not (movable or msgs or segs or takers):
                 return False
-            weights = np.concatenate([self.speed[movable], np.full(len(msgs) + len(segs), 0.5)])
+            weights = np.concatenate([self.speed[movable], np.full(len(msgs) + len(segs), 0.5),
+                                      [self.obs_speed[o] for o in takers]])
             c = self.rng.choice(len(weights), p=weights / weights.sum())
             if c < len(movable):
                 self.advance(movable[c], int(self.rng.integers(1, 4)))
             elif c < len(movable) + len(msgs):
                 self.deliver(msgs[c - len(movable)])
-            else:
+            elif c < len(movable) + len(msgs) + len(segs):
                 a = segs[c - len(movable) - len(msgs)]
                 self.held[a] = self.seg_pending.pop(a)
                 self.advance(a, 1)
+            else:
+                self.take(takers[c - len(movable) - len(msgs) - len(segs)])
         raise AssertionError("no end within the event budget")
 
 
@@ -174,6 +209,70 @@ def test_no_deadlock_and_the_window_holds_for_every_stride_up_to_w(window):
             assert net.released == len(net.starts)
             holds += net.flow_holds
         assert holds > 0, (window, stride)          # the window did bind: the property was exercised
+
+
+@pytest.mark.parametrize("window", [1, 2, 5, 8])
+def test_observers_in_the_window_lose_nothing_and_do_not_deadlock(window):
+    rng = np.random.default_rng(100 + window)
+    for stride in sorted({1, max(1, window // 2), window}):
+        for trial in range(5):
+            n = int(rng.integers(2, 6))
+            last = int(rng.integers(2 * window + 10, 2 * window + 40))
+            starts = sorted(set(int(s) for s in rng.integers(1, last, size=int(rng.integers(0, 3)))))
+            net = Network(random_graph(rng, n), window=window, stride=stride, last=last, starts=starts, rng=rng,
+                          observers=int(rng.integers(1, 3)))
+            assert net.run(), (window, stride, trial, net.k, net.taken)
+            assert net.max_lead <= window, (window, stride, trial)
+            # never more than W samples of an agent on their way to an observer: the state history (depth >
+            # W) holds them all, whatever the observer's speed
+            assert 0 < net.max_observer_lead <= window, (window, stride, trial, net.max_observer_lead)
+            assert all(t.complete == last and t.reported == last for t in net.tracker.values())
+
+
+def test_a_stalled_observer_holds_every_agent_at_the_window():
+    # an observer that takes nothing (known progress -1): sample k + 1 needs -1 >= k + 1 - W, so every agent
+    # publishes samples 0..W - 1 (W samples, which the history holds) and waits there, held by the observer
+    adj = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+    net = Network(adj, window=4, stride=2, last=50, starts=[], rng=np.random.default_rng(1), observers=1)
+    net.obs_speed[net.obs[0]] = 0.0
+    net.take = lambda o: None                       # stalled: never takes a sample
+    for _ in range(2000):
+        movable = [i for i in range(3) if net.blocked(i) is None]
+        if not movable and not net.pending:
+            break
+        if movable:
+            net.advance(movable[0], 3)
+        else:
+            net.deliver(next(iter(net.pending)))
+    assert net.k == [3, 3, 3] and [net.blocked(i) for i in range(3)] == ["flow"] * 3
+
+
+def test_observer_progress_reports_the_complete_prefix():
+    t = ObserverProgress(3, stride=5, last=23)
+    got = []
+    order = [(i, k) for k in range(24) for i in range(3)]
+    rng = np.random.default_rng(7)
+    rng.shuffle(order)                              # any order, with repeats
+    seen: set[tuple[int, int]] = set()
+    for i, k in [*order, *order[:10]]:
+        r = t.receive(i, k)
+        seen.add((i, k))
+        if r is not None:
+            got.append(r)
+        prefix = [next(kk for kk in range(25) if (a, kk) not in seen) - 1 for a in range(3)]   # 0..prefix held
+        assert t.complete == min(prefix)
+    assert got == sorted(set(got)) and got[-1] == 23
+    # every report is a new multiple-of-S band or the last sample, and no band is skipped unreported
+    assert all(b // 5 > a // 5 or b == 23 for a, b in zip(got, got[1:]))
+    assert [g // 5 for g in got if g < 23] == sorted(set(g // 5 for g in got if g < 23))
+    t2 = ObserverProgress(2, stride=5, last=23)
+    assert [t2.receive(0, 0), t2.receive(1, 0)] == [None, 0]          # sample 0 of every agent: report 0
+    assert [t2.receive(1, k) for k in range(1, 12)] == [None] * 11    # one agent alone completes nothing
+    # agent 0 catches up: complete 1..11, reported in bands of S = 5
+    assert [t2.receive(0, k) for k in range(1, 12)] == [None] * 4 + [5] + [None] * 4 + [10, None]
+    assert (t2.complete, t2.reported) == (11, 10)
+    assert t2.receive(0, 99) is None and t2.holds(0) == 11             # beyond the run: ignored
+    assert observer_agent_id(5) == 5
 
 
 def test_a_stride_beyond_the_window_deadlocks():
