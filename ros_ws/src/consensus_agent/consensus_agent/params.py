@@ -120,6 +120,8 @@ RECORDER_PARAMETERS: dict[str, ParamSpec] = {
     "drain_timeout": ParamSpec(float, 2.0, "at shutdown, s to keep taking already queued messages"),
     "clock": ParamSpec(bool, False, "also write /clock (rosgraph_msgs/Clock, simulation time t_k = k h) into the "
                                     "bag, so a replay with use_sim_time lines up with the AgentState stamps"),
+    "report": ParamSpec(str, None, "JSON file the recorder writes when it ends: per agent the samples of this run "
+                                   "in the bag and the missing ones, messages per topic, the failure (if any)"),
 }
 _RUNTIME_KEYS = ("mode", "time_scale", "qos_depth", "lockstep_window")
 

@@ -161,6 +161,7 @@ class RecorderSettings:
     planned: tuple[TopicPlan, ...]    # known from the config
     requested: tuple[str, ...]        # from ``topics``, type and QoS from the graph
     clock: bool = False               # write /clock (simulation time t_k) into the bag
+    report: Path | None = None        # the JSON the recorder writes when it ends (RecorderNode.write_report)
 
     @property
     def num_samples(self) -> int | None:
@@ -232,7 +233,8 @@ def resolve_settings(values: dict[str, Any], *, namespace: str = DEFAULT_NAMESPA
         flush_every=flush_every or None, flush_interval=values["flush_interval"] or None,
         discovery_timeout=values["discovery_timeout"], drain_timeout=values["drain_timeout"],
         config=config, config_path=config_path, design_yaml=design_yaml,
-        planned=tuple(planned), requested=tuple(requested), clock=bool(values.get("clock")))
+        planned=tuple(planned), requested=tuple(requested), clock=bool(values.get("clock")),
+        report=Path(values["report"]).expanduser() if values.get("report") else None)
 
 
 def open_bag(settings: RecorderSettings) -> BagRecorder:
@@ -630,6 +632,31 @@ class RecorderNode(Node):
         """Subscribed topics without a matched publisher (from this side) that delivered nothing yet."""
         return [t for t, sub in self._subs.items() if not self._received.get(t) and sub.get_publisher_count() == 0]
 
+    def summary(self) -> dict:
+        """What the bag holds of this run: per agent the samples recorded and the missing ones (config mode),
+        messages per topic, the failure (if any)."""
+        missing = {a: np.flatnonzero(~s) for a, s in self._seen.items() if not s.all()}
+        return {"output": str(self.settings.output), "complete": self.complete,
+                "closed": self.bag is not None and not self.bag.is_open, "failure": self.failure,
+                "num_samples": self.settings.num_samples, "samples": self.samples_recorded(),
+                "missing": {a: int(ks.size) for a, ks in missing.items()},
+                "missing_first": {a: [int(k) for k in ks[:5]] for a, ks in missing.items()},
+                "messages": dict(self.message_counts), "undecodable_states": self.unparsed,
+                "not_this_run": self.not_ours}
+
+    def write_report(self) -> None:
+        """Write :meth:`summary` to the ``report`` file, if one was given (an unwritable one: a log line)."""
+        path = self.settings.report
+        if path is None:
+            return
+        from consensus_core.jsonio import write_json
+
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_json(path, self.summary())
+        except OSError as exc:
+            self.get_logger().error(f"recorder: cannot write the report {path}: {exc.strerror or exc}")
+
     def log_summary(self) -> None:
         """Per-topic message counts (call after the bag is closed)."""
         bag = self.bag
@@ -682,6 +709,7 @@ def recording(node: RecorderNode, executor: Executor, stop: StopLatch) -> Iterat
         finally:
             node.stop()
     node.log_summary()
+    node.write_report()
 
 
 def main(args: list[str] | None = None) -> int:

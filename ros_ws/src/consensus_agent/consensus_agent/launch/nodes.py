@@ -46,7 +46,8 @@ def ros_args(params: Mapping[str, Any], remaps: Mapping[str, str] | None = None)
 def recorder_ros_args(*, output: str | Path, storage: str = "mcap", config: str | Path | None = None,
                       topics: Sequence[str] = (), namespace: str | None = None, flush_every: int | None = None,
                       flush_interval: float | None = None, discovery_timeout: float | None = None,
-                      clock: bool = False, remaps: Mapping[str, str] | None = None) -> list[str]:
+                      clock: bool = False, report: str | Path | None = None,
+                      remaps: Mapping[str, str] | None = None) -> list[str]:
     """``--ros-args`` of :mod:`consensus_agent.recorder_node` (parameters left out keep its defaults)."""
     params: dict[str, Any] = {"config": str(config)} if config is not None else {}
     params.update(output=str(output), storage=storage)
@@ -62,6 +63,8 @@ def recorder_ros_args(*, output: str | Path, storage: str = "mcap", config: str 
         params["discovery_timeout"] = float(discovery_timeout)
     if clock:
         params["clock"] = True
+    if report is not None:
+        params["report"] = str(report)
     return ros_args(params, remaps)
 
 
@@ -133,7 +136,8 @@ def node_specs(plan: RunPlan, cfg, mode: str, config_path: Path, bag: Path | Non
     specs = []
     if bag is not None:
         specs.append(ProcessSpec(RECORDER_NAME, (py, "-m", plan.recorder_module, *recorder_ros_args(
-            config=config_path, output=bag, storage=plan.storage, clock=plan.record_clock, remaps=node_ns)),
+            config=config_path, output=bag, storage=plan.storage, clock=plan.record_clock,
+            report=report_path(config_path.parent, RECORDER_NAME), remaps=node_ns)),
             stop_stage=1))
     groups = agent_groups(plan, cfg)
     # the observers that must see every sample hold the agents within the lockstep window (their progress)

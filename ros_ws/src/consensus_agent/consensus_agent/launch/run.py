@@ -25,11 +25,13 @@ from pathlib import Path
 
 from consensus_agent.stopping import StopLatch
 
+from . import record_check
 from .console import Console, failure_report
 from .errors import PlanError
 from .failures import RESTART, STOP, FailurePolicy
 from .manager import ProcessManager
-from .nodes import agent_groups, child_environment, group_name, node_specs, reserved_domain, scoped_environ
+from .nodes import (agent_groups, child_environment, group_name, node_specs, report_path, reserved_domain,
+                    scoped_environ)
 from .plan import (
     EXIT_FAILED,
     EXIT_OK,
@@ -109,6 +111,7 @@ class RunStats:
     cause: str | None = None            # the node whose failure ended the run
     monitor_rejected: dict = field(default_factory=dict)   # (sender, reason) -> count, the monitor's
     groups: dict = field(default_factory=dict)   # agent process name -> its agents (an agent group: several)
+    verdict: "record_check.RecordVerdict | None" = None   # recorded runs: what the record decided
 
 
 def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console, t_start: float) -> RunResult:
@@ -288,11 +291,19 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console, t
             results = pm.shutdown()
             if stats.done is not None and monitor is not None:
                 run_time = stats.done - (stats.first_sample or stats.done)
-                traj, stats.note = monitor.trajectory(meta={
-                    "engine": "ros2-multiprocess", "mode": mode, "config": cfg.name,
-                    "seed": cfg.simulation.seed, "domain_id": domain_id, "wall_time_s": run_time,
-                    "steps_per_s": last / run_time if run_time > 0 else None},
-                    allow_missing={*policy.lost, *policy.restarts})
+                meta = {"engine": "ros2-multiprocess", "mode": mode, "config": cfg.name,
+                        "seed": cfg.simulation.seed, "domain_id": domain_id, "wall_time_s": run_time,
+                        "steps_per_s": last / run_time if run_time > 0 else None}
+                lost = {*policy.lost, *policy.restarts}
+                if bag is None:
+                    traj, stats.note = monitor.trajectory(meta=meta, allow_missing=lost)
+                else:       # the record decides (record_check): the monitor's gaps are the bag's to fill
+                    traj = monitor.trajectory(meta=meta, allow_missing=[a.name for a in cfg.agents])[0]
+                    stats.verdict = record_check.decide(
+                        bag, traj, monitor.monitor.missing(), recorder_report=_read_report(
+                            report_path(run_dir, RECORDER_NAME)), num_samples=last, lost=lost,
+                        namespace=plan.node_namespace or cfg.runtime.namespace)
+                    traj, stats.note = stats.verdict.trajectory, stats.verdict.note
                 if traj is not None:
                     stats.trajectory_path = run_dir / "trajectory.npz"
                     save_npz(traj, stats.trajectory_path)
@@ -317,12 +328,20 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console, t
                 code = EXIT_TIMEOUT
             elif failures:
                 code = EXIT_FAILED
+            elif stats.verdict is not None and stats.verdict.failed:
+                code = EXIT_FAILED      # the bag lacks samples, or disagrees with the monitor (named)
+                out.error(f"launch: {stats.note}")
             elif stats.done is not None and stats.trajectory_path is None:
                 code = EXIT_FAILED      # complete, but the monitor missed samples: the run is not recorded whole
                 out.error(f"launch: {stats.note}")
             else:
                 code = EXIT_OK
         reliability = reliability_report(run_dir, [a.name for a in cfg.agents], stats.monitor_rejected)
+        if stats.verdict is not None:
+            reliability["record"] = {"trajectory_source": stats.verdict.source, "failed": stats.verdict.failed,
+                                     "bag_missing": stats.verdict.bag_missing,
+                                     "monitor_missing": stats.verdict.monitor_missing}
+            reliability["warnings"] = [*reliability["warnings"], *stats.verdict.warnings]
         if policy.tolerated:
             reliability["node_failures"] = list(policy.tolerated)
             reliability["lost_agents"] = dict(policy.lost)
@@ -332,6 +351,17 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console, t
         print_summary(out, result)
         write_json(run_dir / "summary.json", result.to_summary())
         return result
+
+
+def _read_report(path: Path) -> dict | None:
+    """A node's JSON report, or None when it wrote none (killed) or it is unreadable."""
+    import json
+
+    try:
+        rep = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return rep if isinstance(rep, dict) else None
 
 
 def _log_has(path: Path, marker: str) -> bool:
@@ -354,8 +384,6 @@ def reliability_report(run_dir: Path | None, agents: list[str], monitor_rejected
     the files.
     """
     import json
-
-    from .nodes import report_path
 
     out: dict = {"rejected": {}, "monitor_rejected": {}, "stale": {}, "max_age": {}, "overruns": {}, "max_lag": {},
                  "failures": {}, "missing_reports": [], "warnings": []}
