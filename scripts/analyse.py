@@ -11,10 +11,13 @@ scale, with the fitted rate and the predicted slope) and ``topology`` as PNG and
 (``consensus_core.analysis.bag_report.analyse_bag``). Needs only the ROS-free library (rosbags, numpy,
 matplotlib): works on a machine without ROS.
 
-A bag whose recorder was killed (no ``metadata.yaml``) is refused with a hint; ``--recover`` first
-rewrites its flushed part with ``consensus_core.bag.recover_bag`` (into ``<bag>-recovered``).
+A bag whose recorder was killed (no ``metadata.yaml``) or whose MCAP file is truncated is refused with a
+hint; ``--recover`` first rewrites its complete part with ``consensus_core.bag.recover_bag`` (into
+``<bag>-recovered``, or ``--recover-to DIR``: e.g. when the bag's disk is full). The bag itself is only read.
 
-Exit status: 0 ok, 2 bad input (missing or unreadable bag, bad options).
+Exit status: 0 ok; 1 an output could not be written (the recovered bag, report or figures: full disk,
+no permission; the line names the path, and a partial recovered bag is removed); 2 bad input (missing,
+unreadable or truncated bag, bad options).
 """
 
 from __future__ import annotations
@@ -38,23 +41,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-figures", action="store_true", help="only write report.json")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--recover", action="store_true",
-                   help="the bag has no metadata.yaml (recorder killed): recover its flushed part first")
+                   help="the bag has no metadata.yaml (recorder killed) or a truncated MCAP file: recover its "
+                        "complete part first")
+    p.add_argument("--recover-to", metavar="DIR",
+                   help="--recover: write the recovered bag to DIR (must not exist; default <bag>-recovered)")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from consensus_core.bag import needs_recovery, recover_bag
-    from consensus_core.errors import ConsensusError
+    from consensus_core.errors import ConsensusError, WriteError
     from consensus_core.analysis.bag_report import analyse_bag, summary_lines
 
     if not (math.isfinite(args.eps) and args.eps > 0):
         print(f"analyse.py: error: --eps: expected a positive number, found {args.eps}", file=sys.stderr)
         return 2
+    if args.recover_to is not None and not args.recover:
+        print("analyse.py: error: --recover-to: only with --recover", file=sys.stderr)
+        return 2
     bag = Path(args.bag)
     try:
         if args.recover and needs_recovery(bag):
-            rec = recover_bag(bag)
+            rec = recover_bag(bag, output=args.recover_to)
             print(f"analyse.py: recovered {rec.message_count} messages into {rec.output} "
                   f"({rec.discarded_bytes} trailing bytes discarded)", file=sys.stderr)
             bag = rec.output
@@ -62,6 +71,9 @@ def main(argv: list[str] | None = None) -> int:
         result = analyse_bag(bag, out, eps=args.eps, namespace=args.namespace,
                              predicted_speed=args.predicted_speed, progress=not args.no_progress,
                              figures=not args.no_figures)
+    except WriteError as exc:   # the input was fine; the machine could not take the output
+        print("analyse.py: error: " + " ".join(str(exc).split()), file=sys.stderr)
+        return 1
     except ConsensusError as exc:
         print("analyse.py: error: " + " ".join(str(exc).split()), file=sys.stderr)
         return 2

@@ -25,6 +25,7 @@ __all__ = [
     "MessageError",
     "MetricError",
     "CompilationError",
+    "WriteError",
 ]
 
 
@@ -139,3 +140,9 @@ class MetricError(ConsensusError, ValueError):
 
 class CompilationError(ConsensusError, RuntimeError):
     """The compiled agent step could not be generated, built or loaded (no C compiler, compiler error)."""
+
+
+class WriteError(ConsensusError, OSError):
+    """An output could not be written (full disk, no permission, read-only file system): a failure of
+    the run, not of its input. The message names the path, the system's reason and what to do; whatever
+    was partly written is removed and the input is left as it was."""

@@ -26,7 +26,7 @@ from .run_report import RunReport, analyse_run
 from ..diagnostics import OK, report_level, report_message
 from ..bag import RecordedRun, read_run
 from ..bag.records import TopologySegmentRecord
-from ..errors import BagError
+from ..errors import BagError, WriteError
 from ..jsonio import write_json
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -109,6 +109,8 @@ def analyse_bag(
     ------
     BagError
         From :func:`read_run` (missing, interrupted, malformed bags), or ``out_dir`` not creatable.
+    WriteError
+        The report or a figure could not be written (full disk, no permission).
     """
     run = read_run(bag, namespace=namespace, progress=progress)
     if design is None:
@@ -119,11 +121,16 @@ def analyse_bag(
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise BagError(f"{out}: cannot create the analysis directory: {exc.strerror or exc}") from exc
-    report_path = write_report(report, out / REPORT_NAME, extra={"bag": _bag_info(run)})
-    written: dict[str, tuple[Path, Path]] = {}
-    if figures:
-        written = write_figures(run.trajectory, report, out, topology=run.topology,
-                                name=report.experiment_name or Path(run.path).name)
+    try:
+        report_path = write_report(report, out / REPORT_NAME, extra={"bag": _bag_info(run)})
+        written: dict[str, tuple[Path, Path]] = {}
+        if figures:
+            written = write_figures(run.trajectory, report, out, topology=run.topology,
+                                    name=report.experiment_name or Path(run.path).name)
+    except OSError as exc:
+        where = exc.filename or out
+        raise WriteError(f"{where}: cannot write the analysis: {exc.strerror or exc}; free space there or choose "
+                         f"another directory (--out DIR); the bag {run.path} is unchanged") from None
     return BagAnalysis(run, report, report_path, written)
 
 

@@ -20,9 +20,10 @@ from rosbags.highlevel import AnyReader
 
 from .. import wire
 from ..errors import BagError
+from ..simulation.memory import MEMORY_FRACTION, rows_that_fit
 from ..simulation.trajectory import Trajectory
 from .records import CommStats, RecordedRun, Stats, TopologySegmentRecord, modes_at
-from .recover import needs_recovery
+from .recover import mcap_is_truncated, needs_recovery
 from .sidecar import read_sidecar
 from .typestore import consensus_typestore
 from ..wire import AGENT_STATE, EXPERIMENT, TOPOLOGY
@@ -198,6 +199,11 @@ class _Decoder:
             return msg
 
 
+#: what the errors of an unclosed or truncated bag tell the user to run (docs/recording.md)
+RECOVER_HINT = ("python scripts/analyse.py {bag} --recover (or consensus_core.bag.recover_bag) rewrites its "
+                "complete part as a readable bag, {bag}-recovered")
+
+
 def _open_reader(path: Path) -> AnyReader:
     if not path.exists():
         raise BagError(f"{path}: no such bag (path does not exist)")
@@ -205,9 +211,22 @@ def _open_reader(path: Path) -> AnyReader:
         if needs_recovery(path):
             raise BagError(
                 f"{path}: the bag has no metadata.yaml: the recording was interrupted before the recorder "
-                "closed it; consensus_core.bag.recover_bag(path) rewrites its flushed part as a readable bag"
+                "closed it; " + RECOVER_HINT.format(bag=path)
             )
         raise BagError(f"{path}: not a rosbag2 directory (no metadata.yaml)")
+    # A truncated MCAP file fails in rosbags with "File end magic is invalid", which names neither the
+    # cause nor the way out; the file's last 8 bytes tell (a complete MCAP file ends with the magic).
+    mcaps = [path] if path.suffix == ".mcap" else sorted(path.glob("*.mcap")) if path.is_dir() else []
+    cut = [f for f in mcaps if f.is_file() and mcap_is_truncated(f)]
+    if cut:
+        f = cut[0]
+        bag = path if path.is_dir() else f.parent
+        raise BagError(
+            f"{f}: the MCAP file is truncated ({f.stat().st_size} bytes, no MCAP end magic): the bag was not "
+            "closed (recorder killed) or the file was cut short later (an interrupted copy, a full disk); "
+            + RECOVER_HINT.format(bag=bag)
+            + ("" if path.is_dir() else " (the recovery takes the bag directory)")
+        )
     try:
         fallback = consensus_typestore()
     except BagError:
@@ -331,9 +350,14 @@ def _read(reader: AnyReader, path: Path, ns: str, progress: bool) -> RecordedRun
 
     diag = _diagnostics(reader, decode, topics.get(wire.resolve(ns or "/", wire.DIAGNOSTICS_TOPIC), []),
                         {n for n in (expected_names or ())}, admit)
+    fit = _bound_by_memory(states, admit)
     if not states:
+        why = ""
+        if fit is not None and any(reason == BEYOND_MEMORY for _, reason in admit.rejected):
+            why = (f"; {BEYOND_MEMORY}: a sample number k whose samples 0..k would not fit in "
+                   f"{MEMORY_FRACTION:.0%} of the available memory (here k < {fit} fits)")
         raise BagError(f"{path}: no AgentState of the recorded run is left: every one was left out "
-                       f"(topic -> reason -> count: {admit.rejected_dict()})")
+                       f"(topic -> reason -> count: {admit.rejected_dict()}){why}")
     topology = _segments(path, topo_msgs)
     traj, comm = _trajectory(path, states, topology)
     traj.meta.update({"source": "bag", "path": str(path), "namespace": ns or "/", "lenient_decodes": decode.lenient})
@@ -355,6 +379,46 @@ def _read(reader: AnyReader, path: Path, ns: str, progress: bool) -> RecordedRun
         rejected=admit.rejected_dict(),
         diagnostics=diag,
     )
+
+
+#: rejection reason of a state whose sample number is beyond what memory allows (see _bound_by_memory)
+BEYOND_MEMORY = "beyond_memory"
+
+#: bytes per agent and sample besides the arrays: the sample's entry in CommStats.missing_samples (a
+#: Python int and its tuple slot) and again in report.json's list, with room to spare
+_MISSING_SAMPLE_BYTES = 64
+
+
+def _bound_by_memory(states: dict[int, list[tuple[int, str, Any]]], admit: _Admission) -> int | None:
+    """Leave out (count as ``beyond_memory``) every state whose sample number k is so large that samples
+    0..k of every agent would not fit in MEMORY_FRACTION of the available memory: the rule the launcher
+    applies to a horizon (:mod:`consensus_core.simulation.memory`), with the vector lengths of each agent's
+    first kept state. The kept arrays have one row per sample present, but the missing samples of each
+    agent are listed from 0 to the largest sample number, so without this bound one forged or corrupt
+    sample number (10^12) is an allocation of that size. Returns the bound (k < bound is kept), or None
+    when the available memory is unknown (nothing left out)."""
+    if not states:
+        return None
+    row = 8 * 2                                           # t, mode
+    for msgs in states.values():
+        m = msgs[0][2]
+        lengths = sum(len(getattr(m, f)) for f in ("y", "xi_hat", "v", "u", "x", "phi"))
+        row += 8 * (lengths + 2) + _MISSING_SAMPLE_BYTES   # + the launcher's segment and used columns
+    fit = rows_that_fit(row)
+    if fit is None:
+        return None
+    for aid in list(states):
+        kept = []
+        for item in states[aid]:
+            if int(item[2].sample) < fit:
+                kept.append(item)
+            else:
+                admit.rejected[(item[1], BEYOND_MEMORY)] += 1
+        if kept:
+            states[aid] = kept
+        else:
+            del states[aid]
+    return fit
 
 
 def _diagnostics(reader: AnyReader, decode, conns: list, names: set[str], admit) -> dict[str, dict]:

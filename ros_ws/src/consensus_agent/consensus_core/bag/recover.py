@@ -1,7 +1,9 @@
 """Salvage a bag whose recording process died (SIGKILL, OOM, power): rewrite it as a complete bag.
 
 Such a bag directory has no ``metadata.yaml`` and an unfinished storage file (see the facts in
-:mod:`consensus_core.bag.writer`):
+:mod:`consensus_core.bag.writer`). A bag whose ``metadata.yaml`` is there but whose MCAP file was cut
+short afterwards (a copy or download that stopped, a full disk) is salvaged the same way: the file
+lacks its end (summary, footer, closing magic) just as an unclosed one does.
 
 * MCAP: header, then complete chunk/message-index records, possibly a truncated last record, no
   summary and no footer. :func:`recover_bag` reads the records with the ``mcap`` library's
@@ -30,6 +32,7 @@ The salvaged messages, connections and embedded definitions are written with ros
 
 from __future__ import annotations
 
+import errno
 import io
 import shutil
 import sqlite3
@@ -45,11 +48,11 @@ from rosbags.interfaces import Qos
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
 
-from ..errors import BagError
+from ..errors import BagError, WriteError
 from .jazzy import TOPIC_TYPE_HASH_KEY, JazzyWriter
 from .sidecar import SIDECAR_NAME
 
-__all__ = ["RecoveryReport", "needs_recovery", "recover_bag"]
+__all__ = ["RecoveryReport", "mcap_is_truncated", "needs_recovery", "recover_bag"]
 
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -84,12 +87,32 @@ def _storage_file(bag: Path) -> tuple[str, Path]:
     return ("mcap" if files[0].suffix == ".mcap" else "sqlite3"), files[0]
 
 
+def mcap_is_truncated(path: str | Path) -> bool:
+    """True for an MCAP file that does not end with the MCAP magic: its summary and footer were never
+    written (the recorder died) or were cut off (a copy or download stopped short, a full disk).
+    A complete MCAP file starts and ends with the 8-byte magic."""
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+        with path.open("rb") as f:
+            if size < 2 * len(_MCAP_MAGIC):
+                return True
+            f.seek(size - len(_MCAP_MAGIC))
+            return f.read(len(_MCAP_MAGIC)) != _MCAP_MAGIC
+    except OSError:
+        return False      # unreadable: not a question of truncation (the reader names the error)
+
+
 def needs_recovery(bag: str | Path) -> bool:
-    """True for a bag directory with a storage file but no ``metadata.yaml``."""
+    """True for a bag directory with a storage file but no ``metadata.yaml``, or with a truncated MCAP
+    storage file (:func:`mcap_is_truncated`) beside its ``metadata.yaml``."""
     bag = Path(bag)
-    if not bag.is_dir() or (bag / "metadata.yaml").exists():
+    if not bag.is_dir():
         return False
-    return any(p.suffix in (".mcap", ".db3") for p in bag.iterdir())
+    files = [p for p in bag.iterdir() if p.suffix in (".mcap", ".db3")]
+    if not (bag / "metadata.yaml").exists():
+        return bool(files)
+    return any(p.suffix == ".mcap" and mcap_is_truncated(p) for p in files)
 
 
 def _parse_qos(text: str) -> list[Qos]:
@@ -175,7 +198,13 @@ def _recover_sqlite3(path: Path) -> tuple[dict[int, _Conn], list[tuple[int, int,
         for suffix in ("", "-wal", "-journal"):
             src = path.with_name(path.name + suffix)
             if src.exists():
-                shutil.copyfile(src, copy.with_name(copy.name + suffix))
+                try:
+                    shutil.copyfile(src, copy.with_name(copy.name + suffix))
+                except OSError as exc:
+                    raise WriteError(
+                        f"{tmp}: cannot copy {src.name} there to replay its journal: {exc.strerror or exc}; free "
+                        f"space in the temporary directory or point TMPDIR at another one; {path} is unchanged"
+                    ) from None
         try:
             db = sqlite3.connect(copy)
             try:
@@ -220,7 +249,8 @@ def recover_bag(bag: str | Path, *, output: str | Path | None = None) -> Recover
     Parameters
     ----------
     bag
-        Bag directory without ``metadata.yaml`` (the recorder died).
+        Bag directory without ``metadata.yaml`` (the recorder died), or whose MCAP file is truncated
+        (:func:`mcap_is_truncated`; its ``metadata.yaml`` then describes messages that are not all there).
     output
         Directory of the new bag (must not exist); default ``<bag>-recovered`` beside the source.
 
@@ -231,12 +261,14 @@ def recover_bag(bag: str | Path, *, output: str | Path | None = None) -> Recover
     Raises
     ------
     BagError
-        The bag is complete already, has no storage file, or nothing could be salvaged.
+        The bag is complete already, has no storage file, nothing could be salvaged, or the new bag
+        cannot be written (full disk, no permission: the partial output is removed, the source is
+        never modified).
     """
     bag = Path(bag)
     if not bag.is_dir():
         raise BagError(f"{bag}: expected a bag directory, found {'a file' if bag.exists() else 'nothing'}")
-    if (bag / "metadata.yaml").exists():
+    if (bag / "metadata.yaml").exists() and not needs_recovery(bag):
         raise BagError(f"{bag}: the bag has a metadata.yaml, i.e. it was closed properly; nothing to recover")
     storage, file = _storage_file(bag)
     out = Path(output) if output is not None else bag.with_name(bag.name + "-recovered")
@@ -244,25 +276,41 @@ def recover_bag(bag: str | Path, *, output: str | Path | None = None) -> Recover
         raise BagError(f"{out}: recovery output exists already; not overwriting")
     conns, messages, discarded = _recover_mcap(file) if storage == "mcap" else _recover_sqlite3(file)
     if not conns:
-        raise BagError(f"{bag}: no topic was flushed to disk before the recorder died; nothing to recover")
+        raise BagError(f"{bag}: no topic is complete in the storage file (nothing was flushed before the recording ended, or the file was cut before its first complete chunk); nothing to recover")
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     counts: dict[str, int] = {c.topic: 0 for c in conns.values()}
-    with JazzyWriter(out, version=9, storage_plugin=plugin) as writer:
-        wconns = {
-            cid: writer.add_connection(
-                c.topic,
-                c.msgtype,
-                msgdef=c.msgdef,
-                rihs01=c.rihs01 or "RIHS01_" + "0" * 64,
-                serialization_format=c.serialization_format,
-                offered_qos_profiles=c.qos,
-            )
-            for cid, c in conns.items()
-        }
-        for cid, ts, data in messages:
-            writer.write(wconns[cid], ts, data)
-            counts[conns[cid].topic] += 1
-    if (bag / SIDECAR_NAME).is_file():
-        shutil.copyfile(bag / SIDECAR_NAME, out / SIDECAR_NAME)
+    try:
+        with JazzyWriter(out, version=9, storage_plugin=plugin) as writer:
+            wconns = {
+                cid: writer.add_connection(
+                    c.topic,
+                    c.msgtype,
+                    msgdef=c.msgdef,
+                    rihs01=c.rihs01 or "RIHS01_" + "0" * 64,
+                    serialization_format=c.serialization_format,
+                    offered_qos_profiles=c.qos,
+                )
+                for cid, c in conns.items()
+            }
+            for cid, ts, data in messages:
+                writer.write(wconns[cid], ts, data)
+                counts[conns[cid].topic] += 1
+        if (bag / SIDECAR_NAME).is_file():
+            shutil.copyfile(bag / SIDECAR_NAME, out / SIDECAR_NAME)
+    except (OSError, sqlite3.Error) as exc:
+        # A half-written bag beside the source would look like a recovered one: it goes. The source was
+        # only read.
+        shutil.rmtree(out, ignore_errors=True)
+        raise WriteError(_write_failure(out, exc, file.stat().st_size, bag)) from None
     return RecoveryReport(bag, out, storage, len(messages), counts, discarded)
+
+
+def _write_failure(out: Path, exc: BaseException, need: int, bag: Path) -> str:
+    """One line: where the recovered bag could not be written, why, and what to do."""
+    reason = getattr(exc, "strerror", None) or str(exc)
+    full = getattr(exc, "errno", None) == errno.ENOSPC or "full" in str(exc).lower()
+    todo = (f"free about {need / 1e6:.2f} MB there (the size of the source) or write the recovered bag to another "
+            if full else "write the recovered bag to a writable ")
+    return (f"{out}: cannot write the recovered bag: {reason}; {todo}file system: scripts/analyse.py {bag} --recover "
+            f"--recover-to DIR (recover_bag(bag, output=DIR)); the partial output was removed, {bag} is unchanged")
 
