@@ -385,6 +385,37 @@ def test_stray_messages_are_left_out_and_reported(tmp_path):
     assert all(c.missing_samples == () and c.duplicate_count == 0 for c in run.comm)
 
 
+def test_sample_numbers_are_bounded_by_the_memory_rule(tmp_path, monkeypatch):
+    # Documented in docs/recording.md: a state whose sample number k would make samples 0..k of every agent
+    # need more than half the available memory is left out (beyond_memory) instead of allocated for; the
+    # row counts 8 bytes per t, mode, vector entry and the launcher's 2 integer columns per agent, plus
+    # 64 bytes per agent for its missing-sample entry. Here 1 agent: y, xi_hat, v, u, x of length 1 each.
+    from consensus_core.simulation import memory
+
+    row = 8 * 2 + 8 * (5 + 2) + 64                                # 136 bytes per sample
+    monkeypatch.setattr(memory, "available_bytes", lambda: 2 * row * 100)   # half of it: 100 rows, k <= 99
+    store = consensus_typestore()
+    topic = f"{NS}/a/state"
+    bag = tmp_path / "bounded"
+    with BagRecorder(bag) as rec:
+        rec.add_topic(topic, AGENT_STATE)
+        for n, k in enumerate([0, 1, 2, 99, 100, 10**12]):
+            rec.write_message(topic, 1000 + n, agent_state_message(
+                store, agent_id=0, name="a", sample=k, t=1.0, xi_hat=[k], y=[k], v=[0], u=[0], x=[0]))
+    run = read_run(bag)
+    assert run.rejected == {topic: {"beyond_memory": 2}}          # 100 and 10^12
+    np.testing.assert_array_equal(run.trajectory.meta["sample"], [0, 1, 2, 99])
+    assert run.comm[0].missing_samples == tuple(range(3, 99))
+    # nothing left: one named error that says why (no traceback, no allocation)
+    lone = tmp_path / "lone"
+    with BagRecorder(lone) as rec:
+        rec.add_topic(topic, AGENT_STATE)
+        rec.write_message(topic, 1, agent_state_message(store, agent_id=0, name="a", sample=10**12, t=1.0,
+                                                         xi_hat=[0], y=[0], v=[0], u=[0], x=[0]))
+    with pytest.raises(BagError, match=r"no AgentState of the recorded run is left.*'beyond_memory': 1.*k < 100 fits"):
+        read_run(lone)
+
+
 # ------------------------------------------------------------------ interruption inside the process
 
 
@@ -542,6 +573,94 @@ def test_recover_refuses_complete_bag_and_existing_output(tmp_path):
     _record(tmp_path / "ok", "mcap", stream)
     with pytest.raises(BagError, match="nothing to recover"):
         recover_bag(tmp_path / "ok")
+
+
+def _closed_mcap_bag(tmp_path: Path, name: str, n: int = 95) -> Path:
+    """A closed MCAP bag (metadata.yaml, sidecar) of agent a's samples 0..n-1 in chunks of 10 messages."""
+    store = consensus_typestore()
+    bag = tmp_path / name
+    with BagRecorder(bag, flush_every=10, flush_interval_s=None) as rec:
+        rec.add_topic(f"{NS}/a/state", AGENT_STATE)
+        for k in range(n):
+            rec.write_message(f"{NS}/a/state", START_NS + k, agent_state_message(
+                store, agent_id=0, name="a", sample=k, t=k / 100, xi_hat=[k], y=[float(k)], v=[0], u=[0], x=[k]))
+    write_sidecar(bag, "name: cut\nagents:\n- name: a\n", "{}\n", name="cut")
+    return bag
+
+
+def test_truncated_mcap_with_metadata_is_named_and_recoverable(tmp_path):
+    # A closed bag whose MCAP file was cut short afterwards (interrupted copy, full disk) keeps its
+    # metadata.yaml; rosbags then only says "File end magic is invalid". The reader says truncated and
+    # names the recovery command; recover_bag salvages the complete chunks (a prefix), the source untouched.
+    full = _closed_mcap_bag(tmp_path, "full")
+    blob = (full / "full.mcap").read_bytes()
+    assert not needs_recovery(full)
+    with pytest.raises(BagError, match="nothing to recover"):
+        recover_bag(full)
+    recovered = {}
+    for cut in (0, 7, 8, 100, len(blob) // 3, len(blob) // 2, len(blob) - 8, len(blob) - 1):
+        bag = tmp_path / f"cut{cut}"
+        shutil.copytree(full, bag)
+        (bag / "full.mcap").write_bytes(blob[:cut])
+        with pytest.raises(BagError) as info:
+            read_run(bag)
+        text = str(info.value)
+        assert "File end magic" not in text and f"{bag / 'full.mcap'}: the MCAP file is truncated ({cut} bytes" in text
+        assert f"python scripts/analyse.py {bag} --recover" in text, text
+        assert needs_recovery(bag)
+        before = {p.name: p.read_bytes() for p in bag.iterdir()}
+        try:
+            report = recover_bag(bag)
+        except BagError as exc:                 # cut before the first complete chunk: nothing there
+            assert "nothing to recover" in str(exc) and cut < len(blob) // 3, (cut, exc)
+            recovered[cut] = 0
+        else:
+            run = read_run(report.output)
+            m = report.message_count
+            np.testing.assert_array_equal(run.trajectory.y[:, 0, 0], np.arange(m, dtype=float))
+            assert run.experiment["source"] == "sidecar"             # experiment.yaml copied along
+            recovered[cut] = m
+        assert {p.name: p.read_bytes() for p in bag.iterdir()} == before
+    # only the cuts inside the summary keep all 95; a third of the file holds whole chunks of 10
+    assert recovered[len(blob) - 1] == recovered[len(blob) - 8] == 95
+    assert recovered[0] == recovered[7] == recovered[8] == recovered[100] == 0
+    assert 0 < recovered[len(blob) // 3] <= recovered[len(blob) // 2] < 95
+    assert all(m % 10 == 0 or m == 95 for m in recovered.values())
+    # the file given directly: the same diagnosis, and the recovery takes its directory
+    with pytest.raises(BagError, match=r"truncated .* --recover .*takes the bag directory"):
+        read_run(tmp_path / "cut100" / "full.mcap")
+
+
+@pytest.mark.parametrize("storage", STORAGES)
+def test_recover_on_a_full_disk_is_a_named_error_and_leaves_the_source(tmp_path, monkeypatch, storage):
+    # The write of the recovered bag fails as on a full disk (ENOSPC from the storage writer): one
+    # WriteError naming the output, the reason and the way out; no partial output; the source unchanged.
+    import errno
+
+    from consensus_core.bag import recover as recover_mod
+    from consensus_core.errors import WriteError
+
+    bag = tmp_path / "killed"
+    _record_and_kill(bag, storage, flush_every=100, n_signal=250)
+    before = {p.name: p.read_bytes() for p in bag.iterdir()}
+    calls = []
+
+    def full(self, conn, ts, data):
+        calls.append(ts)
+        if len(calls) > 50:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    monkeypatch.setattr(recover_mod.JazzyWriter, "write", full)
+    with pytest.raises(WriteError) as info:
+        recover_bag(bag)
+    text = str(info.value)
+    out = tmp_path / "killed-recovered"
+    assert text.startswith(f"{out}: cannot write the recovered bag: No space left on device; free about ")
+    assert f"--recover-to DIR" in text and f"{bag} is unchanged" in text
+    assert isinstance(info.value, OSError) and isinstance(info.value, ConsensusError)
+    assert len(calls) == 51 and not out.exists()
+    assert {p.name: p.read_bytes() for p in bag.iterdir()} == before
+    monkeypatch.undo()
+    assert recover_bag(bag).message_count >= 200          # the same bag, once there is room
 
 
 # ------------------------------------------------------------------ reader errors

@@ -152,9 +152,10 @@ _STREAM_ERRORS: tuple[type[BaseException], ...] = (McapError, struct.error, Unic
 def _recover_mcap(path: Path) -> tuple[dict[int, _Conn], list[tuple[int, int, bytes]], int]:
     data = path.read_bytes()
     if len(data) < len(_MCAP_MAGIC) or data[:8] != _MCAP_MAGIC:
-        raise BagError(
-            f"{path}: no MCAP header ({len(data)} bytes): nothing was flushed before the recorder died"
-        )
+        # Beside a metadata.yaml the recorder closed the bag: the file was cut short afterwards.
+        why = ("the file was cut before its first record" if (path.parent / "metadata.yaml").exists()
+               else "nothing was flushed before the recorder died")
+        raise BagError(f"{path}: no MCAP header ({len(data)} bytes): {why}; nothing to recover")
     stream = io.BytesIO(data)
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
