@@ -487,6 +487,48 @@ def test_launcher_bad_input(tmp_path):
         assert r.returncode == 2 and expected in r.stderr, (args, r.stderr)
 
 
+# A configuration that cannot run is bad input on either path: the same exit status 2 and one line naming
+# the problem, found before any node starts or the run directory gets a config.yaml. (--T 1e9: 10^11 samples
+# of 5 agents need tens of TiB of trajectory, beyond any machine's memory.)
+CONFIG_ERRORS = {
+    "unknown key": (("--set", "design.bogus=1"), ["key 'design': unknown key(s) ['bogus']"]),
+    "bad YAML": (("--config", "{bad_yaml}"), ["not valid YAML: line 3, column 1: while parsing a flow node"]),
+    "bad --set YAML": (("--set", "design.mu=[1"), ["--set 'design.mu=[1': the value is not valid YAML: line 1"]),
+    "non-Hurwitz poles": (("--set", "design.b=[-1.0,3.0]"),
+                          ["assumption poles failed", "is positive", "b = [-1.0, 3.0]"]),
+    "A1 violated": (("--set", "topology.graphs.0.edges=[[agent1,agent2,1.0]]"),
+                    ["assumption A1 failed: graph 'G': expected a spanning tree"]),
+    "unparsable expression": (("--set", "agents.0.f.0=x1+"), ["key 'agents[0].f[0]': cannot parse expression 'x1+'"]),
+    "no relative degree": (("--set", "agents.0.g.2=0"), ["agent 'agent1': relative degree undefined"]),
+    "bad runtime value": (("--set", "runtime.on_agent_failure=bogus"),
+                          ["key 'runtime.on_agent_failure': expected one of", "found 'bogus'"]),
+    "beyond memory": (("--T", "1e9"), ["key 'simulation.T':", "would need", "shorten simulation.T"]),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CONFIG_ERRORS))
+def test_config_errors_exit_2_with_one_line_in_process_and_multi_process(tmp_path, case):
+    args, expected = CONFIG_ERRORS[case]
+    bad_yaml = tmp_path / "bad.yaml"
+    bad_yaml.write_text("name: x\nagents: [\n")
+    args = [a.format(bad_yaml=bad_yaml) for a in args]
+    outs = [tmp_path / "multi", tmp_path / "inprocess"]
+    results = run_side_by_side([[sys.executable, str(LAUNCH), "--config", str(PAPER), *args, "--out", str(out),
+                                 "--timeout", "60", *(["--inprocess"] if out.name == "inprocess" else [])]
+                                for out in outs])
+    lines = []
+    for out, r in zip(outs, results):
+        assert r.returncode == 2, (out.name, r.stdout + r.stderr)
+        assert "Traceback" not in r.stderr and r.stderr.count("\n") == 1, (out.name, r.stderr)
+        assert r.stderr.startswith("launch: error: ") and all(e in r.stderr for e in expected), (out.name, r.stderr)
+        assert not (out / "config.yaml").exists() and not (out / "summary.json").exists()   # nothing ran
+        lines.append(r.stderr.replace("the launcher's monitor", "MONITOR").replace("the in-process run's monitor",
+                                                                                  "MONITOR"))
+    if case == "beyond memory":      # the available memory moves between the two measurements
+        lines = [ln.split(" more than ")[0] for ln in lines]
+    assert lines[0] == lines[1]
+
+
 def test_launcher_stops_before_any_node_when_the_step_cannot_be_compiled(tmp_path):
     """The launcher builds every agent's step before writing the design file: with CONSENSUS_STEP=compiled
     and no compiler that is one named error (exit 2), and no node is started."""

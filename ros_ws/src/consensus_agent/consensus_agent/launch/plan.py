@@ -335,7 +335,7 @@ def effective_config(plan: RunPlan):
     except OSError as exc:
         raise PlanError(f"--config {path}: cannot read: {exc.strerror or exc}") from None
     except yaml.YAMLError as exc:
-        raise PlanError(f"--config {path}: not valid YAML: {exc}") from None
+        raise PlanError(f"--config {path}: not valid YAML: {yamlio.error_line(exc)}") from None
     overrides = list(plan.overrides)
     auto = 0
     runtime = data.get("runtime") if isinstance(data, dict) else None

@@ -521,6 +521,13 @@ def _run_inprocess(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
     from consensus_core.simulation.memory import check_trajectory_memory
     from consensus_core.simulation.trajectory import save_npz
 
+    try:
+        # as in the multi-process run: a configuration the design refuses is bad input (exit status 2, one
+        # line), found before anything is written or started
+        design = design_network(cfg)
+        check_trajectory_memory(design, what="the in-process run's monitor (the run's trajectory)")
+    except ConsensusError as exc:
+        raise PlanError(str(exc)) from None
     config_path = write_effective_config(cfg, run_dir)
     last = cfg.simulation.num_samples
     t0 = time.monotonic()
@@ -536,8 +543,6 @@ def _run_inprocess(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console) -
                 out.info(f"launch: {cfg.name}: {cfg.num_agents} agents in one process ({plan.executor or 'single'} executor), "
                          f"mode {mode}, T = {cfg.simulation.T:g} s (samples 0..{last}), ROS_DOMAIN_ID={domain_id}")
                 out.info(f"launch: run directory {run_dir}")
-                design = design_network(cfg)
-                check_trajectory_memory(design, what="the in-process run's monitor (the run's trajectory)")
                 with _namespaced_context(plan.node_namespace, domain_id) as context, \
                         InProcessRun(design, context=context, domain_id=domain_id, executor=plan.executor or "single",
                                      discovery_timeout=plan.discovery_timeout, start_delay=plan.start_delay) as run:

@@ -576,7 +576,7 @@ def load_experiment(path: str | Path, *, overrides: dict | None = None) -> Exper
     try:
         data = yamlio.safe_load(text)
     except yaml.YAMLError as exc:
-        raise ConfigError(f"not valid YAML: {exc}", source=source) from None
+        raise ConfigError(f"not valid YAML: {yamlio.error_line(exc)}", source=source) from None
     if overrides:
         data = merge_overrides(data, overrides)
     return parse_experiment(data, source=source)

@@ -36,7 +36,7 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     try:
         parsed = yamlio.safe_load(value) if value.strip() else None
     except yaml.YAMLError as exc:
-        raise OverrideError(f"--set {text!r}: the value is not valid YAML: {exc}") from None
+        raise OverrideError(f"--set {text!r}: the value is not valid YAML: {yamlio.error_line(exc)}") from None
     if value.strip() == "":
         raise OverrideError(f"--set {text!r}: expected a value after '='")
     return parts, parsed

@@ -13,7 +13,7 @@ from typing import Any
 
 import yaml
 
-__all__ = ["ConfigLoader", "safe_load"]
+__all__ = ["ConfigLoader", "error_line", "safe_load"]
 
 _FLOAT = re.compile(r"""^(?:
     [-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
@@ -39,3 +39,13 @@ ConfigLoader.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT, list("-+01
 def safe_load(stream: Any) -> Any:
     """``yaml.load(stream, ConfigLoader)``: safe YAML with ``1e6`` read as a float."""
     return yaml.load(stream, Loader=ConfigLoader)  # noqa: S506 - ConfigLoader is a SafeLoader
+
+
+def error_line(exc: yaml.YAMLError) -> str:
+    """``exc`` as one line, e.g. ``line 3, column 1: while parsing a flow node: expected the node content,
+    but found '<stream end>'`` (PyYAML's own text spans several lines and repeats the file name)."""
+    mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
+    parts = [getattr(exc, "context", None), getattr(exc, "problem", None)]
+    text = ": ".join(p for p in parts if p) or str(exc)
+    where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+    return where + " ".join(text.split())
