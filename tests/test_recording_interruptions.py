@@ -9,6 +9,8 @@ What each case guarantees (docs/recording.md, facts in consensus_core.bag.writer
   (metadata.yaml). The bag is complete: read_run reads it, no message is torn, each agent's samples are
   a gap-free prefix 0..k_i, k_i at least the newest sample the launcher's monitor had seen when it
   began stopping (nothing published before the signal is lost), and nothing flushed before is lost.
+* SIGKILL of the launch script: the kernel kills every node with it (PR_SET_PDEATHSIG, docs/launch.md),
+  the recorder included, so the bag is as after a SIGKILL of the recorder (below), and no node is left.
 * SIGKILL of the recorder: no metadata.yaml, the storage file is unfinished. What survives is exactly
   what the recorder had flushed: recover_bag yields a readable bag with at least the N messages of the
   last 'recorder: N messages flushed to disk' line logged before the kill, again gap-free prefixes and
@@ -35,6 +37,7 @@ import pytest
 
 pytest.importorskip("rclpy")
 
+from consensus_agent.launch import pid_alive  # noqa: E402
 from consensus_agent.recorder_node import FLUSH_MARKER  # noqa: E402
 from consensus_core.bag import needs_recovery, read_run, recover_bag  # noqa: E402
 from consensus_core.config import load_experiment  # noqa: E402
@@ -202,3 +205,28 @@ def test_sigkill_of_the_recorder_keeps_what_was_flushed(launch, storage):
     K = load_experiment(r.out / "config.yaml").simulation.num_samples
     check_prefixes(run, K)
     assert run.experiment is not None and run.experiment["config"]["name"] == "paper_fixed"
+
+
+def test_sigkill_of_the_launch_script_takes_every_node_and_the_recorder_with_it(launch):
+    r = launch(T=20.0, storage="mcap")
+    wait_for(lambda: mid_run(r.log) or r.proc.poll() is not None, DEADLINE,
+             f"the recorder to flush {MID_RUN} messages, some of every agent")
+    assert r.proc.poll() is None, r.finish()[1]
+    pids = {p["name"]: p["pid"] for p in json.loads((r.out / "processes.json").read_text())["processes"]}
+    assert sorted(pids) == ["agent1", "agent2", "agent3", "agent4", "agent5", "recorder", "topology_manager"]
+    os.kill(r.proc.pid, signal.SIGKILL)          # the launcher only, not its session: it can clean up nothing
+    rc, _ = r.finish()
+    assert rc == -signal.SIGKILL
+    wait_for(lambda: not any(pid_alive(p) for p in pids.values()), 30.0, "every node to die with the launcher")
+    assert not (r.out / "summary.json").exists()
+
+    # the recorder died as if SIGKILLed itself: what it had flushed is there, recoverable
+    on_disk = flushed(r.log)[0]                  # its last line: at least this much was on disk
+    assert on_disk >= MID_RUN
+    assert not (r.bag / "metadata.yaml").exists() and needs_recovery(r.bag)
+    with pytest.raises(BagError, match="recover_bag"):
+        read_run(r.bag)
+    rep = recover_bag(r.bag)
+    assert rep.message_count >= on_disk, (rep, on_disk)
+    run = read_run(rep.output)
+    check_prefixes(run, load_experiment(r.out / "config.yaml").simulation.num_samples)
