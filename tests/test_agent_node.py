@@ -275,10 +275,11 @@ def test_malformed_messages_are_dropped_and_counted(harness):
 
 
 def test_foreign_forged_and_impossible_samples_never_reach_the_control_law(harness):
-    # issue 10: a message of another run, a sample beyond the run (10^9), beyond the lockstep window
-    # (this agent has published nothing, so with W = 2 agent1 can be at sample 1 at most) and a time
-    # stamp from the future must all be rejected, counted per sender and reason, and not block the
-    # real samples that follow.
+    # a message of another run, a sample beyond the run (10^9) and a time stamp from the future must all be
+    # rejected, counted per sender and reason, and not block the real samples that follow. A sample beyond
+    # the lockstep window (this agent has published nothing, so with W = 2 agent1 can be at sample 1 at
+    # most) is held, not refused (it may be real: consensus_core.holding), and reaches nothing before this
+    # agent does.
     d = small_design(run_id=7)
     h = harness(d, "agent3")
     node, link = h.agent, h.agent.link
@@ -287,9 +288,11 @@ def test_foreign_forged_and_impossible_samples_never_reach_the_control_law(harne
     h.publish_state(0, 10**9, [9.0, 9.0, 9.0])                     # forged: beyond the last sample 5
     h.publish_state(0, 3, [9.0, 9.0, 9.0])                         # beyond the window: 3 > -1 + W
     h.publish_state(0, 0, [9.0, 9.0, 9.0], t=1.0)                  # sample 0 stamped t = 1 s
-    h.spin_until(lambda: sum(link.dropped.values()) == 4 and node._topology.foreign == 1, "four rejections")
-    assert dict(link.dropped) == {("agent1", "foreign_run"): 1, ("agent1", "ahead"): 2, ("agent1", "stamp"): 1}
+    h.spin_until(lambda: sum(link.dropped.values()) == 3 and node._topology.foreign == 1, "three rejections")
+    assert dict(link.dropped) == {("agent1", "foreign_run"): 1, ("agent1", "ahead"): 1, ("agent1", "stamp"): 1}
     assert link.newest(0) == -1 and node.k == -1                  # nothing accepted, not started
+    assert link.held() == {"agent1": {"ahead": 1, "now": 1, "peak": 1, "first": 3}}
+    assert link.payload_at(0, 3) is None                          # held: not in the buffers
     # the real run goes on as if nothing had come: sample 1 from the real samples 0 only
     h.publish_topology()
     h.publish_state(0, 0, xi(d, 0, 0))
@@ -300,7 +303,8 @@ def test_foreign_forged_and_impossible_samples_never_reach_the_control_law(harne
     np.testing.assert_array_equal(h.out[1][1].v, v)
     assert h.out[1][1].run_id == 7 and h.out[0][1].run_id == 7
     report = node.report()
-    assert report["rejected"] == {"agent1": {"ahead": 2, "foreign_run": 1, "stamp": 1}}
+    assert report["rejected"] == {"agent1": {"ahead": 1, "foreign_run": 1, "stamp": 1}}
+    assert report["held"] == {"agent1": {"ahead": 1, "now": 1, "peak": 1, "first": 3}}   # sample 3: not reached
     assert report["topology_foreign"] == 1
 
 

@@ -387,7 +387,8 @@ class AgentNode(Node):
         raise StallError(self.failure)
 
     def _waiting_for(self) -> str:
-        """What sample k+1 waits for (the topology segment, an out-neighbour's progress, in-neighbours' samples)."""
+        """What sample k+1 waits for: the topology segment, else every in-neighbour whose sample k is missing
+        and every out-neighbour or observer whose known progress is short (each of them holds the agent)."""
         k = self.k
         t_k = k * self.h
         seg = self._topology.covering(t_k)
@@ -395,22 +396,31 @@ class AgentNode(Node):
             gone = (f"; the topology manager is gone since t = {self.topology_lost['t']:.4f} s"
                     if self.topology_lost is not None else "")
             return f"waits for the topology segment covering t = {t_k:.4f} s (from the topology manager{gone})"
-        held = progress.held_by(k, self._holders, self._known, self.window)
-        behind = [f"{self._name_of(o)!r} (newest {'received' if o in self._in_set else 'progress reported'}: "
-                  f"{_sample_text(self._known(o))}, needs >= {k + 1 - self.window})" for o in held]
-        agents = [b for o, b in zip(held, behind) if o < len(self._names)]
-        observers = [b for o, b in zip(held, behind) if o >= len(self._names)]
-        if behind:
-            what = ([f"out-neighbour(s) {', '.join(agents)}"] if agents else []) + (
-                [f"observer(s) {', '.join(observers)} (they must record every sample: stalled or too slow?)"]
-                if observers else [])
-            return (f"waits for {' and '.join(what)} (flow control, W = {self.window}; progress "
-                    f"is reported every {self._stride} samples)")
+        what = []
         row = seg.adjacency[self.index]
         nb = self._gather(row, k)
-        missing = [f"sample {k if self._view is None else self._view.index(j, k)} of {self._names[j]!r} "
-                   f"(newest received: {_sample_text(self.link.newest(j))})" for j in nb.missing]
-        return f"waits for {', '.join(missing)}" if missing else "nothing missing (a bug)"
+        held = self.link.held() if hasattr(self.link, "held") else {}
+        for j in nb.missing:
+            name = self._names[j]
+            early = held.get(name, {})
+            extra = (f"; {early['now']} later sample(s) held from sample {early['first']}, beyond this agent's window "
+                     f"or after the gap" if early.get("now") else "")
+            refused = self.link.rejected().get(name, {})
+            extra += "".join(f"; {n} refused as {why}" for why, n in refused.items() if why == "beyond_depth")
+            what.append(f"sample {k if self._view is None else self._view.index(j, k)} of {name!r} "
+                        f"(newest received: {_sample_text(self.link.newest(j))}{extra})")
+        short = progress.held_by(k, self._holders, self._known, self.window)
+        behind = [f"{self._name_of(o)!r} (newest {'received' if o in self._in_set else 'progress reported'}: "
+                  f"{_sample_text(self._known(o))}, needs >= {k + 1 - self.window})" for o in short]
+        agents = [b for o, b in zip(short, behind) if o < len(self._names)]
+        observers = [b for o, b in zip(short, behind) if o >= len(self._names)]
+        if agents:
+            what.append(f"out-neighbour(s) {', '.join(agents)}")
+        if observers:
+            what.append(f"observer(s) {', '.join(observers)} (they must record every sample: stalled or too slow?)")
+        if behind:
+            what[-1] += f" (flow control, W = {self.window}; progress is reported every {self._stride} samples)"
+        return f"waits for {' and '.join(what)}" if what else "nothing missing (a bug)"
 
     def report(self) -> dict:
         """The node's counters: rejected messages per sender and reason, foreign/malformed topology, real-time
@@ -425,6 +435,8 @@ class AgentNode(Node):
                 "beta_warning": self.stepper.beta_warning,
                 # the peers whose messages come through the process-local bus (co-hosted), not DDS
                 "local_peers": [self._names[j] for j in sorted(getattr(self.link, "local_peers", ()))],
+                # lockstep: in-neighbours' samples that came before this agent's window reached them (held)
+                "held": self.link.held() if hasattr(self.link, "held") else {},
                 **({"impaired": self.link.impaired()} if hasattr(self.link, "impaired") else {})}
 
     def rejected(self) -> dict[str, dict[str, int]]:
@@ -445,15 +457,36 @@ class AgentNode(Node):
         super().destroy_node()
 
     def _on_progress(self, o: int, raw: bytes) -> None:
-        """Lockstep: a progress report of out-neighbour (or observer) o (raw bytes; checked by the progress book)."""
-        problem = self._progress.receive(o, raw)
+        """Lockstep: a progress report of out-neighbour (or observer) o (raw bytes; checked by the progress book,
+        an impossible claim clamped to what o can have reached, :meth:`_progress_ceiling`)."""
+        problem = self._progress.receive(o, raw, ceiling=self._progress_ceiling(o))
         if problem is not None:
             name = self._name_of(o)
             if self._throttle(f"progress {name}"):
-                self.get_logger().warning(f"dropped a progress report on the topic of {name!r}: {problem[1]} "
+                what = "clamped" if problem[0] == "clamped" else "dropped"
+                self.get_logger().warning(f"{what} a progress report on the topic of {name!r}: {problem[1]} "
                                           f"[{problem[0]}; logged at most every {self._throttle.period:g} s]")
-            return
+            if problem[0] != "clamped":
+                return
         self._advance()
+
+    def _progress_ceiling(self, o: int) -> int | None:
+        """The highest sample out-neighbour (or observer, o >= N) o can have reached by what this agent has
+        published (``consensus_core.progress``, "Forged progress"), or None when nothing bounds it here."""
+        if o >= len(self._names):
+            return self.k                # an observer holds at most the samples this agent published
+        if self._view is not None:
+            return None                  # impairments: o may use older samples of this agent (no bound here)
+
+        def weight_at(m: int) -> tuple[float, int] | None:
+            seg = self._topology.covering(m * self.h)
+            if seg is None:
+                return None
+            nxt = (self.num_samples + 1 if not math.isfinite(seg.valid_until)
+                   else math.floor(seg.valid_until / self.h))     # not beyond the next segment's first sample
+            return float(seg.adjacency[o][self.index]), nxt
+
+        return progress.reachable(self.k, weight_at, last=self.num_samples)
 
     def _on_neighbour(self, j: int) -> None:
         if self.mode == "lockstep":
@@ -479,6 +512,7 @@ class AgentNode(Node):
         self._started = True
         self._progress_wall = time.monotonic()
         self.k = 0
+        self.link.admit_held()                      # the window moved: held samples within it count
         self._publish(0, np.zeros(self._p), np.zeros(self._m), 0, (), ())
         self._report_progress(0)
 
@@ -531,6 +565,7 @@ class AgentNode(Node):
                           (0.0,) * len(nb.active))
             self._report_progress(self.k)
             self._release(self.k)
+            self.link.admit_held()                  # the window moved: held samples within it count
             budget -= 1
         self._finish()
 

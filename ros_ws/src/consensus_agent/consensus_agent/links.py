@@ -4,17 +4,25 @@ The control loop of :mod:`consensus_agent.agent_node` sees only this interface:
 
 * ``payload_at(j, k)`` -- what agent j sent for the cooperative input at sample k, or None if not
   (yet) here: xi_hat_j (``design.exchange: full``) or the pair (theta_j, v_j) (``observer``);
-* ``newest(j)`` -- the newest sample index received from j (-1: never heard from);
+* ``newest(j)`` -- the newest sample index received from j (-1: never heard from; lockstep: the end of
+  the admitted prefix 0..newest, a lower bound of j's progress);
 * ``newest_sample(j)`` -- that sample (k, t_k, payload), or None;
 * ``release_before(k)`` -- samples < k are no longer needed (buffers shrink);
+* ``admit_held()`` -- lockstep: the agent's sample grew, so held samples within its window now count;
 * ``dropped`` -- counts of rejected messages by (sender, reason); :meth:`rejected` as a nested dict.
 
 Every message is checked before anything of it is used (reasons: :data:`consensus_core.wire.REJECT_REASONS`):
 another run's ``run_id``, a wrong sender identity, wrong lengths, NaN/inf, ``t`` or the header stamp not
-``k h``, a sample beyond the last one of the run or beyond what the sender can have reached (``limit``,
-given by the node: the lockstep window, the real-time schedule), a duplicate and an out-of-order sample.
+``k h``, a sample beyond the last one of the run or (real time) beyond what the sender can have reached
+by the schedule (``limit``, given by the node), a duplicate and (real time) an out-of-order sample.
 A rejected message never reaches the buffers (so never the control law); it is counted per sender and
 reason and logged at most every 5 s per sender.
+
+In lockstep a real sample is never refused for the window alone (:mod:`consensus_core.holding`): one
+beyond the window (``limit``: this agent's sample + W), or after a gap, is held and admitted in order
+once this agent reaches it; only a sample more than ``depth`` samples beyond the window is refused
+(``beyond_depth``). A forged or mistaken progress report can make an in-neighbour run ahead of this
+agent; its samples wait here instead of being lost. Held samples are counted per sender (:meth:`held`).
 
 With ``design.exchange: full`` the link subscribes to the peers' ``<name>/state`` (AgentState); with
 ``observer`` to their ``<name>/exchange`` (AgentExchange: theta and v only), never to their state.
@@ -56,6 +64,7 @@ from rclpy.node import Node
 from consensus_interfaces.msg import AgentExchange, AgentState
 from consensus_core import cdr, wire
 from consensus_core.design import NetworkDesign
+from consensus_core.holding import SampleHold
 from consensus_core.network.impairments import RealtimeDelivery
 
 from . import local_bus, qos
@@ -96,8 +105,10 @@ class NeighbourLink:
         Called with j after each accepted message (the node's "maybe advance" hook).
     limit
         ``limit(j)``: the highest sample agent j can have published by now and why (``(k_max, reason)``),
-        or None when nothing bounds it (then only the run's last sample does). A higher one is rejected
-        as ``ahead``: a forged or foreign sample must not pose as the newest.
+        or None when nothing bounds it (then only the run's last sample does). Real time: a higher one is
+        rejected as ``ahead`` (a forged or foreign sample must not pose as the newest). Lockstep: it is
+        held until the limit reaches it (at most ``depth`` samples beyond the limit; beyond that,
+        ``beyond_depth``).
     """
 
     def __init__(self, node: Node, *, design: NetworkDesign, peers: Iterable[int], buffered: Iterable[int],
@@ -119,6 +130,9 @@ class NeighbourLink:
         if not self.buffered <= set(self.peers):
             raise ValueError(f"buffered peers {sorted(self.buffered)} are not all in peers {list(self.peers)}")
         self._newest = {j: -1 for j in self.peers}
+        self._depth = int(depth)
+        # lockstep: each peer's samples in order, the early ones held (consensus_core.holding)
+        self._holds = {j: SampleHold(depth=depth) for j in self.peers} if self._keep_history else {}
         self._latest: dict[int, Sample] = {}
         self._buffers: dict[int, dict[int, object]] = {j: {} for j in self.buffered}
         self._floor = 0
@@ -154,8 +168,28 @@ class NeighbourLink:
         return s.payload if s is not None and s.sample == k else None
 
     def newest(self, j: int) -> int:
-        """Newest sample index received from j; -1 if never heard from."""
+        """Newest sample index received from j; -1 if never heard from. Lockstep: samples 0..newest are all
+        admitted (a held sample does not count)."""
         return self._newest[j]
+
+    def admit_held(self) -> None:
+        """Lockstep: admit the held samples the (grown) limit now covers, in order (no ``on_receive`` call:
+        the node calls this as it advances)."""
+        for j, hold in self._holds.items():
+            if len(hold):
+                for _, sample in hold.admit(self._bound(j)):
+                    self._admit(j, sample)
+
+    def held(self) -> dict[str, dict[str, int]]:
+        """Lockstep, per sender that had any: samples held beyond the window on arrival (``ahead``), held
+        now (``now``; the first of them: ``first``), the most held at once (``peak``)."""
+        out = {}
+        for j, hold in sorted(self._holds.items()):
+            if hold.peak:
+                now = hold.held
+                out[self._names[j]] = {"ahead": hold.ahead, "now": len(now), "peak": hold.peak,
+                                       **({"first": now[0]} if now else {})}
+        return out
 
     def newest_sample(self, j: int) -> Sample | None:
         """The newest sample received from j (real-time zero-order hold), or None."""
@@ -183,6 +217,10 @@ class NeighbourLink:
     # ------------------------------------------------------------------ reception
     def check(self, j: int, msg: wire.StateSample | wire.ExchangeSample) -> tuple[str, str] | None:
         """Why the (decoded) message on agent j's topic is rejected (``(reason, detail)``), or None."""
+        return self._check(j, msg)[0]
+
+    def _check(self, j: int, msg) -> tuple[tuple[str, str] | None, int | None]:
+        """:meth:`check`, and (lockstep) the window's bound on j's samples it used."""
         if self._theta is None:
             problem = wire.check_state(msg, j, self._names[j], self._r, run_id=self._run_id, h=self._h,
                                        last=self._last)
@@ -190,22 +228,27 @@ class NeighbourLink:
             problem = wire.check_exchange(msg, j, self._names[j], self._theta, run_id=self._run_id, h=self._h,
                                           last=self._last)
         if problem is not None:
-            return problem
+            return problem, None
         k, newest = int(msg.sample), self._newest[j]
+        if self._keep_history:      # lockstep: in order, the early ones held (consensus_core.holding)
+            bound = self._bound(j)
+            return self._holds[j].refusal(k, bound), bound
         if k == newest:
-            return "duplicate", f"sample {k} received twice"
+            return ("duplicate", f"sample {k} received twice"), None
         if k < newest:
-            return "stale", f"sample {k} older than the newest received, {newest} (out of order)"
-        bound = self._limit(j) if self._limit is not None else None
-        if bound is not None and k > bound[0]:
-            return "ahead", f"sample {k}, but {self._names[j]!r} cannot be beyond sample {bound[0]} yet ({bound[1]})"
-        return None
+            return ("stale", f"sample {k} older than the newest received, {newest} (out of order)"), None
+        limit = self._limit(j) if self._limit is not None else None
+        if limit is not None and k > limit[0]:
+            return ("ahead", f"sample {k}, but {self._names[j]!r} cannot be beyond sample {limit[0]} yet "
+                             f"({limit[1]})"), None
+        return None, None
 
     def _receive(self, j: int, raw: bytes) -> None:
         name = self._names[j]
         msg, problem = self._decode(raw)
+        bound = None
         if problem is None:
-            problem = self.check(j, msg)
+            problem, bound = self._check(j, msg)
         if problem is not None:
             self.dropped[(name, problem[0])] += 1
             if self._throttle(name):
@@ -217,10 +260,26 @@ class NeighbourLink:
         k = msg.sample
         # read-only views of the received bytes (immutable): nothing writes to a payload
         payload = msg.xi_hat if self._theta is None else (msg.theta, msg.v)
-        self._newest[j] = k
-        self._deliver(j, Sample(k, msg.t, payload))
+        if self._keep_history:
+            admitted = self._holds[j].offer(k, Sample(k, msg.t, payload), bound)
+            for _, sample in admitted:
+                self._admit(j, sample)
+            if not admitted:
+                return                          # held: it counts once this agent reaches it
+        else:
+            self._newest[j] = k
+            self._deliver(j, Sample(k, msg.t, payload))
         if self._on_receive is not None:
             self._on_receive(j)
+
+    def _bound(self, j: int) -> int | None:
+        """The window's bound on j's samples (lockstep), or None."""
+        bound = self._limit(j) if self._limit is not None else None
+        return None if bound is None else bound[0]
+
+    def _admit(self, j: int, sample: Sample) -> None:
+        self._newest[j] = sample.sample
+        self._deliver(j, sample)
 
     def _deliver(self, j: int, sample: Sample) -> None:
         """An accepted sample becomes visible to the control loop (the ideal transport: at once)."""

@@ -8,7 +8,8 @@ messages they count; ``rqt_robot_monitor`` or Foxglove show them live.
 
 The report, a nested dict, is flattened to ``key/sub/...`` -> JSON text (:func:`report_values`);
 :func:`report_from_values` undoes it exactly. The level (:func:`report_level`): ERROR with a failure
-diagnosis, WARN with rejected messages, stale data, overruns, a beta warning or a lost topology manager,
+diagnosis, WARN with rejected messages, stale data, overruns, a beta warning, a lost topology manager or
+samples held beyond the lockstep window (consensus_core.holding),
 OK otherwise.
 """
 
@@ -60,11 +61,13 @@ def report_from_values(values: Iterable[tuple[str, str]]) -> dict[str, Any]:
 
 
 def report_level(report: Mapping[str, Any]) -> int:
-    """ERROR (a failure diagnosis), WARN (rejections, stale data, overruns, beta warning, lost manager), or OK."""
+    """ERROR (a failure diagnosis), WARN (rejections, stale data, overruns, beta warning, lost manager, samples
+    held beyond the lockstep window), or OK."""
     if report.get("failure"):
         return ERROR
     if (report.get("rejected") or report.get("stale_uses") or report.get("overruns") or report.get("beta_warning")
-            or report.get("topology_lost") or report.get("topology_rejected") or report.get("topology_foreign")):
+            or report.get("topology_lost") or report.get("topology_rejected") or report.get("topology_foreign")
+            or report.get("held")):
         return WARN
     return OK
 

@@ -75,7 +75,7 @@ from collections.abc import Callable, Iterable, Sequence
 
 from . import cdr, wire
 
-__all__ = ["progress_stride", "reports_progress", "held_by", "ProgressBook", "ObserverProgress",
+__all__ = ["progress_stride", "reports_progress", "held_by", "reachable", "ProgressBook", "ObserverProgress",
            "observer_agent_id"]
 
 
@@ -100,12 +100,36 @@ def held_by(k: int, out: Iterable[int], known: Callable[[int], int], window: int
     return [o for o in out if known(o) < need]
 
 
+def reachable(k: int, weight_at: Callable[[int], tuple[float, int] | None], *, last: int) -> int | None:
+    """The highest sample an out-neighbour o can have published while this agent i has published only
+    samples 0..k (-1: none), or None when nothing bounds it.
+
+    o computes its sample m + 1 from i's sample m wherever a_oi(t_m) > 0 (lockstep (b)), so o is at most
+    at the first such m > k. ``weight_at(m)`` gives a_oi(t_m) and the first sample of the next segment
+    (any sample after m and not beyond it), or None when the segment covering t_m is not known: then
+    nothing bounds o from there (None), as when a_oi = 0 up to the last sample.
+    """
+    m = int(k) + 1
+    while m <= last:
+        seg = weight_at(m)
+        if seg is None:
+            return None
+        weight, nxt = seg
+        if weight > 0:
+            return m
+        m = max(m + 1, int(nxt))
+    return None
+
+
 class ProgressBook:
     """The newest progress reported by each of some agents, from the raw bytes of their progress topics.
 
     Every message is decoded (:func:`consensus_core.cdr.progress_or_reason`) and checked
     (:func:`consensus_core.wire.check_progress`: run id, sender, stamp, a sample within the run) before
-    it counts; a report not newer than the newest is a ``duplicate`` / ``stale``. Rejections are counted
+    it counts; a report not newer than the newest is a ``duplicate`` / ``stale``. A report beyond the
+    ``ceiling`` the reader gives (the highest sample the sender can have reached, :func:`reachable`) is
+    ``clamped``: it counts as the ceiling, so an impossible claim neither runs the reader away nor hides
+    the sender's later real reports (they are newer than the ceiling). Rejections and clamps are counted
     per (sender, reason) in :attr:`dropped` (reasons: :data:`consensus_core.wire.PROGRESS_REJECT_REASONS`).
 
     Parameters
@@ -142,24 +166,35 @@ class ProgressBook:
         """The smallest newest report over the tracked agents (-1 while one has reported nothing)."""
         return min(self._newest.values(), default=-1)
 
-    def receive(self, j: int, raw) -> tuple[str, str] | None:
+    def receive(self, j: int, raw, *, ceiling: int | None = None) -> tuple[str, str] | None:
         """Take the bytes received on agent j's progress topic; None if accepted (the newest is updated),
-        else ``(reason, detail)`` (counted in :attr:`dropped`)."""
+        else ``(reason, detail)`` (counted in :attr:`dropped`). ``ceiling``: the highest sample j can have
+        reached (None: no bound); a report beyond it is ``clamped`` (the newest becomes the ceiling, if that
+        is newer) and returned as such."""
         msg, problem = cdr.progress_or_reason(raw)
         if problem is None:
             problem = wire.check_progress(msg, min(j, self._agents), self._names[j], run_id=self._run_id, h=self._h,
                                           last=self._last)
+        sample = None if problem is not None else int(msg.sample)
+        clamped = sample is not None and ceiling is not None and sample > ceiling
+        if clamped:
+            sample = int(ceiling)
         if problem is None:
             newest = self._newest[j]
-            if msg.sample == newest:
-                problem = "duplicate", f"progress {msg.sample} reported twice"
-            elif msg.sample < newest:
-                problem = "stale", f"progress {msg.sample} older than the newest reported, {newest} (out of order)"
+            if clamped:
+                problem = "clamped", (f"progress {msg.sample}, but {self._names[j]!r} cannot be beyond sample "
+                                      f"{ceiling} yet; counted as {max(sample, newest)}")
+            elif sample == newest:
+                problem = "duplicate", f"progress {sample} reported twice"
+            elif sample < newest:
+                problem = "stale", f"progress {sample} older than the newest reported, {newest} (out of order)"
         if problem is not None:
             self.dropped[(self._names[j], problem[0])] += 1
-            return problem
-        self._newest[j] = int(msg.sample)
-        return None
+            if not clamped:
+                return problem
+        if sample > self._newest[j]:
+            self._newest[j] = sample
+        return problem
 
     def rejected(self, prefix: str = "") -> dict[str, dict[str, int]]:
         """Rejected reports: sender -> ``prefix + reason`` -> count."""

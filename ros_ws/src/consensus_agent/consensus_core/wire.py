@@ -361,10 +361,12 @@ REJECT_REASONS = {
     "length": "a vector of the wrong length",
     "non_finite": "NaN or inf",
     "stamp": "t not t_k = k h of its sample k (a time stamp from the future or the past)",
-    "ahead": "a sample the sender cannot have reached yet (beyond the horizon, the lockstep window or the "
-             "real-time schedule)",
-    "duplicate": "a sample already received",
-    "stale": "a sample older than the newest received (out of order)",
+    "ahead": "a sample the sender cannot have reached yet (beyond the horizon or the real-time schedule; a "
+             "lockstep sample beyond the window is held, not refused: consensus_core.holding)",
+    "beyond_depth": "lockstep: more than runtime.qos_depth samples beyond the newest the sender can have reached "
+                    "by this agent's window (what a receiver holds is bounded by the depth)",
+    "duplicate": "a sample already received (lockstep: or held; the first copy is kept)",
+    "stale": "a sample older than the newest received (out of order; real time)",
 }
 
 
@@ -498,6 +500,9 @@ PROGRESS_REJECT_REASONS = {
     "ahead": "a sample beyond the last one of the run",
     "duplicate": "the sample of the newest report again",
     "stale": "older than the newest report received (out of order)",
+    "clamped": "a sample the sender cannot have reached yet by what this agent has published (an out-neighbour "
+               "needs its sample k - 1 for its sample k, an observer holds no more than it published): counted "
+               "as the highest sample the sender can have reached",
 }
 
 
