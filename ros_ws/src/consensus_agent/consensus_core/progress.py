@@ -20,9 +20,9 @@ multiples of S are never skipped, the newest report of o is >= floor(k_o / S) S 
 
 Why this cannot deadlock (S <= W), and keeps the window
 -------------------------------------------------------
-*Window.* i advances to k_i + 1 only when P_i(o) >= k_i + 1 - W, and P_i(o) <= k_o, so k_i <= k_o + W
-for every out-neighbour o at all times (k_o never decreases): the bound of the state history
-(``runtime.qos_depth`` > W) is the one it was when i read o's states.
+*Window* (real reports; forged ones: below). i advances to k_i + 1 only when P_i(o) >= k_i + 1 - W, and
+P_i(o) <= k_o, so k_i <= k_o + W for every out-neighbour o at all times (k_o never decreases): the bound
+of the state history (``runtime.qos_depth`` > W) is the one it was when i read o's states.
 
 *No deadlock.* Suppose the run is not finished and every report sent has been delivered (reliable
 QoS; keep last 1 still delivers the newest), and let m be an agent with the smallest sample k_m (<
@@ -61,6 +61,40 @@ observer can move. If it is an agent m's, (c) holds for each observer as for an 
 (P_m(o) >= k_o - S + 1 >= k_m - S + 1 >= k_m + 1 - W), and (a), (b) hold as above. Either way the
 slowest can move. A stalled or dead observer is what holds the run then: the agents' stall watchdog
 names it, with its newest report.
+
+Forged progress
+---------------
+A report with the right run id, sender, stamp and a sample within the run passes every check
+(:class:`ProgressBook`); the transport does not authenticate it. What such a report, forged or mistaken,
+can and cannot do:
+
+*It cannot hold anything back or deadlock the run.* P_i(o) only grows (a lower report is ``stale``), so a
+report can only loosen (c); the no-deadlock argument above needs P_i(o) >= k_o - S + 1, which a higher
+P_i(o) keeps. What it can loosen is the window, and with it the promise that every sample of i reaches o.
+
+*It is clamped to what o can have reached.* o's sample r needs i's sample m for every m < r with
+a_oi(t_m) > 0 ((b)), so a real report of o that arrives while i has published 0..k_i is at most
+:func:`reachable` (k_i + 1 on a fixed graph); an observer's is at most k_i (it holds no more of i than
+i published). i counts a claim beyond that as the bound (``clamped``). A real report is never lowered,
+so everything above holds unchanged; a forged one arriving at k_i^F raises P_i(o) to at most
+k_i^F + 1, and since k_i^F <= k_o + W, i then runs to k_i <= k_i^F + 1 + W <= k_o + 2 W + 1: one forged
+report adds at most W + 1 to i's lead over o, and o's later real reports (newer than the clamp) count
+again. With lockstep impairments (o may use older samples of i) agents' reports are not clamped.
+
+*What comes early is held, not refused* (:mod:`consensus_core.holding`). What i publishes beyond
+k_o + W is real; o holds it and admits it, in order, once k_o + W reaches it. Only a sample more than
+``runtime.qos_depth`` beyond k_o + W is refused (``beyond_depth``). After one forged report per pair
+(i, o) o holds at most W + 1 <= ``qos_depth`` samples of i (the config keeps W < ``qos_depth``): nothing
+is refused, every sample arrives, and the run completes with the reference's values; the forgery costs
+o memory, no sample. o knows a 2-cycle partner by the admitted prefix (a held sample does not count), so
+that knowledge stays a lower bound. The topology manager's slowest known agent can be raised too: a
+segment may be released early, which changes no value (the segments are the chain's path).
+
+*What it cannot prevent.* A stream of forged reports adds up to W + 1 per report to a lead; once a
+receiver would hold more than ``qos_depth`` samples beyond its window it refuses (``beyond_depth``) and
+the run stalls there, the watchdog naming the sample. A forged *state* with the right identity is the
+sender's to a receiver (the real one is then a ``duplicate``: the first copy is kept), so its values
+enter v. Both need authenticated transport (SROS2 / DDS Security).
 
 This module is ROS-free: the agent node and the topology manager feed :class:`ProgressBook` with the
 raw bytes of their ``<agent>/progress`` subscriptions; ``tests/test_progress.py`` runs the same
