@@ -6,7 +6,9 @@ the topology manager (private Context, unique domain id), and the node's command
   flow control holds the agent within W samples of its out-neighbours' reported progress (their
   ``<o>/progress``; the agent subscribes to their state no more) and it reports its own by the rule of
   consensus_core.progress; malformed or foreign progress reports are refused by name and a stall on
-  flow control names the newest progress reported;
+  flow control names the newest progress reported; a report beyond what the out-neighbour can have
+  reached is clamped (progress_clamped); an in-neighbour's sample beyond the window is held and
+  admitted in order, refused only beyond qos_depth (beyond_depth), and a stall names it;
 * malformed messages (wrong length, non-finite, wrong sender, stale, bad topology) are dropped and
   counted per sender; the node carries on;
 * real time: a neighbour never heard from is left out of v (logged once) and the run does not stall;
@@ -333,6 +335,66 @@ def test_bad_progress_reports_are_refused_by_name_and_a_flow_control_stall_names
                                          r"reported: none, needs >= 0\) \(flow control, W = 2"):
         h.spin_until(lambda: False, "the watchdog", timeout=WAIT)
     assert h.samples() == [0, 1]
+
+
+def test_samples_beyond_the_window_are_held_admitted_in_order_and_refused_only_beyond_the_depth(harness):
+    # W = 2, qos_depth = 5: at sample 0 agent3 takes agent1's samples 0..2 at once, holds 3..7 (up to 5
+    # beyond its window 0 + W) and refuses 8 (beyond_depth). As agent3 advances the held ones are admitted
+    # in order, so it computes up to sample 8 from them, and then names the refused sample it waits for.
+    d = design_network(load_experiment(FIXED, overrides={"simulation": {"T": 0.3}, "runtime": {
+        "lockstep_window": 2, "qos_depth": 5, "stall_timeout": 0.0}}))
+    h = harness(d, "agent3")
+    node, link = h.agent, h.agent.link
+    h.publish_topology()
+    h.spin_until(lambda: node.k == 0, "sample 0")
+    for k in range(9):          # one at a time: the driver's history is the depth too
+        h.publish_state(0, k, xi(d, 0, k))
+        h.spin_until(lambda: link.newest(0) + 1 + len(link._holds[0]) + sum(link.dropped.values()) == k + 1,
+                     f"agent1's sample {k} taken")
+    assert link.newest(0) == 2 and dict(link.dropped) == {("agent1", "beyond_depth"): 1}
+    assert link.held() == {"agent1": {"ahead": 5, "now": 5, "peak": 5, "first": 3}}
+    assert node.k == 0 and all(link.payload_at(0, k) is None for k in range(3, 8))   # held: not usable yet
+    # agent2's samples as agent3 needs them, agent4's reports as far as agent3 is (never beyond what agent4
+    # can have reached), each once the previous one is in
+    sent, reported = -1, -1
+    deadline = time.monotonic() + WAIT
+    while node.k < 8:
+        if node.k > sent and link.newest(1) == sent:
+            sent += 1
+            h.publish_state(1, sent, xi(d, 1, sent))
+        if node.k > reported and node._progress.newest(3) == reported:
+            reported = node.k
+            h.publish_progress(3, reported)
+        assert time.monotonic() < deadline, f"agent3 at sample {node.k}"
+        h.executor.spin_once(timeout_sec=0.05)
+    assert link.newest(0) == 7 and link.held()["agent1"]["now"] == 0     # every held sample admitted, in order
+    assert node.report()["rejected"] == {"agent1": {"beyond_depth": 1}}
+    h.publish_state(1, 8, xi(d, 1, 8))
+    h.spin_until(lambda: link.newest(1) == 8, "agent2's sample 8 (barrier)")
+    assert node.k == 8
+    # what the stall watchdog would say (runtime.stall_timeout: 0 here, off)
+    assert node._waiting_for() == "waits for sample 8 of 'agent1' (newest received: sample 7; 1 refused as beyond_depth)"
+
+
+def test_a_forged_progress_report_is_clamped_to_what_the_out_neighbour_can_have_reached(harness):
+    # agent4 reads agent3's samples, so its report of sample 5 (the last) while agent3 has published 0..1
+    # claims what agent4 cannot have reached: it counts as sample 2 (agent3's 1 + 1). With W = 2 agent3 then
+    # computes up to sample 4 (needs >= 3 for sample 5), not to the end, and a stall names agent4 at 2.
+    d = small_design(stall_timeout=0.5)
+    h = harness(d, "agent3")
+    node = h.agent
+    h.publish_topology()
+    for k in range(6):
+        h.publish_state(0, k, xi(d, 0, k))
+        h.publish_state(1, k, xi(d, 1, k))
+    h.spin_until(lambda: node.k == 1, "sample 1 (sample 2 needs agent4 >= 0)")
+    h.publish_progress(3, 5)
+    h.spin_until(lambda: node._progress.newest(3) == 2, "the claim counted as sample 2")
+    assert node.report()["rejected"] == {"agent4": {"progress_clamped": 1}}
+    with pytest.raises(StallError, match=r"at sample 4: waits for out-neighbour\(s\) 'agent4' \(newest progress "
+                                         r"reported: sample 2, needs >= 3\)"):
+        h.spin_until(lambda: False, "the watchdog", timeout=WAIT)
+    assert h.samples()[-1] == 4
 
 
 def test_lockstep_stall_watchdog_names_who_waits_for_whom(harness, tmp_path):

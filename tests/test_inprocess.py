@@ -88,6 +88,10 @@ def test_lockstep_equals_reference(context, path, executor):
     assert max(worst.values()) <= 1e-9, worst
     assert max(worst.values()) == 0.0, worst
     assert run.meta["dropped"] == {} and all(d == {} for d in run.meta["link_dropped"].values())
+    # no real progress report is beyond what its sender can have reached (progress.reachable: none clamped,
+    # also across switches), and no sample came before its receiver's window (nothing held)
+    assert {a: (r["rejected"], r["held"]) for a, r in run.meta["reports"].items()} == {
+        a.name: ({}, {}) for a in design.agents}
 
     if path == MIMO:  # consensus per channel is tested against the exact linear network in test_mimo.py
         assert run.y.shape == (run.t.size, 4, 2) and [u.shape[1] for u in run.u] == [2, 3, 2, 3]
@@ -153,6 +157,8 @@ def test_lockstep_flow_control_from_progress_reports_on_a_chain(context, monkeyp
     for (name, a), (_, b) in zip(_fields(run), _fields(ref)):
         np.testing.assert_array_equal(a, b, err_msg=name)
     assert run.meta["dropped"] == {} and all(d == {} for d in run.meta["link_dropped"].values())
+    assert {a: (r["rejected"], r["held"]) for a, r in run.meta["reports"].items()} == {
+        a.name: ({}, {}) for a in design.agents}                      # the window binds: nothing early
 
 
 def test_lockstep_switching_uses_the_published_segments(context):
