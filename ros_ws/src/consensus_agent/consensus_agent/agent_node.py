@@ -40,7 +40,9 @@ lockstep
     that is also an in-neighbour, its newest state received) is < k + 1 - W (W = runtime.lockstep_window), so no agent runs away and buffers stay bounded. It reports its own
     progress at every multiple of S = max(1, W // 2), at the last sample and when it waits for a
     topology segment (:mod:`consensus_core.progress`: why this cannot deadlock). Deterministic; no
-    central clock.
+    central clock. An out-neighbour's report beyond what it can have reached counts as that bound
+    (``progress_clamped``), and an in-neighbour's sample beyond the window is held until the agent reaches
+    it (:mod:`consensus_core.holding`): a forged or mistaken report can delay the run, not stop it.
 realtime
     Sample k is due at wall time t0 + k h / time_scale (t0 = the stamp of topology segment 0). At
     tick k the agent publishes sample k (the state it reached over the previous period) and computes
