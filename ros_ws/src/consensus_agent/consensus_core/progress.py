@@ -20,9 +20,9 @@ multiples of S are never skipped, the newest report of o is >= floor(k_o / S) S 
 
 Why this cannot deadlock (S <= W), and keeps the window
 -------------------------------------------------------
-*Window.* i advances to k_i + 1 only when P_i(o) >= k_i + 1 - W, and P_i(o) <= k_o, so k_i <= k_o + W
-for every out-neighbour o at all times (k_o never decreases): the bound of the state history
-(``runtime.qos_depth`` > W) is the one it was when i read o's states.
+*Window* (real reports; forged ones: below). i advances to k_i + 1 only when P_i(o) >= k_i + 1 - W, and
+P_i(o) <= k_o, so k_i <= k_o + W for every out-neighbour o at all times (k_o never decreases): the bound
+of the state history (``runtime.qos_depth`` > W) is the one it was when i read o's states.
 
 *No deadlock.* Suppose the run is not finished and every report sent has been delivered (reliable
 QoS; keep last 1 still delivers the newest), and let m be an agent with the smallest sample k_m (<
@@ -62,6 +62,40 @@ observer can move. If it is an agent m's, (c) holds for each observer as for an 
 slowest can move. A stalled or dead observer is what holds the run then: the agents' stall watchdog
 names it, with its newest report.
 
+Forged progress
+---------------
+A report with the right run id, sender, stamp and a sample within the run passes every check
+(:class:`ProgressBook`); the transport does not authenticate it. What such a report, forged or mistaken,
+can and cannot do:
+
+*It cannot hold anything back or deadlock the run.* P_i(o) only grows (a lower report is ``stale``), so a
+report can only loosen (c); the no-deadlock argument above needs P_i(o) >= k_o - S + 1, which a higher
+P_i(o) keeps. What it can loosen is the window, and with it the promise that every sample of i reaches o.
+
+*It is clamped to what o can have reached.* o's sample r needs i's sample m for every m < r with
+a_oi(t_m) > 0 ((b)), so a real report of o that arrives while i has published 0..k_i is at most
+:func:`reachable` (k_i + 1 on a fixed graph); an observer's is at most k_i (it holds no more of i than
+i published). i counts a claim beyond that as the bound (``clamped``). A real report is never lowered,
+so everything above holds unchanged; a forged one arriving at k_i^F raises P_i(o) to at most
+k_i^F + 1, and since k_i^F <= k_o + W, i then runs to k_i <= k_i^F + 1 + W <= k_o + 2 W + 1: one forged
+report adds at most W + 1 to i's lead over o, and o's later real reports (newer than the clamp) count
+again. With lockstep impairments (o may use older samples of i) agents' reports are not clamped.
+
+*What comes early is held, not refused* (:mod:`consensus_core.holding`). What i publishes beyond
+k_o + W is real; o holds it and admits it, in order, once k_o + W reaches it. Only a sample more than
+``runtime.qos_depth`` beyond k_o + W is refused (``beyond_depth``). After one forged report per pair
+(i, o) o holds at most W + 1 <= ``qos_depth`` samples of i (the config keeps W < ``qos_depth``): nothing
+is refused, every sample arrives, and the run completes with the reference's values; the forgery costs
+o memory, no sample. o knows a 2-cycle partner by the admitted prefix (a held sample does not count), so
+that knowledge stays a lower bound. The topology manager's slowest known agent can be raised too: a
+segment may be released early, which changes no value (the segments are the chain's path).
+
+*What it cannot prevent.* A stream of forged reports adds up to W + 1 per report to a lead; once a
+receiver would hold more than ``qos_depth`` samples beyond its window it refuses (``beyond_depth``) and
+the run stalls there, the watchdog naming the sample. A forged *state* with the right identity is the
+sender's to a receiver (the real one is then a ``duplicate``: the first copy is kept), so its values
+enter v. Both need authenticated transport (SROS2 / DDS Security).
+
 This module is ROS-free: the agent node and the topology manager feed :class:`ProgressBook` with the
 raw bytes of their ``<agent>/progress`` subscriptions; ``tests/test_progress.py`` runs the same
 decision functions on simulated networks.
@@ -75,7 +109,7 @@ from collections.abc import Callable, Iterable, Sequence
 
 from . import cdr, wire
 
-__all__ = ["progress_stride", "reports_progress", "held_by", "ProgressBook", "ObserverProgress",
+__all__ = ["progress_stride", "reports_progress", "held_by", "reachable", "ProgressBook", "ObserverProgress",
            "observer_agent_id"]
 
 
@@ -100,12 +134,36 @@ def held_by(k: int, out: Iterable[int], known: Callable[[int], int], window: int
     return [o for o in out if known(o) < need]
 
 
+def reachable(k: int, weight_at: Callable[[int], tuple[float, int] | None], *, last: int) -> int | None:
+    """The highest sample an out-neighbour o can have published while this agent i has published only
+    samples 0..k (-1: none), or None when nothing bounds it.
+
+    o computes its sample m + 1 from i's sample m wherever a_oi(t_m) > 0 (lockstep (b)), so o is at most
+    at the first such m > k. ``weight_at(m)`` gives a_oi(t_m) and the first sample of the next segment
+    (any sample after m and not beyond it), or None when the segment covering t_m is not known: then
+    nothing bounds o from there (None), as when a_oi = 0 up to the last sample.
+    """
+    m = int(k) + 1
+    while m <= last:
+        seg = weight_at(m)
+        if seg is None:
+            return None
+        weight, nxt = seg
+        if weight > 0:
+            return m
+        m = max(m + 1, int(nxt))
+    return None
+
+
 class ProgressBook:
     """The newest progress reported by each of some agents, from the raw bytes of their progress topics.
 
     Every message is decoded (:func:`consensus_core.cdr.progress_or_reason`) and checked
     (:func:`consensus_core.wire.check_progress`: run id, sender, stamp, a sample within the run) before
-    it counts; a report not newer than the newest is a ``duplicate`` / ``stale``. Rejections are counted
+    it counts; a report not newer than the newest is a ``duplicate`` / ``stale``. A report beyond the
+    ``ceiling`` the reader gives (the highest sample the sender can have reached, :func:`reachable`) is
+    ``clamped``: it counts as the ceiling, so an impossible claim neither runs the reader away nor hides
+    the sender's later real reports (they are newer than the ceiling). Rejections and clamps are counted
     per (sender, reason) in :attr:`dropped` (reasons: :data:`consensus_core.wire.PROGRESS_REJECT_REASONS`).
 
     Parameters
@@ -142,24 +200,35 @@ class ProgressBook:
         """The smallest newest report over the tracked agents (-1 while one has reported nothing)."""
         return min(self._newest.values(), default=-1)
 
-    def receive(self, j: int, raw) -> tuple[str, str] | None:
+    def receive(self, j: int, raw, *, ceiling: int | None = None) -> tuple[str, str] | None:
         """Take the bytes received on agent j's progress topic; None if accepted (the newest is updated),
-        else ``(reason, detail)`` (counted in :attr:`dropped`)."""
+        else ``(reason, detail)`` (counted in :attr:`dropped`). ``ceiling``: the highest sample j can have
+        reached (None: no bound); a report beyond it is ``clamped`` (the newest becomes the ceiling, if that
+        is newer) and returned as such."""
         msg, problem = cdr.progress_or_reason(raw)
         if problem is None:
             problem = wire.check_progress(msg, min(j, self._agents), self._names[j], run_id=self._run_id, h=self._h,
                                           last=self._last)
+        sample = None if problem is not None else int(msg.sample)
+        clamped = sample is not None and ceiling is not None and sample > ceiling
+        if clamped:
+            sample = int(ceiling)
         if problem is None:
             newest = self._newest[j]
-            if msg.sample == newest:
-                problem = "duplicate", f"progress {msg.sample} reported twice"
-            elif msg.sample < newest:
-                problem = "stale", f"progress {msg.sample} older than the newest reported, {newest} (out of order)"
+            if clamped:
+                problem = "clamped", (f"progress {msg.sample}, but {self._names[j]!r} cannot be beyond sample "
+                                      f"{ceiling} yet; counted as {max(sample, newest)}")
+            elif sample == newest:
+                problem = "duplicate", f"progress {sample} reported twice"
+            elif sample < newest:
+                problem = "stale", f"progress {sample} older than the newest reported, {newest} (out of order)"
         if problem is not None:
             self.dropped[(self._names[j], problem[0])] += 1
-            return problem
-        self._newest[j] = int(msg.sample)
-        return None
+            if not clamped:
+                return problem
+        if sample > self._newest[j]:
+            self._newest[j] = sample
+        return problem
 
     def rejected(self, prefix: str = "") -> dict[str, dict[str, int]]:
         """Rejected reports: sender -> ``prefix + reason`` -> count."""
