@@ -216,8 +216,9 @@ def test_distributed_lockstep_with_only_theta_and_v_on_the_wire_equals_the_refer
             peers = {design.agents[j].name for j in node.agent.in_neighbours}
             # lockstep flow control: the progress of the out-neighbours whose exchange it does not read
             flow = {design.agents[o].name for o in node.agent.out_neighbours if o not in node.agent.in_neighbours}
+            # ... and of the in-process monitor, an observer that must see every sample
             assert topics == ({f"/consensus/{p}/exchange" for p in peers} | {"/consensus/topology"}
-                              | {f"/consensus/{o}/progress" for o in flow})
+                              | {f"/consensus/{o}/progress" for o in flow | {"run_monitor"}})
         run = inproc.run(timeout=200.0)
     assert all(not dropped for dropped in run.meta["link_dropped"].values())
     ref = simulate_reference(design)
