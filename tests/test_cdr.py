@@ -173,16 +173,82 @@ def _valid(store):
     return (cdr.encode_state(s), cdr.decode_state), (cdr.encode_exchange(e), cdr.decode_exchange)
 
 
+def _valid_estimates(store) -> tuple[int, int]:
+    """What rclpy's serialize_message returns for :func:`_valid`'s two messages: their estimated lengths."""
+    raws = [raw for raw, _ in _valid(store)]
+    s, e = cdr.decode_state(raws[0]), cdr.decode_exchange(raws[1])
+    return (cdr.estimated_length("AgentState", len(s.name.encode()) + 1, tuple(len(getattr(s, a)) for a in (
+                "xi_hat", "y", "v", "u", "x", "phi", "theta", "neighbor_ids", "neighbor_age"))),
+            cdr.estimated_length("AgentExchange", len(e.name.encode()) + 1, (len(e.theta), len(e.v))))
+
+
 def test_every_truncation_and_oversize_is_a_named_error(store):
-    for raw, decode in _valid(store):
+    for (raw, decode), estimate in zip(_valid(store), _valid_estimates(store)):
         for n in range(len(raw)):
             with pytest.raises(MessageError, match="truncated|garbled|not XCDR1"):
                 decode(raw[:n])
-        for extra in (1, 2, 3):                                    # alignment padding: accepted
+        # padding up to 3 bytes, or up to the typesupport's estimate (what serialize_message returns): accepted
+        allowed = max(3, estimate - len(raw))
+        for extra in range(1, allowed + 1):
             decode(raw + b"\x00" * extra)
-        for extra in (4, 8, 100):
+        for extra in (allowed + 1, allowed + 8, 100):
             with pytest.raises(MessageError, match="oversized"):
                 decode(raw + b"\x00" * extra)
+
+
+def test_the_estimated_length_of_a_known_message():
+    # by hand, offsets after the 4-byte encapsulation header (the layout of test_layout_of_a_known_message):
+    # stamp 0..8, frame_id "ab\0" 8..15, agent_id 16..20, sample 24..32, t 32..40, xi_hat count 40..44 +
+    # one double 48..56; y, v, u, x, phi, theta each a count and, though empty, element alignment to 8:
+    # 56..60 pad 64, 64..68 pad 72, ..., the sixth count 96..100 pad 104; topology_segment 104..108,
+    # neighbor_ids count 108..112 + one uint32 112..116, neighbor_age count 116..120 + one double 120..128,
+    # run_id 128..136: 136 + 4 bytes (the exact message: 112 + 4)
+    assert cdr.estimated_length("AgentState", 3, (1, 0, 0, 0, 0, 0, 0, 1, 1)) == 140
+    # AgentProgress has no sequence: the estimate is the message (header 8 + "ab\0" 7, agent_id at 16,
+    # sample at 24, run_id at 32..40)
+    assert cdr.estimated_length("AgentProgress", 3) == 44
+    with pytest.raises(ValueError, match="expected one of"):
+        cdr.estimated_length("Topology", 3)
+
+
+def test_what_serialize_message_returns_decodes(store):
+    # rclpy's serialize_message returns the typesupport's estimated length, longer than the message when a
+    # float64 sequence is empty; a publisher that sends those bytes raw puts them on the wire. Every such
+    # buffer decodes, to what rclpy's own deserializer reads from it, and one byte more is refused.
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from consensus_agent import qos
+    from consensus_interfaces.msg import AgentExchange, AgentProgress, AgentState
+
+    types, rng = qos.message_types(), np.random.default_rng(14)
+    longer = 0
+    for i in range(200):
+        s, e = random_state(rng, i), random_exchange(rng, i + 1)
+        p = wire.ProgressSample(agent_id=s.agent_id, name=s.name, sample=s.sample, stamp_ns=i * 10_000_000,
+                                run_id=s.run_id)
+        for msg, cls, decode, mine in ((wire.encode_state(types, s), AgentState, cdr.decode_state, cdr.encode_state(s)),
+                                       (wire.encode_exchange(types, e), AgentExchange, cdr.decode_exchange,
+                                        cdr.encode_exchange(e)),
+                                       (wire.encode_progress(types, p), AgentProgress, cdr.decode_progress,
+                                        cdr.encode_progress(p))):
+            raw = serialize_message(msg)
+            longer += len(raw) > len(mine) + 3
+            back = decode(mine)
+            counts = () if cls is AgentProgress else tuple(
+                len(a) for a in ((back.xi_hat, back.y, back.v, back.u, back.x, back.phi, back.theta,
+                                  back.neighbor_ids, back.neighbor_age) if cls is AgentState else (back.theta, back.v)))
+            assert cdr.estimated_length(cls.__name__, len(back.name.encode()) + 1, counts) == len(raw)
+            back = decode(raw)
+            theirs = deserialize_message(raw, cls)
+            if cls is AgentState:
+                assert_same_state(back, wire.decode_state(theirs))
+            elif cls is AgentExchange:
+                assert_same_exchange(back, wire.decode_exchange(theirs))
+            else:
+                assert back == cdr.decode_progress(mine) == p
+            with pytest.raises(MessageError, match="oversized"):
+                decode(raw + b"\x00" * max(1, len(mine) + 4 - len(raw)))
+    assert longer > 100          # the case this is about (an empty float64 sequence) is common here
 
 
 def test_garbled_bytes_are_refused_or_decoded_never_a_traceback(store):

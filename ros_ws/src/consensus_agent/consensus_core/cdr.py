@@ -21,11 +21,14 @@ the bytes: a truncated, oversized or garbled message raises :class:`~consensus_c
 (never an ``IndexError`` or ``struct.error``); :func:`state_or_reason` / :func:`exchange_or_reason` turn
 that into the receiver's rejection reason ``malformed`` (:data:`consensus_core.wire.REJECT_REASONS`).
 
-Trailing bytes: up to 3 after the last field are accepted and ignored (alignment padding, what rosbags'
-``deserialize_cdr`` also accepts); more make the message ``oversized`` (malformed). Raw subscriptions
-deliver the exact bytes of a message, so a well-formed publisher never sends more; rclpy's
-``serialize_message`` can return a longer buffer (``consensus_core.bag.reader``), which is therefore
-not to be published raw.
+Trailing bytes after the last field are accepted and ignored up to the larger of 3 (final alignment
+padding, what rosbags' ``deserialize_cdr`` accepts) and the length the Fast DDS typesupport estimates
+for the message (:func:`estimated_length`): rclpy's ``serialize_message`` returns a buffer of exactly
+that length, which aligns the elements of every sequence even when it is empty (Fast CDR does not), so
+up to 4 bytes per empty float64 sequence and the alignment they shift; a publisher that sends those
+bytes raw sends them on the wire too. More than that makes the message ``oversized`` (malformed): no
+serializer we know writes it. rclpy's own deserializer ignores any number of trailing bytes; the bound
+is what keeps a garbled count that shortens the message from passing as a well-formed one.
 
 This module never imports rclpy.
 """
@@ -45,6 +48,7 @@ from .wire import ExchangeSample, ProgressSample, StateSample
 __all__ = [
     "ENCAPSULATION_LE",
     "MAX_TRAILING",
+    "estimated_length",
     "encode_state",
     "decode_state",
     "state_or_reason",
@@ -58,7 +62,8 @@ __all__ = [
 
 #: XCDR1 (plain CDR) little endian, options 0
 ENCAPSULATION_LE = b"\x00\x01\x00\x00"
-#: bytes accepted (and ignored) after the last field: alignment padding
+#: bytes always accepted (and ignored) after the last field: final alignment padding (more only up to
+#: :func:`estimated_length`)
 MAX_TRAILING = 3
 
 # field kinds, in .msg order after the header (name, kind); kind: struct code of a scalar, or "[" + code
@@ -68,6 +73,8 @@ _STATE_FIELDS = (("agent_id", "I"), ("sample", "Q"), ("t", "d"), ("xi_hat", "[d"
 _EXCHANGE_FIELDS = (("agent_id", "I"), ("sample", "Q"), ("t", "d"), ("theta", "[d"), ("v", "[d"),
                     ("run_id", "Q"))
 _SIZE = {"I": 4, "Q": 8, "d": 8}
+_PROGRESS_FIELDS = (("agent_id", "I"), ("sample", "Q"), ("run_id", "Q"))
+_FIELDS_OF = {"AgentState": _STATE_FIELDS, "AgentExchange": _EXCHANGE_FIELDS, "AgentProgress": _PROGRESS_FIELDS}
 _STATE_ARRAYS = tuple(n for n, k in _STATE_FIELDS if k[0] == "[")    # xi_hat .. theta, neighbor_ids, neighbor_age
 _EXCHANGE_ARRAYS = tuple(n for n, k in _EXCHANGE_FIELDS if k[0] == "[")
 
@@ -97,6 +104,35 @@ def _layout(fields: tuple, name_len: int, lengths: tuple[int, ...]) -> struct.St
         else:
             put(kind)
     return struct.Struct("".join(fmt))
+
+
+def _estimated_end(fields: tuple, name_len: int, counts: tuple[int, ...]) -> int:
+    """Where the typesupport's size estimate ends (relative to the end of the encapsulation header): the
+    layout of :func:`_layout`, except that a sequence's elements are aligned even when it has none."""
+    pos = 12 + name_len
+    it = iter(counts)
+    for _, kind in fields:
+        if kind[0] == "[":
+            pos += -pos % 4 + 4
+            size = _SIZE[kind[1]]
+            pos += -pos % size + next(it) * size
+        else:
+            size = _SIZE[kind]
+            pos += -pos % size + size
+    return pos
+
+
+def estimated_length(kind: str, name_len: int, counts: tuple[int, ...] = ()) -> int:
+    """The byte length rclpy's ``serialize_message`` returns for a message (encapsulation included): the
+    Fast DDS typesupport's estimate (``get_serialized_size``), which the tests compare with rclpy.
+
+    ``kind``: ``"AgentState"``, ``"AgentExchange"`` or ``"AgentProgress"``; ``name_len``: the frame_id's
+    bytes, NUL included; ``counts``: the sequence lengths in field order (none for AgentProgress).
+    """
+    fields = _FIELDS_OF.get(kind)
+    if fields is None:
+        raise ValueError(f"expected one of {sorted(_FIELDS_OF)}, found {kind!r}")
+    return 4 + _estimated_end(fields, name_len, tuple(counts))
 
 
 _LAYOUTS: dict[tuple, struct.Struct] = {}
@@ -226,7 +262,7 @@ _EMPTY_U32.flags.writeable = False
 class _Reader:
     """A cursor over one message's bytes; every read is bounds-checked (:class:`MessageError`)."""
 
-    __slots__ = ("buf", "n", "pos", "o", "what")
+    __slots__ = ("buf", "n", "pos", "o", "what", "name_len")
 
     def __init__(self, data: Any, what: str) -> None:
         try:
@@ -257,7 +293,7 @@ class _Reader:
             name = str(self.buf[12:end - 1], "utf-8")
         except UnicodeDecodeError as exc:
             self.fail(f"garbled: frame_id is not UTF-8 ({exc.reason})")
-        self.pos = end
+        self.pos, self.name_len = end, size
         return sec, nsec, name
 
     def id_sample_t(self) -> tuple[int, int, float]:
@@ -276,10 +312,14 @@ class _Reader:
         self.pos = p + size
         return st.unpack_from(self.buf, p)[0]
 
-    def finish(self) -> None:
-        if self.n - self.pos > MAX_TRAILING:
-            self.fail(f"oversized: {self.n - self.pos} bytes after the last field (at most {MAX_TRAILING} "
-                      "of padding)")
+    def finish(self, fields: tuple, counts: tuple[int, ...] = ()) -> None:
+        """The bytes after the last field are padding: at most 3, or up to the typesupport's estimate."""
+        extra = self.n - self.pos
+        if extra > MAX_TRAILING:
+            allowed = _estimated_end(fields, self.name_len, counts) - self.pos
+            if extra > allowed:
+                self.fail(f"oversized: {extra} bytes after the last field (at most {max(allowed, MAX_TRAILING)} "
+                          "of padding for this layout)")
 
 
 def _arrays(r: _Reader, pos: int, dtypes: tuple, names: tuple) -> tuple[list, int]:
@@ -405,7 +445,8 @@ def decode_state(data: Any) -> StateSample:
 
     Arrays are read-only views of ``data`` (``neighbor_ids`` a uint32 array). Raises
     :class:`~consensus_core.errors.MessageError` for bytes that are not such a message (truncated, a
-    length beyond the bytes, more than :data:`MAX_TRAILING` trailing bytes, a frame_id that is not a
+    length beyond the bytes, more trailing bytes than :func:`estimated_length` allows (at least
+    :data:`MAX_TRAILING`), a frame_id that is not a
     NUL-terminated UTF-8 string, another encapsulation).
 
     ``bytes`` of a layout (byte order, frame_id length, array lengths, total length) read before are read
@@ -426,8 +467,9 @@ def decode_state(data: Any) -> StateSample:
     segment = r.scalar(o.u32, "topology_segment")
     (ids, ages), r.pos = _arrays(r, r.pos, o.state_2, _STATE_ARRAYS[7:])
     run_id = r.scalar(o.u64, "run_id")
-    r.finish()
-    _learn(0, _STATE_FIELDS, data, r, tuple(len(a) for a in (*first, ids, ages)))
+    counts = tuple(len(a) for a in (*first, ids, ages))
+    r.finish(_STATE_FIELDS, counts)
+    _learn(0, _STATE_FIELDS, data, r, counts)
     xi_hat, y, v, u, x, phi, theta = first
     return StateSample(agent_id, name, sample, t, xi_hat, y, v, u, x, phi, segment, ids, ages, theta, run_id)
 
@@ -446,7 +488,7 @@ def decode_exchange(data: Any) -> ExchangeSample:
     agent_id, sample, t = r.id_sample_t()
     (theta, v), r.pos = _arrays(r, r.pos, r.o.exchange, _EXCHANGE_ARRAYS)
     run_id = r.scalar(r.o.u64, "run_id")
-    r.finish()
+    r.finish(_EXCHANGE_FIELDS, (len(theta), len(v)))
     _learn(1, _EXCHANGE_FIELDS, data, r, (len(theta), len(v)))
     return ExchangeSample(agent_id, name, sample, t, theta, v, run_id)
 
@@ -460,7 +502,7 @@ def decode_progress(data: Any) -> ProgressSample:
     agent_id = r.scalar(r.o.u32, "agent_id")
     sample = r.scalar(r.o.u64, "sample")
     run_id = r.scalar(r.o.u64, "run_id")
-    r.finish()
+    r.finish(_PROGRESS_FIELDS)
     return ProgressSample(agent_id, name, sample, sec * 1_000_000_000 + nsec, run_id)
 
 
