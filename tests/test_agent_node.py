@@ -46,7 +46,7 @@ from consensus_core.config import load_experiment
 from consensus_core.design.network_design import design_network
 from consensus_interfaces.msg import AgentProgress, AgentState, Topology
 
-from rosfixtures import context, domain  # noqa: E402,F401  (pytest fixtures)
+from rosfixtures import context, domain, no_run_filter  # noqa: E402,F401  (pytest fixtures)
 
 ROOT = Path(__file__).resolve().parents[1]
 FIXED = ROOT / "configs" / "paper_fixed.yaml"
@@ -230,7 +230,9 @@ def test_lockstep_gating_and_flow_control(harness):
     assert link.buffered_count() <= 2
 
 
-def test_malformed_messages_are_dropped_and_counted(harness):
+def test_malformed_messages_are_dropped_and_counted(harness, no_run_filter):
+    # the receivers' own checks: unfiltered subscriptions (with the run filter, Fast DDS drops the bytes it
+    # cannot deserialize before they arrive: tests/test_isolation.py)
     d = small_design()
     h = harness(d, "agent3")
     node, link = h.agent, h.agent.link
@@ -274,11 +276,12 @@ def test_malformed_messages_are_dropped_and_counted(harness):
     h.spin_until(lambda: h.samples() == [0], "sample 0 after a valid topology")
 
 
-def test_foreign_forged_and_impossible_samples_never_reach_the_control_law(harness):
+def test_foreign_forged_and_impossible_samples_never_reach_the_control_law(harness, no_run_filter):
     # issue 10: a message of another run, a sample beyond the run (10^9), beyond the lockstep window
     # (this agent has published nothing, so with W = 2 agent1 can be at sample 1 at most) and a time
     # stamp from the future must all be rejected, counted per sender and reason, and not block the
-    # real samples that follow.
+    # real samples that follow. The receivers' own checks: unfiltered subscriptions (with the run filter the
+    # middleware drops the other run's messages before them: tests/test_isolation.py).
     d = small_design(run_id=7)
     h = harness(d, "agent3")
     node, link = h.agent, h.agent.link
@@ -304,10 +307,11 @@ def test_foreign_forged_and_impossible_samples_never_reach_the_control_law(harne
     assert report["topology_foreign"] == 1
 
 
-def test_bad_progress_reports_are_refused_by_name_and_a_flow_control_stall_names_the_progress(harness):
+def test_bad_progress_reports_are_refused_by_name_and_a_flow_control_stall_names_the_progress(harness, no_run_filter):
     # agent4 (agent3's out-neighbour) sends only reports that must be refused: another run's, another
     # agent's, a wrong frame_id, bytes that are no AgentProgress. None counts, so with W = 2 agent3 computes
     # sample 1 (needs agent4 >= -1) and is then held (sample 2 needs >= 0) until the watchdog names it.
+    # Unfiltered subscriptions, so that the other run's and the undeserializable reports reach the book.
     d = small_design(run_id=7, stall_timeout=0.5)
     h = harness(d, "agent3")
     node = h.agent

@@ -42,7 +42,7 @@ from consensus_core.network.markov import sample_path_from_seed
 from consensus_interfaces.msg import AgentProgress, AgentState, Experiment, Topology
 from topology_manager.topology_node import DiscoveryTimeout, TopologyManagerNode
 
-from rosfixtures import context, domain  # noqa: E402,F401  (pytest fixtures)
+from rosfixtures import context, domain, no_run_filter  # noqa: E402,F401  (pytest fixtures)
 
 ROOT = Path(__file__).resolve().parents[1]
 FIXED = ROOT / "configs" / "paper_fixed.yaml"
@@ -238,7 +238,8 @@ def test_discovery_timeout_names_what_is_missing(harness):
     assert h.manager.released == 0
 
 
-def test_lockstep_releases_each_segment_when_the_slowest_agent_needs_it(harness):
+def test_lockstep_releases_each_segment_when_the_slowest_agent_needs_it(harness, no_run_filter):
+    # unfiltered subscriptions: the refused reports below (another run's, garbage) reach the manager's book
     d = design_of(SWITCHING)
     h = harness(d)
     m = h.manager

@@ -72,7 +72,7 @@ from consensus_core.simulation.agent_step import (AgentStepper, cooperative_inpu
 from consensus_core.simulation.estimates import EstimateBank
 from consensus_core.simulation.resume import ResumePoint, read_resume_point
 
-from . import local_bus, params, qos
+from . import local_bus, params, qos, run_filter
 from .agent_report import ReportSink
 from .links import ImpairedLink, NeighbourLink
 from .throttle import LogThrottle
@@ -239,8 +239,8 @@ class AgentNode(Node):
         self._exchange_pub = (local_bus.local_publisher(self, self.create_publisher(
             AgentExchange, wire.exchange_topic(self.agent.name), qos.state_qos(st.qos_depth)))
             if d.observer else None)
-        self._topo_sub = self.create_subscription(
-            Topology, wire.TOPOLOGY_TOPIC, self._on_topology, qos.topology_qos(),
+        self._topo_sub = run_filter.create_subscription(
+            self, Topology, wire.TOPOLOGY_TOPIC, self._on_topology, qos.topology_qos(), run_id=self._run_id,
             event_callbacks=SubscriptionEventCallbacks(liveliness=self._on_manager_liveliness))
         self.link = link_factory(self, design=d, peers=peers, buffered=self._in, depth=st.qos_depth,
                                  keep_history=lockstep, on_receive=self._on_neighbour, limit=self._sample_limit)
@@ -263,8 +263,9 @@ class AgentNode(Node):
                                                        qos.progress_qos())
             reporters = [(o, self._names[o]) for o in self._flow] + list(zip(self._observers, observers))
             self._progress_subs = [
-                self.create_subscription(AgentProgress, wire.progress_topic(name),
-                                         lambda raw, o=o: self._on_progress(o, raw), qos.progress_qos(), raw=True)
+                run_filter.create_subscription(self, AgentProgress, wire.progress_topic(name),
+                                               lambda raw, o=o: self._on_progress(o, raw), qos.progress_qos(),
+                                               run_id=self._run_id, raw=True)
                 for o, name in reporters]
         self._reports = ReportSink(self, agent=self.agent.name, path=self._report_path, report=self.report)
         self._kick = self.create_timer(0.0, self._on_kick, autostart=False)
@@ -425,6 +426,8 @@ class AgentNode(Node):
                 "beta_warning": self.stepper.beta_warning,
                 # the peers whose messages come through the process-local bus (co-hosted), not DDS
                 "local_peers": [self._names[j] for j in sorted(getattr(self.link, "local_peers", ()))],
+                # subscriptions the middleware filters by run id, and those it could not
+                "run_filter": run_filter.status(self),
                 **({"impaired": self.link.impaired()} if hasattr(self.link, "impaired") else {})}
 
     def rejected(self) -> dict[str, dict[str, int]]:

@@ -133,7 +133,7 @@ class NeighbourLink:
         local = design.config.runtime.local_delivery
         self._subs = [
             local_bus.subscribe_raw(node, msg_type, topic(self._names[j]), lambda raw, j=j: self._receive(j, raw),
-                                    profile, publisher_node=self._names[j], local=local)
+                                    profile, publisher_node=self._names[j], local=local, run_id=self._run_id)
             for j in self.peers
         ]
         #: the peers served by the process-local bus (no DDS subscription)

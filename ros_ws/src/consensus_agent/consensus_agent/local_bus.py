@@ -53,6 +53,8 @@ from collections import deque
 from collections.abc import Callable, Iterable
 from typing import Any
 
+from . import run_filter
+
 __all__ = ["MAX_DELIVERIES_PER_CALLBACK", "Inbox", "LocalBus", "LocalSubscription", "LocalPublisher",
            "bus_of", "open_bus", "close_bus", "subscribe_raw", "local_publisher"]
 
@@ -264,15 +266,17 @@ def close_bus(context: Any, bus: LocalBus) -> None:
 
 
 def subscribe_raw(node: Any, msg_type: type, topic: str, callback: Callable[[bytes], None], profile: Any, *,
-                  publisher_node: str | None, local: bool) -> Any:
+                  publisher_node: str | None, local: bool, run_id: int | None = None) -> Any:
     """A raw subscription of ``topic`` (relative to ``node``'s namespace): through the bus when ``local``
     and ``publisher_node`` (the name of the node that publishes it, in ``node``'s namespace) is declared
-    co-hosted, else the DDS subscription ``node.create_subscription(..., raw=True)``."""
+    co-hosted, else the DDS subscription ``node.create_subscription(..., raw=True)``, filtered by
+    ``run_id`` in the middleware when given (:mod:`consensus_agent.run_filter`; the bus carries only this
+    process's messages)."""
     if local and publisher_node is not None:
         bus = bus_of(node.context)
         if bus.cohosted(publisher_node):
             return bus.subscribe(node, node.resolve_topic_name(topic), callback)
-    return node.create_subscription(msg_type, topic, callback, profile, raw=True)
+    return run_filter.create_subscription(node, msg_type, topic, callback, profile, run_id=run_id, raw=True)
 
 
 def local_publisher(node: Any, publisher: Any) -> LocalPublisher:

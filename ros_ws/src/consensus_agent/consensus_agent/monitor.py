@@ -40,7 +40,7 @@ from consensus_core.errors import ConsensusError
 from consensus_core.simulation.memory import check_trajectory_memory
 from consensus_core.simulation.trajectory import Trajectory
 
-from . import local_bus, qos
+from . import local_bus, qos, run_filter
 from .throttle import LogThrottle
 from .topology_book import TopologyBook
 from .readiness import ReadinessAnnouncer, announce_ready_when_matched
@@ -123,11 +123,12 @@ class RunMonitor:
         # a co-hosted agent (in-process run) through the process-local bus, the others over DDS
         self._subs = [
             local_bus.subscribe_raw(node, AgentState, wire.state_topic(name), lambda m, i=i: self._on_state(i, m),
-                                    profile, publisher_node=name, local=cfg.runtime.local_delivery)
+                                    profile, publisher_node=name, local=cfg.runtime.local_delivery,
+                                    run_id=cfg.runtime.run_id)
             for i, name in enumerate(self.names)
         ]
-        self._topo_sub = node.create_subscription(Topology, wire.TOPOLOGY_TOPIC, self._on_topology,
-                                                  qos.topology_qos())
+        self._topo_sub = run_filter.create_subscription(node, Topology, wire.TOPOLOGY_TOPIC, self._on_topology,
+                                                        qos.topology_qos(), run_id=cfg.runtime.run_id)
         #: lockstep observer progress (None: this monitor is not counted in the agents' window)
         self.observer: progress.ObserverProgress | None = None
         self._progress_pub = None

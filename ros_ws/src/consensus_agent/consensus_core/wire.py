@@ -89,6 +89,9 @@ __all__ = [
     "stamp_ns",
     "new_run_id",
     "run_id_of",
+    "RUN_ID_TYPES",
+    "RUN_FILTER_EXPRESSION",
+    "run_filter_parameters",
     "REJECT_REASONS",
     "PROGRESS_REJECT_REASONS",
 ]
@@ -350,6 +353,19 @@ def new_run_id() -> int:
     import secrets
 
     return 1 + secrets.randbelow(2**63 - 1)
+
+
+#: the message types that carry ``run_id``: every subscription of one filters by run before the reader history
+RUN_ID_TYPES = frozenset({AGENT_STATE, AGENT_EXCHANGE, AGENT_PROGRESS, TOPOLOGY})
+#: the DDS content filter of those subscriptions (the SQL subset of DDS 1.4 Annex B; ``%0``: the run id)
+RUN_FILTER_EXPRESSION = "run_id = %0"
+
+
+def run_filter_parameters(run_id: int) -> tuple[str]:
+    """The parameters of :data:`RUN_FILTER_EXPRESSION` for ``run_id`` (a uint64, as decimal text)."""
+    if isinstance(run_id, bool) or not isinstance(run_id, int) or not 0 <= run_id < 2**64:
+        raise ValueError(f"expected a run id, an int in [0, 2**64), found {run_id!r}")
+    return (str(run_id),)
 
 
 #: Why a received AgentState is rejected (the keys of every per-sender rejection counter).

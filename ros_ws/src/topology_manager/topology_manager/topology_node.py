@@ -61,7 +61,7 @@ from rclpy.parameter import Parameter
 
 from std_msgs.msg import String
 
-from consensus_agent import params, qos
+from consensus_agent import params, qos, run_filter
 from consensus_agent.throttle import LogThrottle
 from consensus_agent.readiness import parse_ready
 from consensus_agent.spinning import run_node_main
@@ -174,8 +174,9 @@ class TopologyManagerNode(Node):
             # progress reports travel over DDS in every layout (a few per agent and window), so the manager
             # reads them the same way in process and out of it
             self._progress_subs = [
-                self.create_subscription(AgentProgress, wire.progress_topic(name),
-                                         lambda raw, i=i: self._on_progress(i, raw), qos.progress_qos(), raw=True)
+                run_filter.create_subscription(self, AgentProgress, wire.progress_topic(name),
+                                               lambda raw, i=i: self._on_progress(i, raw), qos.progress_qos(),
+                                               run_id=cfg.runtime.run_id, raw=True)
                 for i, name in enumerate(self._names)
             ]
         self._ready_sub = None
