@@ -221,7 +221,7 @@ def test_inprocess_config_mode_round_trip(tmp_path, ctx, storage):
         pub_node.destroy_node()
 
     assert node.samples_recorded() == {a.name: K + 1 for a in cfg.agents}
-    assert node.missing_samples() == {} and node.unparsed == 0
+    assert node.missing_samples() == {} and node.left_out == {}
 
     run = read_run(bag_path, namespace=ns)
     tr = run.trajectory

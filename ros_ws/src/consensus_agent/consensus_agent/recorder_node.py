@@ -22,6 +22,17 @@ What is recorded
     Every requested topic must appear within ``discovery_timeout`` seconds, else the recorder stops
     (the bag holds what was recorded until then) and exits 1.
 
+This run only (with ``config``)
+    The bag holds the messages of the config's run (``runtime.run_id``) only, although another run of the
+    same experiment on the same domain and namespace publishes on the same topics. Subscriptions of a
+    type with ``run_id`` (AgentState, AgentExchange, AgentProgress, Topology) carry the middleware's
+    content filter (:mod:`consensus_agent.run_filter`); every message is checked again before it is
+    written, and left out, counted per topic and reason in the summary (``left_out``) and the log, when
+    it carries another run's id (``foreign_run``: ``run_id``, the Experiment's ``runtime.run_id``, each
+    diagnostics status's ``run_id`` value), carries none (``no_run_id``: an Experiment or a diagnostics
+    status without it), or cannot be decoded to find it (``malformed``). Without ``config`` no run is
+    known and everything is recorded.
+
 How
     Raw subscriptions (``raw=True``): the CDR bytes the middleware delivered go straight into
     :class:`consensus_core.bag.BagRecorder` (these equal rosbags' serialization exactly; rclpy's
@@ -74,6 +85,7 @@ import importlib
 import math
 import sys
 import time
+from collections import Counter
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -87,13 +99,15 @@ from rclpy.serialization import deserialize_message
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
+import yaml
+
 from consensus_core import cdr, progress, wire
 from consensus_core.bag import STORAGES, BagRecorder, message_types
 from consensus_core.config import ExperimentConfig, load_experiment
 from consensus_core.design.network_design import design_network
 from consensus_core.errors import BagError, ConfigError, ConsensusError
 
-from . import params, qos
+from . import params, qos, run_filter
 from .readiness import ReadinessAnnouncer
 from .spinning import run_node_main
 from .stopping import StopLatch
@@ -304,6 +318,75 @@ def message_class(msgtype: str) -> type:
 
 
 # ================================================================================================
+# which run a message belongs to
+# ================================================================================================
+def _decoded_or(decode: Callable[[Any], Any], raw: bytes) -> Any:
+    try:
+        return decode(raw)
+    except Exception:                       # noqa: BLE001 - any failure to decode: "malformed"
+        return None
+
+
+def _by_field(decode: Callable[[bytes], Any] | None) -> Callable[[bytes, type, int], tuple[Any, str | None]]:
+    def check(raw: bytes, cls: type, run_id: int) -> tuple[Any, str | None]:
+        msg = _decoded_or(decode or (lambda r: deserialize_message(r, cls)), raw)
+        if msg is None:
+            return None, "malformed"
+        return msg, (None if wire.run_id_of(msg) == run_id else "foreign_run")
+    return check
+
+
+def _experiment(raw: bytes, cls: type, run_id: int) -> tuple[Any, str | None]:
+    """An Experiment is this run's when its configuration's ``runtime.run_id`` is."""
+    msg = _decoded_or(lambda r: deserialize_message(r, cls), raw)
+    if msg is None:
+        return None, "malformed"
+    try:
+        found = (yaml.safe_load(msg.config_yaml) or {}).get("runtime", {}).get("run_id")
+    except (yaml.YAMLError, AttributeError):
+        return None, "malformed"
+    if found is None:
+        return msg, "no_run_id"
+    return msg, (None if found == run_id else "foreign_run")
+
+
+def _diagnostics(raw: bytes, cls: type, run_id: int) -> tuple[Any, str | None]:
+    """A DiagnosticArray is this run's when every status in it carries this run's ``run_id`` value (an
+    agent's report, consensus_core.diagnostics)."""
+    from consensus_core.diagnostics import report_from_values
+
+    msg = _decoded_or(lambda r: deserialize_message(r, cls), raw)
+    if msg is None:
+        return None, "malformed"
+    for st in msg.status:
+        try:
+            found = report_from_values((kv.key, kv.value) for kv in st.values).get("run_id")
+        except (ValueError, AttributeError, TypeError):
+            return None, "malformed"
+        if found is None:
+            return msg, "no_run_id"
+        if found != run_id:
+            return msg, "foreign_run"
+    return msg, None
+
+
+def _no_run_id(raw: bytes, cls: type, run_id: int) -> tuple[Any, str | None]:
+    """A type that cannot be tied to a run (``topics`` of other types): recorded as it is."""
+    return None, None
+
+
+#: per message type: (decoded, None) when the message is this run's, else (decoded or None, reason)
+_RUN_CHECKS: dict[str, Callable[[bytes, type, int], tuple[Any, str | None]]] = {
+    wire.AGENT_STATE: _by_field(cdr.decode_state),
+    wire.AGENT_EXCHANGE: _by_field(cdr.decode_exchange),
+    wire.AGENT_PROGRESS: _by_field(cdr.decode_progress),
+    wire.TOPOLOGY: _by_field(None),
+    wire.EXPERIMENT: _experiment,
+    wire.DIAGNOSTIC_ARRAY: _diagnostics,
+}
+
+
+# ================================================================================================
 # the node
 # ================================================================================================
 class RecorderNode(Node):
@@ -343,8 +426,10 @@ class RecorderNode(Node):
         self.bag: BagRecorder | None = None
         self.failure: str | None = None
         self.complete = False
-        self.unparsed = 0                      # AgentState messages that could not be decoded
-        self.not_ours = 0                      # AgentState messages of another run id or sender
+        #: messages not written: (topic, reason) -> count (another run's, none's, undecodable; config mode)
+        self.left_out: Counter = Counter()
+        self.not_ours = 0                      # this run's AgentState on an agent's topic, another agent's id
+        self._run_id = st.config.runtime.run_id if st.config is not None else None
         self._subs: dict[str, Any] = {}
         self._received: dict[str, int] = {}    # messages received per topic (the bag may hold more: our Experiment)
         self._pending = list(st.requested)     # topics of unknown type
@@ -471,18 +556,32 @@ class RecorderNode(Node):
     def _subscribe(self, topic: str, msgtype: str, profile: QoSProfile) -> None:
         cls = message_class(msgtype)
         agent = self._agent_of_topic.get(topic)
-        if agent is not None:
-            def callback(raw: bytes, info: dict, topic: str = topic, agent: str = agent) -> None:
-                self._write(topic, raw, info)
-                self._note_state(agent, raw, info)
-        elif msgtype == wire.DIAGNOSTIC_ARRAY and self._seen:
-            def callback(raw: bytes, info: dict, topic: str = topic, cls=cls) -> None:
-                self._write(topic, raw, info)
-                self._note_diagnostics(raw, cls)
-        else:
-            def callback(raw: bytes, info: dict, topic: str = topic) -> None:
-                self._write(topic, raw, info)
-        self._subs[topic] = self.create_subscription(cls, topic, callback, profile, raw=True)
+        check = _RUN_CHECKS.get(msgtype, _no_run_id) if self._run_id is not None else None
+        diagnostics = msgtype == wire.DIAGNOSTIC_ARRAY and bool(self._seen)
+
+        def callback(raw: bytes, info: dict, topic: str = topic) -> None:
+            decoded = None
+            if check is not None:
+                decoded, reason = check(raw, cls, self._run_id)
+                if reason is not None:
+                    self._leave_out(topic, reason)
+                    return
+            self._write(topic, raw, info)
+            if agent is not None:
+                self._note_state(agent, decoded, info)
+            elif diagnostics:
+                self._note_diagnostics(decoded)
+
+        # the middleware drops other runs' messages of a type with run_id before the reader history
+        filtered = self._run_id if msgtype in wire.RUN_ID_TYPES else None
+        self._subs[topic] = run_filter.create_subscription(self, cls, topic, callback, profile, run_id=filtered,
+                                                           raw=True)
+
+    def _leave_out(self, topic: str, reason: str) -> None:
+        self.left_out[(topic, reason)] += 1
+        if sum(self.left_out.values()) == 1:
+            self.get_logger().warning(f"recorder: left a message out of the bag on {topic}: {reason} (not of run "
+                                      f"{self._run_id}; counted per topic and reason, logged once)")
 
     def _write(self, topic: str, raw: bytes, info: dict) -> None:
         bag = self.bag
@@ -494,17 +593,13 @@ class RecorderNode(Node):
         if st.flush_every is not None and bag.message_count - self._flushed >= st.flush_every:
             self._flush()
 
-    def _note_state(self, agent: str, raw: bytes, info: dict | None = None) -> None:
+    def _note_state(self, agent: str, msg: wire.StateSample, info: dict | None = None) -> None:
+        """A state of this run on ``agent``'s topic (decoded, its run id checked) was written: its sample."""
         seen = self._seen.get(agent)
         if seen is None:
             return
-        msg, problem = cdr.state_or_reason(raw)
-        if problem is not None:
-            self.unparsed += 1
-            return
-        cfg = self.settings.config
-        if (msg.run_id != cfg.runtime.run_id or msg.agent_id != self._agent_index[agent] or msg.name != agent):
-            self.not_ours += 1          # another run's, or not this agent's: recorded, but no sample of this run
+        if msg.agent_id != self._agent_index[agent] or msg.name != agent:
+            self.not_ours += 1          # not this agent's: recorded (the bag reader refuses it), no sample of it
             return
         k = int(msg.sample)
         if self.settings.clock and k > self._clock_sample and k < seen.size:
@@ -526,12 +621,8 @@ class RecorderNode(Node):
             agent_id=progress.observer_agent_id(cfg.num_agents), name=self.get_name(), sample=k,
             stamp_ns=wire.progress_stamp_ns(k, cfg.simulation.h), run_id=cfg.runtime.run_id)))
 
-    def _note_diagnostics(self, raw: bytes, cls) -> None:
-        """An agent's diagnostics: which agents publish them, and which have said they are done."""
-        try:
-            msg = deserialize_message(raw, cls)
-        except Exception:                    # noqa: BLE001 - malformed: recorded as is, not counted
-            return
+    def _note_diagnostics(self, msg: Any) -> None:
+        """An agent's diagnostics (decoded, of this run): which agents publish them, which have said they are done."""
         for st in msg.status:
             if st.hardware_id in self._seen:
                 self._diag_agents.add(st.hardware_id)
@@ -641,8 +732,15 @@ class RecorderNode(Node):
                 "num_samples": self.settings.num_samples, "samples": self.samples_recorded(),
                 "missing": {a: int(ks.size) for a, ks in missing.items()},
                 "missing_first": {a: [int(k) for k in ks[:5]] for a, ks in missing.items()},
-                "messages": dict(self.message_counts), "undecodable_states": self.unparsed,
-                "not_this_run": self.not_ours}
+                "messages": dict(self.message_counts), "left_out": self.left_out_dict(),
+                "other_sender_states": self.not_ours, "run_filter": run_filter.status(self)}
+
+    def left_out_dict(self) -> dict[str, dict[str, int]]:
+        """Messages not written to the bag: topic -> reason -> count."""
+        out: dict[str, dict[str, int]] = {}
+        for (topic, reason), n in sorted(self.left_out.items()):
+            out.setdefault(topic, {})[reason] = n
+        return out
 
     def write_report(self) -> None:
         """Write :meth:`summary` to the ``report`` file, if one was given (an unwritable one: a log line)."""
@@ -672,10 +770,11 @@ class RecorderNode(Node):
         if self._seen and not self.complete:
             lines.append(f"recorder: incomplete: samples recorded per agent {self.samples_recorded()} of "
                          f"{self.settings.num_samples + 1}; first missing {self.missing_samples()}")
-        if self.unparsed:
-            lines.append(f"recorder: {self.unparsed} AgentState messages could not be decoded")
+        if self.left_out:
+            lines.append(f"recorder: left out of the bag (not of run {self._run_id}): {self.left_out_dict()}")
         if self.not_ours:
-            lines.append(f"recorder: {self.not_ours} AgentState messages of another run id or sender")
+            lines.append(f"recorder: {self.not_ours} AgentState messages of this run with another agent's id "
+                         "(recorded; the bag reader refuses them)")
         for line in lines:
             self.get_logger().info(line)
 
