@@ -469,7 +469,8 @@ def test_launcher_refuses_a_domain_where_other_nodes_live(tmp_path, context, dom
     finally:
         other.destroy_node()
     assert r.returncode == 2, r.stdout + r.stderr
-    assert f"--domain-id {domain}: 1 node(s) of another run are alive on this domain: /consensus/agent1" in r.stderr
+    assert (f"--domain-id {domain}: 1 node(s) of another run are alive in namespace /consensus on this domain: "
+            "/consensus/agent1") in r.stderr
     assert not (tmp_path / "run" / "processes.json").exists()      # nothing was started
 
 

@@ -101,15 +101,17 @@ class RosMonitor:
                 return
 
     def other_nodes(self, wait: float) -> list[str]:
-        """The nodes of the domain but this one (``/ns/name``): the first ones discovered within ``wait`` s
-        (returns as soon as there are some), else []."""
+        """The nodes in this node's namespace but this one (``/ns/name``): the first ones discovered within
+        ``wait`` s (returns as soon as there are some), else []. Nodes of other namespaces use other topics
+        (every topic is relative), so they share the domain without meeting this run."""
         import time
 
         end = time.monotonic() + wait
-        own = (self.node.get_name(), self.node.get_namespace())
+        name_ns = (self.node.get_name(), self.node.get_namespace())
+        own_ns = _namespace(name_ns[1])
         while True:
             found = sorted(f"{ns.rstrip('/')}/{name}" for name, ns in self.node.get_node_names_and_namespaces()
-                           if (name, ns) != own)
+                           if (name, ns) != name_ns and _namespace(ns) == own_ns)
             if found or time.monotonic() >= end:
                 return found
             self.executor.spin_once(timeout_sec=min(0.05, max(end - time.monotonic(), 0.0)))
@@ -150,3 +152,8 @@ class RosMonitor:
             self.node.destroy_node()
         with contextlib.suppress(Exception):
             self._rclpy.try_shutdown(context=self.context)
+
+
+def _namespace(ns: str) -> str:
+    """``ns`` without a trailing ``/`` (the root namespace: ``/``)."""
+    return ns.rstrip("/") or "/"

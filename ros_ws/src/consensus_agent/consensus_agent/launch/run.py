@@ -50,8 +50,8 @@ from .spec import ProcessResult
 
 __all__ = ["run_experiment", "RunStats", "reliability_report", "DOMAIN_CHECK_S"]
 
-#: With an explicit ``--domain-id``: default seconds the launcher listens for nodes already on that
-#: domain before it starts anything (``RunPlan.domain_check``; a reserved domain needs no check: no other
+#: With an explicit ``--domain-id``: default seconds the launcher listens for nodes already in its namespace
+#: on that domain before it starts anything (``RunPlan.domain_check``; a reserved domain needs no check: no other
 #: launcher holds it, and the children of a killed launcher die with it).
 DOMAIN_CHECK_S = 2.0
 
@@ -169,9 +169,10 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console, t
             others = monitor.other_nodes(plan.domain_check)
             if others:
                 monitor.close()
-                raise PlanError(f"--domain-id {domain_id}: {len(others)} node(s) of another run are alive on this "
-                                f"domain: {', '.join(others)}; stop them or choose another domain (or leave "
-                                f"--domain-id out: the launcher then reserves a free one)")
+                raise PlanError(f"--domain-id {domain_id}: {len(others)} node(s) of another run are alive in "
+                                f"namespace {monitor.node.get_namespace()} on this domain: {', '.join(others)}; stop "
+                                f"them, choose another --namespace or domain (or leave --domain-id out: the "
+                                f"launcher then reserves a free one)")
         specs = node_specs(plan, cfg, mode, config_path, bag, observers=[MONITOR_NAME], design_path=design_path)
         stats.groups = {group_name(g): g for g in agent_groups(plan, cfg)}
         if cfg.runtime.on_agent_failure != "stop" and any(len(g) > 1 for g in stats.groups.values()):
