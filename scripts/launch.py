@@ -81,8 +81,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no banner and no progress lines")
     g = p.add_argument_group("process management")
     g.add_argument("--domain-check", type=float, default=2.0, metavar="SECONDS",
-                   help="with --domain-id: how long to listen for nodes already on that domain before starting "
-                        "(refused as soon as one is seen; default 2)")
+                   help="with --domain-id: how long to listen for nodes already in the run's namespace on that "
+                        "domain before starting (refused as soon as one is seen; default 2; 0: no check, for "
+                        "runs that share a domain and namespace on purpose: their run ids keep them apart)")
     g.add_argument("--discovery-timeout", type=float, default=60.0, metavar="SECONDS",
                    help="how long the topology manager waits for the graph before giving up (default 60)")
     g.add_argument("--start-delay", type=float, default=0.5, metavar="SECONDS",

@@ -235,9 +235,9 @@ class AgentNode(Node):
         self._types = qos.message_types()
         # on DDS and (to co-hosted subscribers: consensus_agent.local_bus) through the process-local bus
         self._pub = local_bus.local_publisher(self, self.create_publisher(
-            AgentState, wire.state_topic(self.agent.name), qos.state_qos(st.qos_depth)))
+            AgentState, wire.state_topic(self.agent.name), qos.state_writer_qos(st.qos_depth)))
         self._exchange_pub = (local_bus.local_publisher(self, self.create_publisher(
-            AgentExchange, wire.exchange_topic(self.agent.name), qos.state_qos(st.qos_depth)))
+            AgentExchange, wire.exchange_topic(self.agent.name), qos.state_writer_qos(st.qos_depth)))
             if d.observer else None)
         self._topo_sub = run_filter.create_subscription(
             self, Topology, wire.TOPOLOGY_TOPIC, self._on_topology, qos.topology_qos(), run_id=self._run_id,
@@ -260,7 +260,7 @@ class AgentNode(Node):
         self._progress_subs = []
         if lockstep:
             self._progress_pub = self.create_publisher(AgentProgress, wire.progress_topic(self.agent.name),
-                                                       qos.progress_qos())
+                                                       qos.progress_writer_qos())
             reporters = [(o, self._names[o]) for o in self._flow] + list(zip(self._observers, observers))
             self._progress_subs = [
                 run_filter.create_subscription(self, AgentProgress, wire.progress_topic(name),

@@ -136,7 +136,7 @@ class RunMonitor:
             self.observer = progress.ObserverProgress(
                 design.N, stride=progress.progress_stride(cfg.runtime.lockstep_window), last=self.num_samples)
             self._progress_pub = node.create_publisher(AgentProgress, wire.progress_topic(node.get_name()),
-                                                       qos.progress_qos())
+                                                       qos.progress_writer_qos())
 
     # ------------------------------------------------------------------ readiness
     @property

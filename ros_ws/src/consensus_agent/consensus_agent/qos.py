@@ -16,7 +16,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProf
 
 from consensus_core import wire
 
-__all__ = ["profile", "state_qos", "progress_qos", "topology_qos", "experiment_qos", "ready_qos", "diagnostics_qos", "message_types"]
+__all__ = ["profile", "state_qos", "state_writer_qos", "progress_qos", "progress_writer_qos", "topology_qos",
+           "experiment_qos", "ready_qos", "diagnostics_qos", "message_types"]
 
 
 def profile(spec: wire.QosSpec) -> QoSProfile:
@@ -39,9 +40,20 @@ def state_qos(depth: int) -> QoSProfile:
     return profile(wire.state_qos(depth))
 
 
+def state_writer_qos(depth: int) -> QoSProfile:
+    """The publisher of ``<agent>/state`` (and ``/exchange``): :func:`state_qos` with the writers' finite liveliness
+    lease (:func:`consensus_core.wire.writer_qos`)."""
+    return profile(wire.state_qos(depth, writer=True))
+
+
 def progress_qos() -> QoSProfile:
     """``<agent>/progress`` (lockstep): :data:`consensus_core.wire.PROGRESS_QOS` (reliable, transient local, keep last 1)."""
     return profile(wire.PROGRESS_QOS)
+
+
+def progress_writer_qos() -> QoSProfile:
+    """The publisher of ``<agent>/progress``: :func:`progress_qos` with the writers' finite liveliness lease."""
+    return profile(wire.writer_qos(wire.PROGRESS_QOS))
 
 
 def topology_qos() -> QoSProfile:

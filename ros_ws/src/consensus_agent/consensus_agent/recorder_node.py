@@ -450,7 +450,7 @@ class RecorderNode(Node):
                 st.config.num_agents, stride=progress.progress_stride(st.config.runtime.lockstep_window),
                 last=last)
             self._progress_pub = self.create_publisher(AgentProgress, wire.progress_topic(self.get_name()),
-                                                       qos.progress_qos())
+                                                       qos.progress_writer_qos())
         self._diag_agents: set[str] = set()    # agents whose diagnostics were recorded
         self._diag_done: set[str] = set()      # ... and whose final ("done") diagnostics were
         self._clock_sample = -1                # newest sample written to /clock

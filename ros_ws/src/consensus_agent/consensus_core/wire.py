@@ -35,6 +35,7 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Callable, Sequence
+import dataclasses
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -61,6 +62,8 @@ __all__ = [
     "state_topic_agent",
     "QosSpec",
     "state_qos",
+    "writer_qos",
+    "RUN_WRITER_LEASE",
     "TOPOLOGY_QOS",
     "TOPOLOGY_LIVELINESS_LEASE",
     "EXPERIMENT_QOS",
@@ -170,11 +173,25 @@ class QosSpec:
     liveliness_lease: float = 0.0
 
 
-def state_qos(depth: int) -> QosSpec:
-    """``<agent>/state``: reliable, transient local, keep last ``depth`` (``runtime.qos_depth``)."""
+#: The liveliness lease [s] of every writer of a type with ``run_id`` (whose readers filter by run id): finite,
+#: so that Fast DDS leaves the filtering to the readers (why: docs/topics.md, "Isolation of runs"); long, so
+#: that a busy process is never reported gone because of it.
+RUN_WRITER_LEASE = 3600.0
+
+
+def writer_qos(spec: QosSpec) -> QosSpec:
+    """``spec`` for the writer of a type with ``run_id``: its own lease if it has one, else :data:`RUN_WRITER_LEASE`
+    (readers keep ``spec``: the default infinite lease they request matches any writer's)."""
+    return spec if spec.liveliness_lease > 0 else dataclasses.replace(spec, liveliness_lease=RUN_WRITER_LEASE)
+
+
+def state_qos(depth: int, *, writer: bool = False) -> QosSpec:
+    """``<agent>/state``: reliable, transient local, keep last ``depth`` (``runtime.qos_depth``); the writer's
+    with :data:`RUN_WRITER_LEASE`."""
     if isinstance(depth, bool) or not isinstance(depth, (int, np.integer)) or depth < 1:
         raise ValueError(f"expected a QoS depth >= 1, found {depth!r}")
-    return QosSpec(True, True, int(depth))
+    spec = QosSpec(True, True, int(depth))
+    return writer_qos(spec) if writer else spec
 
 
 #: The topology manager's liveliness lease [s]: an agent learns within it that the manager is gone (a

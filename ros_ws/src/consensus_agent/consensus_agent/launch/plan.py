@@ -99,8 +99,9 @@ class RunPlan:
     discovery_timeout, start_delay
         Passed to the topology manager [s].
     domain_check
-        With ``domain_id``: how long [s] the launcher listens for nodes already on that domain before it
-        starts anything (it refuses as soon as it sees one).
+        With ``domain_id``: how long [s] the launcher listens for nodes already in its namespace on that
+        domain before it starts anything (it refuses as soon as it sees one); 0: no check (runs that share
+        a domain and namespace on purpose, kept apart by their run ids).
     sigint_timeout, sigterm_timeout
         Shutdown deadlines [s]: SIGINT -> SIGTERM -> SIGKILL.
     quiet
@@ -165,8 +166,10 @@ class RunPlan:
         for name in ("T", "timeout", "discovery_timeout", "start_delay", "sigint_timeout", "sigterm_timeout",
                      "record_drain", "domain_check"):
             v = getattr(self, name)
-            if v is not None and not (math.isfinite(v) and v >= 0 and (v > 0 or name == "start_delay")):
-                raise PlanError(f"--{name.replace('_', '-')}: expected a positive number, found {v}")
+            zero = name in ("start_delay", "domain_check")
+            if v is not None and not (math.isfinite(v) and v >= 0 and (v > 0 or zero)):
+                raise PlanError(f"--{name.replace('_', '-')}: expected a {'number >= 0' if zero else 'positive number'}, "
+                                f"found {v}")
         if self.mode is not None and self.mode not in MODES:
             raise PlanError(f"--mode: expected one of {list(MODES)}, found {self.mode!r}")
         if self.storage not in STORAGES:

@@ -166,7 +166,7 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console, t
         monitor = None
         if plan.domain_id is not None:
             monitor = RosMonitor(design, namespace=plan.node_namespace)
-            others = monitor.other_nodes(plan.domain_check)
+            others = monitor.other_nodes(plan.domain_check) if plan.domain_check > 0 else []
             if others:
                 monitor.close()
                 raise PlanError(f"--domain-id {domain_id}: {len(others)} node(s) of another run are alive in "
