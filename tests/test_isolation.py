@@ -385,7 +385,7 @@ def test_two_runs_in_one_namespace_each_record_only_their_own(tmp_path):
         assert rc == 0, f"{n}: {text[-3000:]}"
     run_ids = {n: yaml.safe_load((out / "config.yaml").read_text())["runtime"]["run_id"] for n, out in runs.items()}
     assert run_ids["a"] != run_ids["b"]
-    spans = {}
+    spans, left_out = {}, {}
     for n, out in runs.items():
         own, counts = run_ids[n], {}
         with AnyReader([out / "bag"]) as reader:
@@ -400,7 +400,9 @@ def test_two_runs_in_one_namespace_each_record_only_their_own(tmp_path):
                 else:
                     found = msg.run_id
                 assert found == own, (n, conn.topic, found, own)
-        assert counts[wire.AGENT_STATE] == 5 * 301 and counts[wire.DIAGNOSTIC_ARRAY] >= 5, counts
+        # every sample of every agent; the recorder's own Experiment and its manager's (not the other run's)
+        assert counts[wire.AGENT_STATE] == 5 * 301 and counts[wire.EXPERIMENT] == 2, counts
+        assert counts[wire.DIAGNOSTIC_ARRAY] >= 5, counts
         rec = read_run(out / "bag")
         spans[n] = (rec.start_time_ns, rec.start_time_ns + rec.wall_duration_s * 1e9)
         ref = simulate_reference(design_network(load_experiment(out / "config.yaml")))
@@ -410,29 +412,35 @@ def test_two_runs_in_one_namespace_each_record_only_their_own(tmp_path):
         # whatever the recorder left out, it left out as the other run's
         assert all(set(by) <= {"foreign_run"} for by in report["left_out"].values()), report["left_out"]
         assert report["run_filter"]["unfiltered"] == [], report["run_filter"]
-    # the two recordings overlapped in time (else this test would show nothing)
+        left_out[n] = sum(sum(by.values()) for by in report["left_out"].values())
+    # the two recordings overlapped in time (else this test would show nothing), and the other run's
+    # messages without run_id field (Experiment, diagnostics: no filter in the middleware) did reach them
     assert max(s[0] for s in spans.values()) < min(s[1] for s in spans.values()), spans
+    assert all(n > 0 for n in left_out.values()), left_out
 
 
 @pytest.mark.slow
 @pytest.mark.timeout(900)
 def test_runs_in_two_namespaces_share_an_explicit_domain(tmp_path):
     with domain_coordinator.domain_id() as did:
-        # run a (real time: 20 s of wall time) is up and running before b starts and checks the domain
-        a = _launch(tmp_path / "a", did, "--namespace", "/iso_a", "--mode", "realtime", "--T", "20")
+        # run a (3000 lockstep samples) is up before b starts and listens on the domain for 5 s
+        a = _launch(tmp_path / "a", did, "--namespace", "/iso_a", "--T", "30")
+        b = None
         try:
             wait_for(lambda: a.poll() is not None or all(
                 "ready" in _read(tmp_path / "a" / "logs" / f"agent{i}.log") for i in range(1, 6)), 120.0,
                 "run a's agents")
             assert a.poll() is None, a.communicate()[0]
             b = _launch(tmp_path / "b", did, "--namespace", "/iso_b", "--T", "1", "--domain-check", "5")
-            rc_b, text_b = _finish({"b": b})["b"]
-            assert a.poll() is None                     # a was alive all through b (its check included)
+            # b starts its nodes (processes.json) only after its domain check: a was alive all through it
+            wait_for(lambda: b.poll() is not None or (tmp_path / "b" / "processes.json").exists(), 120.0,
+                     "run b past its domain check")
+            assert a.poll() is None
         finally:
-            done = _finish({"a": a})
-    assert rc_b == 0, text_b[-3000:]
-    assert done["a"][0] == 0, done["a"][1][-3000:]
-    assert "alive in namespace" not in text_b
+            done = _finish({"a": a, **({"b": b} if b is not None else {})})
+    for n, (rc, text) in done.items():
+        assert rc == 0, f"{n}: {text[-3000:]}"
+    assert "alive in namespace" not in done["b"][1]
 
 
 def _read(path: Path) -> str:

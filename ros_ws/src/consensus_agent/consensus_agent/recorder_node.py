@@ -156,6 +156,7 @@ class TopicPlan:
     qos: QoSProfile
     agent: str | None = None          # agent name for ``<ns>/<agent>/state`` of a config
     optional: bool = False            # recorded when published, but readiness does not wait for a publisher
+    reader: QoSProfile | None = None  # the subscription's, when deeper than ``qos`` (the writers' offer)
 
 
 @dataclass(frozen=True)
@@ -231,11 +232,13 @@ def resolve_settings(values: dict[str, Any], *, namespace: str = DEFAULT_NAMESPA
         planned = [TopicPlan(wire.resolve(namespace, wire.state_topic(a.name)), wire.AGENT_STATE, state, a.name)
                    for a in config.agents]
         planned.append(TopicPlan(wire.resolve(namespace, wire.TOPOLOGY_TOPIC), wire.TOPOLOGY, qos.topology_qos()))
+        # no run_id field, so no filter in the middleware: a reader history deep enough that another run's
+        # messages (or the other agents') cannot push this run's out before they are taken and checked
         planned.append(TopicPlan(wire.resolve(namespace, wire.EXPERIMENT_TOPIC), wire.EXPERIMENT,
-                                 qos.experiment_qos()))
+                                 qos.experiment_qos(), reader=_deeper(qos.experiment_qos())))
         # the agents' counters (consensus_core.diagnostics); optional: a bag of other publishers has none
         planned.append(TopicPlan(wire.resolve(namespace, wire.DIAGNOSTICS_TOPIC), wire.DIAGNOSTIC_ARRAY,
-                                 qos.diagnostics_qos(), optional=True))
+                                 qos.diagnostics_qos(), optional=True, reader=_deeper(qos.diagnostics_qos())))
     known = {p.topic for p in planned}
     requested = []
     for t in values.get("topics") or ():
@@ -249,6 +252,18 @@ def resolve_settings(values: dict[str, Any], *, namespace: str = DEFAULT_NAMESPA
         config=config, config_path=config_path, design_yaml=design_yaml,
         planned=tuple(planned), requested=tuple(requested), clock=bool(values.get("clock")),
         report=Path(values["report"]).expanduser() if values.get("report") else None)
+
+
+#: the recorder's reader history on the latched topics without run_id (experiment, diagnostics)
+UNFILTERED_READER_DEPTH = 100
+
+
+def _deeper(profile: QoSProfile) -> QoSProfile:
+    """``profile`` with a keep-last history of :data:`UNFILTERED_READER_DEPTH` (a reader may keep more than the
+    writers: compatible with any of them)."""
+    return QoSProfile(reliability=profile.reliability, durability=profile.durability, history=HistoryPolicy.KEEP_LAST,
+                      depth=UNFILTERED_READER_DEPTH, liveliness=profile.liveliness,
+                      liveliness_lease_duration=profile.liveliness_lease_duration)
 
 
 def open_bag(settings: RecorderSettings) -> BagRecorder:
@@ -482,7 +497,7 @@ class RecorderNode(Node):
                 stamp_ns=now)))
             bag.write_sidecar(st.config.to_yaml(), st.design_yaml or "", name=st.config.name)
         for plan in st.planned:
-            self._subscribe(plan.topic, plan.msgtype, plan.qos)
+            self._subscribe(plan.topic, plan.msgtype, plan.reader or plan.qos)
         what = [p.topic for p in st.planned] + [f"{t} (type from the graph)" for t in self._pending]
         self.get_logger().info(f"recorder: recording {len(what)} topics into {st.output} ({st.storage}): "
                                + ", ".join(what))

@@ -168,9 +168,10 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console, t
             monitor = RosMonitor(design, namespace=plan.node_namespace)
             others = monitor.other_nodes(plan.domain_check) if plan.domain_check > 0 else []
             if others:
+                ns = monitor.node.get_namespace()
                 monitor.close()
                 raise PlanError(f"--domain-id {domain_id}: {len(others)} node(s) of another run are alive in "
-                                f"namespace {monitor.node.get_namespace()} on this domain: {', '.join(others)}; stop "
+                                f"namespace {ns} on this domain: {', '.join(others)}; stop "
                                 f"them, choose another --namespace or domain (or leave --domain-id out: the "
                                 f"launcher then reserves a free one)")
         specs = node_specs(plan, cfg, mode, config_path, bag, observers=[MONITOR_NAME], design_path=design_path)
