@@ -401,6 +401,16 @@ def test_local_delivery_key():
             parse_experiment(paper_config(runtime={"local_delivery": bad}), source="x.yaml")
 
 
+def test_run_filter_key():
+    # the middleware's filter by run id (consensus_agent.run_filter) is on by default; a boolean only
+    assert DEFAULTS["runtime"]["run_filter"] is True
+    assert parse_experiment(paper_config(), source="x.yaml").runtime.run_filter is True
+    assert parse_experiment(paper_config(runtime={"run_filter": False}), source="x.yaml").runtime.run_filter is False
+    for bad in ("no", 0, None):
+        with pytest.raises(ConfigError, match=r"x.yaml.*runtime\.run_filter.*expected true or false"):
+            parse_experiment(paper_config(runtime={"run_filter": bad}), source="x.yaml")
+
+
 def test_agent_failure_policy_keys():
     # issue 10 item 4: going on without (or restarting) a dead agent is real time only; lockstep refuses it
     rt = parse_experiment(paper_config(), source="x.yaml").runtime

@@ -63,8 +63,9 @@ WAIT = 30.0
 DEADLINE = 400.0
 
 
-def small_design(run_id: int, depth: int = 10):
-    over = {"simulation": {"T": 0.2}, "runtime": {"lockstep_window": 2, "qos_depth": depth, "run_id": run_id}}
+def small_design(run_id: int, depth: int = 10, **runtime):
+    over = {"simulation": {"T": 0.2}, "runtime": {"lockstep_window": 2, "qos_depth": depth, "run_id": run_id,
+                                                  **runtime}}
     return design_network(load_experiment(PAPER, overrides=over))
 
 
@@ -201,6 +202,9 @@ def test_a_run_filter_needs_a_type_with_run_id(context):
     finally:
         node.destroy_node()
     assert wire.run_filter_parameters(2**64 - 1) == ("18446744073709551615",)
+    # runtime.run_filter: false asks for no filter at all (nothing set, nothing reported as unfiltered)
+    assert run_filter.filter_id(small_design(7).config.runtime) == 7
+    assert run_filter.filter_id(small_design(7, run_filter=False).config.runtime) is None
 
 
 # ------------------------------------------------------------------------------------------------

@@ -240,7 +240,8 @@ class AgentNode(Node):
             AgentExchange, wire.exchange_topic(self.agent.name), qos.state_writer_qos(st.qos_depth)))
             if d.observer else None)
         self._topo_sub = run_filter.create_subscription(
-            self, Topology, wire.TOPOLOGY_TOPIC, self._on_topology, qos.topology_qos(), run_id=self._run_id,
+            self, Topology, wire.TOPOLOGY_TOPIC, self._on_topology, qos.topology_qos(),
+            run_id=run_filter.filter_id(d.config.runtime),
             event_callbacks=SubscriptionEventCallbacks(liveliness=self._on_manager_liveliness))
         self.link = link_factory(self, design=d, peers=peers, buffered=self._in, depth=st.qos_depth,
                                  keep_history=lockstep, on_receive=self._on_neighbour, limit=self._sample_limit)
@@ -265,7 +266,7 @@ class AgentNode(Node):
             self._progress_subs = [
                 run_filter.create_subscription(self, AgentProgress, wire.progress_topic(name),
                                                lambda raw, o=o: self._on_progress(o, raw), qos.progress_qos(),
-                                               run_id=self._run_id, raw=True)
+                                               run_id=run_filter.filter_id(d.config.runtime), raw=True)
                 for o, name in reporters]
         self._reports = ReportSink(self, agent=self.agent.name, path=self._report_path, report=self.report)
         self._kick = self.create_timer(0.0, self._on_kick, autostart=False)

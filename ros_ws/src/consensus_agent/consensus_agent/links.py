@@ -58,7 +58,7 @@ from consensus_core import cdr, wire
 from consensus_core.design import NetworkDesign
 from consensus_core.network.impairments import RealtimeDelivery
 
-from . import local_bus, qos
+from . import local_bus, qos, run_filter
 from .throttle import LogThrottle
 
 __all__ = ["Sample", "NeighbourLink", "ImpairedLink"]
@@ -133,7 +133,8 @@ class NeighbourLink:
         local = design.config.runtime.local_delivery
         self._subs = [
             local_bus.subscribe_raw(node, msg_type, topic(self._names[j]), lambda raw, j=j: self._receive(j, raw),
-                                    profile, publisher_node=self._names[j], local=local, run_id=self._run_id)
+                                    profile, publisher_node=self._names[j], local=local,
+                                    run_id=run_filter.filter_id(design.config.runtime))
             for j in self.peers
         ]
         #: the peers served by the process-local bus (no DDS subscription)

@@ -124,11 +124,11 @@ class RunMonitor:
         self._subs = [
             local_bus.subscribe_raw(node, AgentState, wire.state_topic(name), lambda m, i=i: self._on_state(i, m),
                                     profile, publisher_node=name, local=cfg.runtime.local_delivery,
-                                    run_id=cfg.runtime.run_id)
+                                    run_id=run_filter.filter_id(cfg.runtime))
             for i, name in enumerate(self.names)
         ]
         self._topo_sub = run_filter.create_subscription(node, Topology, wire.TOPOLOGY_TOPIC, self._on_topology,
-                                                        qos.topology_qos(), run_id=cfg.runtime.run_id)
+                                                        qos.topology_qos(), run_id=run_filter.filter_id(cfg.runtime))
         #: lockstep observer progress (None: this monitor is not counted in the agents' window)
         self.observer: progress.ObserverProgress | None = None
         self._progress_pub = None

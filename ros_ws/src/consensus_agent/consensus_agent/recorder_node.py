@@ -588,7 +588,8 @@ class RecorderNode(Node):
                 self._note_diagnostics(decoded)
 
         # the middleware drops other runs' messages of a type with run_id before the reader history
-        filtered = self._run_id if msgtype in wire.RUN_ID_TYPES else None
+        filtered = (run_filter.filter_id(self.settings.config.runtime)
+                    if self._run_id is not None and msgtype in wire.RUN_ID_TYPES else None)
         self._subs[topic] = run_filter.create_subscription(self, cls, topic, callback, profile, run_id=filtered,
                                                            raw=True)
 

@@ -37,7 +37,8 @@ from typing import Any
 from consensus_core import wire
 from consensus_core.errors import ConsensusError
 
-__all__ = ["RunFilterError", "create_subscription", "filterable", "set_filter", "status", "RCL_RET_UNSUPPORTED"]
+__all__ = ["RunFilterError", "create_subscription", "filter_id", "filterable", "set_filter", "status",
+           "RCL_RET_UNSUPPORTED"]
 
 RCL_RET_OK = 0
 #: rcl's return code of an RMW without content filters
@@ -152,6 +153,12 @@ def _error(rcl: _Rcl, call: str, ret: int) -> str:
     rcl.reset_error()
     what = "the middleware has no content filters" if ret == RCL_RET_UNSUPPORTED else "failed"
     return f"{call} returned {ret} ({what}): {text}"
+
+
+def filter_id(runtime: Any) -> int | None:
+    """The run id a subscription filters by under ``runtime`` (a config's RuntimeSpec): ``runtime.run_id``, or
+    None with ``runtime.run_filter: false`` (no filter: the receivers' own check only)."""
+    return runtime.run_id if runtime.run_filter else None
 
 
 def filterable(msg_type: type) -> bool:

@@ -176,7 +176,7 @@ class TopologyManagerNode(Node):
             self._progress_subs = [
                 run_filter.create_subscription(self, AgentProgress, wire.progress_topic(name),
                                                lambda raw, i=i: self._on_progress(i, raw), qos.progress_qos(),
-                                               run_id=cfg.runtime.run_id, raw=True)
+                                               run_id=run_filter.filter_id(cfg.runtime), raw=True)
                 for i, name in enumerate(self._names)
             ]
         self._ready_sub = None

@@ -434,17 +434,19 @@ def _parse_runtime(ctx: _Ctx, raw: Any) -> tuple[RuntimeSpec, dict]:
                       "runtime.on_agent_failure")
     restarts = ctx.integer(d["max_restarts"], "runtime.max_restarts", minimum=0)
     per_process = ctx.integer(d["agents_per_process"], "runtime.agents_per_process", minimum=0)
-    local = d["local_delivery"]
+    local, run_filter = d["local_delivery"], d["run_filter"]
     if not isinstance(local, bool):
         raise ctx.err(f"expected true or false, found {local!r}", "runtime.local_delivery")
+    if not isinstance(run_filter, bool):
+        raise ctx.err(f"expected true or false, found {run_filter!r}", "runtime.run_filter")
     spec = RuntimeSpec(mode=d["mode"], namespace=ns.rstrip("/") or "/", time_scale=time_scale, qos_depth=depth,
                        lockstep_window=window, run_id=run_id, stall_timeout=stall, stale_after=stale,
                        stale_policy=d["stale_policy"], on_agent_failure=policy, max_restarts=restarts,
-                       agents_per_process=per_process, local_delivery=local)
+                       agents_per_process=per_process, local_delivery=local, run_filter=run_filter)
     return spec, {"mode": spec.mode, "namespace": spec.namespace, "time_scale": time_scale, "qos_depth": depth,
                   "lockstep_window": window, "run_id": run_id, "stall_timeout": stall, "stale_after": stale,
                   "stale_policy": spec.stale_policy, "on_agent_failure": policy, "max_restarts": restarts,
-                  "agents_per_process": per_process, "local_delivery": local}
+                  "agents_per_process": per_process, "local_delivery": local, "run_filter": run_filter}
 
 
 def _parse_link_impairment(ctx: _Ctx, d: dict, key: str, base: LinkImpairment) -> LinkImpairment:

@@ -48,7 +48,7 @@ DEFAULTS: dict[str, Any] = {
     "runtime": {"mode": "lockstep", "namespace": "/consensus", "time_scale": 1.0, "qos_depth": 1000,
                 "lockstep_window": 100, "run_id": 0, "stall_timeout": 10.0, "stale_after": 0.5,
                 "stale_policy": "hold", "on_agent_failure": "stop", "max_restarts": 3, "agents_per_process": 0,
-                "local_delivery": True},
+                "local_delivery": True, "run_filter": True},
     "impairments": {"model": "neighbour", "seed": 0, "drop": 0.0, "delay": 0, "jitter": 0, "links": []},
     "impairments.links[]": {"drop": None, "delay": None, "jitter": None},   # None: the global value
 }
@@ -225,6 +225,7 @@ class RuntimeSpec:
     max_restarts: int = 3           # on_agent_failure: restart -> at most this many restarts per agent, then continue
     agents_per_process: int = 0     # launcher: agent nodes hosted per OS process (0: automatic, docs/launch.md)
     local_delivery: bool = True     # co-hosted nodes exchange the bytes through the process-local bus (not DDS)
+    run_filter: bool = True         # subscriptions of run-id types filter by run_id in the middleware (docs/topics.md)
 
 
 @dataclass(frozen=True)
