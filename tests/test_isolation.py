@@ -207,6 +207,18 @@ def test_a_run_filter_needs_a_type_with_run_id(context):
     assert run_filter.filter_id(small_design(7, run_filter=False).config.runtime) is None
 
 
+def test_the_launchers_summary_names_unfiltered_subscriptions():
+    from consensus_agent.launch.run import reliability_report
+
+    base = {"rejected": {}, "run_filter": {"filtered": 3, "unfiltered": [], "reason": None}}
+    bad = {"rejected": {}, "run_filter": {"filtered": 0, "unfiltered": ["/consensus/agent1/state", "/consensus/topology"],
+                                          "reason": "rcl_subscription_set_content_filter returned 3"}}
+    rel = reliability_report(None, ["a1", "a2"], reports={"a1": base, "a2": bad})
+    assert rel["unfiltered"] == {"a2": ["/consensus/agent1/state", "/consensus/topology"]}
+    assert rel["warnings"] == ["a2: no content filter by run id on 2 subscription(s) (rcl_subscription_set_content_filter "
+                               "returned 3): another run's traffic can push this run's samples out of them"]
+
+
 # ------------------------------------------------------------------------------------------------
 # a launch under a flood
 # ------------------------------------------------------------------------------------------------

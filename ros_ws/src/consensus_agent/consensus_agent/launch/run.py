@@ -381,14 +381,15 @@ def reliability_report(run_dir: Path | None, agents: list[str], monitor_rejected
     ``"sender/reason"`` -> count; ``stale``: agent -> neighbour -> real-time ticks that used data older
     than ``runtime.stale_after``; ``max_age``: agent -> neighbour -> oldest data used [s, wall];
     ``overruns``: agent -> ticks processed more than one period late; ``failures``: agent -> diagnosis
-    (a stall); ``missing_reports``: agents that wrote none (killed, or not started); ``warnings``: one
+    (a stall); ``unfiltered``: agent -> its subscriptions the middleware could not filter by run id
+    (consensus_agent.run_filter); ``missing_reports``: agents that wrote none (killed, or not started); ``warnings``: one
     line per finding, printed in the summary. ``reports`` (agent -> report dict; in process) replaces
     the files.
     """
     import json
 
     out: dict = {"rejected": {}, "monitor_rejected": {}, "stale": {}, "max_age": {}, "overruns": {}, "max_lag": {},
-                 "failures": {}, "missing_reports": [], "warnings": []}
+                 "failures": {}, "unfiltered": {}, "missing_reports": [], "warnings": []}
     for (who, reason), n in sorted((monitor_rejected or {}).items()):
         out["monitor_rejected"][f"{who}/{reason}"] = int(n)
     for name in agents:
@@ -410,6 +411,12 @@ def reliability_report(run_dir: Path | None, agents: list[str], monitor_rejected
             out["failures"][name] = rep["failure"]
         if rep.get("beta_warning"):
             out["warnings"].append(rep["beta_warning"])
+        unfiltered = (rep.get("run_filter") or {}).get("unfiltered")
+        if unfiltered:
+            out["unfiltered"][name] = list(unfiltered)
+            out["warnings"].append(f"{name}: no content filter by run id on {len(unfiltered)} subscription(s) "
+                                   f"({rep['run_filter'].get('reason')}): another run's traffic can push this "
+                                   f"run's samples out of them")
         if rep.get("topology_foreign") or rep.get("topology_rejected"):
             out["rejected"].setdefault(name, {})["topology"] = {
                 "foreign_run": rep.get("topology_foreign", 0), "malformed": rep.get("topology_rejected", 0)}
