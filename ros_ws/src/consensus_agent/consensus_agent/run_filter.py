@@ -1,13 +1,12 @@
 """Another run's messages stop at the middleware: a DDS content filter by ``run_id`` on each subscription.
 
 Every message type that carries ``run_id`` (:data:`consensus_core.wire.RUN_ID_TYPES`) shares its topics with
-any other run on the same domain and namespace (two launches of one experiment, a replay, a flooder). The
-receivers refuse such messages (``foreign_run``), but only after the middleware has put them into the
-reader's keep-last history, where enough of them push this run's samples out before they are taken (seen:
-~1600 foreign msgs/s on one state topic stalled a lockstep run at ~sample 400). A content filter
-(:data:`consensus_core.wire.RUN_FILTER_EXPRESSION`, the run id as its parameter) makes the middleware drop
-them before the history: Fast DDS evaluates it on the reader (and on a Fast DDS writer that learns the
-filter in discovery, so they are not even sent).
+any other run on the same domain and namespace. The receivers refuse such messages (``foreign_run``), but
+only after the middleware has put them into the reader's keep-last history, where enough of them push this
+run's samples out before they are taken. A content filter (:data:`consensus_core.wire.RUN_FILTER_EXPRESSION`,
+the run id as its parameter) makes the middleware drop them before the history. What was measured, where
+Fast DDS evaluates the filter and why the writers carry a finite liveliness lease: docs/topics.md,
+"Isolation of runs".
 
 rclpy (Jazzy) has no Python API for content filters; rcl has one (``rcl_subscription_set_content_filter``),
 called here through ctypes on the ``rcl_subscription_t *`` of an rclpy subscription
@@ -19,8 +18,8 @@ Fallback: an RMW without content filters (rmw_cyclonedds) returns ``RCL_RET_UNSU
 subscription as it was: the node logs it once (a warning), :func:`status` counts the subscriptions left
 unfiltered, with the reason, and the receivers' own ``foreign_run`` check still refuses what the
 middleware lets through. Any other failure is not recoverable: rmw_fastrtps deletes the old DataReader
-before it asks Fast DDS for the filter, so a refused filter leaves a subscription without a reader,
-which even destroying crashes the process (measured: a filter naming a field the type lacks). So the
+before it asks Fast DDS for the filter, so a refused filter leaves a subscription without a reader, and
+destroying that subscription crashes the process (seen with a filter naming a field the type lacks). So the
 filter is only set on a type that has the uint64 ``run_id`` it names (checked first, a ``ValueError``
 otherwise), and a failure other than "unsupported" is a :class:`RunFilterError`, the broken subscription
 held aside, never destroyed.
