@@ -74,7 +74,7 @@ from consensus_core.simulation.agent_step import (AgentStepper, cooperative_inpu
 from consensus_core.simulation.estimates import EstimateBank
 from consensus_core.simulation.resume import ResumePoint, read_resume_point
 
-from . import local_bus, params, qos
+from . import local_bus, params, qos, run_filter
 from .agent_report import ReportSink
 from .links import ImpairedLink, NeighbourLink
 from .throttle import LogThrottle
@@ -237,12 +237,13 @@ class AgentNode(Node):
         self._types = qos.message_types()
         # on DDS and (to co-hosted subscribers: consensus_agent.local_bus) through the process-local bus
         self._pub = local_bus.local_publisher(self, self.create_publisher(
-            AgentState, wire.state_topic(self.agent.name), qos.state_qos(st.qos_depth)))
+            AgentState, wire.state_topic(self.agent.name), qos.state_writer_qos(st.qos_depth)))
         self._exchange_pub = (local_bus.local_publisher(self, self.create_publisher(
-            AgentExchange, wire.exchange_topic(self.agent.name), qos.state_qos(st.qos_depth)))
+            AgentExchange, wire.exchange_topic(self.agent.name), qos.state_writer_qos(st.qos_depth)))
             if d.observer else None)
-        self._topo_sub = self.create_subscription(
-            Topology, wire.TOPOLOGY_TOPIC, self._on_topology, qos.topology_qos(),
+        self._topo_sub = run_filter.create_subscription(
+            self, Topology, wire.TOPOLOGY_TOPIC, self._on_topology, qos.topology_qos(),
+            run_id=run_filter.filter_id(d.config.runtime),
             event_callbacks=SubscriptionEventCallbacks(liveliness=self._on_manager_liveliness))
         self.link = link_factory(self, design=d, peers=peers, buffered=self._in, depth=st.qos_depth,
                                  keep_history=lockstep, on_receive=self._on_neighbour, limit=self._sample_limit)
@@ -262,11 +263,12 @@ class AgentNode(Node):
         self._progress_subs = []
         if lockstep:
             self._progress_pub = self.create_publisher(AgentProgress, wire.progress_topic(self.agent.name),
-                                                       qos.progress_qos())
+                                                       qos.progress_writer_qos())
             reporters = [(o, self._names[o]) for o in self._flow] + list(zip(self._observers, observers))
             self._progress_subs = [
-                self.create_subscription(AgentProgress, wire.progress_topic(name),
-                                         lambda raw, o=o: self._on_progress(o, raw), qos.progress_qos(), raw=True)
+                run_filter.create_subscription(self, AgentProgress, wire.progress_topic(name),
+                                               lambda raw, o=o: self._on_progress(o, raw), qos.progress_qos(),
+                                               run_id=run_filter.filter_id(d.config.runtime), raw=True)
                 for o, name in reporters]
         self._reports = ReportSink(self, agent=self.agent.name, path=self._report_path, report=self.report)
         self._kick = self.create_timer(0.0, self._on_kick, autostart=False)
@@ -439,6 +441,8 @@ class AgentNode(Node):
                 "local_peers": [self._names[j] for j in sorted(getattr(self.link, "local_peers", ()))],
                 # lockstep: in-neighbours' samples that came before this agent's window reached them (held)
                 "held": self.link.held() if hasattr(self.link, "held") else {},
+                # subscriptions the middleware filters by run id, and those it could not
+                "run_filter": run_filter.status(self),
                 **({"impaired": self.link.impaired()} if hasattr(self.link, "impaired") else {})}
 
     def rejected(self) -> dict[str, dict[str, int]]:

@@ -35,6 +35,7 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Callable, Sequence
+import dataclasses
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -61,6 +62,8 @@ __all__ = [
     "state_topic_agent",
     "QosSpec",
     "state_qos",
+    "writer_qos",
+    "RUN_WRITER_LEASE",
     "TOPOLOGY_QOS",
     "TOPOLOGY_LIVELINESS_LEASE",
     "EXPERIMENT_QOS",
@@ -89,6 +92,9 @@ __all__ = [
     "stamp_ns",
     "new_run_id",
     "run_id_of",
+    "RUN_ID_TYPES",
+    "RUN_FILTER_EXPRESSION",
+    "run_filter_parameters",
     "REJECT_REASONS",
     "PROGRESS_REJECT_REASONS",
 ]
@@ -167,11 +173,25 @@ class QosSpec:
     liveliness_lease: float = 0.0
 
 
-def state_qos(depth: int) -> QosSpec:
-    """``<agent>/state``: reliable, transient local, keep last ``depth`` (``runtime.qos_depth``)."""
+#: The liveliness lease [s] of every writer of a type with ``run_id`` (whose readers filter by run id): finite,
+#: so that Fast DDS leaves the filtering to the readers (why: docs/topics.md, "Isolation of runs"); long, so
+#: that a busy process is never reported gone because of it.
+RUN_WRITER_LEASE = 3600.0
+
+
+def writer_qos(spec: QosSpec) -> QosSpec:
+    """``spec`` for the writer of a type with ``run_id``: its own lease if it has one, else :data:`RUN_WRITER_LEASE`
+    (readers keep ``spec``: the default infinite lease they request matches any writer's)."""
+    return spec if spec.liveliness_lease > 0 else dataclasses.replace(spec, liveliness_lease=RUN_WRITER_LEASE)
+
+
+def state_qos(depth: int, *, writer: bool = False) -> QosSpec:
+    """``<agent>/state``: reliable, transient local, keep last ``depth`` (``runtime.qos_depth``); the writer's
+    with :data:`RUN_WRITER_LEASE`."""
     if isinstance(depth, bool) or not isinstance(depth, (int, np.integer)) or depth < 1:
         raise ValueError(f"expected a QoS depth >= 1, found {depth!r}")
-    return QosSpec(True, True, int(depth))
+    spec = QosSpec(True, True, int(depth))
+    return writer_qos(spec) if writer else spec
 
 
 #: The topology manager's liveliness lease [s]: an agent learns within it that the manager is gone (a
@@ -350,6 +370,19 @@ def new_run_id() -> int:
     import secrets
 
     return 1 + secrets.randbelow(2**63 - 1)
+
+
+#: the message types that carry ``run_id``: every subscription of one filters by run before the reader history
+RUN_ID_TYPES = frozenset({AGENT_STATE, AGENT_EXCHANGE, AGENT_PROGRESS, TOPOLOGY})
+#: the DDS content filter of those subscriptions (the SQL subset of DDS 1.4 Annex B; ``%0``: the run id)
+RUN_FILTER_EXPRESSION = "run_id = %0"
+
+
+def run_filter_parameters(run_id: int) -> tuple[str]:
+    """The parameters of :data:`RUN_FILTER_EXPRESSION` for ``run_id`` (a uint64, as decimal text)."""
+    if isinstance(run_id, bool) or not isinstance(run_id, int) or not 0 <= run_id < 2**64:
+        raise ValueError(f"expected a run id, an int in [0, 2**64), found {run_id!r}")
+    return (str(run_id),)
 
 
 #: Why a received AgentState is rejected (the keys of every per-sender rejection counter).

@@ -50,8 +50,8 @@ from .spec import ProcessResult
 
 __all__ = ["run_experiment", "RunStats", "reliability_report", "DOMAIN_CHECK_S"]
 
-#: With an explicit ``--domain-id``: default seconds the launcher listens for nodes already on that
-#: domain before it starts anything (``RunPlan.domain_check``; a reserved domain needs no check: no other
+#: With an explicit ``--domain-id``: default seconds the launcher listens for nodes already in its namespace
+#: on that domain before it starts anything (``RunPlan.domain_check``; a reserved domain needs no check: no other
 #: launcher holds it, and the children of a killed launcher die with it).
 DOMAIN_CHECK_S = 2.0
 
@@ -166,12 +166,14 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console, t
         monitor = None
         if plan.domain_id is not None:
             monitor = RosMonitor(design, namespace=plan.node_namespace)
-            others = monitor.other_nodes(plan.domain_check)
+            others = monitor.other_nodes(plan.domain_check) if plan.domain_check > 0 else []
             if others:
+                ns = monitor.node.get_namespace()
                 monitor.close()
-                raise PlanError(f"--domain-id {domain_id}: {len(others)} node(s) of another run are alive on this "
-                                f"domain: {', '.join(others)}; stop them or choose another domain (or leave "
-                                f"--domain-id out: the launcher then reserves a free one)")
+                raise PlanError(f"--domain-id {domain_id}: {len(others)} node(s) of another run are alive in "
+                                f"namespace {ns} on this domain: {', '.join(others)}; stop "
+                                f"them, choose another --namespace or domain (or leave --domain-id out: the "
+                                f"launcher then reserves a free one)")
         specs = node_specs(plan, cfg, mode, config_path, bag, observers=[MONITOR_NAME], design_path=design_path)
         stats.groups = {group_name(g): g for g in agent_groups(plan, cfg)}
         if cfg.runtime.on_agent_failure != "stop" and any(len(g) > 1 for g in stats.groups.values()):
@@ -379,14 +381,15 @@ def reliability_report(run_dir: Path | None, agents: list[str], monitor_rejected
     ``"sender/reason"`` -> count; ``stale``: agent -> neighbour -> real-time ticks that used data older
     than ``runtime.stale_after``; ``max_age``: agent -> neighbour -> oldest data used [s, wall];
     ``overruns``: agent -> ticks processed more than one period late; ``failures``: agent -> diagnosis
-    (a stall); ``missing_reports``: agents that wrote none (killed, or not started); ``warnings``: one
+    (a stall); ``unfiltered``: agent -> its subscriptions the middleware could not filter by run id
+    (consensus_agent.run_filter); ``missing_reports``: agents that wrote none (killed, or not started); ``warnings``: one
     line per finding, printed in the summary. ``reports`` (agent -> report dict; in process) replaces
     the files.
     """
     import json
 
     out: dict = {"rejected": {}, "monitor_rejected": {}, "stale": {}, "max_age": {}, "overruns": {}, "max_lag": {},
-                 "failures": {}, "missing_reports": [], "warnings": []}
+                 "failures": {}, "unfiltered": {}, "missing_reports": [], "warnings": []}
     for (who, reason), n in sorted((monitor_rejected or {}).items()):
         out["monitor_rejected"][f"{who}/{reason}"] = int(n)
     for name in agents:
@@ -408,6 +411,12 @@ def reliability_report(run_dir: Path | None, agents: list[str], monitor_rejected
             out["failures"][name] = rep["failure"]
         if rep.get("beta_warning"):
             out["warnings"].append(rep["beta_warning"])
+        unfiltered = (rep.get("run_filter") or {}).get("unfiltered")
+        if unfiltered:
+            out["unfiltered"][name] = list(unfiltered)
+            out["warnings"].append(f"{name}: no content filter by run id on {len(unfiltered)} subscription(s) "
+                                   f"({rep['run_filter'].get('reason')}): another run's traffic can push this "
+                                   f"run's samples out of them")
         if rep.get("topology_foreign") or rep.get("topology_rejected"):
             out["rejected"].setdefault(name, {})["topology"] = {
                 "foreign_run": rep.get("topology_foreign", 0), "malformed": rep.get("topology_rejected", 0)}
