@@ -5,6 +5,8 @@ parsing, and overrides.
   runtime, impairments) and :data:`DEFAULTS`, the one place defaults live.
 * :mod:`.loader`: :func:`load_experiment` / :func:`parse_experiment` (every check that needs no
   symbolic design; errors name file, key and agent).
+* :mod:`.adjacency`: :func:`validate_adjacency`, the one check of an adjacency matrix (the loader,
+  the graph functions and the wire's decoder call it).
 * :mod:`.expressions`: safe parsing of f, g, h strings into sympy.
 * :mod:`.overrides`: :func:`merge_overrides` (nested mappings) and ``--set key=value`` dotted
   overrides (:func:`apply_overrides`).

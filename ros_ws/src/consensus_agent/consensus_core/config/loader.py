@@ -18,8 +18,8 @@ import yaml
 
 from ..errors import ConfigError, GraphError
 from ..lazy import lazy_module
-from ..network.graphs import validate_adjacency
 from . import yamlio
+from .adjacency import validate_adjacency
 from .overrides import merge_overrides
 from .specs import (
     _AGENT_KEYS, _CHANNEL_KEYS, _DESIGN_KEYS, _GRAPH_KEYS, _IMPAIRMENT_KEYS, _IMPAIRMENT_LINK_KEYS, _OBSERVER_KEYS,
