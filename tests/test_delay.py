@@ -1,7 +1,7 @@
 """consensus_core.theory.delay (the exact rate of the delayed linearised network) against answers it does
 not produce:
 
-* no delay: the undelayed sampled-data rate of theory/predictions.py;
+* no delay: the undelayed sampled-data rate of design/predictions.py;
 * model ``difference`` with the rank-1 gain: z_i = nu^T xi_hat_i obeys z(k+1) = z(k) - h mu c L z(k-d)
   (nu^T Ad = nu^T, nu^T Bd = h), one scalar delay equation per Laplacian eigenvalue gamma, whose roots
   (np.roots of z^{d+1} - z^d + h mu c gamma) and the poles of A set the rate; its break point is the
@@ -25,7 +25,7 @@ from consensus_core.design.network_design import design_network
 from consensus_core.errors import ConfigError
 from consensus_core.network import graphs
 from consensus_core.theory.delay import break_point, delay_prediction
-from consensus_core.theory.predictions import sampled_disagreement_rate
+from consensus_core.design.predictions import sampled_disagreement_rate
 
 FIXED = Path(__file__).resolve().parents[1] / "configs" / "paper_fixed.yaml"
 FAST = {"design": {"b": [6.0, 5.0]}}     # poles {0, -2, -3}: the Laplacian modes set the undelayed rate

@@ -2,7 +2,7 @@
 
 Checked against answers it does not produce: the nonlinear closed loop of the centralised reference
 (feedback linearisation is exact, so they agree to the integrator's error), and the sampled-data
-decay rate from the eigenvalues of the discretised network (theory.predictions).
+decay rate from the eigenvalues of the discretised network (design.predictions).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from consensus_core.config import load_experiment
 from consensus_core.design.network_design import design_network
 from consensus_core.errors import ConfigError
 from consensus_core.simulation.reference import simulate_reference
-from consensus_core.theory import predictions
+from consensus_core.design import predictions
 from consensus_core.theory.linear_network import disagreement_series
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
@@ -45,7 +45,7 @@ def test_equals_the_nonlinear_reference_run():
 @pytest.mark.parametrize("mu, h", [(1.0, 0.01), (0.1, 0.05)])
 def test_late_decay_rate_is_the_sampled_data_rate(mu, h):
     # long after the faster modes have died out, the series decays at -ln(max |eig Phi|)/h, the rate
-    # theory.predictions computes from the discretised network's eigenvalues
+    # design.predictions computes from the discretised network's eigenvalues
     d = _design("paper_fixed", mu=mu)
     rate = predictions.sampled_disagreement_rate(d.target.A, d.target.B, np.asarray(d.K, dtype=float), d.mu,
                                                  d.adjacencies[0], h)

@@ -3,7 +3,7 @@
 Checked against answers the module does not produce itself:
 
 * one mode (fixed graph): the second moment of a deterministic linear system decays at twice its
-  slowest rate: 2 x theory.consensus_speed_numeric (continuous) and 2 x theory.sampled_disagreement_rate
+  slowest rate: 2 x predictions.consensus_speed_numeric (continuous) and 2 x predictions.sampled_disagreement_rate
   (ZOH), and the exact curve equals the squared disagreement of the centralised reference run (the
   feedback linearization is exact, so the nonlinear plant follows the linear network up to RK4 error);
 * a scalar two-mode jump system d' = f_sigma d with f = (-a, 0), Q = [[-q, q], [q, -q]]: the
@@ -29,7 +29,7 @@ import scipy.linalg
 from consensus_core.theory import moments
 from consensus_core.analysis import metrics
 from consensus_core.network import graphs
-from consensus_core.theory import predictions as theory
+from consensus_core.design import predictions
 from consensus_core.config import load_experiment
 from consensus_core.design.network_design import design_network
 from consensus_core.errors import ConfigError, MarkovError
@@ -58,12 +58,12 @@ def test_fixed_graph_rates_are_twice_the_consensus_speed():
     d = _design("paper_fixed")
     a = d.adjacencies[0]
     A, B, K = d.target.A, d.target.B, d.K
-    assert moments.ms_rate_continuous(d) == pytest.approx(2.0 * theory.consensus_speed_numeric(A, B, K, d.mu, a),
+    assert moments.ms_rate_continuous(d) == pytest.approx(2.0 * predictions.consensus_speed_numeric(A, B, K, d.mu, a),
                                                           rel=1e-9)
     assert moments.ms_rate_continuous(d) == pytest.approx(2.0, rel=1e-9)
     for h in (0.01, 0.05):
         assert moments.ms_rate_sampled(d, h) == pytest.approx(
-            2.0 * theory.sampled_disagreement_rate(A, B, K, d.mu, a, h), rel=1e-9)
+            2.0 * predictions.sampled_disagreement_rate(A, B, K, d.mu, a, h), rel=1e-9)
 
 
 def test_fixed_graph_curve_equals_reference_run():

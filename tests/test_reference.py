@@ -21,7 +21,7 @@ import pytest
 
 from consensus_core.analysis import metrics
 from consensus_core.network import graphs
-from consensus_core.theory import predictions as theory
+from consensus_core.design import predictions
 from consensus_core.simulation.agent_step import AgentStepper, cooperative_input
 from consensus_core.config import load_experiment, parse_experiment
 from consensus_core.design.network_design import design_network
@@ -188,7 +188,7 @@ def test_coarse_sampling_is_accurate_enough():
     #     < 1e-3 relative (ZOH error O(h)), far below the margins of the consensus and rate checks.
     for mu in (0.1, 0.01):
         d = _design("paper_fixed", mu=mu)
-        rate = theory.sampled_disagreement_rate(d.target.A, d.target.B, d.K, d.mu, d.adjacencies[0], 0.05)
+        rate = predictions.sampled_disagreement_rate(d.target.A, d.target.B, d.K, d.mu, d.adjacencies[0], 0.05)
         assert rate == pytest.approx(d.predictions["predicted_speed"], rel=5e-3)
     d, coarse = _fixed_run("mu0.01")
     fine = simulate_reference(d, T=100.0, h=0.025, substeps=2)

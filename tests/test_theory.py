@@ -1,4 +1,4 @@
-"""Tests of consensus_core.theory.predictions: Thm 2's eigenvalue set and speed (eq. 13), Thm 4's rate (eq. 36),
+"""Tests of consensus_core.design.predictions: Thm 2's eigenvalue set and speed (eq. 13), Thm 4's rate (eq. 36),
 the agreement value, and the sampled-data rate, against independent computations."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from scipy.optimize import linear_sum_assignment
 from consensus_core.design.closed_loop import companion_target
 from consensus_core.config import parse_experiment
 from consensus_core.design.gains import lqr_gain, rank1_gain
-from consensus_core.theory.predictions import (
+from consensus_core.design.predictions import (
     agreement_value,
     consensus_speed_formula,
     consensus_speed_numeric,

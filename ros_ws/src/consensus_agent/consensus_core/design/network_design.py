@@ -21,7 +21,6 @@ import numpy as np
 import yaml
 
 from ..network import graphs, markov
-from ..theory import predictions as theory
 
 from .closed_loop import ClosedLoopTarget, companion_target
 from .compensator import Compensator, make_compensator
@@ -29,6 +28,7 @@ from ..config import AgentSpec, ExperimentConfig
 from ..errors import AssumptionError, ConfigError
 from .gains import GainDesign, lqr_gain, rank1_gain
 from .observer import ObserverDesign, make_observer
+from .predictions import combine_channels, disagreement_eigenvalues, observer_predictions, predict
 from ..models.augmentation import augment
 from ..models.linearization import LinearizedAgent, linearize_agent
 
@@ -331,7 +331,7 @@ def design_network(config: ExperimentConfig) -> NetworkDesign:
 
     if len(adjs) == 1:
         for c in channels:
-            ev = theory.disagreement_eigenvalues(c.target.A, c.target.B, c.gain.K, d.mu, adjs[0])
+            ev = disagreement_eigenvalues(c.target.A, c.target.B, c.gain.K, d.mu, adjs[0])
             if np.max(ev.real) >= 0:
                 raise AssumptionError("Thm1", f"A - mu lambda_k B K is not Hurwitz for every non-zero Laplacian "
                                               f"eigenvalue (max Re = {np.max(ev.real):.3g}"
@@ -339,10 +339,10 @@ def design_network(config: ExperimentConfig) -> NetworkDesign:
                                               "does not tolerate every complex mu*lambda_k on a directed graph: change "
                                               "mu, Q1 or r_hat, or use gain: rank1")
     xi_hat0 = np.array([ag.xi_hat0 for ag in agents])
-    per_channel = [theory.predict(c.target, c.gain, mu=d.mu, q1=d.q1, r_hat=d.r_hat, adjacencies=adjs,
+    per_channel = [predict(c.target, c.gain, mu=d.mu, q1=d.q1, r_hat=d.r_hat, adjacencies=adjs,
                                   stationary=pi, xi_hat0=xi_hat0[:, c.slice], h=config.simulation.h)
                    for c in channels]
-    predictions = per_channel[0] if p == 1 else theory.combine_channels(per_channel)
+    predictions = per_channel[0] if p == 1 else combine_channels(per_channel)
 
     observer = None
     if d.exchange == "observer":
@@ -355,7 +355,7 @@ def design_network(config: ExperimentConfig) -> NetworkDesign:
                               f"this network has p = {p}", source=config.source, key="design.exchange")
         observer = make_observer(channels[0].target, h=config.simulation.h, C=d.observer_C, poles=d.observer_poles,
                                  speed=predictions["predicted_speed"], source=config.source)
-        predictions.update(theory.observer_predictions(predictions, observer))
+        predictions.update(observer_predictions(predictions, observer))
 
     return NetworkDesign(config=config, agents=tuple(agents), channels=tuple(channels), mu=d.mu, adjacencies=adjs,
                          graph_names=names, generator=generator, stationary=pi, predictions=predictions,

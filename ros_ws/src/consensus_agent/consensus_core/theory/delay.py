@@ -29,7 +29,7 @@ this invariant subspace, so its decay rate is
 
 (:func:`delay_prediction`), and the network stops reaching consensus where that maximum reaches 1
 (:func:`break_point`, the smallest uniform d with max |lambda| >= 1, searched up to a bound). At d = 0
-this is :func:`~consensus_core.theory.predictions.sampled_disagreement_rate`. The agreement's share of
+this is :func:`~consensus_core.design.predictions.sampled_disagreement_rate`. The agreement's share of
 the lift also has zero eigenvalues (its delay line); they are left in the spectrum, where they cannot set
 the maximum unless every disagreement mode is 0 (a deadbeat network).
 """

@@ -5,7 +5,7 @@ over each sample period h, so the network's disagreement part evolves as ``d(k+1
 coordinates of :func:`~consensus_core.theory.moments.disagreement_basis` (``Phi_m`` from
 :func:`~consensus_core.theory.moments.mode_matrices`). Propagated there, the consensus part never
 enters, so there is no round-off floor: the series can be followed for thousands of seconds to see the
-asymptotic rate (:func:`consensus_core.theory.predictions.sampled_disagreement_rate`).
+asymptotic rate (:func:`consensus_core.design.predictions.sampled_disagreement_rate`).
 """
 
 from __future__ import annotations

@@ -16,7 +16,7 @@ Markov jump linear system; its mean-square disagreement is a deterministic quant
   real part of the eigenvalues of that generator.
 
 Thm 4 (eq. switching-speed) states ``pi* mu sqrt(q1 r_hat) B^T nu lambda_min(L_u + L_u^T)``
-(:func:`consensus_core.theory.predictions.ms_rate_stated_thm4`) for ``E[delta^T (I (x) P_1) delta]``. The exact rate
+(:func:`consensus_core.design.predictions.ms_rate_stated_thm4`) for ``E[delta^T (I (x) P_1) delta]``. The exact rate
 here is what a Monte Carlo average of ``|y_i - y_j|^2`` converges to; compare them, do not assume the
 theorem's number is a bound (for ``configs/paper_switching.yaml`` it is not: 0.519/s < 0.691/s).
 """

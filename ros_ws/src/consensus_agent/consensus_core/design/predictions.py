@@ -1,4 +1,9 @@
-"""Predictions of the theory: closed-loop eigenvalues, consensus speed, agreement value.
+"""Predictions of the theory a design carries: closed-loop eigenvalues, consensus speed, agreement value.
+
+:func:`~consensus_core.design.network_design.design_network` checks Thm 1's Hurwitz condition with
+:func:`disagreement_eigenvalues` and stores :func:`predict`'s numbers in ``NetworkDesign.predictions``
+(the observer's poles are placed from the predicted speed), so they are part of the design; the heavier
+analyses of a design (exact second moments, delayed data, exact linear responses) are :mod:`consensus_core.theory`.
 
 * Thm 2 / proof: the eigenvalues of I_N (x) A - mu L (x) (B K) for K = sqrt(q1 r_hat) nu^T are
   {-mu gamma sqrt(q1 r_hat) B^T nu : gamma in lambda(L), gamma != 0} together with lambda(A) (each
@@ -16,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..design.closed_loop import zoh_matrices
+from .closed_loop import zoh_matrices
 from ..network import graphs
 
 __all__ = [
