@@ -406,6 +406,7 @@ def bench_startup(n: int, design_file: bool) -> dict:
     from consensus_core.config import load_experiment
     from consensus_core.design.design_file import write_design
     from consensus_core.design.network_design import design_network
+    from consensus_core.simulation.agent_step import prepare_for_nodes
     from consensus_agent.launch.nodes import reserved_domain
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -416,8 +417,9 @@ def bench_startup(n: int, design_file: bool) -> dict:
         cfg = load_experiment(path)
         args = ["-p", f"config:={path}", "-p", "agent:=agent1"]
         if design_file:
-            d = design_network(cfg)
-            write_design(dataclasses.replace(d, config=cfg), Path(tmp) / "design.bin", config_file=path)
+            d = dataclasses.replace(design_network(cfg), config=cfg)
+            prepare_for_nodes(d)
+            write_design(d, Path(tmp) / "design.bin", config_file=path)
             args += ["-p", f"design:={Path(tmp) / 'design.bin'}"]
         with reserved_domain(None) as domain:
             env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")

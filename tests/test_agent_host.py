@@ -100,6 +100,7 @@ def test_host_bad_input_is_named(tmp_path):
     from consensus_core.config import load_experiment
     from consensus_core.design.design_file import write_design
     from consensus_core.design.network_design import design_network
+    from consensus_core.simulation.agent_step import prepare_for_nodes
 
     cfg = tmp_path / "config.yaml"
     cfg.write_text(load_experiment(PAPER).to_yaml())
@@ -109,7 +110,9 @@ def test_host_bad_input_is_named(tmp_path):
     with subprocess.Popen(_host_argv("--agents", "agent1,nosuch", "--ros-args", "-p", f"config:={cfg}"),
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) as first:
         try:
-            design = write_design(design_network(load_experiment(stale)), tmp_path / "design.bin", config_file=stale)
+            computed = design_network(load_experiment(stale))
+            prepare_for_nodes(computed)
+            design = write_design(computed, tmp_path / "design.bin", config_file=stale)
             stale.write_text(stale.read_text() + "# edited\n")
             r = _host("--agents", "agent1,agent2", "--ros-args", "-p", f"config:={stale}", "-p", f"design:={design}")
             _, stderr = first.communicate(timeout=120)

@@ -23,6 +23,7 @@ from consensus_core.design import design_file
 from consensus_core.design.design_file import load_design, read_header, write_design
 from consensus_core.design.network_design import design_network
 from consensus_core.errors import ConfigError, DesignFileError
+from consensus_core.simulation.agent_step import prepare_for_nodes
 from consensus_core.simulation.reference import simulate_reference
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -36,11 +37,17 @@ def _effective(tmp_path: Path, name: str, T: float) -> Path:
     return path
 
 
+def _write(design, path: Path, config_file: Path, engine: str | None = None) -> Path:
+    """The design file as the launcher writes it: every agent's stepper built first, then stored."""
+    prepare_for_nodes(design, engine=engine)
+    return write_design(design, path, config_file=config_file)
+
+
 @pytest.mark.parametrize("name", ["paper_fixed.yaml", "mimo_example.yaml"])
 def test_loaded_design_gives_the_same_numbers_bit_for_bit(tmp_path, name):
     cfg_path = _effective(tmp_path, name, 0.2)
     computed = design_network(load_experiment(cfg_path))
-    path = write_design(computed, tmp_path / "design.bin", config_file=cfg_path)
+    path = _write(computed, tmp_path / "design.bin", cfg_path)
     loaded = load_design(path, config_file=cfg_path)
     assert [a.name for a in loaded.agents] == [a.name for a in computed.agents]
     assert np.array_equal(loaded.K, computed.K) and loaded.mu == computed.mu
@@ -66,7 +73,7 @@ def test_loaded_design_gives_the_same_numbers_bit_for_bit(tmp_path, name):
 @pytest.fixture
 def stored(tmp_path):
     cfg_path = _effective(tmp_path, "paper_fixed.yaml", 0.1)
-    path = write_design(design_network(load_experiment(cfg_path)), tmp_path / "design.bin", config_file=cfg_path)
+    path = _write(design_network(load_experiment(cfg_path)), tmp_path / "design.bin", cfg_path)
     return path, cfg_path
 
 
@@ -154,7 +161,7 @@ def test_a_node_loading_the_design_imports_neither_sympy_nor_scipy(tmp_path, nam
 
     cfg_path = _effective(tmp_path, name, 0.1)
     computed = design_network(load_experiment(cfg_path))
-    path = write_design(computed, tmp_path / "design.bin", config_file=cfg_path, engine=engine)
+    path = _write(computed, tmp_path / "design.bin", cfg_path, engine=engine)
     env = dict(os.environ, CONSENSUS_STEP=engine)
     proc = subprocess.run([sys.executable, "-c", _NODE_PATH, str(cfg_path), str(path)], env=env,
                           capture_output=True, text=True, timeout=120)
@@ -183,7 +190,7 @@ def test_a_loaded_design_thaws_into_the_same_c_source(tmp_path, name):
 
     cfg_path = _effective(tmp_path, name, 0.1)
     computed = design_network(load_experiment(cfg_path))
-    path = write_design(computed, tmp_path / "design.bin", config_file=cfg_path, engine="numpy")
+    path = _write(computed, tmp_path / "design.bin", cfg_path, engine="numpy")
     loaded = load_design(path, config_file=cfg_path)
     h, substeps = computed.config.simulation.h, computed.config.simulation.substeps
     for a, b in zip(loaded.agents, computed.agents):

@@ -140,11 +140,13 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console, t
         # the design the nodes would compute from config.yaml (same raw config, so the same floats): theirs
         # to load instead of designing the whole network in every process
         from consensus_core.design.design_file import DESIGN_FILE_NAME, write_design
+        from consensus_core.simulation.agent_step import prepare_for_nodes
 
         as_loaded = dataclasses.replace(design, config=dataclasses.replace(cfg, source=str(config_path)))
         try:
-            # builds every agent's stepper first (the compiled steps into the cache): a CONSENSUS_STEP=compiled
-            # that cannot compile fails here, named, before any process is started
+            # every agent's stepper built first (the compiled steps into the cache), so the file holds what the
+            # nodes call; a CONSENSUS_STEP=compiled that cannot compile fails here, named, before any process
+            prepare_for_nodes(as_loaded)
             design_path = write_design(as_loaded, run_dir / DESIGN_FILE_NAME, config_file=config_path)
         except ConsensusError as exc:
             raise PlanError(str(exc)) from None

@@ -14,14 +14,15 @@ config hashes, the experiment and agent names), then the pickled
 expression, symbol and matrix is stored as its text (:class:`~consensus_core.models.frozen.FrozenExpr`),
 and each numeric function the nodes call as the Python source ``sympy.lambdify`` printed for it
 (:class:`~consensus_core.models.frozen.GeneratedCode`, executed with numpy alone when loaded). Before
-storing, :func:`write_design` builds every agent's stepper once (:func:`prepare_for_nodes`), so that
-what a node calls exists: beta_i (the per-sample check), the xi map, and either the compiled step (built
-into the compiled-code cache, where the nodes find it by its design key) or, for the numpy step
-(``CONSENSUS_STEP=numpy``, or no compiler), the lambdified parts(x), xi(x), h(x). Loading a design
-therefore imports neither sympy nor scipy, and gives the same numbers as the design computed from the
-file, bit for bit (pickle keeps every float, and the numeric functions are the same code over the same
-numpy functions). Something symbolic asked of a loaded design after all (generating the C step on a
-cache miss) thaws the text back into sympy (:func:`~consensus_core.models.frozen.thaw_all`).
+storing, the launcher builds every agent's stepper once
+(:func:`~consensus_core.simulation.agent_step.prepare_for_nodes`; the stepper belongs to the simulation
+layer, above this one), so that what a node calls exists: beta_i (the per-sample check), the xi map, and
+either the compiled step (built into the compiled-code cache, where the nodes find it by its design key)
+or, for the numpy step (``CONSENSUS_STEP=numpy``, or no compiler), the lambdified parts(x), xi(x), h(x).
+Loading a design therefore imports neither sympy nor scipy, and gives the same numbers as the design
+computed from the file, bit for bit (pickle keeps every float, and the numeric functions are the same code
+over the same numpy functions). Something symbolic asked of a loaded design after all (generating the C
+step on a cache miss) thaws the text back into sympy (:func:`~consensus_core.models.frozen.thaw_all`).
 
 Trust: loading a pickle runs code named in it; load only design files from run directories you
 trust (the launcher writes the file, its own nodes read it).
@@ -40,7 +41,7 @@ from ..models.frozen import FreezingPickler
 from .network_design import NetworkDesign
 
 __all__ = ["DESIGN_FILE_NAME", "FORMAT_VERSION", "code_version", "config_digest", "write_design", "load_design",
-           "read_header", "prepare_for_nodes"]
+           "read_header"]
 
 #: the name of the design file in a run directory (next to ``config.yaml``)
 DESIGN_FILE_NAME = "design.bin"
@@ -77,36 +78,14 @@ def config_digest(config_file: str | Path) -> str:
                               f"{exc.strerror or exc}", source=str(config_file)) from None
 
 
-def prepare_for_nodes(design: NetworkDesign, *, engine: str | None = None) -> None:
-    """Build every agent's stepper once (``simulation.h``, ``simulation.substeps``; ``engine`` default
-    ``CONSENSUS_STEP``, as the nodes will), so that the numeric functions a node calls are generated in
-    this process and stored with the design: beta_i, the xi map, and the compiled step (into the
-    compiled-code cache) or the numpy step's functions.
+def write_design(design: NetworkDesign, path: str | Path, *, config_file: str | Path) -> Path:
+    """Store ``design`` (computed from ``config_file``) at ``path``, without sympy objects; written to a
+    temporary file and renamed, so a reader never sees half a file. Returns the absolute path.
 
-    Raises
-    ------
-    CompilationError
-        ``engine`` (or ``CONSENSUS_STEP``) is ``compiled`` and an agent's step cannot be compiled.
+    The numeric functions stored are those generated so far: a design written for the nodes has been
+    through :func:`~consensus_core.simulation.agent_step.prepare_for_nodes` first (else a node loading
+    it derives them again, with sympy).
     """
-    from ..simulation.agent_step import AgentStepper  # noqa: PLC0415 (simulation depends on design)
-
-    sim = design.config.simulation
-    for agent in design.agents:
-        AgentStepper(agent, h=sim.h, substeps=sim.substeps, engine=engine)
-
-
-def write_design(design: NetworkDesign, path: str | Path, *, config_file: str | Path,
-                 engine: str | None = None) -> Path:
-    """Store ``design`` (computed from ``config_file``) at ``path``, without sympy objects, after
-    :func:`prepare_for_nodes` (``engine``: the nodes' step engine, default ``CONSENSUS_STEP``); written to
-    a temporary file and renamed, so a reader never sees half a file. Returns the absolute path.
-
-    Raises
-    ------
-    CompilationError
-        See :func:`prepare_for_nodes`.
-    """
-    prepare_for_nodes(design, engine=engine)
     path = Path(path)
     header = {"format": FORMAT_VERSION, "code": code_version(), "config_sha256": config_digest(config_file),
               "config": str(config_file), "experiment": design.config.name,

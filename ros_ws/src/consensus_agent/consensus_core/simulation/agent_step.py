@@ -25,13 +25,13 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..design import AgentDesign
+from ..design import AgentDesign, NetworkDesign
 from ..errors import SimulationError
 from ..models.linearization import decoupling_input
 from .compiled_step import CompiledAgent, try_load_compiled
 
 __all__ = ["AgentStepper", "NeighbourData", "cooperative_input", "drop_stale", "gather_neighbours",
-           "gather_impaired", "impaired_input",
+           "gather_impaired", "impaired_input", "prepare_for_nodes",
            "BETA_WARN_FRACTION", "BETA_ERROR_FRACTION"]
 
 #: Run-time validity of the linearizing feedback u = (u_hat - alpha)/beta along a trajectory, relative to
@@ -369,3 +369,20 @@ class AgentStepper:
             self.beta_warning = (f"agent {self.name!r}: beta_i = {beta:.3g} at t = {t + self.h:.6g} s, below "
                                  f"{BETA_WARN_FRACTION:g} |beta(x0)| = {BETA_WARN_FRACTION * abs(b0):.3g}: "
                                  f"approaching the singularity of the linearizing feedback")
+
+
+def prepare_for_nodes(design: NetworkDesign, *, engine: str | None = None) -> None:
+    """Build every agent's stepper once (``simulation.h``, ``simulation.substeps``; ``engine`` default
+    ``CONSENSUS_STEP``, as the nodes will), so that the numeric functions a node calls are generated in
+    this process and stored with the design by
+    :func:`~consensus_core.design.design_file.write_design`: beta_i, the xi map, and the compiled step
+    (into the compiled-code cache) or the numpy step's functions.
+
+    Raises
+    ------
+    CompilationError
+        ``engine`` (or ``CONSENSUS_STEP``) is ``compiled`` and an agent's step cannot be compiled.
+    """
+    sim = design.config.simulation
+    for agent in design.agents:
+        AgentStepper(agent, h=sim.h, substeps=sim.substeps, engine=engine)
