@@ -1,4 +1,4 @@
-"""consensus_core.simulation.resume: the restarted agent's resume point (JSON) round trip and its checks."""
+"""consensus_core.resume: the restarted agent's resume point (JSON) round trip and its checks."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from consensus_core.errors import ConfigError
-from consensus_core.simulation.resume import ResumePoint, read_resume_point, write_resume_point
+from consensus_core.resume import ResumePoint, read_resume_point, write_resume_point
 from consensus_core.wire import TopologySegment
 
 SEG = TopologySegment(index=0, mode=0, graph_name="G", adjacency=np.array([[0.0, 0.5], [1.5, 0.0]]),

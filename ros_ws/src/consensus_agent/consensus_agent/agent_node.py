@@ -70,7 +70,7 @@ from consensus_core.network.impairments import DelayedView
 from consensus_core.simulation.agent_step import (AgentStepper, cooperative_input, drop_stale, gather_impaired,
                                                   gather_neighbours, impaired_input)
 from consensus_core.simulation.estimates import EstimateBank
-from consensus_core.simulation.resume import ResumePoint, read_resume_point
+from consensus_core.resume import ResumePoint, read_resume_point
 
 from . import local_bus, params, qos
 from .agent_report import ReportSink

@@ -119,7 +119,7 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console, t
     from consensus_core.errors import ConsensusError
     from consensus_core.jsonio import write_json
     from consensus_core.simulation.memory import check_trajectory_memory
-    from consensus_core.simulation.resume import ResumePoint, write_resume_point
+    from consensus_core.resume import ResumePoint, write_resume_point
     from consensus_core.simulation.trajectory import save_npz
 
     last = cfg.simulation.num_samples

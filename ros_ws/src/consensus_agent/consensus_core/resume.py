@@ -23,9 +23,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..errors import ConfigError
-from ..jsonio import write_json
-from ..wire import TopologySegment
+from .errors import ConfigError
+from .jsonio import write_json
+from .wire import TopologySegment
 
 __all__ = ["ResumePoint", "write_resume_point", "read_resume_point"]
 
