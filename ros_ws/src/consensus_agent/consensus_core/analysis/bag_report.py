@@ -24,8 +24,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 from .run_report import RunReport, analyse_run
 from ..diagnostics import OK, report_level, report_message
-from ..bag import RecordedRun, read_run
-from ..bag.records import TopologySegmentRecord
+from ..bag.records import RecordedRun, TopologySegmentRecord
 from ..errors import BagError, WriteError
 from ..jsonio import write_json
 
@@ -112,6 +111,8 @@ def analyse_bag(
     WriteError
         The report or a figure could not be written (full disk, no permission).
     """
+    from ..bag.reader import read_run  # noqa: PLC0415 (rosbags: write_figures on a simulated run needs none)
+
     run = read_run(bag, namespace=namespace, progress=progress)
     if design is None:
         design = _observer_design(run)

@@ -11,15 +11,29 @@
   :func:`message_types`: its classes for :mod:`consensus_core.wire`'s encoders.
 
 Topic names, message types and their fields are the wire contract (:mod:`consensus_core.wire`).
+
+The names are imported from their modules at first use, so ``from consensus_core.bag.records import
+TopologySegmentRecord`` (what :mod:`consensus_core.analysis` needs to analyse a simulated run) imports
+neither rosbags nor mcap.
 """
 
-from .export import write_trajectory_bag
-from .reader import bag_namespaces, read_run
-from .records import CommStats, RecordedRun, Stats, TopologySegmentRecord, modes_at
-from .recover import RecoveryReport, needs_recovery, recover_bag
-from .sidecar import SIDECAR_NAME, Sidecar, read_sidecar, write_sidecar
-from .typestore import consensus_typestore, embedded_definition, find_msg_dir, message_definitions, message_types
-from .writer import STORAGES, BagRecorder
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+#: public name -> the module of this package that defines it
+_HOME = {
+    "write_trajectory_bag": "export",
+    "bag_namespaces": "reader", "read_run": "reader",
+    "CommStats": "records", "RecordedRun": "records", "Stats": "records", "TopologySegmentRecord": "records",
+    "modes_at": "records",
+    "RecoveryReport": "recover", "needs_recovery": "recover", "recover_bag": "recover",
+    "SIDECAR_NAME": "sidecar", "Sidecar": "sidecar", "read_sidecar": "sidecar", "write_sidecar": "sidecar",
+    "consensus_typestore": "typestore", "embedded_definition": "typestore", "find_msg_dir": "typestore",
+    "message_definitions": "typestore", "message_types": "typestore",
+    "STORAGES": "writer", "BagRecorder": "writer",
+}
 
 __all__ = [
     "STORAGES",
@@ -45,3 +59,16 @@ __all__ = [
     "write_sidecar",
     "write_trajectory_bag",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    home = _HOME.get(name)
+    if home is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{home}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
