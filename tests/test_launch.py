@@ -17,6 +17,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -249,6 +250,30 @@ def test_whole_process_group_is_stopped(manager, dummy, tmp_path):
     assert r.leftover == ()
     assert not pid_alive(leader) and not pid_alive(grandchild)
     assert group_members(leader) == []
+
+
+def test_a_node_hung_in_teardown_after_its_work_is_a_warning_not_a_failure(manager, dummy, tmp_path):
+    # Four nodes deaf to SIGINT and SIGTERM (killed at shutdown): an agent and the recorder whose reports say
+    # their work is done (done / closed), an agent whose report says it is not, and a node with no report.
+    from consensus_agent.launch.teardown import teardown_hangs
+
+    reports = {"agent1": {"done": True, "sample": 10}, "agent2": {"done": False, "sample": 7},
+               "recorder": {"closed": True, "complete": True}}
+    for name in ("agent1", "agent2", "recorder", "topology_manager"):
+        manager.start(dummy(name, "hang"))
+        wait_ready(manager, name)
+    results = {r.name: r for r in manager.shutdown()}
+    assert {r.ending for r in results.values()} == {Ending.SIGKILL} and not any(r.ok for r in results.values())
+    hung = teardown_hangs(results.values(), agents_of=lambda n: [n] if n.startswith("agent") else [],
+                          report=reports.get, recorder="recorder")
+    assert sorted(hung) == ["agent1", "recorder"]
+    assert "node 'agent1' hung in its teardown after its work was done (ignored SIGINT" in hung["agent1"]
+    # an agent group: every agent of the process must be done
+    group = {"agents-a": ["agent1", "agent2"]}
+    assert teardown_hangs([results["agent1"]], agents_of=lambda n: group.get(n, [n]), report=reports.get,
+                          recorder="recorder") == {"agent1": hung["agent1"]}
+    assert teardown_hangs([dataclasses.replace(results["agent1"], name="agents-a")], agents_of=group.get,
+                          report=reports.get, recorder="recorder") == {}
 
 
 def test_stop_stages_recorder_last(manager, dummy):

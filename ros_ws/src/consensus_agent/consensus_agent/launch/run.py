@@ -25,7 +25,7 @@ from pathlib import Path
 
 from consensus_agent.stopping import StopLatch
 
-from . import record_check
+from . import record_check, teardown
 from .console import Console, failure_report
 from .errors import PlanError
 from .failures import RESTART, STOP, FailurePolicy
@@ -112,6 +112,7 @@ class RunStats:
     monitor_rejected: dict = field(default_factory=dict)   # (sender, reason) -> count, the monitor's
     groups: dict = field(default_factory=dict)   # agent process name -> its agents (an agent group: several)
     verdict: "record_check.RecordVerdict | None" = None   # recorded runs: what the record decided
+    teardown_hangs: dict = field(default_factory=dict)   # node -> warning: killed after its work was done
 
 
 def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console, t_start: float) -> RunResult:
@@ -313,7 +314,12 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console, t
                     save_npz(traj, stats.trajectory_path)
             if monitor is not None:
                 monitor.close()
-        tolerated = policy.tolerated_names()
+        agent_names = {a.name for a in cfg.agents}
+        hung = teardown.teardown_hangs(
+            results, agents_of=lambda n: stats.groups.get(n) or ([n] if n in agent_names else []),
+            report=lambda n: _read_report(report_path(run_dir, n)), recorder=RECORDER_NAME)
+        stats.teardown_hangs = hung
+        tolerated = {*policy.tolerated_names(), *hung}
         failures = sorted((r for r in results if not r.ok and r.name not in tolerated),
                           key=lambda r: r.name != stats.cause)
         for r in failures:
@@ -341,6 +347,9 @@ def _run_processes(plan: RunPlan, cfg, mode: str, run_dir: Path, out: Console, t
             else:
                 code = EXIT_OK
         reliability = reliability_report(run_dir, [a.name for a in cfg.agents], stats.monitor_rejected)
+        if hung:
+            reliability["teardown_hangs"] = sorted(hung)
+            reliability["warnings"] = [*reliability["warnings"], *hung.values()]
         if stats.verdict is not None:
             reliability["record"] = {"trajectory_source": stats.verdict.source, "failed": stats.verdict.failed,
                                      "bag_missing": stats.verdict.bag_missing,
@@ -446,8 +455,11 @@ def _result(plan: RunPlan, cfg, mode: str, results: list[ProcessResult], stats: 
     last = cfg.simulation.num_samples
     wall = time.monotonic() - stats.wall_start
     run_time = (stats.done - stats.first_sample) if stats.done and stats.first_sample else None
-    nodes = tuple(NodeResult(name=r.name, pid=r.pid, returncode=r.returncode, ending=r.ending, ok=r.ok,
-                             reason=r.reason, early=r.early, log=r.log_path, wall_time=r.wall_time,
+    hung = stats.teardown_hangs
+    nodes = tuple(NodeResult(name=r.name, pid=r.pid, returncode=r.returncode, ending=r.ending,
+                             ok=r.ok or r.name in hung,
+                             reason=r.reason + ("; its work was done (teardown hang: a warning)" if r.name in hung else ""),
+                             early=r.early, log=r.log_path, wall_time=r.wall_time,
                              samples_reached=_reached(stats, r.name), agents=stats.groups.get(r.name, ()))
                   for r in results)
     return RunResult(
