@@ -30,6 +30,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("theory",),                                                        # moments, delay, linear responses
     ("simulation",),                                                    # the engines, Trajectory
     ("wire", "cdr", "progress", "holding", "diagnostics", "periods", "resume"),   # the runtime's protocol
+    ("runtime",),                                                       # scheduler, tick clock, stale policy
     ("bag",),                                                           # rosbag2 I/O (rosbags, mcap)
     ("analysis",),                                                      # reports, figures
 )
@@ -130,6 +131,8 @@ def test_the_scan_sees_the_whole_library():
         ("simulation/agent_step.py", "design"),
         ("bag/export.py", "wire"),                      # ``from .. import wire``
         ("progress.py", "cdr"),                         # ``from . import cdr, wire`` at the root
+        ("runtime/lockstep.py", "progress"),            # ``from .. import progress, wire``
+        ("runtime/lockstep.py", "simulation"),
         ("analysis/run_report.py", "theory"),           # only inside functions
         ("analysis/bag_report.py", "bag"),
         ("__init__.py", "simulation"),                  # the facade

@@ -78,7 +78,7 @@ from . import local_bus, params, qos, run_filter
 from .agent_report import ReportSink
 from .links import ImpairedLink, NeighbourLink
 from .throttle import LogThrottle
-from .topology_book import TopologyBook
+from consensus_core.runtime.topology_book import TopologyBook
 from .spinning import run_node_main
 
 __all__ = ["AgentNode", "main", "MAX_SAMPLES_PER_CALLBACK", "MAX_TICKS_PER_CALLBACK", "DEFAULT_NODE_NAME",

@@ -46,7 +46,7 @@ peer cannot die alone (its process is this one), so a local peer needs no liveli
 The subscriptions are raw (``raw=True``): each message arrives as its CDR bytes and is decoded by
 :mod:`consensus_core.cdr` (bytes that are not a message: reason ``malformed``), then checked by
 :func:`consensus_core.wire.check_state` / :func:`~consensus_core.wire.check_exchange` (the checks every
-reader of the wire shares). The received topology segments live in :mod:`consensus_agent.topology_book`,
+reader of the wire shares). The received topology segments live in :mod:`consensus_core.runtime.topology_book`,
 log throttling in :mod:`consensus_agent.throttle`.
 """
 

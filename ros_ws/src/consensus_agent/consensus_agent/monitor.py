@@ -39,10 +39,10 @@ from consensus_core.design import NetworkDesign
 from consensus_core.errors import ConsensusError
 from consensus_core.simulation.memory import check_trajectory_memory
 from consensus_core.simulation.trajectory import Trajectory
+from consensus_core.runtime.topology_book import TopologyBook
 
 from . import local_bus, qos, run_filter
 from .throttle import LogThrottle
-from .topology_book import TopologyBook
 from .readiness import ReadinessAnnouncer, announce_ready_when_matched
 
 __all__ = ["RunMonitor", "IncompleteRun", "age_statistics"]

@@ -13,6 +13,8 @@ The sub-packages in their import order (each imports only from those before it; 
 * :mod:`.simulation`: the per-agent step, the engines (reference, continuous, batch), Trajectory;
 * :mod:`.wire`, :mod:`.cdr`, :mod:`.progress`, :mod:`.diagnostics`, :mod:`.periods`, :mod:`.resume`:
   the distributed runtime's contract (topics, QoS, message encoding, flow control, reports, restarts);
+* :mod:`.runtime`: the agent's runtime decisions (the lockstep scheduler, the real-time tick clock and
+  stale-data policy, the topology segments received);
 * :mod:`.bag`: rosbag2 recording and reading (rosbags);
 * :mod:`.analysis`: metrics, run reports against the predictions, figures.
 

@@ -11,8 +11,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from consensus_core import wire
-from consensus_core.design import NetworkDesign
+from .. import wire
+from ..design import NetworkDesign
 
 __all__ = ["TopologyBook"]
 
