@@ -32,29 +32,35 @@ estimates.
 
 Time modes
 ----------
+The decisions of both modes are ROS-free (:mod:`consensus_core.runtime`); the node maps its timers,
+subscriptions and publishers onto them.
+
 lockstep
-    Sample k is computed only once the agent holds the topology segment valid at t_k and the
-    sample-k xi_hat of every active in-neighbour (a_ij(t_k) > 0). Event-driven: every received
-    message calls :meth:`AgentNode._advance`. Flow control: the agent does not compute sample k+1
-    while an out-neighbour's known progress (its newest ``<o>/progress`` report; for an out-neighbour
-    that is also an in-neighbour, its newest state received) is < k + 1 - W (W = runtime.lockstep_window), so no agent runs away and buffers stay bounded. It reports its own
-    progress at every multiple of S = max(1, W // 2), at the last sample and when it waits for a
-    topology segment (:mod:`consensus_core.progress`: why this cannot deadlock). Deterministic; no
-    central clock. An out-neighbour's report beyond what it can have reached counts as that bound
-    (``progress_clamped``), and an in-neighbour's sample beyond the window is held until the agent reaches
-    it (:mod:`consensus_core.holding`): a forged or mistaken report can delay the run, not stop it.
+    :class:`~consensus_core.runtime.lockstep.LockstepScheduler`: sample k is computed only once the
+    agent holds the topology segment valid at t_k and the sample-k xi_hat of every active in-neighbour
+    (a_ij(t_k) > 0). Event-driven: every received message calls :meth:`AgentNode._advance`. Flow
+    control: the agent does not compute sample k+1 while an out-neighbour's known progress (its newest
+    ``<o>/progress`` report; for an out-neighbour that is also an in-neighbour, its newest state
+    received) is < k + 1 - W (W = runtime.lockstep_window), so no agent runs away and buffers stay
+    bounded. It reports its own progress at every multiple of S = max(1, W // 2), at the last sample and
+    when it waits for a topology segment (:mod:`consensus_core.progress`: why this cannot deadlock).
+    Deterministic; no central clock. An out-neighbour's report beyond what it can have reached counts
+    as that bound (``progress_clamped``), and an in-neighbour's sample beyond the window is held until
+    the agent reaches it (:mod:`consensus_core.holding`): a forged or mistaken report can delay the run,
+    not stop it.
 realtime
-    Sample k is due at wall time t0 + k h / time_scale (t0 = the stamp of topology segment 0). At
-    tick k the agent publishes sample k (the state it reached over the previous period) and computes
-    v_k from the newest xi_hat it holds from each active in-neighbour (zero-order hold); the age of
-    that data is published in ``neighbor_age``. A neighbour never heard from is left out of the sum
-    (logged once); nothing waits, so missing or late neighbours degrade the run but never stall it.
+    :class:`~consensus_core.runtime.tick_clock.TickClock`: sample k is due at wall time t0 + k h /
+    time_scale (t0 = the stamp of topology segment 0). At tick k the agent publishes sample k (the state
+    it reached over the previous period) and computes v_k from the newest xi_hat it holds from each
+    active in-neighbour (zero-order hold; data older than ``runtime.stale_after`` held or dropped,
+    :class:`~consensus_core.runtime.stale.StalePolicy`); the age of that data is published in
+    ``neighbor_age``. A neighbour never heard from is left out of the sum (logged once); nothing waits,
+    so missing or late neighbours degrade the run but never stall it.
 """
 
 from __future__ import annotations
 
 import functools
-import math
 import sys
 import time
 
@@ -69,8 +75,8 @@ from consensus_core.periods import PeriodHistogram
 from consensus_core.design import NetworkDesign
 from consensus_core.errors import ConfigError, SimulationError, StallError
 from consensus_core.network.impairments import DelayedView
-from consensus_core.simulation.agent_step import (AgentStepper, cooperative_input, drop_stale, gather_impaired,
-                                                  gather_neighbours, impaired_input)
+from consensus_core.runtime import CLOCK_SLACK, LockstepScheduler, StalePolicy, TickClock, TopologyBook, Wait
+from consensus_core.simulation.agent_step import AgentStepper, cooperative_input, gather_neighbours, impaired_input
 from consensus_core.simulation.estimates import EstimateBank
 from consensus_core.resume import ResumePoint, read_resume_point
 
@@ -78,7 +84,6 @@ from . import local_bus, params, qos, run_filter
 from .agent_report import ReportSink
 from .links import ImpairedLink, NeighbourLink
 from .throttle import LogThrottle
-from consensus_core.runtime.topology_book import TopologyBook
 from .spinning import run_node_main
 
 __all__ = ["AgentNode", "main", "MAX_SAMPLES_PER_CALLBACK", "MAX_TICKS_PER_CALLBACK", "DEFAULT_NODE_NAME",
@@ -93,10 +98,6 @@ MAX_SAMPLES_PER_CALLBACK = 50
 #: catches up with data as fresh as it can be.
 MAX_TICKS_PER_CALLBACK = 1
 DEFAULT_NODE_NAME = "consensus_agent"
-#: Real time: wall seconds a sender's clock may be ahead of this agent's (one machine: none; hosts
-#: synchronised by NTP: milliseconds). A sample more than this ahead of the schedule t0 + k h /
-#: time_scale is rejected as one the sender cannot have reached.
-CLOCK_SLACK = 0.5
 
 
 class AgentNode(Node):
@@ -176,11 +177,11 @@ class AgentNode(Node):
         self._K, self._mu = d.K, d.mu
         self._p, self._m = d.p, self.agent.lin.m   # v_i in R^p, u_i in R^{m_i} (row 0 of both is zero)
         self._in = self.agent.in_neighbours
-        self._in_set = frozenset(self._in)
         self._out = self.agent.out_neighbours
         self._names = [a.name for a in d.agents]
-        # run state: sample k published, state s at t_k
-        self.k = -1
+        # run state: sample k published (lockstep: the scheduler's), state s at t_k
+        self._lockstep: LockstepScheduler | None = None
+        self._k = -1
         self._s = self.stepper.initial_state()
         if self._resume is not None:                # restarted: the state of the last sample published
             try:
@@ -197,19 +198,16 @@ class AgentNode(Node):
         self.done = False
         self._warned_missing: set[int] = set()
         self._warned_late: set[int] = set()
-        self.overruns = 0                # real time: ticks processed more than one period late
-        self.max_lag = 0.0               # real time: the latest a tick was processed [s, wall] (a burst catch-up)
         self.topology_dropped = 0        # malformed Topology messages
         self._throttle = LogThrottle(5.0)
         self._pending = None            # real time: (v, u, segment, ids, ages) for the next publication
-        self._t0_ns: int | None = None
-        self._tick_k = 0                # real time: next tick to process
+        self._ticks = TickClock(h=st.h, time_scale=st.time_scale)   # real time: the schedule, overruns, lag
         self._run_id = st.config.runtime.run_id
         self._stall_timeout = st.config.runtime.stall_timeout
         self._stale_after = st.config.runtime.stale_after
+        self._stale = StalePolicy(self._names, stale_after=self._stale_after,
+                                  policy=st.config.runtime.stale_policy)
         self._progress_wall = time.monotonic()   # lockstep: when self.k last advanced
-        self.stale_uses: dict[str, int] = {}     # real time: ticks that used a neighbour's data older than stale_after
-        self.max_age: dict[str, float] = {}      # real time: the oldest data used from each neighbour [s, wall]
         self.failure: str | None = None          # the diagnosis that ended the run (stall), if any
         self._beta_logged = False
         self.rejoined: dict | None = None        # restarted: {"from_sample", "at_sample"}
@@ -221,8 +219,7 @@ class AgentNode(Node):
         imp = st.config.impairments
         # network impairments: lockstep applies the layer here (a pure function of the sample indices, the
         # reference's calls) over the ideal link's history; real time uses the impaired link
-        self._view = DelayedView(imp, self.index, self._in) if imp.active and lockstep else None
-        self._own: dict[int, np.ndarray] = {}       # lockstep, impairments: own xi_hat by sample (model difference)
+        view = DelayedView(imp, self.index, self._in) if imp.active and lockstep else None
         if imp.active and not lockstep:
             if imp.model == "difference":
                 self.destroy_node()
@@ -231,7 +228,7 @@ class AgentNode(Node):
             if link_factory is NeighbourLink:
                 link_factory = functools.partial(ImpairedLink, receiver=self.index, time_scale=st.time_scale)
         # lockstep flow control reads the out-neighbours' sparse progress reports (<o>/progress), not their
-        # state: the link subscribes to the in-neighbours only, in both modes (issue 11)
+        # state: the link subscribes to the in-neighbours only, in both modes
         peers = set(self._in)
         self._topology = TopologyBook(d)
         self._types = qos.message_types()
@@ -249,22 +246,22 @@ class AgentNode(Node):
                                  keep_history=lockstep, on_receive=self._on_neighbour, limit=self._sample_limit)
         # lockstep: own progress out (sparse, consensus_core.progress); the out-neighbours' progress in (raw
         # bytes), from their reports, or from their states for those that are in-neighbours too (read anyway)
-        self._stride = progress.progress_stride(self.window)
-        self._reported = -1                           # the newest progress this agent has published
-        self._progress_pub = None
-        self._flow = tuple(o for o in self._out if o not in self._in)   # out-neighbours known by their reports
+        flow = tuple(o for o in self._out if o not in self._in)   # out-neighbours known by their reports
         observers = self._observer_names if lockstep else ()
-        self._progress = progress.ProgressBook(self._names, self._flow if lockstep else (), run_id=self._run_id,
+        self._progress = progress.ProgressBook(self._names, flow if lockstep else (), run_id=self._run_id,
                                                h=self.h, last=self.num_samples, observers=observers)
-        # observers that must see every sample (recorder, collecting monitor) are out-neighbours of every agent
-        # for the window, as indices N, N + 1, ... (consensus_core.progress, "Observers in the window")
-        self._observers = tuple(range(d.N, d.N + len(observers)))
-        self._holders = (*self._out, *self._observers)
+        self._progress_pub = None
         self._progress_subs = []
         if lockstep:
+            # observers that must see every sample (recorder, collecting monitor) are out-neighbours of every
+            # agent for the window, as indices N, N + 1, ... (consensus_core.progress, "Observers in the window")
+            self._lockstep = LockstepScheduler(
+                index=self.index, names=self._names, in_neighbours=self._in, out_neighbours=self._out,
+                observers=observers, window=self.window, num_samples=self.num_samples, h=self.h,
+                topology=self._topology, samples=self.link, reports=self._progress, view=view)
             self._progress_pub = self.create_publisher(AgentProgress, wire.progress_topic(self.agent.name),
                                                        qos.progress_writer_qos())
-            reporters = [(o, self._names[o]) for o in self._flow] + list(zip(self._observers, observers))
+            reporters = [(o, self._names[o]) for o in flow] + list(zip(self._lockstep.observers, observers))
             self._progress_subs = [
                 run_filter.create_subscription(self, AgentProgress, wire.progress_topic(name),
                                                lambda raw, o=o: self._on_progress(o, raw), qos.progress_qos(),
@@ -272,9 +269,8 @@ class AgentNode(Node):
                 for o, name in reporters]
         self._reports = ReportSink(self, agent=self.agent.name, path=self._report_path, report=self.report)
         self._kick = self.create_timer(0.0, self._on_kick, autostart=False)
-        self._period = st.h / st.time_scale
-        self._periods = PeriodHistogram(self._period)     # real time: wall periods between processed ticks
-        self._tick = self.create_timer(self._period, self._on_tick, autostart=False)
+        self._periods = PeriodHistogram(self._ticks.period)     # real time: wall periods between processed ticks
+        self._tick = self.create_timer(self._ticks.period, self._on_tick, autostart=False)
         self._watchdog = None
         if lockstep and self._stall_timeout > 0:
             self._watchdog = self.create_timer(min(1.0, self._stall_timeout / 4), self._on_watchdog)
@@ -324,17 +320,10 @@ class AgentNode(Node):
 
     def _sample_limit(self, j: int) -> tuple[int, str] | None:
         """The highest sample agent j can have published by now (see :class:`~consensus_agent.links.NeighbourLink`)."""
-        if self.mode == "lockstep":
-            if j in self._in:
-                # j computes sample k+1 only once this agent's sample k+1-W is out (flow control): k+1 <= self.k + W
-                return self.k + self.window, (f"lockstep window W = {self.window} over this agent's "
-                                              f"sample {self.k}")
-            return None
-        if self._t0_ns is None:
-            return None
-        ahead = (self._now_ns() - self._t0_ns) * 1e-9 + CLOCK_SLACK
-        k_max = max(0, math.floor(ahead * self.settings.time_scale / self.h))
-        return k_max, f"the real-time schedule, with {CLOCK_SLACK:g} s of clock slack"
+        if self._lockstep is not None:
+            return self._lockstep.limit(j)
+        k_max = self._ticks.reachable(self._now_ns())
+        return None if k_max is None else (k_max, f"the real-time schedule, with {CLOCK_SLACK:g} s of clock slack")
 
     def _check_row(self, seg: wire.TopologySegment) -> str | None:
         extra = [self._names[j] for j in np.flatnonzero(seg.adjacency[self.index] > 0) if j not in self._in]
@@ -391,40 +380,11 @@ class AgentNode(Node):
         raise StallError(self.failure)
 
     def _waiting_for(self) -> str:
-        """What sample k+1 waits for: the topology segment, else every in-neighbour whose sample k is missing
-        and every out-neighbour or observer whose known progress is short (each of them holds the agent)."""
-        k = self.k
-        t_k = k * self.h
-        seg = self._topology.covering(t_k)
-        if seg is None:
-            gone = (f"; the topology manager is gone since t = {self.topology_lost['t']:.4f} s"
-                    if self.topology_lost is not None else "")
-            return f"waits for the topology segment covering t = {t_k:.4f} s (from the topology manager{gone})"
-        what = []
-        row = seg.adjacency[self.index]
-        nb = self._gather(row, k)
-        held = self.link.held() if hasattr(self.link, "held") else {}
-        for j in nb.missing:
-            name = self._names[j]
-            early = held.get(name, {})
-            extra = (f"; {early['now']} later sample(s) held from sample {early['first']}, beyond this agent's window "
-                     f"or after the gap" if early.get("now") else "")
-            refused = self.link.rejected().get(name, {})
-            extra += "".join(f"; {n} refused as {why}" for why, n in refused.items() if why == "beyond_depth")
-            what.append(f"sample {k if self._view is None else self._view.index(j, k)} of {name!r} "
-                        f"(newest received: {_sample_text(self.link.newest(j))}{extra})")
-        short = progress.held_by(k, self._holders, self._known, self.window)
-        behind = [f"{self._name_of(o)!r} (newest {'received' if o in self._in_set else 'progress reported'}: "
-                  f"{_sample_text(self._known(o))}, needs >= {k + 1 - self.window})" for o in short]
-        agents = [b for o, b in zip(short, behind) if o < len(self._names)]
-        observers = [b for o, b in zip(short, behind) if o >= len(self._names)]
-        if agents:
-            what.append(f"out-neighbour(s) {', '.join(agents)}")
-        if observers:
-            what.append(f"observer(s) {', '.join(observers)} (they must record every sample: stalled or too slow?)")
-        if behind:
-            what[-1] += f" (flow control, W = {self.window}; progress is reported every {self._stride} samples)"
-        return f"waits for {' and '.join(what)}" if what else "nothing missing (a bug)"
+        """What sample k+1 waits for (:meth:`~consensus_core.runtime.lockstep.LockstepScheduler.waiting_for`)."""
+        return self._lockstep.waiting_for(held=self.link.held() if hasattr(self.link, "held") else {},
+                                          refused=self.link.rejected(),
+                                          manager_gone_at=None if self.topology_lost is None
+                                          else self.topology_lost["t"])
 
     def report(self) -> dict:
         """The node's counters: rejected messages per sender and reason, foreign/malformed topology, real-time
@@ -464,10 +424,10 @@ class AgentNode(Node):
 
     def _on_progress(self, o: int, raw: bytes) -> None:
         """Lockstep: a progress report of out-neighbour (or observer) o (raw bytes; checked by the progress book,
-        an impossible claim clamped to what o can have reached, :meth:`_progress_ceiling`)."""
-        problem = self._progress.receive(o, raw, ceiling=self._progress_ceiling(o))
+        an impossible claim clamped to what o can have reached, :meth:`~consensus_core.runtime.lockstep.LockstepScheduler.ceiling`)."""
+        problem = self._progress.receive(o, raw, ceiling=self._lockstep.ceiling(o))
         if problem is not None:
-            name = self._name_of(o)
+            name = self._lockstep.name_of(o)
             if self._throttle(f"progress {name}"):
                 what = "clamped" if problem[0] == "clamped" else "dropped"
                 self.get_logger().warning(f"{what} a progress report on the topic of {name!r}: {problem[1]} "
@@ -475,24 +435,6 @@ class AgentNode(Node):
             if problem[0] != "clamped":
                 return
         self._advance()
-
-    def _progress_ceiling(self, o: int) -> int | None:
-        """The highest sample out-neighbour (or observer, o >= N) o can have reached by what this agent has
-        published (``consensus_core.progress``, "Forged progress"), or None when nothing bounds it here."""
-        if o >= len(self._names):
-            return self.k                # an observer holds at most the samples this agent published
-        if self._view is not None:
-            return None                  # impairments: o may use older samples of this agent (no bound here)
-
-        def weight_at(m: int) -> tuple[float, int] | None:
-            seg = self._topology.covering(m * self.h)
-            if seg is None:
-                return None
-            nxt = (self.num_samples + 1 if not math.isfinite(seg.valid_until)
-                   else math.floor(seg.valid_until / self.h))     # not beyond the next segment's first sample
-            return float(seg.adjacency[o][self.index]), nxt
-
-        return progress.reachable(self.k, weight_at, last=self.num_samples)
 
     def _on_neighbour(self, j: int) -> None:
         if self.mode == "lockstep":
@@ -513,93 +455,85 @@ class AgentNode(Node):
         else:
             self._process_due()
 
+    # ------------------------------------------------------------------ the run's counters
+    @property
+    def k(self) -> int:
+        """The newest sample published (-1: not started)."""
+        return self._lockstep.k if self._lockstep is not None else self._k
+
+    @property
+    def overruns(self) -> int:
+        """Real time: ticks processed more than one period late."""
+        return self._ticks.overruns
+
+    @property
+    def max_lag(self) -> float:
+        """Real time: the latest a tick was processed [s, wall] (a burst catch-up)."""
+        return self._ticks.max_lag
+
+    @property
+    def stale_uses(self) -> dict[str, int]:
+        """Real time: ticks that used (or, ``drop``, left out) a neighbour's data older than stale_after."""
+        return self._stale.stale_uses
+
+    @property
+    def max_age(self) -> dict[str, float]:
+        """Real time: the oldest data used from each neighbour [s, wall]."""
+        return self._stale.max_age
+
+    @property
+    def _t0_ns(self) -> int | None:
+        return self._ticks.t0_ns
+
     # ------------------------------------------------------------------ lockstep
     def _start_lockstep(self) -> None:
         self._started = True
         self._progress_wall = time.monotonic()
-        self.k = 0
+        report = self._lockstep.start()
         self.link.admit_held()                      # the window moved: held samples within it count
         self._publish(0, np.zeros(self._p), np.zeros(self._m), 0, (), ())
-        self._report_progress(0)
+        self._publish_progress(report)
 
-    def _report_progress(self, k: int, *, waiting: bool = False) -> None:
-        """Lockstep: publish progress k (its state is out) if the rule of :mod:`consensus_core.progress` says
-        so (a multiple of the stride, the last sample, or waiting for a segment), each k at most once."""
-        if k <= self._reported or not progress.reports_progress(k, stride=self._stride, last=self.num_samples,
-                                                                  waiting=waiting):
+    def _publish_progress(self, k: int | None) -> None:
+        """Lockstep: publish progress k (its state is out), when the scheduler says so (k not None)."""
+        if k is None:
             return
-        self._reported = k
         self._progress_pub.publish(cdr.encode_progress(wire.ProgressSample(
             agent_id=self.index, name=self.agent.name, sample=k, stamp_ns=wire.progress_stamp_ns(k, self.h),
             run_id=self._run_id)))
 
     def _advance(self) -> None:
-        """Compute every sample whose inputs are here (at most MAX_SAMPLES_PER_CALLBACK per call)."""
+        """Compute every sample the scheduler allows (at most MAX_SAMPLES_PER_CALLBACK per call)."""
         if not self._started or self.done:
             return
+        sched = self._lockstep
         budget = MAX_SAMPLES_PER_CALLBACK
-        while self.k < self.num_samples:
+        while not sched.finished:
             if budget == 0:
                 self._kick.reset()          # resume after the executor has served the others
                 return
-            k = self.k
-            t_k = k * self.h
-            seg = self._topology.covering(t_k)
-            if seg is None:
-                # the manager has not released it yet: it does once the slowest agent reports its start
-                self._report_progress(k, waiting=True)
+            step = sched.next()
+            if isinstance(step, Wait):      # a segment, an out-neighbour / observer, an in-neighbour's sample
+                self._publish_progress(step.report)
                 return
-            if progress.held_by(k, self._holders, self._known, self.window):
-                return                              # flow control: an out-neighbour or an observer is too far behind
-            row = seg.adjacency[self.index]
-            nb = self._gather(row, k)
-            if not nb.complete:
-                return                                           # wait for the missing sample k
+            k, row, nb = step.k, step.row, step.neighbours
             own, used = (self._xi, nb.xi_hat) if self._bank is None else self._estimates(k, nb.xi_hat)
-            if self._view is None:
+            if sched.view is None:
                 v = cooperative_input(self._K, self._mu, row, own, used)
             else:
-                self._own[k] = self._xi
-                v = impaired_input(self._K, self._mu, row, own, used, view=self._view, k=k,
-                                   own_at=self._own.__getitem__)
+                sched.keep_own(k, self._xi)
+                v = impaired_input(self._K, self._mu, row, own, used, view=sched.view, k=k, own_at=sched.own_at)
             self._v_prev = v
-            self._s = self._step(v, t_k)
+            self._s = self._step(v, k * self.h)
             self._xi = self.stepper.xi_hat(self._s)
-            self.k = k + 1
+            report = sched.completed(k + 1)
             self._progress_wall = time.monotonic()
-            self._publish(self.k, v, self.stepper.plant_input(self._s, v), seg.index, nb.active,
+            self._publish(k + 1, v, self.stepper.plant_input(self._s, v), step.segment.index, nb.active,
                           (0.0,) * len(nb.active))
-            self._report_progress(self.k)
-            self._release(self.k)
+            self._publish_progress(report)
             self.link.admit_held()                  # the window moved: held samples within it count
             budget -= 1
         self._finish()
-
-    def _known(self, o: int) -> int:
-        """Lockstep: what this agent knows of out-neighbour (or observer, o >= N) o's progress (-1: nothing):
-        its newest state received when o is an in-neighbour too, else its newest progress report."""
-        return self.link.newest(o) if o in self._in_set else self._progress.newest(o)
-
-    def _name_of(self, o: int) -> str:
-        """The agent's or (o >= N) the observer's name."""
-        return self._names[o] if o < len(self._names) else self._observer_names[o - len(self._names)]
-
-    def _gather(self, row: np.ndarray, k: int):
-        """Lockstep: the in-neighbours' xi_hat for sample k (through the impairment layer, if any)."""
-        if self._view is None:
-            return gather_neighbours(row, self._in, lambda j: self.link.payload_at(j, k))
-        return gather_impaired(row, self._in, self._view, k, self.link.payload_at)
-
-    def _release(self, k: int) -> None:
-        """Lockstep: free what sample k and later cannot use (with impairments: below the layer's floor)."""
-        if self._view is None:
-            self.link.release_before(k)
-            return
-        floor = min(self._view.floor(k), k)
-        self.link.release_before(floor)
-        for old in [m for m in self._own if m < floor]:
-            del self._own[old]
-        self._view.forget_before(k)
 
     def _finish(self) -> None:
         if not self.done:
@@ -614,19 +548,16 @@ class AgentNode(Node):
 
     def _on_segment_realtime(self, seg: wire.TopologySegment) -> None:
         if not self._started:
-            if seg.index == 0:
-                self._t0_ns = seg.stamp_ns
-            else:                                   # joined late: segment 0 is gone from the history
-                self._t0_ns = seg.stamp_ns - int(round(seg.valid_from / self.settings.time_scale * 1e9))
+            if self._ticks.start(seg):              # joined late: segment 0 is gone from the history
                 self.get_logger().warning(f"first topology segment received is {seg.index}, not 0; "
                                           f"start time estimated from its stamp")
             self._started = True
             if self._resume is not None:
                 self._rejoin(seg)
                 return
-            self.k = 0
+            self._k = 0
             self._publish(0, np.zeros(self._p), np.zeros(self._m), 0, (), ())  # the initial state is known before the start
-            delay = self._t0_ns - self._now_ns()
+            delay = self._ticks.t0_ns - self._now_ns()
             if delay > 0:
                 self._tick.timer_period_ns = delay   # first tick exactly at t0, then every period
             else:
@@ -642,9 +573,9 @@ class AgentNode(Node):
     def _rejoin(self, seg: wire.TopologySegment) -> None:
         """Restarted (``resume``): publish the resumed state as the next due sample, then tick from there."""
         point = self._resume
-        due = math.ceil((self._now_ns() - self._t0_ns) / (self._period * 1e9))
-        k = min(max(point.sample + 1, due), self.num_samples)
-        self.k = self._k0 = self._tick_k = k
+        k = min(max(point.sample + 1, self._ticks.due_sample(self._now_ns())), self.num_samples)
+        self._k = self._k0 = k
+        self._ticks.skip_to(k)
         covering = self._topology.covering(k * self.h) or seg
         self._publish(k, np.zeros(self._p), np.asarray(point.u, dtype=float), covering.index, (), ())
         self.rejoined = {"from_sample": point.sample, "at_sample": k}
@@ -655,40 +586,36 @@ class AgentNode(Node):
         if k >= self.num_samples:
             self._finish()
             return
-        self._tick.timer_period_ns = max(1, self._t0_ns + int(k * self._period * 1e9) - self._now_ns())
+        self._tick.timer_period_ns = max(1, self._ticks.due_at_ns(k) - self._now_ns())
         self._tick.reset()
 
     def _on_tick(self) -> None:
-        if self._tick.timer_period_ns != int(round(self._period * 1e9)):
-            self._tick.timer_period_ns = int(round(self._period * 1e9))   # after the aligned first tick
+        period_ns = int(round(self._ticks.period * 1e9))
+        if self._tick.timer_period_ns != period_ns:
+            self._tick.timer_period_ns = period_ns   # after the aligned first tick
             self._tick.reset()
         self._process_due()
 
     def _process_due(self) -> None:
         """Process the ticks that are due (at most MAX_TICKS_PER_CALLBACK; the rest via the kick timer)."""
-        period_ns = self._period * 1e9
         budget = MAX_TICKS_PER_CALLBACK
         now = self._now_ns()
-        while not self.done and self._t0_ns + self._tick_k * period_ns <= now:
+        while not self.done and self._ticks.due(now):
             if budget == 0:
                 self._kick.reset()
                 return
-            lag = now - (self._t0_ns + self._tick_k * period_ns)
-            if lag > period_ns:
-                self.overruns += 1
-                self.max_lag = max(self.max_lag, lag / 1e9)
-                if self._throttle("late"):
-                    self.get_logger().warning(f"tick {self._tick_k} processed {lag / 1e6:.1f} ms late "
-                                              f"({self.overruns} ticks more than one period late so far)")
+            tick = self._ticks.take(now)
+            if tick.overrun and self._throttle("late"):
+                self.get_logger().warning(f"tick {tick.k} processed {tick.lag_ns / 1e6:.1f} ms late "
+                                          f"({self.overruns} ticks more than one period late so far)")
             self._periods.event(now * 1e-9)
-            self._tick_once(self._tick_k, now)
-            self._tick_k += 1
+            self._tick_once(tick.k, now)
             budget -= 1
 
     def _tick_once(self, k: int, now_ns: int) -> None:
         """Tick k: publish sample k (k >= 1), then compute v_k from the newest data and advance."""
         if k > self._k0:
-            self.k = k
+            self._k = k
             self._publish(k, *self._pending)
         if k >= self.num_samples:
             self._finish()
@@ -714,33 +641,19 @@ class AgentNode(Node):
                 self._warned_missing.add(j)
                 self.get_logger().warning(f"in-neighbour {self._names[j]!r} not heard from yet at t = "
                                           f"{t_k:.4f} s; left out of v until it is (logged once)")
-        ids = list(nb.xi_hat)
-        ts = self.settings.time_scale
-        ages = [(now_ns - self._t0_ns) / 1e9 - newest[j].t / ts for j in ids]
-        used = nb.xi_hat
-        drop = self.settings.config.runtime.stale_policy == "drop"
-        stale = []
-        for j, age in zip(ids, ages):
+        choice = self._stale.apply(row, nb.xi_hat, [self._ticks.age(now_ns, newest[j].t) for j in nb.xi_hat])
+        for j, age in choice.stale.items():
             name = self._names[j]
-            if age > self._stale_after:
-                stale.append(j)
-                self.stale_uses[name] = self.stale_uses.get(name, 0) + 1
-                if self._throttle(f"stale {name}"):
-                    what = "dropped from v, weights renormalised" if drop else "held"
-                    self.get_logger().warning(
-                        f"stale data: xi_hat of {name!r} at t = {t_k:.4f} s is {age:.3f} s old (> runtime."
-                        f"stale_after = {self._stale_after:g} s; {what}; {self.stale_uses[name]} stale ticks so far)")
-            if (not drop or age <= self._stale_after) and age > self.max_age.get(name, -math.inf):
-                self.max_age[name] = age         # the oldest data that entered v
-        if drop and stale:
-            row, used = drop_stale(row, nb.xi_hat, stale)
-            ages = [a for j, a in zip(ids, ages) if j in used]
-            ids = list(used)
-        v = cooperative_input(self._K, self._mu, row, own, used)
+            if self._throttle(f"stale {name}"):
+                what = "dropped from v, weights renormalised" if self._stale.policy == "drop" else "held"
+                self.get_logger().warning(
+                    f"stale data: xi_hat of {name!r} at t = {t_k:.4f} s is {age:.3f} s old (> runtime."
+                    f"stale_after = {self._stale_after:g} s; {what}; {self.stale_uses[name]} stale ticks so far)")
+        v = cooperative_input(self._K, self._mu, choice.row, own, choice.used)
         self._v_prev = v
         self._s = self._step(v, t_k)
         self._xi = self.stepper.xi_hat(self._s)
-        self._pending = (v, self.stepper.plant_input(self._s, v), seg.index, ids, ages)
+        self._pending = (v, self.stepper.plant_input(self._s, v), seg.index, choice.ids, choice.ages)
 
     # ------------------------------------------------------------------ output
     def _publish(self, k: int, v, u, segment: int, ids, ages) -> None:
@@ -758,9 +671,6 @@ class AgentNode(Node):
             topology_segment=int(segment),
             neighbor_ids=ids, neighbor_age=ages, theta=theta)))
 
-
-def _sample_text(k: int) -> str:
-    return "none" if k < 0 else f"sample {k}"
 
 
 def _node_name_from_argv(argv: list[str]) -> str:
