@@ -281,7 +281,7 @@ def test_specific_garbling_names_what_is_wrong(patch, match):
     s = wire.StateSample(agent_id=3, name="ab", sample=7, t=0.5, xi_hat=[1.0], y=[], v=[], u=[], x=[], phi=[])
     with pytest.raises(MessageError, match=match):
         cdr.decode_state(patch(cdr.encode_state(s)))
-    sample, problem = cdr.state_or_reason(patch(cdr.encode_state(s)))
+    sample, problem = cdr.STATE.or_reason(patch(cdr.encode_state(s)))
     assert sample is None and problem[0] == "malformed" and "malformed" in wire.REJECT_REASONS
 
 

@@ -29,7 +29,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("design",),                                                        # the design and its predictions
     ("theory",),                                                        # moments, delay, linear responses
     ("simulation",),                                                    # the engines, Trajectory
-    ("wire", "cdr", "progress", "holding", "diagnostics", "periods", "resume"),   # the runtime's protocol
+    ("wire", "cdr", "receiver", "progress", "holding", "diagnostics", "periods", "resume"),   # the protocol
     ("bag",),                                                           # rosbag2 I/O (rosbags, mcap)
     ("analysis",),                                                      # reports, figures
 )

@@ -45,9 +45,10 @@ peer cannot die alone (its process is this one), so a local peer needs no liveli
 
 The subscriptions are raw (``raw=True``): each message arrives as its CDR bytes and is decoded by
 :mod:`consensus_core.cdr` (bytes that are not a message: reason ``malformed``), then checked by
-:func:`consensus_core.wire.check_state` / :func:`~consensus_core.wire.check_exchange` (the checks every
-reader of the wire shares). The received topology segments live in :mod:`consensus_agent.topology_book`,
-log throttling in :mod:`consensus_agent.throttle`.
+:func:`consensus_core.wire.check_state` / :func:`~consensus_core.wire.check_exchange` and ordered, in one
+:class:`consensus_core.receiver.Receiver` (the receive path every reader of the wire shares). The
+received topology segments live in :mod:`consensus_agent.topology_book`, log throttling in
+:mod:`consensus_agent.throttle`.
 """
 
 from __future__ import annotations
@@ -66,6 +67,7 @@ from consensus_core import cdr, wire
 from consensus_core.design import NetworkDesign
 from consensus_core.holding import SampleHold
 from consensus_core.network.impairments import RealtimeDelivery
+from consensus_core.receiver import Receiver, newer
 
 from . import local_bus, qos, run_filter
 from .throttle import LogThrottle
@@ -136,12 +138,13 @@ class NeighbourLink:
         self._latest: dict[int, Sample] = {}
         self._buffers: dict[int, dict[int, object]] = {j: {} for j in self.buffered}
         self._floor = 0
-        self.dropped: Counter = Counter()
         self._throttle = LogThrottle(5.0)
         profile = qos.state_qos(depth)
         # the observer exchange: the peers' AgentExchange (theta, v) topics; never their AgentState
-        msg_type, topic, self._decode = ((AgentState, wire.state_topic, cdr.state_or_reason) if self._theta is None
-                                         else (AgentExchange, wire.exchange_topic, cdr.exchange_or_reason))
+        msg_type, topic, codec = ((AgentState, wire.state_topic, cdr.STATE) if self._theta is None
+                                  else (AgentExchange, wire.exchange_topic, cdr.EXCHANGE))
+        self._receiver = Receiver(codec, self._names, self._check_content)
+        self._window_bound: int | None = None       # lockstep: the bound the newest ordering used
         # raw: the CDR bytes, decoded by consensus_core.cdr (no rclpy message objects on the hot path); a
         # co-hosted peer's bytes come through the process-local bus instead of DDS (same _receive)
         local = design.config.runtime.local_delivery
@@ -208,61 +211,57 @@ class NeighbourLink:
     def buffered_count(self) -> int:
         return sum(len(b) for b in self._buffers.values())
 
+    @property
+    def dropped(self) -> Counter:
+        """Rejected messages per (sender, reason)."""
+        return self._receiver.dropped
+
     def rejected(self) -> dict[str, dict[str, int]]:
         """Rejected messages: sender (the topic's agent) -> reason -> count."""
-        out: dict[str, dict[str, int]] = {}
-        for (who, reason), n in sorted(self.dropped.items()):
-            out.setdefault(who, {})[reason] = n
-        return out
+        return self._receiver.rejected()
 
     # ------------------------------------------------------------------ reception
     def check(self, j: int, msg: wire.StateSample | wire.ExchangeSample) -> tuple[str, str] | None:
         """Why the (decoded) message on agent j's topic is rejected (``(reason, detail)``), or None."""
-        return self._check(j, msg)[0]
+        return self._receiver.check(j, msg, lambda m: self._order(j, m))
 
-    def _check(self, j: int, msg) -> tuple[tuple[str, str] | None, int | None]:
-        """:meth:`check`, and (lockstep) the window's bound on j's samples it used."""
+    def _check_content(self, msg, j: int) -> tuple[str, str] | None:
         if self._theta is None:
-            problem = wire.check_state(msg, j, self._names[j], self._r, run_id=self._run_id, h=self._h,
-                                       last=self._last)
-        else:                       # the observer exchange: AgentExchange (theta, v)
-            problem = wire.check_exchange(msg, j, self._names[j], self._theta, run_id=self._run_id, h=self._h,
-                                          last=self._last)
+            return wire.check_state(msg, j, self._names[j], self._r, run_id=self._run_id, h=self._h, last=self._last)
+        # the observer exchange: AgentExchange (theta, v)
+        return wire.check_exchange(msg, j, self._names[j], self._theta, run_id=self._run_id, h=self._h,
+                                   last=self._last)
+
+    def _order(self, j: int, msg) -> tuple[str, str] | None:
+        """Lockstep: in order, the early ones held (consensus_core.holding), by the window's bound (kept
+        for the offer); real time: newer than the newest and not beyond the sender's limit."""
+        k = int(msg.sample)
+        if self._keep_history:
+            self._window_bound = bound = self._bound(j)
+            return self._holds[j].refusal(k, bound)
+        problem = newer(k, self._newest[j])
         if problem is not None:
-            return problem, None
-        k, newest = int(msg.sample), self._newest[j]
-        if self._keep_history:      # lockstep: in order, the early ones held (consensus_core.holding)
-            bound = self._bound(j)
-            return self._holds[j].refusal(k, bound), bound
-        if k == newest:
-            return ("duplicate", f"sample {k} received twice"), None
-        if k < newest:
-            return ("stale", f"sample {k} older than the newest received, {newest} (out of order)"), None
+            return problem
         limit = self._limit(j) if self._limit is not None else None
         if limit is not None and k > limit[0]:
             return ("ahead", f"sample {k}, but {self._names[j]!r} cannot be beyond sample {limit[0]} yet "
-                             f"({limit[1]})"), None
-        return None, None
+                             f"({limit[1]})")
+        return None
 
     def _receive(self, j: int, raw: bytes) -> None:
-        name = self._names[j]
-        msg, problem = self._decode(raw)
-        bound = None
-        if problem is None:
-            problem, bound = self._check(j, msg)
+        msg, problem = self._receiver.take(j, raw, lambda m: self._order(j, m))
         if problem is not None:
-            self.dropped[(name, problem[0])] += 1
+            name = self._names[j]
             if self._throttle(name):
-                total = sum(n for (who, _), n in self.dropped.items() if who == name)
                 self._node.get_logger().warning(
-                    f"dropped a message on the topic of {name!r}: {problem[1]} [{total} dropped from {name!r} "
-                    f"so far; logged at most every {self._throttle.period:g} s]")
+                    f"dropped a message on the topic of {name!r}: {problem[1]} [{self._receiver.total(j)} dropped "
+                    f"from {name!r} so far; logged at most every {self._throttle.period:g} s]")
             return
         k = msg.sample
         # read-only views of the received bytes (immutable): nothing writes to a payload
         payload = msg.xi_hat if self._theta is None else (msg.theta, msg.v)
         if self._keep_history:
-            admitted = self._holds[j].offer(k, Sample(k, msg.t, payload), bound)
+            admitted = self._holds[j].offer(k, Sample(k, msg.t, payload), self._window_bound)
             for _, sample in admitted:
                 self._admit(j, sample)
             if not admitted:

@@ -18,8 +18,9 @@ publisher; a topology manager given the node's name in ``expect_ready`` starts o
 (:mod:`consensus_agent.readiness`).
 
 The state subscriptions are raw: each AgentState arrives as its CDR bytes, decoded by
-:mod:`consensus_core.cdr` (bytes that are not one: reason ``malformed``) and checked by
-:func:`consensus_core.wire.check_state`, as the agents' links do. Where the monitor shares the process
+:mod:`consensus_core.cdr` (bytes that are not one: reason ``malformed``), checked by
+:func:`consensus_core.wire.check_state` and ordered (a sample already received: ``duplicate``) in one
+:class:`consensus_core.receiver.Receiver`, as the agents' links do. Where the monitor shares the process
 with the agents (the in-process runner), the bytes come through the process-local bus
 (:mod:`consensus_agent.local_bus`; ``runtime.local_delivery``), not DDS.
 """
@@ -37,6 +38,7 @@ from consensus_interfaces.msg import AgentProgress, AgentState, Topology
 from consensus_core import cdr, progress, wire
 from consensus_core.design import NetworkDesign
 from consensus_core.errors import ConsensusError
+from consensus_core.receiver import Receiver
 from consensus_core.simulation.memory import check_trajectory_memory
 from consensus_core.simulation.trajectory import Trajectory
 
@@ -97,7 +99,7 @@ class RunMonitor:
         self.newest = [-1] * design.N
         self._latest_y: list[np.ndarray | None] = [None] * design.N   # y of each agent's newest sample
         self.received = [0] * design.N
-        self.dropped: Counter = Counter()
+        self._receiver = Receiver(cdr.STATE, self.names, self._check)
         self._throttle = LogThrottle(5.0)
         self.topology = TopologyBook(design)
         self.readiness: ReadinessAnnouncer | None = None
@@ -212,24 +214,32 @@ class RunMonitor:
             if self._throttle("topology"):
                 self.node.get_logger().warning(f"monitor: dropped topology segment {msg.segment}: {problem}")
 
-    def _on_state(self, i: int, raw: bytes) -> None:
-        name = self.names[i]
-        msg, problem = cdr.state_or_reason(raw)
-        if problem is None:
-            problem = wire.check_state(msg, i, name, self.design.xi_len, full=self.collect, sizes=self._sizes[i],
-                                       outputs=self.design.p, run_id=self.design.config.runtime.run_id, h=self.h)
+    @property
+    def dropped(self) -> Counter:
+        """Rejected messages per (sender, reason); the sender ``topology`` for topology segments."""
+        return self._receiver.dropped
+
+    def _check(self, msg: wire.StateSample, i: int) -> tuple[str, str] | None:
+        problem = wire.check_state(msg, i, self.names[i], self.design.xi_len, full=self.collect, sizes=self._sizes[i],
+                                   outputs=self.design.p, run_id=self.design.config.runtime.run_id, h=self.h)
         if problem is None and not 0 <= msg.sample <= self.num_samples:
             problem = ("range", f"sample {msg.sample} outside 0..{self.num_samples}")
+        return problem
+
+    def _order(self, i: int, msg: wire.StateSample) -> tuple[str, str] | None:
+        # the first copy stays (a second with other values would be a forgery: the bag check names it)
+        if self.collect and self._have[int(msg.sample), i]:
+            return "duplicate", f"sample {msg.sample} received twice (the first copy is kept)"
+        return None
+
+    def _on_state(self, i: int, raw: bytes) -> None:
+        name = self.names[i]
+        msg, problem = self._receiver.take(i, raw, lambda m: self._order(i, m))
         if problem is not None:
-            self.dropped[(name, problem[0])] += 1
-            if self._throttle(name):
+            if problem[0] != "duplicate" and self._throttle(name):
                 self.node.get_logger().warning(f"monitor: dropped a message from {name!r}: {problem[1]}")
             return
         k = int(msg.sample)
-        if self.collect and self._have[k, i]:
-            # the first copy stays (a second with other values would be a forgery: the bag check names it)
-            self.dropped[(name, "duplicate")] += 1
-            return
         if self.first_wall is None:
             self.first_wall = time.monotonic()
         self.received[i] += 1

@@ -18,7 +18,7 @@ precompiled :class:`struct.Struct` per layout (the agent's name and the array le
 run). :func:`decode_state` / :func:`decode_exchange` read either byte order back into a sample (arrays
 are read-only numpy views of the bytes, scalars Python ints and floats) and check every length against
 the bytes: a truncated, oversized or garbled message raises :class:`~consensus_core.errors.MessageError`
-(never an ``IndexError`` or ``struct.error``); :func:`state_or_reason` / :func:`exchange_or_reason` turn
+(never an ``IndexError`` or ``struct.error``); :class:`Codec` (one per message type, :data:`STATE`, :data:`EXCHANGE`, :data:`PROGRESS`) pairs them and turns
 that into the receiver's rejection reason ``malformed`` (:data:`consensus_core.wire.REJECT_REASONS`).
 
 Trailing bytes after the last field are accepted and ignored up to the larger of 3 (final alignment
@@ -43,7 +43,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from .errors import MessageError
-from .wire import ExchangeSample, ProgressSample, StateSample
+from .wire import AGENT_EXCHANGE, AGENT_PROGRESS, AGENT_STATE, ExchangeSample, ProgressSample, StateSample
 
 __all__ = [
     "ENCAPSULATION_LE",
@@ -51,13 +51,15 @@ __all__ = [
     "estimated_length",
     "encode_state",
     "decode_state",
-    "state_or_reason",
     "encode_exchange",
     "decode_exchange",
-    "exchange_or_reason",
     "encode_progress",
     "decode_progress",
-    "progress_or_reason",
+    "Codec",
+    "STATE",
+    "EXCHANGE",
+    "PROGRESS",
+    "CODECS",
 ]
 
 #: XCDR1 (plain CDR) little endian, options 0
@@ -506,23 +508,25 @@ def decode_progress(data: Any) -> ProgressSample:
     return ProgressSample(agent_id, name, sample, sec * 1_000_000_000 + nsec, run_id)
 
 
-def _or_reason(decode: Callable[[Any], Any], data: Any) -> tuple[Any, tuple[str, str] | None]:
-    try:
-        return decode(data), None
-    except MessageError as exc:
-        return None, ("malformed", str(exc))
+class Codec(NamedTuple):
+    """The one codec of a message type: its sample record and CDR bytes, both ways (:data:`STATE`,
+    :data:`EXCHANGE`, :data:`PROGRESS`; the receivers, :class:`consensus_core.receiver.Receiver`, decode
+    with it)."""
+
+    msgtype: str
+    encode: Callable[[Any], bytes]
+    decode: Callable[[Any], Any]
+
+    def or_reason(self, data: Any) -> tuple[Any, tuple[str, str] | None]:
+        """``(sample, None)``, or ``(None, ("malformed", detail))`` for bytes :attr:`decode` refuses."""
+        try:
+            return self.decode(data), None
+        except MessageError as exc:
+            return None, ("malformed", str(exc))
 
 
-def state_or_reason(data: Any) -> tuple[StateSample | None, tuple[str, str] | None]:
-    """``(sample, None)``, or ``(None, ("malformed", detail))`` for bytes :func:`decode_state` refuses."""
-    return _or_reason(decode_state, data)
-
-
-def exchange_or_reason(data: Any) -> tuple[ExchangeSample | None, tuple[str, str] | None]:
-    """``(sample, None)``, or ``(None, ("malformed", detail))`` for bytes :func:`decode_exchange` refuses."""
-    return _or_reason(decode_exchange, data)
-
-
-def progress_or_reason(data: Any) -> tuple[ProgressSample | None, tuple[str, str] | None]:
-    """``(sample, None)``, or ``(None, ("malformed", detail))`` for bytes :func:`decode_progress` refuses."""
-    return _or_reason(decode_progress, data)
+STATE = Codec(AGENT_STATE, encode_state, decode_state)
+EXCHANGE = Codec(AGENT_EXCHANGE, encode_exchange, decode_exchange)
+PROGRESS = Codec(AGENT_PROGRESS, encode_progress, decode_progress)
+#: the codec of each message type read and written as bytes
+CODECS = {c.msgtype: c for c in (STATE, EXCHANGE, PROGRESS)}

@@ -108,6 +108,7 @@ from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 
 from . import cdr, wire
+from .receiver import Receiver, newer
 
 __all__ = ["progress_stride", "reports_progress", "held_by", "reachable", "ProgressBook", "ObserverProgress",
            "observer_agent_id"]
@@ -158,10 +159,10 @@ def reachable(k: int, weight_at: Callable[[int], tuple[float, int] | None], *, l
 class ProgressBook:
     """The newest progress reported by each of some agents, from the raw bytes of their progress topics.
 
-    Every message is decoded (:func:`consensus_core.cdr.progress_or_reason`) and checked
-    (:func:`consensus_core.wire.check_progress`: run id, sender, stamp, a sample within the run) before
-    it counts; a report not newer than the newest is a ``duplicate`` / ``stale``. A report beyond the
-    ``ceiling`` the reader gives (the highest sample the sender can have reached, :func:`reachable`) is
+    Every message goes through a :class:`~consensus_core.receiver.Receiver`: decoded
+    (:data:`consensus_core.cdr.PROGRESS`), checked (:func:`consensus_core.wire.check_progress`: run id,
+    sender, stamp, a sample within the run) and ordered (not newer than the newest: ``duplicate`` /
+    ``stale``). A report beyond the ``ceiling`` the reader gives (the highest sample the sender can have reached, :func:`reachable`) is
     ``clamped``: it counts as the ceiling, so an impossible claim neither runs the reader away nor hides
     the sender's later real reports (they are newer than the ceiling). Rejections and clamps are counted
     per (sender, reason) in :attr:`dropped` (reasons: :data:`consensus_core.wire.PROGRESS_REJECT_REASONS`).
@@ -186,7 +187,7 @@ class ProgressBook:
         self._run_id, self._h, self._last = int(run_id), float(h), int(last)
         self._newest = {int(j): -1 for j in agents}
         self._newest.update({self._agents + m: -1 for m in range(len(observers))})
-        self.dropped: Counter = Counter()
+        self._receiver = Receiver(cdr.PROGRESS, self._names, self._check)
 
     @property
     def agents(self) -> tuple[int, ...]:
@@ -200,42 +201,41 @@ class ProgressBook:
         """The smallest newest report over the tracked agents (-1 while one has reported nothing)."""
         return min(self._newest.values(), default=-1)
 
+    @property
+    def dropped(self) -> Counter:
+        """Rejections and clamps per (sender, reason)."""
+        return self._receiver.dropped
+
+    def _check(self, msg: wire.ProgressSample, j: int) -> tuple[str, str] | None:
+        return wire.check_progress(msg, min(j, self._agents), self._names[j], run_id=self._run_id, h=self._h,
+                                   last=self._last)
+
     def receive(self, j: int, raw, *, ceiling: int | None = None) -> tuple[str, str] | None:
         """Take the bytes received on agent j's progress topic; None if accepted (the newest is updated),
         else ``(reason, detail)`` (counted in :attr:`dropped`). ``ceiling``: the highest sample j can have
         reached (None: no bound); a report beyond it is ``clamped`` (the newest becomes the ceiling, if that
         is newer) and returned as such."""
-        msg, problem = cdr.progress_or_reason(raw)
-        if problem is None:
-            problem = wire.check_progress(msg, min(j, self._agents), self._names[j], run_id=self._run_id, h=self._h,
-                                          last=self._last)
-        sample = None if problem is not None else int(msg.sample)
-        clamped = sample is not None and ceiling is not None and sample > ceiling
-        if clamped:
-            sample = int(ceiling)
-        if problem is None:
-            newest = self._newest[j]
-            if clamped:
-                problem = "clamped", (f"progress {msg.sample}, but {self._names[j]!r} cannot be beyond sample "
-                                      f"{ceiling} yet; counted as {max(sample, newest)}")
-            elif sample == newest:
-                problem = "duplicate", f"progress {sample} reported twice"
-            elif sample < newest:
-                problem = "stale", f"progress {sample} older than the newest reported, {newest} (out of order)"
+        def order(msg: wire.ProgressSample) -> tuple[str, str] | None:
+            if ceiling is not None and msg.sample > ceiling:
+                return None                     # clamped: counted below, never refused
+            return newer(int(msg.sample), self._newest[j], what="progress", seen="reported")
+
+        msg, problem = self._receiver.take(j, raw, order)
         if problem is not None:
-            self.dropped[(self._names[j], problem[0])] += 1
-            if not clamped:
-                return problem
-        if sample > self._newest[j]:
+            return problem
+        sample, newest = int(msg.sample), self._newest[j]
+        if ceiling is not None and sample > ceiling:
+            sample = int(ceiling)
+            problem = "clamped", (f"progress {msg.sample}, but {self._names[j]!r} cannot be beyond sample "
+                                  f"{ceiling} yet; counted as {max(sample, newest)}")
+            self._receiver.count(j, "clamped")
+        if sample > newest:
             self._newest[j] = sample
         return problem
 
     def rejected(self, prefix: str = "") -> dict[str, dict[str, int]]:
         """Rejected reports: sender -> ``prefix + reason`` -> count."""
-        out: dict[str, dict[str, int]] = {}
-        for (who, reason), n in sorted(self.dropped.items()):
-            out.setdefault(who, {})[prefix + reason] = n
-        return out
+        return self._receiver.rejected(prefix)
 
 
 def observer_agent_id(num_agents: int) -> int:
