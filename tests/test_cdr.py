@@ -18,6 +18,8 @@ from consensus_core import cdr, wire
 from consensus_core.bag import consensus_typestore, message_types
 from consensus_core.errors import MessageError
 
+from messages import exchange_message, exchange_of, progress_message, state_message, state_of  # noqa: E402 (tests/)
+
 STATE_ARRAYS = ("xi_hat", "y", "v", "u", "x", "phi", "theta", "neighbor_age")
 
 
@@ -93,12 +95,12 @@ def test_state_bytes_are_rosbags_bytes_and_decode_back(store):
     for i in range(N_RANDOM):
         s = random_state(rng, i)
         raw = cdr.encode_state(s)
-        msg = wire.encode_state(types, s)
+        msg = state_message(types, s)
         assert raw == bytes(store.serialize_cdr(msg, wire.AGENT_STATE)), i
         back = cdr.decode_state(raw)
         assert_same_state(back, s._replace(neighbor_ids=np.asarray(s.neighbor_ids, dtype=np.uint64)))
         # rosbags reads our bytes as the same message; we read its big-endian bytes as the same sample
-        assert_same_state(wire.decode_state(store.deserialize_cdr(raw, wire.AGENT_STATE)), back)
+        assert_same_state(state_of(store.deserialize_cdr(raw, wire.AGENT_STATE)), back)
         big = bytes(store.serialize_cdr(msg, wire.AGENT_STATE, little_endian=False))
         assert big[:2] == b"\x00\x00"
         assert_same_state(cdr.decode_state(big), back)
@@ -109,11 +111,11 @@ def test_exchange_bytes_are_rosbags_bytes_and_decode_back(store):
     for i in range(N_RANDOM):
         s = random_exchange(rng, i)
         raw = cdr.encode_exchange(s)
-        msg = wire.encode_exchange(types, s)
+        msg = exchange_message(types, s)
         assert raw == bytes(store.serialize_cdr(msg, wire.AGENT_EXCHANGE)), i
         back = cdr.decode_exchange(raw)
         assert_same_exchange(back, s)
-        assert_same_exchange(wire.decode_exchange(store.deserialize_cdr(raw, wire.AGENT_EXCHANGE)), back)
+        assert_same_exchange(exchange_of(store.deserialize_cdr(raw, wire.AGENT_EXCHANGE)), back)
         big = bytes(store.serialize_cdr(msg, wire.AGENT_EXCHANGE, little_endian=False))
         assert_same_exchange(cdr.decode_exchange(big), back)
 
@@ -131,8 +133,8 @@ def test_bytes_are_what_rclpy_serializes(store):
     types, rng = qos.message_types(), np.random.default_rng(13)
     for i in range(60):
         s, e = random_state(rng, i), random_exchange(rng, i + 1)
-        for raw, msg, cls in ((cdr.encode_state(s), wire.encode_state(types, s), AgentState),
-                              (cdr.encode_exchange(e), wire.encode_exchange(types, e), AgentExchange)):
+        for raw, msg, cls in ((cdr.encode_state(s), state_message(types, s), AgentState),
+                              (cdr.encode_exchange(e), exchange_message(types, e), AgentExchange)):
             theirs = serialize_message(msg)[:len(raw)]
             assert len(theirs) == len(raw), i
             assert all(a == 0 for a, b in zip(raw, theirs) if a != b), i
@@ -140,9 +142,9 @@ def test_bytes_are_what_rclpy_serializes(store):
             assert store.serialize_cdr(store.deserialize_cdr(theirs, name), name) == raw, i
             back = deserialize_message(raw, cls)
             if cls is AgentState:
-                assert_same_state(wire.decode_state(back), cdr.decode_state(raw))
+                assert_same_state(state_of(back), cdr.decode_state(raw))
             else:
-                assert_same_exchange(wire.decode_exchange(back), cdr.decode_exchange(raw))
+                assert_same_exchange(exchange_of(back), cdr.decode_exchange(raw))
 
 
 def test_layout_of_a_known_message():
@@ -226,10 +228,10 @@ def test_what_serialize_message_returns_decodes(store):
         s, e = random_state(rng, i), random_exchange(rng, i + 1)
         p = wire.ProgressSample(agent_id=s.agent_id, name=s.name, sample=s.sample, stamp_ns=i * 10_000_000,
                                 run_id=s.run_id)
-        for msg, cls, decode, mine in ((wire.encode_state(types, s), AgentState, cdr.decode_state, cdr.encode_state(s)),
-                                       (wire.encode_exchange(types, e), AgentExchange, cdr.decode_exchange,
+        for msg, cls, decode, mine in ((state_message(types, s), AgentState, cdr.decode_state, cdr.encode_state(s)),
+                                       (exchange_message(types, e), AgentExchange, cdr.decode_exchange,
                                         cdr.encode_exchange(e)),
-                                       (wire.encode_progress(types, p), AgentProgress, cdr.decode_progress,
+                                       (progress_message(types, p), AgentProgress, cdr.decode_progress,
                                         cdr.encode_progress(p))):
             raw = serialize_message(msg)
             longer += len(raw) > len(mine) + 3
@@ -241,9 +243,9 @@ def test_what_serialize_message_returns_decodes(store):
             back = decode(raw)
             theirs = deserialize_message(raw, cls)
             if cls is AgentState:
-                assert_same_state(back, wire.decode_state(theirs))
+                assert_same_state(back, state_of(theirs))
             elif cls is AgentExchange:
-                assert_same_exchange(back, wire.decode_exchange(theirs))
+                assert_same_exchange(back, exchange_of(theirs))
             else:
                 assert back == cdr.decode_progress(mine) == p
             with pytest.raises(MessageError, match="oversized"):
@@ -343,8 +345,8 @@ def test_one_bytes_object_handed_to_several_receivers_decodes_as_every_copy_of_i
                                                          s.run_id)) for s in samples]
     assert len(states[0]) == len(states[1]) and states[0] != states[1]
     for k in [0, 0, 0, 1, 0, 1, 1, 2, 3, 2, 4, 5, 5, 0]:
-        want_s = wire.decode_state(store.deserialize_cdr(states[k], wire.AGENT_STATE))
-        want_x = wire.decode_exchange(store.deserialize_cdr(exchanges[k], wire.AGENT_EXCHANGE))
+        want_s = state_of(store.deserialize_cdr(states[k], wire.AGENT_STATE))
+        want_x = exchange_of(store.deserialize_cdr(exchanges[k], wire.AGENT_EXCHANGE))
         for raw in (states[k], bytes(bytearray(states[k])), memoryview(states[k]), states[k]):
             assert_same_state(cdr.decode_state(raw), want_s)
         for raw in (exchanges[k], bytes(bytearray(exchanges[k])), memoryview(exchanges[k]), exchanges[k]):

@@ -33,6 +33,8 @@ from consensus_core.holding import SampleHold
 from consensus_core.progress import (ObserverProgress, ProgressBook, held_by, observer_agent_id, progress_stride,
                                      reachable, reports_progress)
 
+from messages import progress_message, progress_of  # noqa: E402 (tests/)
+
 
 def test_stride_is_half_the_window_and_at_least_one():
     assert [progress_stride(w) for w in (1, 2, 3, 4, 5, 100, 101)] == [1, 1, 1, 2, 2, 50, 50]
@@ -549,9 +551,9 @@ def test_progress_bytes_are_rosbags_bytes_and_decode_back():
         s = wire.ProgressSample(agent_id=int(rng.integers(0, 2**32)), name=name, sample=int(rng.integers(0, 2**63)),
                                 stamp_ns=int(rng.integers(0, 2**40)), run_id=int(rng.integers(0, 2**63)))
         raw = cdr.encode_progress(s)
-        msg = wire.encode_progress(types, s)
+        msg = progress_message(types, s)
         assert raw == bytes(store.serialize_cdr(msg, wire.AGENT_PROGRESS)), i
         assert cdr.decode_progress(raw) == s
-        assert wire.decode_progress(store.deserialize_cdr(raw, wire.AGENT_PROGRESS)) == s
+        assert progress_of(store.deserialize_cdr(raw, wire.AGENT_PROGRESS)) == s
         big = bytes(store.serialize_cdr(msg, wire.AGENT_PROGRESS, little_endian=False))
         assert cdr.decode_progress(big) == s

@@ -1,6 +1,6 @@
-"""consensus_core.wire.check_state / decode_topology: what a receiver refuses, and why (issue 10).
+"""consensus_core.wire.check_state / decode_topology: what a receiver refuses, and why.
 
-Synthetic messages (rosbags classes through the wire encoders, no ROS): each reason of
+Synthetic messages (rosbags classes, their CDR bytes read by consensus_core.cdr as the nodes read them; no ROS): each reason of
 ``wire.REJECT_REASONS`` that check_state decides is produced by exactly the message that should cause it.
 """
 
@@ -31,8 +31,13 @@ def state(store, **kw):
     return agent_state_message(store, **fields)
 
 
-def check(msg, **kw):
-    return wire.check_state(wire.decode_state(msg), 1, "b", 3, run_id=42, h=H, last=100, **kw)
+def decoded(store, msg) -> wire.StateSample:
+    """What a receiver checks: the message's CDR bytes (rosbags) decoded by consensus_core.cdr."""
+    return cdr.decode_state(bytes(store.serialize_cdr(msg, wire.AGENT_STATE)))
+
+
+def check(store, msg, **kw):
+    return wire.check_state(decoded(store, msg), 1, "b", 3, run_id=42, h=H, last=100, **kw)
 
 
 @pytest.mark.parametrize("fields, reason", [
@@ -47,25 +52,21 @@ def check(msg, **kw):
     ({"sample": 6}, "stamp"),
 ])
 def test_check_state_reasons(store, fields, reason):
-    msg = state(store, **fields)
-    problem = check(msg)
+    problem = check(store, state(store, **fields))
     assert (problem[0] if problem else None) == reason
-    # the nodes' raw path: the same check on the message's CDR bytes decoded by consensus_core.cdr
-    raw = bytes(store.serialize_cdr(msg, wire.AGENT_STATE))
-    assert wire.check_state(cdr.decode_state(raw), 1, "b", 3, run_id=42, h=H, last=100) == problem
     if reason is not None:
         assert reason in wire.REJECT_REASONS
 
 
 def test_foreign_run_is_decided_first(store):
     # another run's message is "foreign", whatever else is wrong with it (its agents may differ)
-    assert check(state(store, run_id=7, agent_id=9, xi_hat=np.zeros(1)))[0] == "foreign_run"
+    assert check(store, state(store, run_id=7, agent_id=9, xi_hat=np.zeros(1)))[0] == "foreign_run"
     # without a run id to compare with (a bag of unknown origin) the run is not checked
-    assert wire.check_state(wire.decode_state(state(store, run_id=7)), 1, "b", 3) is None
+    assert wire.check_state(decoded(store, state(store, run_id=7)), 1, "b", 3) is None
 
 
 def test_run_id_round_trips_and_defaults_to_zero(store):
-    assert wire.decode_state(state(store, run_id=2**64 - 1)).run_id == 2**64 - 1
+    assert decoded(store, state(store, run_id=2**64 - 1)).run_id == 2**64 - 1
 
     class Old:                      # a message of the definition before run_id existed
         pass

@@ -78,7 +78,8 @@ def ready_qos() -> QoSProfile:
 
 @lru_cache(maxsize=1)
 def message_types() -> wire.MessageTypes:
-    """The rclpy message classes for :func:`consensus_core.wire.encode_state` and friends."""
+    """The rclpy message classes
+    for :func:`consensus_core.wire.encode_topology` and :func:`~consensus_core.wire.encode_experiment`."""
     from builtin_interfaces.msg import Time
     from std_msgs.msg import Header
 

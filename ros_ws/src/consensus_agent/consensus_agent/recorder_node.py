@@ -392,9 +392,7 @@ def _no_run_id(raw: bytes, cls: type, run_id: int) -> tuple[Any, str | None]:
 
 #: per message type: (decoded, None) when the message is this run's, else (decoded or None, reason)
 _RUN_CHECKS: dict[str, Callable[[bytes, type, int], tuple[Any, str | None]]] = {
-    wire.AGENT_STATE: _by_field(cdr.decode_state),
-    wire.AGENT_EXCHANGE: _by_field(cdr.decode_exchange),
-    wire.AGENT_PROGRESS: _by_field(cdr.decode_progress),
+    **{msgtype: _by_field(codec.decode) for msgtype, codec in cdr.CODECS.items()},
     wire.TOPOLOGY: _by_field(None),
     wire.EXPERIMENT: _experiment,
     wire.DIAGNOSTIC_ARRAY: _diagnostics,

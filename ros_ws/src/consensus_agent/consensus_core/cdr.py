@@ -186,7 +186,7 @@ _F64 = np.dtype(np.float64)
 
 def encode_state(s: StateSample) -> bytes:
     """The CDR bytes (XCDR1, little endian) of ``AgentState`` ``s``: header.stamp = t_k rounded to ns,
-    header.frame_id = the agent's name (what :func:`consensus_core.wire.encode_state` builds)."""
+    header.frame_id = the agent's name."""
     t = float(s.t)
     sec, nsec = _stamp(s, "AgentState", t)
     xi_hat, y, v, u, x, phi, theta = (_floats(s.xi_hat), _floats(s.y), _floats(s.v), _floats(s.u), _floats(s.x),

@@ -5,10 +5,14 @@ Every part that talks over the wire or reads what went over it uses this module:
 topology manager, the monitor and the recorder (with rclpy message classes, through
 :mod:`consensus_agent.qos`), and the bag exporter and reader (with rosbags message classes). It never
 imports rclpy: the message classes are passed in as a :class:`MessageTypes`, and decoding only reads
-attributes, which rclpy and rosbags messages both have. On the hot path (AgentState, AgentExchange) the
-nodes do not build message objects: :mod:`consensus_core.cdr` writes and reads the same messages as CDR
-bytes, into and from :class:`StateSample` / :class:`ExchangeSample`, and :func:`check_state` /
-:func:`check_exchange` check those decoded samples whichever way they were decoded.
+attributes, which rclpy and rosbags messages both have. AgentState, AgentExchange and AgentProgress have
+one codec each, :mod:`consensus_core.cdr` (their records :class:`StateSample`, :class:`ExchangeSample`,
+:class:`ProgressSample` as CDR bytes and back): no node builds or parses a message object of them (the
+bag reader reads a bag's messages with the definitions it embeds, into the same records), and
+:func:`check_state` / :func:`check_exchange` / :func:`check_progress` check the decoded samples
+(:class:`consensus_core.receiver.Receiver` runs the whole receive path). Topology and Experiment, rare
+and small, are built and read here as message objects (:func:`encode_topology`, :func:`decode_topology`,
+:func:`encode_experiment`, :func:`decode_experiment`).
 
 Topics are RELATIVE to the node namespace (``runtime.namespace`` by default, ``-r __ns:=/exp2`` or the
 launcher's ``--namespace`` to move a whole experiment):
@@ -75,14 +79,8 @@ __all__ = [
     "ProgressSample",
     "TopologySegment",
     "ExperimentInfo",
-    "encode_state",
-    "decode_state",
     "check_state",
-    "encode_exchange",
-    "decode_exchange",
     "check_exchange",
-    "encode_progress",
-    "decode_progress",
     "check_progress",
     "progress_stamp_ns",
     "encode_topology",
@@ -322,44 +320,9 @@ def stamp_ns(stamp: Any) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
-def _f64(values: Any) -> np.ndarray:
-    return np.ascontiguousarray(np.asarray(values, dtype=np.float64).ravel())
-
-
 # ------------------------------------------------------------------------------------------------
 # AgentState
 # ------------------------------------------------------------------------------------------------
-def encode_state(types: MessageTypes, s: StateSample) -> Any:
-    """The ``AgentState`` message of ``s``; ``header.stamp`` = t_k (simulation time, rounded to ns),
-    ``header.frame_id`` = the agent's name."""
-    ids = s.neighbor_ids
-    ages = _f64(s.neighbor_age)
-    if ages.size != len(ids):
-        raise ValueError(f"agent {s.name!r} sample {s.sample}: neighbor_age has {ages.size} entries, "
-                         f"neighbor_ids {len(ids)}")
-    return types.AgentState(
-        header=types.Header(stamp=_time(types, round(float(s.t) * 1e9)), frame_id=s.name),
-        agent_id=int(s.agent_id), sample=int(s.sample), t=float(s.t),
-        xi_hat=_f64(s.xi_hat), y=_f64(s.y), v=_f64(s.v), u=_f64(s.u), x=_f64(s.x), phi=_f64(s.phi),
-        topology_segment=int(s.topology_segment), neighbor_ids=types.uint32_array(ids), neighbor_age=ages,
-        theta=_f64(s.theta), run_id=int(s.run_id),
-    )
-
-
-def decode_state(msg: Any) -> StateSample:
-    """An ``AgentState`` message (rclpy or rosbags) as a :class:`StateSample` (no checks: see
-    :func:`check_state`)."""
-    return StateSample(
-        agent_id=int(msg.agent_id), name=str(msg.header.frame_id), sample=int(msg.sample), t=float(msg.t),
-        xi_hat=np.asarray(msg.xi_hat, dtype=np.float64), y=np.asarray(msg.y, dtype=np.float64),
-        v=np.asarray(msg.v, dtype=np.float64), u=np.asarray(msg.u, dtype=np.float64),
-        x=np.asarray(msg.x, dtype=np.float64), phi=np.asarray(msg.phi, dtype=np.float64),
-        topology_segment=int(msg.topology_segment), neighbor_ids=tuple(int(j) for j in msg.neighbor_ids),
-        neighbor_age=tuple(float(a) for a in msg.neighbor_age), theta=np.asarray(msg.theta, dtype=np.float64),
-        run_id=run_id_of(msg),
-    )
-
-
 def run_id_of(msg: Any) -> int:
     """``msg.run_id``; 0 for a message of a definition without the field (a bag recorded before it)."""
     return int(getattr(msg, "run_id", 0))
@@ -431,9 +394,9 @@ def check_state(s: StateSample, j: int, name: str, r: int, *, full: bool = False
     """Why the AgentState ``s`` (received on agent ``j``'s state topic) is malformed, or None if it is
     acceptable.
 
-    ``s`` is a decoded message: :func:`decode_state` of a message object (rclpy, rosbags) or
-    :func:`consensus_core.cdr.decode_state` of its raw bytes (the nodes' raw subscriptions): one check for
-    both. Returns ``(reason, detail)``: reason is one of ``foreign_run`` (``run_id`` given and not the
+    ``s`` is a decoded message: :func:`consensus_core.cdr.decode_state` of its raw bytes (the nodes'
+    raw subscriptions), or the bag reader's sample of a message object decoded with the bag's own
+    definitions: one check for both. Returns ``(reason, detail)``: reason is one of ``foreign_run`` (``run_id`` given and not the
     message's), ``sender`` (agent_id / frame_id do not match the topic), ``length``, ``non_finite``,
     ``stamp`` (with ``h``: t is not k h, the simulation time of its sample) and ``ahead`` (with
     ``last``: sample > last, beyond the horizon); detail says what was expected and found (see
@@ -468,21 +431,6 @@ def check_state(s: StateSample, j: int, name: str, r: int, *, full: bool = False
 # ------------------------------------------------------------------------------------------------
 # AgentExchange
 # ------------------------------------------------------------------------------------------------
-def encode_exchange(types: MessageTypes, s: ExchangeSample) -> Any:
-    """The ``AgentExchange`` message of ``s`` (stamp t_k rounded to ns, frame_id the agent's name)."""
-    return types.AgentExchange(
-        header=types.Header(stamp=_time(types, round(float(s.t) * 1e9)), frame_id=s.name),
-        agent_id=int(s.agent_id), sample=int(s.sample), t=float(s.t), theta=_f64(s.theta), v=_f64(s.v),
-        run_id=int(s.run_id))
-
-
-def decode_exchange(msg: Any) -> ExchangeSample:
-    """An ``AgentExchange`` message as an :class:`ExchangeSample` (no checks: see :func:`check_exchange`)."""
-    return ExchangeSample(agent_id=int(msg.agent_id), name=str(msg.header.frame_id), sample=int(msg.sample),
-                          t=float(msg.t), theta=np.asarray(msg.theta, dtype=np.float64),
-                          v=np.asarray(msg.v, dtype=np.float64), run_id=run_id_of(msg))
-
-
 def check_exchange(s: ExchangeSample, j: int, name: str, theta: int, outputs: int = 1, *,
                    run_id: int | None = None, h: float | None = None,
                    last: int | None = None) -> tuple[str, str] | None:
@@ -509,18 +457,6 @@ def check_exchange(s: ExchangeSample, j: int, name: str, theta: int, outputs: in
 def progress_stamp_ns(sample: int, h: float) -> int:
     """The header stamp of a progress report of ``sample``: t_k = k h rounded to ns (as AgentState's)."""
     return round(float(int(sample) * h) * 1e9)
-
-
-def encode_progress(types: MessageTypes, s: ProgressSample) -> Any:
-    """The ``AgentProgress`` message of ``s`` (stamp ``s.stamp_ns``, frame_id the agent's name)."""
-    return types.AgentProgress(header=types.Header(stamp=_time(types, s.stamp_ns), frame_id=s.name),
-                               agent_id=int(s.agent_id), sample=int(s.sample), run_id=int(s.run_id))
-
-
-def decode_progress(msg: Any) -> ProgressSample:
-    """An ``AgentProgress`` message as a :class:`ProgressSample` (no checks: see :func:`check_progress`)."""
-    return ProgressSample(agent_id=int(msg.agent_id), name=str(msg.header.frame_id), sample=int(msg.sample),
-                          stamp_ns=stamp_ns(msg.header.stamp), run_id=run_id_of(msg))
 
 
 #: Why a received AgentProgress is rejected (an agent's report counts them as ``progress_<reason>`` per

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from .. import wire
+from .. import cdr, wire
 from ..errors import BagError
 from ..simulation.trajectory import Trajectory
 from .records import TopologySegmentRecord
@@ -125,12 +125,12 @@ def write_trajectory_bag(
                 if (i, k) in skip:
                     continue
                 nbrs = np.flatnonzero(seg.adjacency[i] > 0) if seg is not None else np.zeros(0, dtype=int)
-                msg = wire.encode_state(types, wire.StateSample(
+                raw = cdr.encode_state(wire.StateSample(
                     agent_id=i, name=traj.agent_names[i], sample=k, t=t_k, xi_hat=traj.xi_hat[r, i],
                     y=traj.y[r, i], v=traj.v[r, i], u=traj.u[i][r], x=traj.x[i][r], phi=traj.phi[i][r],
                     topology_segment=seg.segment if seg is not None else 0, neighbor_ids=nbrs,
                     neighbor_age=np.zeros(len(nbrs)), run_id=run_id))
-                rec.write_message(topics[i], start_ns + round(t_k * 1e9) + i, msg)
+                rec.write_raw(topics[i], start_ns + round(t_k * 1e9) + i, raw)
         for seg in pending:  # segments starting after the last sample
             write_segment(seg)
     return path

@@ -105,6 +105,21 @@ def _expected_agent_names(experiment: dict[str, Any] | None) -> list[str] | None
     return [str(n) for n in names] if names and all(n is not None for n in names) else None
 
 
+def _state_sample(msg: Any) -> wire.StateSample:
+    """An ``AgentState`` decoded with the bag's own definition as a :class:`~consensus_core.wire.StateSample`
+    (for :func:`~consensus_core.wire.check_state`): a definition before ``run_id`` (or ``theta``) reads as 0
+    (empty). The nodes' bytes are read by :func:`consensus_core.cdr.decode_state`, which needs the current
+    definition."""
+    return wire.StateSample(
+        agent_id=int(msg.agent_id), name=str(msg.header.frame_id), sample=int(msg.sample), t=float(msg.t),
+        xi_hat=np.asarray(msg.xi_hat, dtype=np.float64), y=np.asarray(msg.y, dtype=np.float64),
+        v=np.asarray(msg.v, dtype=np.float64), u=np.asarray(msg.u, dtype=np.float64),
+        x=np.asarray(msg.x, dtype=np.float64), phi=np.asarray(msg.phi, dtype=np.float64),
+        topology_segment=int(msg.topology_segment), neighbor_ids=tuple(int(j) for j in msg.neighbor_ids),
+        neighbor_age=tuple(float(a) for a in msg.neighbor_age),
+        theta=np.asarray(getattr(msg, "theta", ()), dtype=np.float64), run_id=wire.run_id_of(msg))
+
+
 class _Admission:
     """Which recorded messages belong to the recorded run (the rest is counted, not kept).
 
@@ -144,7 +159,7 @@ class _Admission:
             return False
         j = self._index.get(name, int(msg.agent_id))
         lengths = tuple(len(getattr(msg, f)) for f in ("xi_hat", "y", "v", "u", "x", "phi"))
-        problem = wire.check_state(wire.decode_state(msg), j, name, lengths[0], run_id=self._run_id, last=self._last)
+        problem = wire.check_state(_state_sample(msg), j, name, lengths[0], run_id=self._run_id, last=self._last)
         if problem is None and self._h is not None:
             kh = int(msg.sample) * self._h          # other engines' t may differ from k h in the last bits
             if not abs(float(msg.t) - kh) <= 1e-9 * max(1.0, abs(kh)):

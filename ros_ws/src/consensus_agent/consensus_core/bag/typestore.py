@@ -137,7 +137,8 @@ def embedded_definition(
 
 
 def message_types(store: Typestore) -> wire.MessageTypes:
-    """The rosbags message classes of ``store`` for :func:`consensus_core.wire.encode_state` and friends."""
+    """The rosbags message classes of ``store``
+    for :func:`consensus_core.wire.encode_topology` and :func:`~consensus_core.wire.encode_experiment`."""
     return wire.MessageTypes(AgentState=store.types[AGENT_STATE], Topology=store.types[TOPOLOGY],
                              Experiment=store.types[EXPERIMENT], AgentExchange=store.types[AGENT_EXCHANGE],
                              AgentProgress=store.types[AGENT_PROGRESS],
