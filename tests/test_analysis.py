@@ -22,7 +22,7 @@ from consensus_core.analysis.run_report import (
     path_segments,
     switch_count,
 )
-from consensus_core.bag import Sidecar, TopologySegmentRecord, read_run, write_trajectory_bag
+from consensus_core.bag import Sidecar, TopologySegment, read_run, write_trajectory_bag
 from consensus_core.simulation.trajectory import Trajectory
 
 LAM = 1.3
@@ -36,10 +36,10 @@ PATH = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], dtype=float)
 
 # Known timeline: mode 0 on [0,2) and [5,6.5), mode 1 on [2,5) and [6.5, inf); T = 10.
 SEGMENTS = [
-    TopologySegmentRecord(0, 0, "ring", 0.0, 2.0, RING, 0),
-    TopologySegmentRecord(1, 1, "path", 2.0, 5.0, PATH, 0),
-    TopologySegmentRecord(2, 0, "ring", 5.0, 6.5, RING, 0),
-    TopologySegmentRecord(3, 1, "path", 6.5, math.inf, PATH, 0),
+    TopologySegment(index=0, mode=0, valid_from=0.0, valid_until=2.0, graph_name="ring", adjacency=RING),
+    TopologySegment(index=1, mode=1, valid_from=2.0, valid_until=5.0, graph_name="path", adjacency=PATH),
+    TopologySegment(index=2, mode=0, valid_from=5.0, valid_until=6.5, graph_name="ring", adjacency=RING),
+    TopologySegment(index=3, mode=1, valid_from=6.5, valid_until=math.inf, graph_name="path", adjacency=PATH),
 ]
 OCC = {0: (2.0 + 1.5) / 10.0, 1: (3.0 + 3.5) / 10.0}
 

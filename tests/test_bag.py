@@ -24,7 +24,7 @@ from consensus_core.bag import (
     STORAGES,
     BagRecorder,
     Sidecar,
-    TopologySegmentRecord,
+    TopologySegment,
     consensus_typestore,
     message_definitions,
     needs_recovery,
@@ -148,7 +148,7 @@ def test_round_trip_every_field(tmp_path, storage):
     np.testing.assert_array_equal(tr.mode, _expected_mode(k))
 
     # Topology: published open-ended; each segment ends where the next starts.
-    assert [s.segment for s in run.topology] == [0, 1, 2]
+    assert [s.index for s in run.topology] == [0, 1, 2]
     assert [s.mode for s in run.topology] == [0, 1, 0]
     assert [s.graph_name for s in run.topology] == ["ring", "star", "ring"]
     assert [s.valid_from for s in run.topology] == [0.0, 0.2, 0.35]
@@ -317,7 +317,8 @@ def test_trajectory_export_round_trip(tmp_path):
         u=[rng.normal(size=(k1, 2)) for _ in range(2)], x=[rng.normal(size=(k1, 3)) for _ in range(2)],
         phi=[np.zeros((k1, 0)), rng.normal(size=(k1, 2))], mode=np.zeros(k1, dtype=int),
     )
-    segs = [TopologySegmentRecord(0, 0, "pair", 0.0, math.inf, np.array([[0, 1.0], [1.0, 0]]), 0)]
+    segs = [TopologySegment(index=0, mode=0, valid_from=0.0, valid_until=math.inf,
+                            graph_name="pair", adjacency=np.array([[0, 1.0], [1.0, 0]]))]
     for storage in STORAGES:
         bag = write_trajectory_bag(tmp_path / storage, traj, segments=segs, storage=storage,
                                    experiment=Sidecar("e", "agents:\n- name: a\n- name: b\n", "{}\n"))

@@ -15,7 +15,6 @@ from consensus_core.errors import MarkovError
 from consensus_core.network.markov import (
     FastPaths,
     MarkovPath,
-    Segment,
     modes_on_grid,
     modes_on_grid_batch,
     sample_paths_fast,
@@ -25,6 +24,7 @@ from consensus_core.network.markov import (
     stationary_distribution,
     validate_generator,
 )
+from consensus_core.network.segment import TopologySegment
 
 PAPER_Q = np.array([[-1.0, 1.0], [1.0, -1.0]])  # Section VI, switching example
 Q3 = np.array([[-3.0, 3.0, 0.0], [1.0, -5.0, 4.0], [0.5, 1.5, -2.0]])  # q_02 = 0 on purpose
@@ -88,7 +88,7 @@ def test_shorter_horizon_is_a_prefix_of_longer_one():
 def test_segments_tile_the_horizon_and_modes_alternate():
     path = sample_path_from_seed(Q3, horizon=20.0, initial_mode=2, seed=1)
     segs = path.segments()
-    assert segs[0] == Segment(index=0, mode=2, valid_from=0.0, valid_until=segs[1].valid_from)
+    assert segs[0] == TopologySegment(index=0, mode=2, valid_from=0.0, valid_until=segs[1].valid_from)
     assert [s.index for s in segs] == list(range(len(segs)))
     assert segs[-1].valid_until == 20.0
     for s0, s1 in zip(segs, segs[1:]):
@@ -105,7 +105,7 @@ def test_mode_at_switch_time_is_the_new_mode():
     assert path.mode_at(1.0) == 1  # right-continuous
     assert path.mode_at(2.5) == 0
     assert path.mode_at(4.0) == 0
-    assert path.segment_at(1.0) == Segment(index=1, mode=1, valid_from=1.0, valid_until=2.5)
+    assert path.segment_at(1.0) == TopologySegment(index=1, mode=1, valid_from=1.0, valid_until=2.5)
     np.testing.assert_allclose(path.occupancy(), [2.5 / 4.0, 1.5 / 4.0])
     with pytest.raises(MarkovError, match="expected times in"):
         path.mode_at(4.0001)
@@ -125,7 +125,7 @@ def test_modes_on_grid_matches_mode_at():
 
 def test_one_state_chain_has_one_segment():
     path = sample_path_from_seed([[0.0]], horizon=12.0, initial_mode="stationary", seed=0)
-    assert path.segments() == [Segment(index=0, mode=0, valid_from=0.0, valid_until=12.0)]
+    assert path.segments() == [TopologySegment(index=0, mode=0, valid_from=0.0, valid_until=12.0)]
     np.testing.assert_array_equal(path.occupancy(), [1.0])
 
 

@@ -28,7 +28,7 @@ from consensus_core.analysis import metrics
 from consensus_core.analysis.bag_report import summary_lines
 from consensus_core.analysis.comparison import comparison_rows
 from consensus_core.analysis.run_report import analyse_run, analyse_trajectory
-from consensus_core.bag import Sidecar, TopologySegmentRecord, read_run, write_trajectory_bag
+from consensus_core.bag import Sidecar, TopologySegment, read_run, write_trajectory_bag
 from consensus_core.config import load_experiment, parse_experiment
 from consensus_core.design.network_design import design_network
 from consensus_core.errors import ConfigError, LinearizationError
@@ -330,7 +330,8 @@ def test_bag_round_trip_keeps_every_channel(tmp_path):
     short = Trajectory(t=traj.t[:301], agent_names=traj.agent_names, y=traj.y[:301], xi_hat=traj.xi_hat[:301],
                        v=traj.v[:301], u=[u[:301] for u in traj.u], x=[x[:301] for x in traj.x],
                        phi=[q[:301] for q in traj.phi], mode=traj.mode[:301])
-    seg = TopologySegmentRecord(0, 0, d.graph_names[0], 0.0, float("inf"), d.adjacencies[0], 0)
+    seg = TopologySegment(index=0, mode=0, valid_from=0.0, valid_until=float("inf"),
+                          graph_name=d.graph_names[0], adjacency=d.adjacencies[0])
     exp = Sidecar(d.config.name, d.config.to_yaml(), d.to_yaml())
     bag = write_trajectory_bag(tmp_path / "mimo", short, segments=[seg], experiment=exp)
     run = read_run(bag)

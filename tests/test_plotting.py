@@ -9,7 +9,7 @@ import sys
 import numpy as np
 from matplotlib.figure import Figure
 
-from consensus_core.bag import TopologySegmentRecord
+from consensus_core.bag import TopologySegment
 from consensus_core.analysis.metrics import disagreement, fit_decay_rate
 from consensus_core.analysis.plotting import plot_disagreement, plot_outputs, plot_topology_timeline, save_figure
 from consensus_core.simulation.trajectory import Trajectory
@@ -26,8 +26,9 @@ def _traj() -> Trajectory:
 def test_figures_and_files(tmp_path):
     traj = _traj()
     fit = fit_decay_rate(traj.t, disagreement(traj.y))
-    segs = [TopologySegmentRecord(0, 0, "G1", 0.0, 1.0, np.eye(3), 0),
-            TopologySegmentRecord(1, 1, "G2", 1.0, math.inf, np.eye(3), 0)]
+    segs = [TopologySegment(index=0, mode=0, valid_from=0.0, valid_until=1.0, graph_name="G1", adjacency=np.eye(3)),
+            TopologySegment(index=1, mode=1, valid_from=1.0, valid_until=math.inf,
+                            graph_name="G2", adjacency=np.eye(3))]
     figs = {
         "outputs": plot_outputs(traj),
         "disagreement": plot_disagreement(traj, fit=fit, predicted_speed=2.0),

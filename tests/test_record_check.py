@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from consensus_agent.launch.record_check import FIELDS, decide
-from consensus_core.bag import Sidecar, TopologySegmentRecord, write_trajectory_bag
+from consensus_core.bag import Sidecar, TopologySegment, write_trajectory_bag
 from consensus_core.simulation.trajectory import Trajectory
 
 K = 20
@@ -33,7 +33,8 @@ def _trajectory(seed: int = 3) -> Trajectory:
 
 
 def _bag(tmp_path, traj, omit=()):
-    segs = [TopologySegmentRecord(0, 0, "ring", 0.0, math.inf, np.ones((3, 3)) - np.eye(3), 0)]
+    segs = [TopologySegment(index=0, mode=0, valid_from=0.0, valid_until=math.inf,
+                            graph_name="ring", adjacency=np.ones((3, 3)) - np.eye(3))]
     agents = "".join(f"- name: {a}\n" for a in NAMES)
     return write_trajectory_bag(tmp_path / "bag", traj, segments=segs, omit=omit,
                                 experiment=Sidecar("e", f"agents:\n{agents}", "{}\n"))

@@ -55,7 +55,7 @@ from consensus_agent.recorder_node import (  # noqa: E402
 from consensus_core.analysis.run_report import analyse_run  # noqa: E402
 from consensus_core.bag import (  # noqa: E402
     Sidecar,
-    TopologySegmentRecord,
+    TopologySegment,
     consensus_typestore,
     read_run,
     read_sidecar,
@@ -497,7 +497,8 @@ def _flushed(log: Path) -> int:
 def _reference_bag(tmp_path: Path, cfg, name: str = "ref_bag") -> Path:
     design = design_network(cfg)
     ref = simulate_reference(design)
-    seg = TopologySegmentRecord(0, 0, design.graph_names[0], 0.0, math.inf, design.adjacencies[0], 0)
+    seg = TopologySegment(index=0, mode=0, valid_from=0.0, valid_until=math.inf,
+                          graph_name=design.graph_names[0], adjacency=design.adjacencies[0])
     return write_trajectory_bag(tmp_path / name, ref, segments=[seg],
                                 experiment=Sidecar(cfg.name, cfg.to_yaml(), design.to_yaml()))
 

@@ -47,6 +47,7 @@ import numpy as np
 
 from .errors import GraphError
 from .network.graphs import validate_adjacency
+from .network.segment import TopologySegment     # the Topology message's record, part of the contract
 
 __all__ = [
     "PACKAGE",
@@ -282,22 +283,6 @@ class ProgressSample(NamedTuple):
     run_id: int = 0
 
 
-class TopologySegment(NamedTuple):
-    """One constant-topology segment (``consensus_interfaces/msg/Topology``): graph ``graph_name``
-    (mode ``mode``) holds on ``[valid_from, valid_until)`` [s, simulation time]; ``valid_until`` is
-    ``inf`` while the end is not known. ``adjacency[i, j] = a_ij`` (agent i receives from j).
-    ``stamp_ns``: header stamp (wall time; for segment 0 in real time, the run's common start)."""
-
-    index: int
-    mode: int
-    graph_name: str
-    adjacency: np.ndarray
-    valid_from: float
-    valid_until: float
-    stamp_ns: int = 0
-    run_id: int = 0
-
-
 class ExperimentInfo(NamedTuple):
     """``consensus_interfaces/msg/Experiment``: the experiment's name, configuration and design (YAML)."""
 
@@ -513,7 +498,8 @@ def encode_topology(types: MessageTypes, seg: TopologySegment) -> Any:
 
 def decode_topology(msg: Any, *, num_agents: int | None = None, num_graphs: int | None = None,
                     run_id: int | None = None) -> tuple[TopologySegment | None, str | None]:
-    """A ``Topology`` message as a :class:`TopologySegment`, or ``(None, what is wrong with it)``.
+    """A ``Topology`` message as a :class:`~consensus_core.network.segment.TopologySegment`, or ``(None, what
+    is wrong with it)``.
 
     Checks that the adjacency has ``num_agents``^2 entries (``num_agents`` = N of the experiment when
     given, else the message's own), is a valid adjacency (:func:`consensus_core.network.graphs.validate_adjacency`:
@@ -537,8 +523,9 @@ def decode_topology(msg: Any, *, num_agents: int | None = None, num_graphs: int 
         return None, f"mode {msg.mode}, expected < {num_graphs} (the number of graphs)"
     if not (math.isfinite(msg.valid_from) and msg.valid_from >= 0 and msg.valid_until > msg.valid_from):
         return None, f"validity [{msg.valid_from}, {msg.valid_until}) is not an interval in [0, inf]"
-    return TopologySegment(int(msg.segment), int(msg.mode), str(msg.graph_name), a, float(msg.valid_from),
-                           float(msg.valid_until), stamp_ns(msg.header.stamp), run_id_of(msg)), None
+    return TopologySegment(index=int(msg.segment), mode=int(msg.mode), valid_from=float(msg.valid_from),
+                           valid_until=float(msg.valid_until), graph_name=str(msg.graph_name), adjacency=a,
+                           stamp_ns=stamp_ns(msg.header.stamp), run_id=run_id_of(msg)), None
 
 
 # ------------------------------------------------------------------------------------------------

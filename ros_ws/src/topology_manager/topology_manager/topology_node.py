@@ -69,7 +69,8 @@ from consensus_interfaces.msg import AgentProgress, Experiment, Topology
 from consensus_core import wire
 from consensus_core.design import NetworkDesign
 from consensus_core.errors import ConfigError, ConsensusError
-from consensus_core.network.markov import Segment, sample_path_from_seed
+from consensus_core.network.markov import sample_path_from_seed
+from consensus_core.network.segment import TopologySegment
 from consensus_core.progress import ProgressBook
 
 __all__ = ["TopologyManagerNode", "DiscoveryTimeout", "NODE_NAME", "main"]
@@ -150,7 +151,7 @@ class TopologyManagerNode(Node):
         self.start_delay = float(values["start_delay"])
         self.path = sample_path_from_seed(d.generator, horizon=cfg.simulation.T,
                                           initial_mode=cfg.topology.initial_mode, seed=cfg.simulation.seed)
-        self.segments: list[Segment] = self.path.segments(open_ended=True)
+        self.segments: list[TopologySegment] = self.path.segments(open_ended=True)
         self.released = 0               # segments published so far
         self.started = False
         self.t0_ns: int | None = None

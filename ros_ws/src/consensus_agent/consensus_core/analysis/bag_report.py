@@ -24,7 +24,8 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 from .run_report import RunReport, analyse_run
 from ..diagnostics import OK, report_level, report_message
-from ..bag.records import RecordedRun, TopologySegmentRecord
+from ..bag.records import RecordedRun
+from ..network.segment import TopologySegment
 from ..errors import BagError, WriteError
 from ..jsonio import write_json
 
@@ -150,7 +151,7 @@ def _observer_design(run) -> NetworkDesign | None:
 
 
 def write_figures(traj: Trajectory, report: RunReport, out_dir: str | Path, *,
-                  topology: Sequence[TopologySegmentRecord] = (), name: str = "") -> dict[str, tuple[Path, Path]]:
+                  topology: Sequence[TopologySegment] = (), name: str = "") -> dict[str, tuple[Path, Path]]:
     """``outputs``, ``disagreement`` (with the report's fit and predicted slope), for a MIMO run one
     ``disagreement_ch<l>`` per output channel, and, with a topology timeline, ``topology`` figures as
     PNG + SVG in ``out_dir``; returns name -> (png, svg)."""

@@ -13,7 +13,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from ..bag.records import TopologySegmentRecord
+from ..network.segment import TopologySegment
 from .metrics import DecayFit, disagreement
 from ..simulation.trajectory import Trajectory
 
@@ -84,7 +84,7 @@ def plot_disagreement(
 
 
 def plot_topology_timeline(
-    segments: Sequence[TopologySegmentRecord], *, t_end: float | None = None, title: str | None = None
+    segments: Sequence[TopologySegment], *, t_end: float | None = None, title: str | None = None
 ) -> Figure:
     """Mode sigma(t) as a step plot, with graph names; open-ended segments stop at ``t_end``."""
     fig = _figure(7.0, 2.6)

@@ -30,7 +30,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..bag.records import CommStats, RecordedRun, TopologySegmentRecord
+from ..bag.records import CommStats, RecordedRun
+from ..network.segment import TopologySegment
 from ..errors import MetricError
 from ..jsonio import dumps, to_jsonable
 from .metrics import DecayFit, disagreement, final_value, fit_decay_rate, squared_disagreement_mean, time_to_band
@@ -46,7 +47,7 @@ _SPEED_KEYS = ("predicted_speed", "predicted_speed_formula", "predicted_speed_sa
 
 
 def mode_occupancy(
-    segments: Sequence[TopologySegmentRecord], t0: float, t1: float, *, num_modes: int | None = None
+    segments: Sequence[TopologySegment], t0: float, t1: float, *, num_modes: int | None = None
 ) -> dict[int, float]:
     """Fraction of ``[t0, t1]`` covered by each mode's segments.
 
@@ -71,7 +72,7 @@ def mode_occupancy(
     return {m: v / (t1 - t0) for m, v in sorted(out.items())}
 
 
-def switch_count(segments: Sequence[TopologySegmentRecord], t0: float, t1: float) -> int:
+def switch_count(segments: Sequence[TopologySegment], t0: float, t1: float) -> int:
     """Number of mode changes inside ``(t0, t1)`` along the segment timeline."""
     inside = [s for s in sorted(segments, key=lambda s: s.valid_from) if s.valid_until > t0 and s.valid_from < t1]
     return sum(1 for a, b in zip(inside, inside[1:]) if a.mode != b.mode)
@@ -378,12 +379,12 @@ def _last_finite(y: np.ndarray) -> np.ndarray:
 
 
 def path_segments(switch_times: Sequence[float], modes: Sequence[int], t_end: float,
-                  design: NetworkDesign) -> list[TopologySegmentRecord]:
+                  design: NetworkDesign) -> list[TopologySegment]:
     """Topology segments of a Markov path given as switch times and modes (as the reference records it
     in ``traj.meta["switch_times"]`` / ``["path_modes"]``), the last one ending at ``t_end``."""
     st = [float(x) for x in switch_times] + [float(t_end)]
-    return [TopologySegmentRecord(segment=k, mode=int(m), graph_name=design.graph_names[int(m)], valid_from=st[k],
-                                  valid_until=st[k + 1], adjacency=design.adjacencies[int(m)], recv_time_ns=0)
+    return [TopologySegment(index=k, mode=int(m), valid_from=st[k], valid_until=st[k + 1],
+                            graph_name=design.graph_names[int(m)], adjacency=design.adjacencies[int(m)])
             for k, m in enumerate(modes)]
 
 
@@ -429,7 +430,7 @@ def analyse_trajectory(
     *,
     design: NetworkDesign | None = None,
     experiment: Mapping[str, Any] | None = None,
-    topology: Sequence[TopologySegmentRecord] | None = None,
+    topology: Sequence[TopologySegment] | None = None,
     comm: Sequence[CommStats] = (),
     path: str = "",
     predicted_speed: float | None = None,

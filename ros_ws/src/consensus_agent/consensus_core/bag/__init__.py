@@ -13,8 +13,7 @@
 Topic names, message types and their fields are the wire contract (:mod:`consensus_core.wire`).
 
 The names are imported from their modules at first use, so ``from consensus_core.bag.records import
-TopologySegmentRecord`` (what :mod:`consensus_core.analysis` needs to analyse a simulated run) imports
-neither rosbags nor mcap.
+RecordedRun`` imports neither rosbags nor mcap.
 """
 
 from __future__ import annotations
@@ -26,7 +25,7 @@ from typing import Any
 _HOME = {
     "write_trajectory_bag": "export",
     "bag_namespaces": "reader", "read_run": "reader",
-    "CommStats": "records", "RecordedRun": "records", "Stats": "records", "TopologySegmentRecord": "records",
+    "CommStats": "records", "RecordedRun": "records", "Stats": "records", "TopologySegment": "records",
     "modes_at": "records",
     "RecoveryReport": "recover", "needs_recovery": "recover", "recover_bag": "recover",
     "SIDECAR_NAME": "sidecar", "Sidecar": "sidecar", "read_sidecar": "sidecar", "write_sidecar": "sidecar",
@@ -44,7 +43,7 @@ __all__ = [
     "RecoveryReport",
     "Sidecar",
     "Stats",
-    "TopologySegmentRecord",
+    "TopologySegment",
     "bag_namespaces",
     "consensus_typestore",
     "embedded_definition",

@@ -15,7 +15,7 @@ import yaml
 from .. import cdr, wire
 from ..errors import BagError
 from ..simulation.trajectory import Trajectory
-from .records import TopologySegmentRecord
+from ..network.segment import TopologySegment
 from .sidecar import Sidecar
 from .typestore import message_types
 from .writer import BagRecorder, Storage
@@ -26,7 +26,7 @@ __all__ = ["write_trajectory_bag", "DEFAULT_START_NS"]
 DEFAULT_START_NS = 1_700_000_000_000_000_000
 
 
-def _segment_at(segments: Sequence[TopologySegmentRecord], t: float) -> TopologySegmentRecord | None:
+def _segment_at(segments: Sequence[TopologySegment], t: float) -> TopologySegment | None:
     for seg in segments:
         if seg.valid_from <= t < seg.valid_until:
             return seg
@@ -48,7 +48,7 @@ def write_trajectory_bag(
     path: str | Path,
     traj: Trajectory,
     *,
-    segments: Sequence[TopologySegmentRecord] = (),
+    segments: Sequence[TopologySegment] = (),
     experiment: Sidecar | None = None,
     storage: Storage = "mcap",
     namespace: str = "/consensus",
@@ -96,11 +96,10 @@ def write_trajectory_bag(
         topology_topic = wire.resolve(namespace, wire.TOPOLOGY_TOPIC)
         experiment_topic = wire.resolve(namespace, wire.EXPERIMENT_TOPIC)
 
-        def write_segment(seg: TopologySegmentRecord) -> None:
+        def write_segment(seg: TopologySegment) -> None:
             ts = start_ns + max(0, round(seg.valid_from * 1e9))
-            rec.write_message(topology_topic, ts, wire.encode_topology(types, wire.TopologySegment(
-                index=seg.segment, mode=seg.mode, graph_name=seg.graph_name, adjacency=seg.adjacency,
-                valid_from=seg.valid_from, valid_until=seg.valid_until, stamp_ns=ts, run_id=run_id)))
+            msg = wire.encode_topology(types, seg._replace(stamp_ns=ts, run_id=run_id))
+            rec.write_message(topology_topic, ts, msg)
 
         if experiment is not None:
             rec.add_topic(experiment_topic, wire.EXPERIMENT)
@@ -113,7 +112,7 @@ def write_trajectory_bag(
             rec.add_topic(topology_topic, wire.TOPOLOGY)
         for topic in topics:
             rec.add_topic(topic, wire.AGENT_STATE)
-        pending = sorted(segments, key=lambda s: s.segment)
+        pending = sorted(segments, key=lambda s: s.index)
         for r in range(traj.num_samples):
             t_k = float(traj.t[r])
             while pending and pending[0].valid_from <= t_k:
@@ -128,7 +127,7 @@ def write_trajectory_bag(
                 raw = cdr.encode_state(wire.StateSample(
                     agent_id=i, name=traj.agent_names[i], sample=k, t=t_k, xi_hat=traj.xi_hat[r, i],
                     y=traj.y[r, i], v=traj.v[r, i], u=traj.u[i][r], x=traj.x[i][r], phi=traj.phi[i][r],
-                    topology_segment=seg.segment if seg is not None else 0, neighbor_ids=nbrs,
+                    topology_segment=seg.index if seg is not None else 0, neighbor_ids=nbrs,
                     neighbor_age=np.zeros(len(nbrs)), run_id=run_id))
                 rec.write_raw(topics[i], start_ns + round(t_k * 1e9) + i, raw)
         for seg in pending:  # segments starting after the last sample

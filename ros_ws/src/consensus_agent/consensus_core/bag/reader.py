@@ -22,7 +22,8 @@ from .. import wire
 from ..errors import BagError
 from ..simulation.memory import MEMORY_FRACTION, rows_that_fit
 from ..simulation.trajectory import Trajectory
-from .records import CommStats, RecordedRun, Stats, TopologySegmentRecord, modes_at
+from ..network.segment import TopologySegment
+from .records import CommStats, RecordedRun, Stats, modes_at
 from .recover import mcap_is_truncated, needs_recovery
 from .sidecar import read_sidecar
 from .typestore import consensus_typestore
@@ -468,28 +469,23 @@ def _storage_of(path: Path) -> str:
     return "mcap" if any(p.suffix == ".mcap" for p in path.iterdir()) else "sqlite3"
 
 
-def _segments(path: Path, topo_msgs: dict[int, tuple[int, Any]]) -> list[TopologySegmentRecord]:
-    out: list[TopologySegmentRecord] = []
+def _segments(path: Path, topo_msgs: dict[int, tuple[int, Any]]) -> list[TopologySegment]:
+    out: list[TopologySegment] = []
     for seg in sorted(topo_msgs):
         ts, m = topo_msgs[seg]
         rec, problem = wire.decode_topology(m)
         if problem is not None:
             raise BagError(f"{path}: topology segment {seg}: {problem}")
-        out.append(TopologySegmentRecord(
-            segment=rec.index, mode=rec.mode, graph_name=rec.graph_name, valid_from=rec.valid_from,
-            valid_until=rec.valid_until, adjacency=rec.adjacency, recv_time_ns=int(ts),
-        ))
+        out.append(rec._replace(recv_time_ns=int(ts)))
     for i in range(len(out) - 1):  # an open-ended segment ends where the next one starts
         cur, nxt = out[i], out[i + 1]
         if nxt.valid_from < cur.valid_until:
-            out[i] = TopologySegmentRecord(
-                cur.segment, cur.mode, cur.graph_name, cur.valid_from, nxt.valid_from, cur.adjacency, cur.recv_time_ns
-            )
+            out[i] = cur._replace(valid_until=nxt.valid_from)
     return out
 
 
 def _trajectory(
-    path: Path, states: dict[int, list[tuple[int, str, Any]]], topology: list[TopologySegmentRecord]
+    path: Path, states: dict[int, list[tuple[int, str, Any]]], topology: list[TopologySegment]
 ) -> tuple[Trajectory, tuple[CommStats, ...]]:
     agent_ids = sorted(states)
     kept: dict[int, dict[int, Any]] = {}

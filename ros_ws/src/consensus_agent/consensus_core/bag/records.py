@@ -1,4 +1,5 @@
-"""Typed records a recorded run is read into: topology segments, communication statistics, the run."""
+"""Typed records a recorded run is read into: communication statistics, the run (its topology segments:
+:class:`consensus_core.network.segment.TopologySegment`)."""
 
 from __future__ import annotations
 
@@ -10,11 +11,12 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from ..network.segment import TopologySegment
 from ..simulation.trajectory import Trajectory
 
 __all__ = [
     "Stats",
-    "TopologySegmentRecord",
+    "TopologySegment",
     "CommStats",
     "RecordedRun",
     "modes_at",
@@ -40,48 +42,7 @@ class Stats(NamedTuple):
         return cls(int(arr.size), float(arr.mean()), float(arr.std()), float(arr.min()), float(arr.max()))
 
 
-@dataclass(frozen=True, eq=False)
-class TopologySegmentRecord:
-    """One constant-topology segment, from ``consensus_interfaces/msg/Topology``.
-
-    Attributes
-    ----------
-    segment : int
-        Segment index 0, 1, 2, ...
-    mode : int
-        Markov mode sigma (0-based index into the experiment's graph set).
-    graph_name : str
-    valid_from, valid_until : float
-        Simulation time interval ``[valid_from, valid_until)`` [s]. ``valid_until`` is the recorded
-        value, replaced by the next segment's ``valid_from`` when that is earlier (a segment published
-        while its end was unknown carries ``+inf``); the last segment may stay ``+inf``.
-    adjacency : ndarray, shape (N, N)
-        ``adjacency[i, j] = a_ij`` (agent i receives from j).
-    recv_time_ns : int
-        Bag timestamp of the message the record was taken from (the last one for this segment).
-    """
-
-    segment: int
-    mode: int
-    graph_name: str
-    valid_from: float
-    valid_until: float
-    adjacency: np.ndarray
-    recv_time_ns: int
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "segment": self.segment,
-            "mode": self.mode,
-            "graph_name": self.graph_name,
-            "valid_from": self.valid_from,
-            "valid_until": self.valid_until,
-            "adjacency": self.adjacency.tolist(),
-            "recv_time_ns": self.recv_time_ns,
-        }
-
-
-def modes_at(segments: Sequence[TopologySegmentRecord], t: np.ndarray) -> np.ndarray:
+def modes_at(segments: Sequence[TopologySegment], t: np.ndarray) -> np.ndarray:
     """Mode in force at each time: the segment with ``valid_from <= t < valid_until``; -1 where none."""
     t = np.asarray(t, dtype=float)
     out = np.full(t.shape, -1, dtype=int)
@@ -147,8 +108,9 @@ class RecordedRun:
         (``trajectory.meta["sample"]`` holds the k of each row); entries of an agent whose message for
         a row is missing are NaN. Agents are ordered by ``agent_id``, named by ``header.frame_id``.
         ``mode`` is the Markov mode from the topology segments at ``t_k`` (-1 where none is known).
-    topology : list of TopologySegmentRecord
-        By segment index.
+    topology : list of TopologySegment
+        By segment index, with the bag timestamp of each (``recv_time_ns``); an open end (``inf``) is
+        replaced by the next segment's ``valid_from`` when that is earlier.
     experiment : dict or None
         ``name``, ``config_yaml``, ``design_yaml`` (verbatim), ``config`` and ``design`` (parsed, or
         None when the text is not valid YAML), ``source`` (``"topic"`` or ``"sidecar"``).
@@ -176,7 +138,7 @@ class RecordedRun:
     path: Path
     storage: str
     trajectory: Trajectory
-    topology: list[TopologySegmentRecord]
+    topology: list[TopologySegment]
     experiment: dict[str, Any] | None
     comm: tuple[CommStats, ...]
     duration_s: float

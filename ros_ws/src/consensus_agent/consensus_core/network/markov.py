@@ -44,11 +44,11 @@ from numpy.typing import ArrayLike
 
 from ..errors import MarkovError
 from .graphs import _transitive_closure, left_null_vector
+from .segment import TopologySegment
 
 __all__ = [
     "validate_generator",
     "stationary_distribution",
-    "Segment",
     "MarkovPath",
     "sample_path",
     "sample_path_from_seed",
@@ -150,30 +150,6 @@ def stationary_distribution(generator: ArrayLike) -> np.ndarray:
     return left_null_vector(off)
 
 
-@dataclass(frozen=True)
-class Segment:
-    """A maximal interval on which the mode is constant.
-
-    Attributes
-    ----------
-    index : int
-        0, 1, 2, ... (the ``segment`` field of ``consensus_interfaces/msg/Topology``).
-    mode : int
-        The mode sigma on the segment.
-    valid_from : float
-        Start time [s], inclusive.
-    valid_until : float
-        End time [s], exclusive, except for the last segment, which ends at the horizon (inclusive)
-        or at ``math.inf`` when requested open-ended. (``[valid_from, valid_until)`` is the one name of a
-        segment's time span, here, in ``consensus_interfaces/msg/Topology`` and in the bag records.)
-    """
-
-    index: int
-    mode: int
-    valid_from: float
-    valid_until: float
-
-
 def _check_times(t: np.ndarray, horizon: float) -> None:
     if not np.isfinite(t).all() or (t < 0).any() or (t > horizon).any():
         bad = t[~(np.isfinite(t) & (t >= 0) & (t <= horizon))][0]
@@ -256,12 +232,12 @@ class MarkovPath:
         """Return sigma(t) for ``0 <= t <= horizon``; at a switch time this is the new mode."""
         return int(self.modes[self._segment_index(t)])
 
-    def segment_at(self, t: float, *, open_ended: bool = False) -> Segment:
+    def segment_at(self, t: float, *, open_ended: bool = False) -> TopologySegment:
         """Return the segment containing ``t`` (the later one at a switch time)."""
         return self.segments(open_ended=open_ended)[self._segment_index(t)]
 
-    def segments(self, *, open_ended: bool = False) -> list[Segment]:
-        """Return the segments, which tile ``[0, horizon]``.
+    def segments(self, *, open_ended: bool = False) -> list[TopologySegment]:
+        """Return the segments (index, mode and time span; no graph yet), which tile ``[0, horizon]``.
 
         Parameters
         ----------
@@ -272,7 +248,7 @@ class MarkovPath:
         ends = [float(x) for x in self.switch_times[1:]]
         ends.append(math.inf if open_ended else self.horizon)
         return [
-            Segment(index=k, mode=int(m), valid_from=float(t0), valid_until=t1)
+            TopologySegment(index=k, mode=int(m), valid_from=float(t0), valid_until=t1)
             for k, (m, t0, t1) in enumerate(zip(self.modes, self.switch_times, ends))
         ]
 
