@@ -22,7 +22,8 @@ from .. import wire
 from ..errors import BagError
 from ..simulation.memory import MEMORY_FRACTION, rows_that_fit
 from ..simulation.trajectory import Trajectory
-from .records import CommStats, RecordedRun, Stats, TopologySegmentRecord, modes_at
+from ..network.segment import TopologySegment
+from .records import CommStats, RecordedRun, Stats, modes_at
 from .recover import mcap_is_truncated, needs_recovery
 from .sidecar import read_sidecar
 from .typestore import consensus_typestore
@@ -105,6 +106,21 @@ def _expected_agent_names(experiment: dict[str, Any] | None) -> list[str] | None
     return [str(n) for n in names] if names and all(n is not None for n in names) else None
 
 
+def _state_sample(msg: Any) -> wire.StateSample:
+    """An ``AgentState`` decoded with the bag's own definition as a :class:`~consensus_core.wire.StateSample`
+    (for :func:`~consensus_core.wire.check_state`): a definition before ``run_id`` (or ``theta``) reads as 0
+    (empty). The nodes' bytes are read by :func:`consensus_core.cdr.decode_state`, which needs the current
+    definition."""
+    return wire.StateSample(
+        agent_id=int(msg.agent_id), name=str(msg.header.frame_id), sample=int(msg.sample), t=float(msg.t),
+        xi_hat=np.asarray(msg.xi_hat, dtype=np.float64), y=np.asarray(msg.y, dtype=np.float64),
+        v=np.asarray(msg.v, dtype=np.float64), u=np.asarray(msg.u, dtype=np.float64),
+        x=np.asarray(msg.x, dtype=np.float64), phi=np.asarray(msg.phi, dtype=np.float64),
+        topology_segment=int(msg.topology_segment), neighbor_ids=tuple(int(j) for j in msg.neighbor_ids),
+        neighbor_age=tuple(float(a) for a in msg.neighbor_age),
+        theta=np.asarray(getattr(msg, "theta", ()), dtype=np.float64), run_id=wire.run_id_of(msg))
+
+
 class _Admission:
     """Which recorded messages belong to the recorded run (the rest is counted, not kept).
 
@@ -144,7 +160,7 @@ class _Admission:
             return False
         j = self._index.get(name, int(msg.agent_id))
         lengths = tuple(len(getattr(msg, f)) for f in ("xi_hat", "y", "v", "u", "x", "phi"))
-        problem = wire.check_state(wire.decode_state(msg), j, name, lengths[0], run_id=self._run_id, last=self._last)
+        problem = wire.check_state(_state_sample(msg), j, name, lengths[0], run_id=self._run_id, last=self._last)
         if problem is None and self._h is not None:
             kh = int(msg.sample) * self._h          # other engines' t may differ from k h in the last bits
             if not abs(float(msg.t) - kh) <= 1e-9 * max(1.0, abs(kh)):
@@ -453,28 +469,23 @@ def _storage_of(path: Path) -> str:
     return "mcap" if any(p.suffix == ".mcap" for p in path.iterdir()) else "sqlite3"
 
 
-def _segments(path: Path, topo_msgs: dict[int, tuple[int, Any]]) -> list[TopologySegmentRecord]:
-    out: list[TopologySegmentRecord] = []
+def _segments(path: Path, topo_msgs: dict[int, tuple[int, Any]]) -> list[TopologySegment]:
+    out: list[TopologySegment] = []
     for seg in sorted(topo_msgs):
         ts, m = topo_msgs[seg]
         rec, problem = wire.decode_topology(m)
         if problem is not None:
             raise BagError(f"{path}: topology segment {seg}: {problem}")
-        out.append(TopologySegmentRecord(
-            segment=rec.index, mode=rec.mode, graph_name=rec.graph_name, valid_from=rec.valid_from,
-            valid_until=rec.valid_until, adjacency=rec.adjacency, recv_time_ns=int(ts),
-        ))
+        out.append(rec._replace(recv_time_ns=int(ts)))
     for i in range(len(out) - 1):  # an open-ended segment ends where the next one starts
         cur, nxt = out[i], out[i + 1]
         if nxt.valid_from < cur.valid_until:
-            out[i] = TopologySegmentRecord(
-                cur.segment, cur.mode, cur.graph_name, cur.valid_from, nxt.valid_from, cur.adjacency, cur.recv_time_ns
-            )
+            out[i] = cur._replace(valid_until=nxt.valid_from)
     return out
 
 
 def _trajectory(
-    path: Path, states: dict[int, list[tuple[int, str, Any]]], topology: list[TopologySegmentRecord]
+    path: Path, states: dict[int, list[tuple[int, str, Any]]], topology: list[TopologySegment]
 ) -> tuple[Trajectory, tuple[CommStats, ...]]:
     agent_ids = sorted(states)
     kept: dict[int, dict[int, Any]] = {}
