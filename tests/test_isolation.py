@@ -208,7 +208,7 @@ def test_a_run_filter_needs_a_type_with_run_id(context):
 
 
 def test_the_launchers_summary_names_unfiltered_subscriptions():
-    from consensus_agent.launch.run import reliability_report
+    from consensus_agent.launch.reliability import reliability_report
 
     base = {"rejected": {}, "run_filter": {"filtered": 3, "unfiltered": [], "reason": None}}
     bad = {"rejected": {}, "run_filter": {"filtered": 0, "unfiltered": ["/consensus/agent1/state", "/consensus/topology"],

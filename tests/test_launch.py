@@ -652,7 +652,7 @@ def test_complete_run_whose_monitor_missed_samples_is_not_ok(tmp_path, monkeypat
 
 def test_reliability_report_gathers_the_agents_reports(tmp_path):
     # the summary's reliability section, from report files as agent nodes write them (AgentNode.report)
-    from consensus_agent.launch.run import reliability_report
+    from consensus_agent.launch.reliability import reliability_report
 
     reports = tmp_path / "reports"
     reports.mkdir()
@@ -675,6 +675,50 @@ def test_reliability_report_gathers_the_agents_reports(tmp_path):
     assert "a2 used stale data: a1 in 7 ticks (oldest 8.400 s)" in text
     assert "a2 fell behind the real-time schedule: 800 ticks" in text and "(latest 8.100 s late)" in text
     assert "a3: stalled: agent 'a3' ..." in text
+
+
+def test_the_exit_code_phase_orders_its_reasons(tmp_path):
+    # ProcessRun.decide_exit_code on the state the earlier phases leave it: a signal's status first (even one
+    # that came while the supervision was not looking), then a failed node (1), the deadline (124), a node that
+    # failed only while stopping (1), the record's failed verdict (1), a complete run without a trajectory (1)
+    import io
+
+    from consensus_agent.launch import Console, ProcessResult, RunPlan, effective_config
+    from consensus_agent.launch.process_run import ProcessRun, RunStats
+    from consensus_agent.launch.record_check import RecordVerdict
+    from consensus_agent.stopping import StopLatch
+
+    plan = RunPlan(config=PAPER)
+    plan.validate()
+    cfg, mode = effective_config(plan)
+    log = tmp_path / "agent2.log"
+    log.write_text("the last words of agent2\n")
+    err = io.StringIO()
+
+    def decided(*, signum=None, code=None, cause=None, timed_out=False, failed=False, verdict=None, done=None,
+                traj=None) -> int:
+        run = ProcessRun(plan, cfg, mode, tmp_path, Console(stdout=io.StringIO(), stderr=err), 0.0)
+        run.stats = RunStats(cause=cause, done=done, trajectory_path=traj, verdict=verdict, note="the note")
+        run.stop = StopLatch()
+        run.stop.received.extend([signum] if signum else [])
+        run.signalled, run.code, run.timed_out = signum is not None, code, timed_out
+        run.results = [ProcessResult(name="agent2", pid=1, returncode=3 if failed else 0, ending="exited",
+                                     early=failed, ok=not failed, reason="exited early with status 3",
+                                     log_path=log, wall_time=1.0)]
+        return run.decide_exit_code()
+
+    assert decided(code=130, cause="agent2", failed=True) == 130
+    assert decided(signum=signal.SIGTERM, failed=True) == 143
+    assert decided(cause="agent2", failed=True, timed_out=True) == 1
+    assert "node 'agent2' failed: exited early with status 3" in err.getvalue()
+    assert "the last words of agent2" in err.getvalue()
+    assert decided(timed_out=True, failed=True) == 124
+    assert decided(failed=True, done=1.0, traj=tmp_path / "t.npz") == 1
+    failed_verdict = RecordVerdict(trajectory=None, source="bag", failed=True, note="the bag lacks samples")
+    assert decided(verdict=failed_verdict, done=1.0) == 1
+    assert decided(done=1.0) == 1                   # complete, but no trajectory saved
+    assert decided(done=1.0, traj=tmp_path / "t.npz") == 0
+    assert decided() == 0                           # nothing ended it badly (e.g. a stop request of its own)
 
 
 def test_run_plan_validation_names_the_option(tmp_path):

@@ -4,6 +4,10 @@
   configuration and the run directory.
 * :mod:`.run`: :func:`run_experiment`, the one run-and-record path (multi-process or in process)
   used by ``scripts/launch.py``, ``scripts/run_example.py``, the figure scripts and the benchmark.
+* :mod:`.process_run`: :class:`ProcessRun`, a multi-process run in named phases (prepare, start,
+  supervise, drain the recorder, shut down, decide the exit code, summarise).
+* :mod:`.record_check`: a recorded run's verdict (monitor vs bag); :mod:`.reliability`: the agents'
+  end-of-run reports gathered; :mod:`.failures`: what a failed node means for the run.
 * :mod:`.nodes`: which node processes, with which ``--ros-args`` and environment.
 * :mod:`.console`: the launcher's progress lines, summary and failure reports.
 * :mod:`.ros_monitor`: the launcher's rclpy monitor (imported only when a multi-process run starts).

@@ -265,7 +265,7 @@ class RunResult:
     run_id
         The run id every message of this run carried (``runtime.run_id``).
     reliability
-        What the nodes reported (:func:`consensus_agent.launch.run.reliability_report`): rejected
+        What the nodes reported (:func:`consensus_agent.launch.reliability.reliability_report`): rejected
         messages per receiving agent, sender and reason, the monitor's rejections, real-time stale-data
         ticks and the oldest data used per neighbour, overruns, and the diagnosis of a stall.
     """
