@@ -68,24 +68,11 @@ SWITCHING = ROOT / "configs" / "paper_switching.yaml"
 
 
 def scaled_config(n: int, *, T: float) -> dict:
-    """N agents: the paper's five agent types repeated; graph = ring i <- i-1 plus chord i <- i-3."""
-    base = yaml.safe_load(FIXED.read_text())
-    types = base["agents"]
-    rng = np.random.default_rng(n)
-    agents = []
-    for i in range(n):
-        a = dict(types[i % len(types)])
-        a["name"] = f"agent{i + 1}"
-        a["x0"] = [float(v) for v in np.round(rng.uniform(-1.0, 1.0, 3), 3)]
-        agents.append(a)
-    edges = []
-    for i in range(n):
-        edges.append([f"agent{i + 1}", f"agent{(i - 1) % n + 1}", 1.0])
-        if n > 4:
-            edges.append([f"agent{i + 1}", f"agent{(i - 3) % n + 1}", 0.5])
-    return {"name": f"scale_{n}", "agents": agents, "design": base["design"],
-            "topology": {"graphs": [{"name": "ring_chords", "edges": edges}]},
-            "simulation": {"T": T, "h": 0.01, "substeps": 4, "seed": 0}}
+    """N agents: the paper's five agent types repeated; graph = ring i <- i-1 plus chord i <- i-3
+    (:func:`consensus_core.config.scaled.scaled_config` on ``configs/paper_fixed.yaml``)."""
+    from consensus_core.config.scaled import scaled_config as scaled
+
+    return scaled(n, T=T, base=yaml.safe_load(FIXED.read_text()))
 
 
 class _engine:
@@ -550,7 +537,7 @@ def generate_python(agent, *, h, substeps, numba=False):
 def _probe(kind: str, cache: str, agents: str) -> dict:
     """In a fresh process: first-use cost (build or cache load + first call) and per-sample cost of the
     candidate ``kind`` (c, numba, python) for the paper agents ``agents`` (comma-separated indices)."""
-    import importlib
+    import importlib.util
     import json
 
     from consensus_core.config import load_experiment
@@ -573,9 +560,11 @@ def _probe(kind: str, cache: str, agents: str) -> dict:
             f = Path(cache) / f"cand_{kind}_{hashlib.sha256(src.encode()).hexdigest()[:16]}.py"
             if not f.exists():
                 f.write_text(src)
-            if cache not in sys.path:
-                sys.path.insert(0, cache)
-            mod = importlib.import_module(f.stem)
+            # the generated module is loaded from its file, under its own name (the cache is no package)
+            spec = importlib.util.spec_from_file_location(f.stem, f)
+            mod = importlib.util.module_from_spec(spec)
+            sys.modules[f.stem] = mod
+            spec.loader.exec_module(mod)
             calls.append((lambda m=mod, s0=s0: m.step(s0, 0.1)) if kind == "numba"
                          else (lambda m=mod, s0=s0: m.step(s0.tolist(), 0.1)))
         calls[-1]()

@@ -24,9 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import figures_common as fc  # noqa: E402
+import figures_common as fc  # scripts/, beside this script
+from consensus_agent.launch.recorded import run_distributed
+from consensus_core.analysis.distributed import reference_check
+from consensus_core.analysis.plotting import draw_log_decay, new_figure, save_png
 
 NAME = "gain_compare"
 CONFIG = fc.CONFIGS / "paper_fixed.yaml"
@@ -48,9 +49,9 @@ def main(argv: list[str] | None = None) -> int:
     rows, runs = [], []
     with fc.Timer() as total:
         for gain, over in GAINS.items():
-            run = fc.run_distributed(CONFIG, out / "runs" / gain, label=gain, timeout=args.timeout,
+            run = run_distributed(CONFIG, out / "runs" / gain, label=gain, timeout=args.timeout,
                                      inprocess=args.inprocess, overrides={**over, "simulation.T": T})
-            ref = fc.reference_check(run)
+            ref = reference_check(run)
             rep = run.report
             row = {"gain": gain, "K": np.asarray(run.design.K).ravel().tolist(), "T": T,
                    **fc.speed_fields(run, ref),
@@ -64,15 +65,15 @@ def main(argv: list[str] | None = None) -> int:
                                    "fit_reference", "bag_vs_reference_max_abs_dy", "agreement_error"],
                            title=f"[{gain}] measured")
 
-        fig = fc.new_figure(9.0, 3.8)
+        fig = new_figure(9.0, 3.8)
         axes = fig.subplots(1, 2, squeeze=False)[0]
         for ax, run, row in zip(axes, runs, rows):
             stride = max(1, run.t.size // 4000)
-            fc.draw_log_decay(ax, run.t, run.report.disagreement, fit=run.report.fit,
+            draw_log_decay(ax, run.t, run.report.disagreement, fit=run.report.fit,
                               slopes={"predicted": row["speed_eigen"]}, stride=stride,
                               title=f"{LABELS[row['gain']]}\nK = {np.round(row['K'], 3).tolist()}")
         fig.suptitle("Same network (paper_fixed.yaml), two gains: distributed lockstep runs, read from the bags")
-        png = fc.save_png(fig, out, NAME, publish=args.publish)
+        png = save_png(fig, out, NAME, publish_to=fc.publish_dir(args))
 
     fc.write_json(out / f"{NAME}.json", {"figure": str(png), "config": str(CONFIG.relative_to(fc.ROOT)),
                                           "quick": args.quick, "rows": rows, "runs": [r.summary() for r in runs],

@@ -31,14 +31,14 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import figures_common as fc  # noqa: E402
-from consensus_core.theory import moments  # noqa: E402
-from consensus_core.analysis import metrics  # noqa: E402
-from consensus_core.config import load_experiment  # noqa: E402
-from consensus_core.design.network_design import design_network  # noqa: E402
-from consensus_core.simulation.batch import simulate_batch  # noqa: E402
+import figures_common as fc  # scripts/, beside this script
+from consensus_agent.launch.recorded import run_distributed
+from consensus_core.analysis.plotting import new_figure, save_png
+from consensus_core.theory import moments
+from consensus_core.analysis import metrics
+from consensus_core.config import load_experiment
+from consensus_core.design.network_design import design_network
+from consensus_core.simulation.batch import simulate_batch
 
 NAME = "mean_square"
 CONFIG = fc.CONFIGS / "paper_switching.yaml"
@@ -113,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         # ---- 3. distributed cross-check
         dist = []
         for seed in seeds_d:
-            run = fc.run_distributed(CONFIG, out / "runs" / f"seed_{seed}", label=f"ms seed {seed}",
+            run = run_distributed(CONFIG, out / "runs" / f"seed_{seed}", label=f"ms seed {seed}",
                                      timeout=args.timeout, inprocess=args.inprocess,
                                      overrides={"simulation.T": T, "simulation.h": H, "simulation.substeps": SUBSTEPS,
                                                 "simulation.seed": seed})
@@ -141,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
         dist_rows = [e["summary"] for e in dist]
 
         # ---- figure
-        fig = fc.new_figure(14.0, 4.8)
+        fig = new_figure(14.0, 4.8)
         ax, ax_loc, ax_h = fig.subplots(1, 3, width_ratios=[1.5, 1.0, 0.9])
         ax.fill_between(t, p10, p90, color="C0", alpha=0.2, lw=0, label=f"10-90% of {M} realisations")
         ax.semilogy(t, med, color="C0", lw=1.2, label="median")
@@ -194,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
         ax_h.set_title("per-path rates (red: distributed)", fontsize="medium")
         fig.suptitle("Mean-square consensus, paper_switching.yaml: Monte Carlo (simulate_batch), exact second "
                      "moments, distributed runs")
-        png = fc.save_png(fig, out, NAME, publish=args.publish)
+        png = save_png(fig, out, NAME, publish_to=fc.publish_dir(args))
 
     rates = {
         "window": list(window),

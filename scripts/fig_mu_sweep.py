@@ -31,12 +31,13 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import figures_common as fc  # noqa: E402
-from consensus_core.theory.linear_network import disagreement_series  # noqa: E402
-from consensus_core.analysis import metrics  # noqa: E402
-from consensus_core.simulation.reference import simulate_reference  # noqa: E402
+import figures_common as fc  # scripts/, beside this script
+from consensus_agent.launch.recorded import run_distributed
+from consensus_core.analysis.distributed import reference_check
+from consensus_core.analysis.plotting import draw_log_decay, draw_outputs, new_figure, save_png
+from consensus_core.theory.linear_network import disagreement_series
+from consensus_core.analysis import metrics
+from consensus_core.simulation.reference import simulate_reference
 
 NAME = "mu_sweep"
 CONFIG = fc.CONFIGS / "paper_fixed.yaml"
@@ -96,12 +97,12 @@ def main(argv: list[str] | None = None) -> int:
         for mu in args.mu:
             T, h, sub = settings_for(mu, quick=args.quick, T=args.T)
             label = f"mu={mu:g}"
-            run = fc.run_distributed(CONFIG, out / "runs" / f"mu_{mu:g}", label=label, timeout=args.timeout,
+            run = run_distributed(CONFIG, out / "runs" / f"mu_{mu:g}", label=label, timeout=args.timeout,
                                      inprocess=args.inprocess,
                                      overrides={"design.mu": mu, "simulation.T": T, "simulation.h": h,
                                                 "simulation.substeps": sub})
             with fc.Timer() as tref:
-                ref = fc.reference_check(run)
+                ref = reference_check(run)
             pred = run.design.predictions
             rep = run.report
             lin = late_window_rate(run.design, pred["predicted_speed"], h, rep.fit)
@@ -125,23 +126,23 @@ def main(argv: list[str] | None = None) -> int:
                                    "fit_reference", "linear_rate_late_window", "agreement_error", "wall_time_s"],
                            title=f"[{label}] measured")
 
-        fig = fc.new_figure(4.0 * len(runs), 6.4)
+        fig = new_figure(4.0 * len(runs), 6.4)
         axes = fig.subplots(2, len(runs), squeeze=False)
         for c, (run, row) in enumerate(zip(runs, rows)):
             stride = max(1, run.t.size // 4000)
             names = run.recorded.trajectory.agent_names
-            fc.draw_outputs(axes[0, c], run.t[::stride], run.y[::stride], names, legend=False,
+            draw_outputs(axes[0, c], run.t[::stride], run.y[::stride], names, legend=False,
                             title=f"mu = {row['mu']:g}: outputs (bag, {len(names)} processes)")
             axes[0, c].axhline(row["agreement_predicted"], color="0.4", lw=0.8, ls="--")
             slopes = {"Thm 2 (eq. 13)": row["speed_formula"]}
             if abs(row["paper_implied"] - row["speed_formula"]) > 1e-9:
                 slopes["paper's lambda_min(-A)=2 claim"] = row["paper_implied"]
-            fc.draw_log_decay(axes[1, c], run.t, run.report.disagreement, fit=run.report.fit, slopes=slopes,
+            draw_log_decay(axes[1, c], run.t, run.report.disagreement, fit=run.report.fit, slopes=slopes,
                               stride=stride, title=f"mu = {row['mu']:g}: disagreement")
         fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="outside lower center", ncol=len(names),
                    fontsize="small", frameon=False)
         fig.suptitle("Coupling-strength sweep, paper_fixed.yaml (q1 = r_hat = 1), distributed lockstep runs")
-        png = fc.save_png(fig, out, NAME, publish=args.publish)
+        png = save_png(fig, out, NAME, publish_to=fc.publish_dir(args))
 
     result = {
         "figure": str(png),

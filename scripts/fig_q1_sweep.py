@@ -27,11 +27,12 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import figures_common as fc  # noqa: E402
-from consensus_core.theory.linear_network import disagreement_series  # noqa: E402
-from consensus_core.analysis import metrics  # noqa: E402
+import figures_common as fc  # scripts/, beside this script
+from consensus_agent.launch.recorded import run_distributed
+from consensus_core.analysis.distributed import reference_check
+from consensus_core.analysis.plotting import draw_log_decay, draw_outputs, new_figure, save_png
+from consensus_core.theory.linear_network import disagreement_series
+from consensus_core.analysis import metrics
 
 NAME = "q1_sweep"
 CONFIG = fc.CONFIGS / "paper_fixed.yaml"
@@ -71,10 +72,10 @@ def main(argv: list[str] | None = None) -> int:
             for q1 in args.q1:
                 label = f"q1={q1:g} poles{poles}"
                 tag = f"q1_{q1:g}_b_{b[0]:g}_{b[1]:g}"
-                run = fc.run_distributed(CONFIG, out / "runs" / tag, label=label, timeout=args.timeout,
+                run = run_distributed(CONFIG, out / "runs" / tag, label=label, timeout=args.timeout,
                                          inprocess=args.inprocess,
                                          overrides={"design.q1": q1, "design.b": list(b), "simulation.T": T})
-                ref = fc.reference_check(run)
+                ref = reference_check(run)
                 pred, rep = run.design.predictions, run.report
                 fit_rate = rep.fit.rate if rep.fit is not None else None
                 speed = pred["predicted_speed"]
@@ -105,30 +106,30 @@ def main(argv: list[str] | None = None) -> int:
 
         # ---- figure 1: the paper's sweep (outputs and disagreement per q1, from the bags)
         qs = list(args.q1)
-        fig = fc.new_figure(4.0 * len(qs), 6.4)
+        fig = new_figure(4.0 * len(qs), 6.4)
         axes = fig.subplots(2, len(qs), squeeze=False)
         for c, q1 in enumerate(qs):
             run = runs[(PAPER_VARIANT, q1)]
             row = next(r for r in rows if r["variant"] == PAPER_VARIANT and r["q1"] == q1)
             names = run.recorded.trajectory.agent_names
-            fc.draw_outputs(axes[0, c], run.t, run.y, names, legend=False,
+            draw_outputs(axes[0, c], run.t, run.y, names, legend=False,
                             title=f"q1 = {q1:g}: outputs (bag)")
             axes[0, c].axhline(row["agreement_predicted"], color="0.4", lw=0.8, ls="--")
             slopes = {"Thm 2 (eq. 13)": row["speed_formula"]}
             if row["paper_stated"] is not None:
                 slopes["paper's stated speed"] = row["paper_stated"]
-            fc.draw_log_decay(axes[1, c], run.t, run.report.disagreement, fit=run.report.fit, slopes=slopes,
+            draw_log_decay(axes[1, c], run.t, run.report.disagreement, fit=run.report.fit, slopes=slopes,
                               title=f"q1 = {q1:g}: disagreement\neq. 13 = min(1.5 sqrt(q1), lambda_min(-A))"
                                     f" = min({row['coupling_term']:.3g}, {row['lambda_min_neg_A']:g})")
         fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="outside lower center", ncol=len(names),
                    fontsize="small", frameon=False)
         fig.suptitle("q1 sweep, paper_fixed.yaml (b2 = 2, b3 = 3: poles 0, -1, -2; mu = r_hat = 1), "
                      "distributed lockstep runs")
-        pngs = [fc.save_png(fig, out, NAME, publish=args.publish)]
+        pngs = [save_png(fig, out, NAME, publish_to=fc.publish_dir(args))]
 
         # ---- figure 2 (extra): eq. 13's min structure over pole sets
         extra = [v for v in variants if v != PAPER_VARIANT]
-        fig = fc.new_figure(4.6 * (1 + len(extra)), 4.2)
+        fig = new_figure(4.6 * (1 + len(extra)), 4.2)
         axes = fig.subplots(1, 1 + len(extra), squeeze=False)[0]
         ax = axes[0]
         qgrid = np.logspace(-1, 3, 200)
@@ -172,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
         if extra:
             fig.suptitle("What would make the q1 sweep differ: eq. 13 saturates at lambda_min(-A) "
                          "(dashed black: fits; dotted: eq. 13 slopes)")
-            pngs.append(fc.save_png(fig, out, f"{NAME}_poles", publish=args.publish))
+            pngs.append(save_png(fig, out, f"{NAME}_poles", publish_to=fc.publish_dir(args)))
 
     result = {
         "figures": [str(p_) for p_ in pngs],

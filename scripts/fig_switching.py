@@ -29,14 +29,14 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import figures_common as fc  # noqa: E402
-from consensus_core.theory import moments  # noqa: E402
-from consensus_core.analysis import metrics  # noqa: E402
-from consensus_core.network import graphs, markov  # noqa: E402
-from consensus_core.analysis.run_report import mode_occupancy, switch_count  # noqa: E402
-from consensus_core.analysis.plotting import plot_topology_timeline  # noqa: E402
+import figures_common as fc  # scripts/, beside this script
+from consensus_agent.launch.recorded import run_distributed
+from consensus_core.analysis.distributed import reference_check
+from consensus_core.analysis.plotting import draw_log_decay, draw_outputs, new_figure, plot_topology_timeline, save_png
+from consensus_core.theory import moments
+from consensus_core.analysis import metrics
+from consensus_core.network import graphs, markov
+from consensus_core.analysis.run_report import mode_occupancy, switch_count
 
 NAME = "switching"
 CONFIG = fc.CONFIGS / "paper_switching.yaml"
@@ -70,12 +70,12 @@ def main(argv: list[str] | None = None) -> int:
     T = args.T if args.T is not None else (T_QUICK if args.quick else T_FULL)
 
     with fc.Timer() as total:
-        run = fc.run_distributed(CONFIG, out / "runs" / f"seed_{args.seed}", label=f"switching seed {args.seed}",
+        run = run_distributed(CONFIG, out / "runs" / f"seed_{args.seed}", label=f"switching seed {args.seed}",
                                  timeout=args.timeout, inprocess=args.inprocess,
                                  overrides={"simulation.T": T, "simulation.seed": args.seed})
         d, rep, rec = run.design, run.report, run.recorded
         t, y = run.t, run.y
-        ref = fc.reference_check(run)
+        ref = reference_check(run)
 
         # recorded topology vs the seeded path every process samples
         path = markov.sample_path_from_seed(d.generator, horizon=T, initial_mode=d.config.topology.initial_mode,
@@ -127,12 +127,12 @@ def main(argv: list[str] | None = None) -> int:
         }
 
         # ---- figure: outputs, squared disagreement, occupancy
-        fig = fc.new_figure(14.0, 4.3)
+        fig = new_figure(14.0, 4.3)
         axes = fig.subplots(1, 3, width_ratios=[1.2, 1.2, 0.8])
         names = rec.trajectory.agent_names
-        fc.draw_outputs(axes[0], t, y, names, title=f"outputs (bag, seed {args.seed})", legend=False)
+        draw_outputs(axes[0], t, y, names, title=f"outputs (bag, seed {args.seed})", legend=False)
         axes[0].legend(fontsize="x-small", ncol=5, loc="upper center", bbox_to_anchor=(0.5, -0.15), frameon=False)
-        fc.draw_log_decay(axes[1], t, sq, fit=fit_sq, label="this path: mean_ij |y_i - y_j|^2",
+        draw_log_decay(axes[1], t, sq, fit=fit_sq, label="this path: mean_ij |y_i - y_j|^2",
                           ylabel="mean_ij |y_i - y_j|^2",
                           slopes={"Thm 4 (eq. 36)": thm4, "exact E[.] rate": exact_sampled},
                           title="squared disagreement of ONE path\n(the theorem is about E[.]: fig_mean_square.py)")
@@ -153,11 +153,11 @@ def main(argv: list[str] | None = None) -> int:
         ax.legend(fontsize="x-small", loc="upper right")
         ax.grid(True, axis="y", alpha=0.3)
         fig.suptitle("Markov switching, paper_switching.yaml (Q = [[-1, 1], [1, -1]]), distributed lockstep run")
-        pngs = [fc.save_png(fig, out, NAME, publish=args.publish)]
+        pngs = [save_png(fig, out, NAME, publish_to=fc.publish_dir(args))]
         tfig = plot_topology_timeline(rec.topology, t_end=float(t[-1]),
                                       title=f"topology timeline from the bag (seed {args.seed})\n"
                                             f"G1 = {{2<-1, 3<-2}}, G2 = {{4<-3, 5<-4, 1<-5}}")
-        pngs.append(fc.save_png(tfig, out, f"{NAME}_topology", publish=args.publish))
+        pngs.append(save_png(tfig, out, f"{NAME}_topology", publish_to=fc.publish_dir(args)))
 
     result = {"figures": [str(p_) for p_ in pngs], "config": str(CONFIG.relative_to(fc.ROOT)), "quick": args.quick,
               "graphs": graph_facts(d), "row": row, "run": run.summary(), "total_wall_time_s": total.seconds}

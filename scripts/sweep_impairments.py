@@ -35,15 +35,15 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from figures_common import CONFIGS, common_parser, new_figure, print_table, save_png, write_json  # noqa: E402
+from figures_common import CONFIGS, common_parser, print_table, publish_dir, write_json  # scripts/, beside this script
 
-from consensus_core.analysis import metrics  # noqa: E402
-from consensus_core.config import load_experiment  # noqa: E402
-from consensus_core.design.network_design import design_network  # noqa: E402
-from consensus_core.errors import ConsensusError  # noqa: E402
-from consensus_core.simulation.reference import simulate_reference  # noqa: E402
-from consensus_core.theory import delay as theory  # noqa: E402
+from consensus_core.analysis.plotting import new_figure, save_png
+from consensus_core.analysis import metrics
+from consensus_core.config import load_experiment
+from consensus_core.design.network_design import design_network
+from consensus_core.errors import ConsensusError
+from consensus_core.simulation.reference import simulate_reference
+from consensus_core.theory import delay as theory
 
 NAME = "impairment_sweep"
 FIXED = CONFIGS / "paper_fixed.yaml"
@@ -124,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.replot is not None:
         import json
-        save_png(_figure(json.loads(args.replot.read_text())), args.out, NAME, publish=args.publish)
+        save_png(_figure(json.loads(args.replot.read_text())), args.out, NAME, publish_to=publish_dir(args))
         return 0
     T = 6.0 if args.quick else args.T
     h = load_experiment(FIXED).simulation.h
@@ -193,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"distributed lockstep vs reference: {result['distributed_lockstep']}", flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
     write_json(args.out / f"{NAME}.json", result)
-    save_png(_figure(result), args.out, NAME, publish=args.publish)
+    save_png(_figure(result), args.out, NAME, publish_to=publish_dir(args))
     return 0
 
 

@@ -134,14 +134,16 @@ def test_host_bad_input_is_named(tmp_path):
 
 
 def test_layout_rule(monkeypatch):
-    from consensus_core.config import parse_experiment
+    import yaml
 
-    sys.path.insert(0, str(ROOT / "scripts"))
-    from benchmark import scaled_config
+    from consensus_core.config import parse_experiment
+    from consensus_core.config.scaled import scaled_config
+
+    base = yaml.safe_load(PAPER.read_text())
 
     monkeypatch.setattr(launch_nodes, "_cores", lambda: 2)
-    cfg5 = parse_experiment(scaled_config(5, T=1.0))
-    cfg50 = parse_experiment(scaled_config(50, T=1.0))
+    cfg5 = parse_experiment(scaled_config(5, T=1.0, base=base))
+    cfg50 = parse_experiment(scaled_config(50, T=1.0, base=base))
     assert agents_per_process(RunPlan(config=PAPER), cfg5) == 1
     assert len(agent_groups(RunPlan(config=PAPER), cfg5)) == 5
     assert agents_per_process(RunPlan(config=PAPER), cfg50) == math.ceil(50 / 4)
@@ -149,7 +151,7 @@ def test_layout_rule(monkeypatch):
     assert [len(g) for g in groups] == [13, 13, 13, 11]
     assert [a for g in groups for a in g] == [a.name for a in cfg50.agents]
     assert agents_per_process(RunPlan(config=PAPER, agents_per_process=2), cfg50) == 2
-    raw = dict(scaled_config(5, T=1.0), runtime={"agents_per_process": 4})
+    raw = dict(scaled_config(5, T=1.0, base=base), runtime={"agents_per_process": 4})
     assert [len(g) for g in agent_groups(RunPlan(config=PAPER), parse_experiment(raw))] == [4, 1]
     placed = RunPlan(config=PAPER, agents_per_process=5, hosts={"h1": ("ssh", "h1")}, placement={"agent3": "h1"})
     assert agent_groups(placed, cfg5) == [("agent1", "agent2"), ("agent3",), ("agent4", "agent5")]

@@ -15,7 +15,6 @@ ROS-free (the script needs only consensus_core): the analysis of good bags is in
 from __future__ import annotations
 
 import errno
-import importlib.util
 import json
 import os
 import resource
@@ -27,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from consensus_core.analysis import analyse_cli
 from consensus_core.bag import BagRecorder, consensus_typestore, read_run
 from consensus_core.wire import AGENT_STATE
 
@@ -126,13 +126,6 @@ def test_truncated_bag_with_metadata_names_the_recovery_and_recover_analyses_it(
 # ------------------------------------------------------------------ 3. --recover onto a full disk
 
 
-def _load_analyse():
-    spec = importlib.util.spec_from_file_location("analyse_script", ANALYSE)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def test_recover_onto_a_full_disk_exits_1_in_process(tmp_path, monkeypatch, capsys):
     from consensus_core.bag import recover as recover_mod
 
@@ -147,7 +140,7 @@ def test_recover_onto_a_full_disk_exits_1_in_process(tmp_path, monkeypatch, caps
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
     monkeypatch.setattr(recover_mod.JazzyWriter, "write", full)
     out = tmp_path / "elsewhere"
-    code = _load_analyse().main([str(bag), "--recover", "--recover-to", str(out), "--no-progress"])
+    code = analyse_cli.main([str(bag), "--recover", "--recover-to", str(out), "--no-progress"])
     err = capsys.readouterr().err
     assert code == 1, err
     line = _one_error_line(err)

@@ -216,3 +216,19 @@ def test_switching_design_adds_exact_rates_and_path_occupancy():
     segs = path_segments(traj.meta["switch_times"], traj.meta["path_modes"], 3.0, d)
     assert rep.switch_count == len(segs) - 1 == len(traj.meta["switch_times"]) - 1
     assert rep.stationary_distribution == pytest.approx([0.5, 0.5])  # Q = [[-1, 1], [1, -1]]
+
+
+def test_bag_completeness_names_what_a_recorded_run_lacks():
+    from types import SimpleNamespace
+
+    from consensus_core.analysis.distributed import bag_completeness
+
+    def run(missing, samples, y):
+        return SimpleNamespace(comm=[SimpleNamespace(agent_name=n, missing_samples=m) for n, m in missing.items()],
+                               trajectory=SimpleNamespace(meta={"sample": np.asarray(samples)}, t=np.zeros(len(y)),
+                                                          y=np.asarray(y, dtype=float)))
+
+    assert bag_completeness(run({"a": [], "b": []}, [0, 1, 2], [[1.0], [2.0], [3.0]]), 2) is None
+    assert bag_completeness(run({"a": [], "b": [1, 2]}, [0, 1, 2], [[1.0], [2.0], [3.0]]), 2) == "b: 2 missing"
+    assert bag_completeness(run({"a": []}, [0, 1], [[1.0], [math.nan]]), 2) == (
+        "last sample 1, expected 2; non-finite outputs")

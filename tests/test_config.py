@@ -430,3 +430,23 @@ def test_scientific_notation_in_the_file_is_a_number(tmp_path):
     p.write_text(yaml.safe_dump(paper_config(simulation={"T": 2.0})).replace("T: 2.0", "T: 2e0"))
     assert "T: 2e0" in p.read_text()
     assert load_experiment(p).simulation.T == 2.0
+
+
+def test_scaled_config_repeats_the_base_agent_types_on_a_ring_with_chords():
+    from consensus_core.config.scaled import scaled_config
+
+    base = paper_config()
+    raw = scaled_config(12, T=1.0, base=base)
+    cfg = parse_experiment(raw)
+    assert [a.name for a in cfg.agents] == [f"agent{i}" for i in range(1, 13)]
+    # agent i has the type of base agent i mod 5 (its f), and its own x0 in [-1, 1]
+    assert [a["f"] for a in raw["agents"]] == [base["agents"][i % 5]["f"] for i in range(12)]
+    assert all(-1.0 <= v <= 1.0 for a in raw["agents"] for v in a["x0"])
+    # ring i <- i-1 (weight 1) and chord i <- i-3 (weight 0.5): every agent has in-degree 2 and weight 1.5
+    A = np.asarray(cfg.topology.graphs[0].adjacency)
+    assert A.shape == (12, 12) and np.all((A > 0).sum(axis=1) == 2)
+    np.testing.assert_array_equal(A.sum(axis=1), np.full(12, 1.5))
+    assert A[0, 11] == 1.0 and A[0, 9] == 0.5
+    assert scaled_config(12, T=1.0, base=base) == raw        # the initial states are seeded by N
+    # four agents or fewer: the ring alone
+    assert len(scaled_config(4, T=1.0, base=base)["topology"]["graphs"][0]["edges"]) == 4

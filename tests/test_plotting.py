@@ -51,3 +51,38 @@ def test_plotting_does_not_import_pyplot():
     code = "import consensus_core.analysis.plotting, sys; print('matplotlib.pyplot' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip().splitlines()[-1] == "False"
+
+
+def test_composite_figure_pieces(tmp_path):
+    from consensus_core.analysis.plotting import draw_log_decay, draw_outputs, new_figure, save_png
+
+    traj = _traj()
+    fig = new_figure(6.0, 3.0)
+    ax_y, ax_e = fig.subplots(1, 2)
+    draw_outputs(ax_y, traj.t, traj.y, traj.agent_names)
+    assert len(ax_y.lines) == 3          # one line per agent, channel 0
+    np.testing.assert_array_equal(ax_y.lines[1].get_ydata(), traj.y[:, 1, 0])
+    e = disagreement(traj.y)
+    fit = fit_decay_rate(traj.t, e)
+    draw_log_decay(ax_e, traj.t, e, fit=fit, slopes={"predicted": 2.0})
+    # data, fit, one slope: through the fit's anchor with slope -2 (the trajectory's e = 2 exp(-2 t))
+    x, yv = ax_e.lines[2].get_xdata(), ax_e.lines[2].get_ydata()
+    assert yv[0] == fit.predict(fit.t_start)
+    assert abs(np.log(yv[-1] / yv[0]) / (x[-1] - x[0]) + 2.0) < 1e-12
+    # a size limit no PNG meets: the dpi goes 110 -> 88 -> 70 -> 56 -> 44 and stops below 50
+    lines: list[str] = []
+    png = save_png(fig, tmp_path / "out", "pieces", publish_to=tmp_path / "pub", max_bytes=1, log=lines.append)
+    assert png == tmp_path / "out" / "pieces.png" and (tmp_path / "out" / "pieces.svg").is_file()
+    assert lines[0].endswith("dpi 44)"), lines
+    assert (tmp_path / "pub" / "pieces.png").read_bytes() == png.read_bytes()
+
+
+def test_plot_outputs_draws_each_channel_through_draw_outputs():
+    traj = _traj()
+    y2 = np.concatenate([traj.y, -traj.y], axis=2)       # p = 2: one panel per channel
+    fig = plot_outputs(Trajectory(t=traj.t, agent_names=traj.agent_names, y=y2, xi_hat=y2, v=y2,
+                                  u=traj.u, x=traj.x, phi=traj.phi, mode=traj.mode))
+    top, bottom = fig.axes
+    np.testing.assert_array_equal(bottom.lines[2].get_ydata(), -traj.y[:, 2, 0])
+    assert [top.get_ylabel(), bottom.get_ylabel()] == ["y[0]", "y[1]"]
+    assert top.get_xlabel() == "" and bottom.get_xlabel() == "t [s]"

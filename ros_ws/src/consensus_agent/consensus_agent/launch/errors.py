@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["LaunchError", "PlanError", "ProcessStartError"]
+__all__ = ["LaunchError", "PlanError", "ProcessStartError", "RecordedRunError"]
 
 
 class LaunchError(RuntimeError):
@@ -27,3 +27,8 @@ class ProcessStartError(LaunchError):
     def __init__(self, name: str, message: str) -> None:
         self.name = name
         super().__init__(f"cannot start {name!r}: {message}")
+
+
+class RecordedRunError(LaunchError):
+    """A recorded run (:func:`consensus_agent.launch.recorded.run_distributed`) failed after its retries,
+    produced an incomplete bag, had bad input, or was interrupted."""

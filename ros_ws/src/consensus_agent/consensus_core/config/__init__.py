@@ -10,6 +10,7 @@ parsing, and overrides.
 * :mod:`.expressions`: safe parsing of f, g, h strings into sympy.
 * :mod:`.overrides`: :func:`merge_overrides` (nested mappings) and ``--set key=value`` dotted
   overrides (:func:`apply_overrides`).
+* :mod:`.scaled`: :func:`scaled_config`, N agents from a base experiment's agent types (raw mapping).
 """
 
 from .loader import is_absolute_namespace, load_experiment, parse_experiment
