@@ -3,10 +3,9 @@ ROS-free.
 
 A node's work is done when its report says so: every agent of the process has written its report with
 ``done`` (an agent writes it just before its node is destroyed), the recorder its report with ``closed``
-(the bag is closed). If such a node then ignores SIGINT and SIGTERM and is killed, nothing it computed or
-recorded is lost: the launcher's summary still shows how it ended (``FAIL`` is replaced by
-``ok`` only in the exit status), and the run's reliability report carries one warning naming it. Seen on
-this machine: an agent stuck inside rclpy's ``Node.destroy_node`` (``rcl_node_fini``) after its last
+(the bag is closed). If such a node then needs SIGTERM or SIGKILL to stop, nothing it computed or recorded
+is lost: the summary line still says how it ended, marked as a teardown hang, the run's reliability report
+carries one warning naming it (``teardown_hangs``), and the exit status is the run's. Seen on this machine: an agent stuck inside rclpy's ``Node.destroy_node`` (``rcl_node_fini``) after its last
 sample, once in ten runs of the main command (docs/launch.md, "When a node dies").
 
 A node killed before its report says its work is done is a failure as before.
