@@ -54,7 +54,7 @@ def test_reporting_rule():
 # a simulated lockstep network running the node's decision functions
 # ------------------------------------------------------------------------------------------------
 class Network:
-    """Agents at samples k_i; an agent advances (the order of AgentNode._advance: segment, flow control,
+    """Agents at samples k_i; an agent advances (the order of LockstepScheduler.next: segment, flow control,
     in-neighbours' sample k) only when allowed and reports progress by the node's rule. Reports and
     segments are delivered one at a time in random order; per (writer, reader) only the newest pending
     report is kept (reliable, keep last 1). As in the node, an out-neighbour that is also an in-neighbour
