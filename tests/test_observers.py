@@ -39,7 +39,7 @@ from consensus_core.design.network_design import design_network  # noqa: E402
 from consensus_core.simulation.reference import simulate_reference  # noqa: E402
 from consensus_core.simulation.trajectory import load_npz  # noqa: E402
 
-from test_recording_interruptions import flushed, mid_run  # noqa: E402 (tests/)
+from test_recording_interruptions import Launch, flushed, mid_run  # noqa: E402 (tests/)
 from waiting import wait_for  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -51,8 +51,9 @@ SMALL_HISTORY = ["--set", "runtime.qos_depth=30", "--set", "runtime.lockstep_win
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
 
 
-class Run:
-    """scripts/launch.py in its own session; every process it started is killed (and continued) at the end."""
+class Run(Launch):
+    """scripts/launch.py (the paper example, a small history) in its own session; the processes it stopped are
+    continued, and every process it started is killed, at the end (Launch.cleanup)."""
 
     def __init__(self, tmp_path: Path, *args: str, record: bool = True) -> None:
         self.out = tmp_path / "run"
@@ -64,13 +65,6 @@ class Run:
              "--discovery-timeout", "240", "--quiet", *SMALL_HISTORY, *args, *(["--record"] if record else [])],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
 
-    def pid(self, name: str) -> int | None:
-        try:
-            procs = json.loads((self.out / "processes.json").read_text())["processes"]
-        except (OSError, ValueError, KeyError):
-            return None
-        return next((p["pid"] for p in procs if p["name"] == name), None)
-
     def stop(self, pid: int) -> None:
         self.stopped.append(pid)
         os.kill(pid, signal.SIGSTOP)
@@ -78,31 +72,13 @@ class Run:
     def cont(self, pid: int) -> None:
         os.kill(pid, signal.SIGCONT)
 
-    def finish(self, timeout: float = DEADLINE) -> tuple[int, str]:
-        stdout, stderr = self.proc.communicate(timeout=timeout)
-        return self.proc.returncode, stdout + stderr
-
-    def summary(self) -> dict:
-        return json.loads((self.out / "summary.json").read_text())
-
     def cleanup(self) -> None:
         for pid in self.stopped:
             try:
                 os.kill(pid, signal.SIGCONT)
             except ProcessLookupError:
                 pass
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-            self.proc.wait()
-        try:
-            procs = json.loads((self.out / "processes.json").read_text())["processes"]
-        except (OSError, ValueError, KeyError):
-            procs = []
-        for p in procs:
-            try:
-                os.killpg(p["pid"], signal.SIGKILL)
-            except (ProcessLookupError, PermissionError):
-                pass
+        super().cleanup()
 
 
 @pytest.fixture
